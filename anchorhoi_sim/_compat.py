@@ -1,0 +1,41 @@
+"""Import-time guards for third-party packages.
+
+pytetwild 0.3-0.4.2 imports ``pyvista`` at import time without declaring it as a dependency. We pin
+0.2.3, but a user's environment may hold a newer build; :func:`import_pytetwild` makes the import work
+either way by providing an inert ``pyvista`` module when the real one is absent (we only call the
+numpy-level ``tetrahedralize`` entry point, which never touches pyvista).
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import types
+from types import ModuleType
+
+
+def import_pytetwild() -> ModuleType:
+    """Import pytetwild whether or not pyvista is installed (or importable)."""
+    try:
+        return importlib.import_module("pytetwild")
+    except ImportError as exc:
+        if "pyvista" not in str(exc) and getattr(exc, "name", None) != "pyvista":
+            raise
+    previous = sys.modules.get("pyvista", _MISSING)
+    placeholder = types.ModuleType("pyvista")
+    placeholder.__doc__ = "absent: inserted by anchorhoi_sim so pytetwild imports without pyvista"
+    placeholder.PolyData = type("PolyData", (), {})  # type: ignore[attr-defined]
+    placeholder.UnstructuredGrid = type("UnstructuredGrid", (), {})  # type: ignore[attr-defined]
+    sys.modules["pyvista"] = placeholder
+    for name in [m for m in sys.modules if m == "pytetwild" or m.startswith("pytetwild.")]:
+        del sys.modules[name]
+    try:
+        return importlib.import_module("pytetwild")
+    finally:
+        if previous is _MISSING:
+            sys.modules.pop("pyvista", None)
+        else:
+            sys.modules["pyvista"] = previous  # type: ignore[assignment]
+
+
+_MISSING = object()
