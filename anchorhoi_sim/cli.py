@@ -1,0 +1,219 @@
+"""``anchorhoi-sim``: the command line.
+
+Every sub-command reads user files, writes one output directory that is complete or absent, and on
+bad input prints one line ``anchorhoi-sim: error: <file>: <problem>`` and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from anchorhoi_sim.errors import InputError
+
+PROG = "anchorhoi-sim"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see --help)\n")
+
+
+# --------------------------------------------------------------------------- avatar / object options
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value != value or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _parse_avatar(text: str) -> tuple[str, dict[str, float]]:
+    kind, _, rest = text.partition(":")
+    if kind not in ("mannequin", "smplx"):
+        raise argparse.ArgumentTypeError(f"unknown avatar {kind!r}; use mannequin[:height=H] or smplx")
+    params: dict[str, float] = {}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if key != "height" or not eq:
+            raise argparse.ArgumentTypeError(f"unknown avatar option {item!r}; only height=H (metres)")
+        params["height"] = _positive_float(value)
+    return kind, params
+
+
+def _read_json(path: str, what: str) -> object:
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(p, f"{what} file not found")
+    try:
+        return json.loads(p.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(p, f"not valid JSON ({exc.__class__.__name__}: {exc})") from None
+
+
+def _skeleton_from_file(path: str) -> dict[str, object]:
+    """Joint positions by SMPL-X name: ``{"human": {"joints3d": {...}}}`` (static_hoi.json) or a flat dict."""
+    data = _read_json(path, "skeleton")
+    if isinstance(data, dict) and isinstance(data.get("human"), dict) and "joints3d" in data["human"]:
+        data = data["human"]["joints3d"]
+    elif isinstance(data, dict) and "joints3d" in data:
+        data = data["joints3d"]
+    if not isinstance(data, dict) or not data:
+        raise InputError(path, "expected joint positions keyed by SMPL-X joint name")
+    return data
+
+
+def add_avatar_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("avatar")
+    g.add_argument("--avatar", type=_parse_avatar, default=("mannequin", {}), metavar="KIND[:height=H]",
+                   help="'mannequin' (built-in, default; optional height in metres, default 1.75) or "
+                        "'smplx' (needs --smplx-model)")
+    g.add_argument("--skeleton", metavar="JSON",
+                   help="mannequin only: world joint positions by SMPL-X name (a flat dict, or the "
+                        "static_hoi.json layout {'human': {'joints3d': {...}}}); bone lengths are taken from it")
+    g.add_argument("--bone-lengths", metavar="JSON",
+                   help="mannequin only: bone lengths in metres keyed by the child joint's SMPL-X name")
+    g.add_argument("--smplx-model", metavar="FILE",
+                   help="your licensed SMPL-X model file (.npz or .pkl, official layout)")
+    g.add_argument("--betas", metavar="B1,B2,...",
+                   help="SMPL-X shape coefficients, comma-separated (default: zeros)")
+    g.add_argument("--density", type=_positive_float, metavar="KG_M3",
+                   help="human body density in kg/m^3 (default 1000)")
+    g.add_argument("--human-mass", type=_positive_float, metavar="KG",
+                   help="target total human mass in kg (instead of --density)")
+
+
+def make_avatar(args: argparse.Namespace):
+    """The :class:`RiggedAvatar` described by the avatar options."""
+    kind, params = args.avatar
+    if kind == "smplx":
+        if not args.smplx_model:
+            raise InputError("--avatar smplx", "needs --smplx-model FILE (your licensed SMPL-X model)")
+        if args.skeleton or args.bone_lengths:
+            raise InputError("--avatar smplx", "--skeleton/--bone-lengths apply to the mannequin only")
+        from anchorhoi_sim.avatar.smplx import smplx_avatar
+
+        betas = None
+        if args.betas:
+            try:
+                betas = [float(b) for b in args.betas.split(",")]
+            except ValueError:
+                raise InputError("--betas", f"expected comma-separated numbers, got {args.betas!r}") from None
+        return smplx_avatar(args.smplx_model, betas)
+    if args.smplx_model or args.betas:
+        raise InputError("--avatar mannequin", "--smplx-model/--betas need --avatar smplx")
+    from anchorhoi_sim.avatar.mannequin import mannequin
+
+    if args.skeleton and args.bone_lengths:
+        raise InputError("--skeleton", "give either --skeleton or --bone-lengths, not both")
+    if args.skeleton:
+        return mannequin(skeleton=_skeleton_from_file(args.skeleton))
+    if args.bone_lengths:
+        data = _read_json(args.bone_lengths, "bone lengths")
+        if not isinstance(data, dict) or not all(isinstance(v, (int, float)) for v in data.values()):
+            raise InputError(args.bone_lengths, "expected {joint name: length in metres}")
+        return mannequin(bone_lengths=data)
+    return mannequin(height=params.get("height", 1.75))
+
+
+def add_object_options(p: argparse.ArgumentParser, required: bool) -> None:
+    g = p.add_argument_group("object")
+    g.add_argument("--object", required=required, metavar="MESH",
+                   help="object mesh (OBJ, PLY, STL or GLB), in metres unless --scale is given")
+    g.add_argument("--scale", type=_positive_float, default=1.0,
+                   help="multiply the mesh coordinates by this (e.g. 0.001 for millimetres; default 1)")
+    m = g.add_mutually_exclusive_group()
+    m.add_argument("--object-density", type=_positive_float, metavar="KG_M3",
+                   help="object density in kg/m^3 (default 500)")
+    m.add_argument("--mass", type=_positive_float, metavar="KG", help="object mass in kg")
+    g.add_argument("--max-hulls", type=int, default=16, help="cap on convex hulls for collision (default 16)")
+    g.add_argument("--max-hull-vertices", type=int, default=64,
+                   help="cap on vertices per convex hull (default 64)")
+
+
+def make_object(args: argparse.Namespace, path: str | None = None, progress: bool = True):
+    from anchorhoi_sim.objects import load_object
+
+    return load_object(path or args.object, scale=args.scale, density=args.object_density, mass=args.mass,
+                       max_hulls=args.max_hulls, max_hull_vertices=args.max_hull_vertices, progress=progress)
+
+
+# --------------------------------------------------------------------------- commands
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from anchorhoi_sim.model.scene import write_scene
+
+    camera = None
+    if args.camera:
+        from anchorhoi_sim.keypoints.camera import read_camera
+
+        camera = read_camera(args.camera)
+    avatar = make_avatar(args)
+    asset = make_object(args)
+    info = write_scene(avatar, asset, args.out, camera=camera, density=args.density,
+                       total_mass=args.human_mass, overwrite=args.overwrite)
+    print(f"wrote {info.scene_xml}  (human {info.human_mass:.1f} kg, object {info.object_mass:.2f} kg, "
+          f"nq={info.nq}, nbody={info.nbody})")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from anchorhoi_sim.demo import run_demo
+
+    return run_demo(args.out, overwrite=args.overwrite)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Physics-aware motion stage of AnchorHOI: build MuJoCo scenes "
+                     "from an avatar and an object mesh, track anchor keypoints, check and export the motion.")
+    from anchorhoi_sim import __version__
+
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    b = sub.add_parser("build", help="avatar + object mesh -> MuJoCo MJCF scene bundle",
+                       description="Build a MuJoCo scene bundle (scene.xml including human.xml and "
+                       "object.xml, assets/, an MJX-friendly scene_mjx.xml and a keyframe 'static').")
+    add_avatar_options(b)
+    add_object_options(b, required=True)
+    b.add_argument("--camera", metavar="CAM.json",
+                   help="OpenCV pinhole camera file (K, dist, world-to-camera R, t, width, height) to add "
+                        "as the scene camera 'anchor_cam' (default: a front camera)")
+    b.add_argument("--out", required=True, metavar="DIR", help="output directory (must not exist or be empty)")
+    b.add_argument("--overwrite", action="store_true",
+                   help="replace DIR if it holds an earlier anchorhoi-sim output (never anything else)")
+    b.set_defaults(func=cmd_build)
+
+    d = sub.add_parser("demo", help="run the embedded default end to end",
+                       description="Build the default 1.75 m mannequin scene with the bundled object, "
+                       "check it, and print where everything was written.")
+    d.add_argument("--out", default="anchorhoi_demo", metavar="DIR", help="run directory (default ./anchorhoi_demo)")
+    d.add_argument("--overwrite", action="store_true", help="replace an earlier demo output in DIR")
+    d.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; nothing was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

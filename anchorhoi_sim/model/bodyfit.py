@@ -1,0 +1,126 @@
+"""Per-body collision capsules and mass properties, fitted to the avatar's skin-weight partition.
+
+No shrink factors: each body's capsule comes from the vertices whose largest skinning weight is that
+body's (principal axis, axial extent and robust radial radius of that vertex set), and each body's
+mass is its share of the closed mesh's volume times a density (or scaled to a target total mass).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.avatar.rig import RiggedAvatar
+
+#: Radial percentile of a body's surface vertices used as its capsule radius. The median keeps the
+#: capsule inside the surface where the partition bulges at joints.
+RADIUS_PERCENTILE = 50.0
+#: Axial trim: the capsule spans this central quantile range of the vertices along its axis.
+AXIAL_QUANTILES = (0.02, 0.98)
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A capsule in world rest coordinates: segment ``a``-``b`` (metres) and ``radius`` (metres)."""
+
+    a: NDArray[np.float64]
+    b: NDArray[np.float64]
+    radius: float
+
+    @property
+    def center(self) -> NDArray[np.float64]:
+        return 0.5 * (self.a + self.b)
+
+    @property
+    def half_length(self) -> float:
+        return 0.5 * float(np.linalg.norm(self.b - self.a))
+
+    @property
+    def volume(self) -> float:
+        r, h = self.radius, 2 * self.half_length
+        return float(np.pi * r * r * h + 4.0 / 3.0 * np.pi * r ** 3)
+
+
+@dataclass(frozen=True)
+class BodyInertial:
+    """Mass properties of one body in world rest coordinates (body frames are world-aligned)."""
+
+    mass: float                    # kg
+    com: NDArray[np.float64]       # (3,) m
+    inertia: NDArray[np.float64]   # (3, 3) about the COM, kg m^2
+
+
+def fit_capsule(points: NDArray[np.float64]) -> Capsule:
+    """Fit a capsule to surface points ``(N, 3)`` of one body segment."""
+    c = points.mean(axis=0)
+    X = points - c
+    _, _, vt = np.linalg.svd(X, full_matrices=False)
+    axis = vt[0]
+    t = X @ axis
+    radial = np.linalg.norm(X - np.outer(t, axis), axis=1)
+    lo, hi = np.quantile(t, AXIAL_QUANTILES)
+    core = (t >= lo + 0.2 * (hi - lo)) & (t <= hi - 0.2 * (hi - lo))
+    radius = float(np.percentile(radial[core] if core.sum() >= 8 else radial, RADIUS_PERCENTILE))
+    # The segment ends stop one radius short of the extreme vertices so the caps stay on the surface.
+    half = max(0.5 * (hi - lo) - radius, 0.0)
+    mid = c + axis * 0.5 * (lo + hi)
+    return Capsule(mid - half * axis, mid + half * axis, radius)
+
+
+def fit_capsules(avatar: RiggedAvatar) -> list[Capsule]:
+    """One capsule per joint (body) of ``avatar``, from its skin-weight partition."""
+    part = avatar.partition()
+    caps = []
+    for j in range(avatar.num_joints):
+        pts = avatar.vertices[part == j]
+        if len(pts) < 8:
+            raise ValueError(f"body '{avatar.joint_names[j]}' owns only {len(pts)} vertices; cannot fit a capsule")
+        caps.append(fit_capsule(pts))
+    return caps
+
+
+def partition_volumes(avatar: RiggedAvatar) -> NDArray[np.float64]:
+    """``(J,)`` volume (m^3) of each body's share of the closed mesh.
+
+    Each face goes to the body owning most of its vertices; a body's volume is the signed volume of
+    the cones from its joint to its faces, rescaled so the shares sum to the exact mesh volume.
+    """
+    part = avatar.partition()
+    tri = avatar.vertices[avatar.faces]                                   # (F, 3, 3)
+    owner = np.array([np.bincount(row, minlength=avatar.num_joints).argmax()
+                      for row in part[avatar.faces]])
+    apex = avatar.joints[owner]
+    cone = np.einsum("fi,fi->f", tri[:, 0] - apex, np.cross(tri[:, 1] - apex, tri[:, 2] - apex)) / 6.0
+    total = np.einsum("fi,fi->f", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
+    vol = np.bincount(owner, weights=cone, minlength=avatar.num_joints)
+    vol = np.clip(vol, 1e-6, None)
+    return vol * (total / vol.sum())
+
+
+def capsule_inertia(cap: Capsule, mass: float) -> NDArray[np.float64]:
+    """``(3, 3)`` inertia (kg m^2) about the centre of a solid capsule of ``mass``, world axes."""
+    r, h = cap.radius, 2 * cap.half_length
+    v_cyl, v_caps = np.pi * r * r * h, 4.0 / 3.0 * np.pi * r ** 3
+    rho = mass / (v_cyl + v_caps)
+    m_cyl, m_caps = rho * v_cyl, rho * v_caps
+    i_axial = m_cyl * r * r / 2 + m_caps * 2 * r * r / 5
+    i_perp = m_cyl * (h * h / 12 + r * r / 4) + m_caps * (2 * r * r / 5 + h * h / 4 + 3 * h * r / 8)
+    if cap.half_length > 0:
+        u = (cap.b - cap.a) / (2 * cap.half_length)
+    else:
+        u = np.array([0.0, 0.0, 1.0])
+    return i_perp * np.eye(3) + (i_axial - i_perp) * np.outer(u, u)
+
+
+def body_inertials(avatar: RiggedAvatar, capsules: list[Capsule], density: float | None = 1000.0,
+                   total_mass: float | None = None) -> list[BodyInertial]:
+    """Per-body mass (from partition volume × ``density``, or scaled to ``total_mass`` kg), with the
+    COM and inertia of the body's fitted capsule carrying that mass."""
+    vol = partition_volumes(avatar)
+    if total_mass is not None:
+        masses = vol * (total_mass / vol.sum())
+    else:
+        masses = vol * float(density if density is not None else 1000.0)
+    return [BodyInertial(float(m), cap.center, capsule_inertia(cap, float(m))) for m, cap in zip(masses, capsules)]

@@ -1,0 +1,189 @@
+"""The human as an ``mujoco.MjSpec``: kinematic tree, collision capsules, masses, sites, actuators.
+
+Bodies are named after SMPL-X joints and sit at the rest joint positions; body frames are
+world-aligned at rest (see :mod:`anchorhoi_sim.model.joints` for the hinge convention). The root body
+``pelvis`` carries the free joint ``root``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+
+from anchorhoi_sim.avatar.rig import RiggedAvatar
+from anchorhoi_sim.avatar.skeleton import NOMINAL_HEIGHT, tree_distance
+from anchorhoi_sim.conventions import mat_to_quat
+from anchorhoi_sim.model.bodyfit import BodyInertial, Capsule, body_inertials, fit_capsules
+from anchorhoi_sim.model.joints import JOINT_SPECS, ROOT_JOINT
+
+#: Bodies closer than this in the kinematic tree never collide with each other (parent/child,
+#: siblings, grandparent/grandchild): their capsules overlap by construction at the shared joints.
+SELF_COLLISION_MIN_TREE_DISTANCE = 3
+
+
+def template_path(name: str) -> Path:
+    """Path of an MJCF template shipped in ``anchorhoi_sim.mjcf``."""
+    return Path(str(resources.files("anchorhoi_sim.mjcf").joinpath(name)))
+
+
+def load_data_json(name: str) -> dict:
+    return json.loads(resources.files("anchorhoi_sim.data").joinpath(name).read_text())
+
+
+@dataclass(frozen=True)
+class HumanBuild:
+    """What the human build produced besides the spec (used by the bundle writer and tests)."""
+
+    spec: mujoco.MjSpec
+    capsules: list[Capsule]
+    inertials: list[BodyInertial]
+    excluded_pairs: list[tuple[str, str]]
+    visual_meshes: dict[str, trimesh.Trimesh]   # asset file name -> mesh in its body frame
+    rest_qpos: NDArray[np.float64]              # (7 + n_hinges,) root at the rest pelvis, hinges 0
+
+
+def excluded_body_pairs(avatar: RiggedAvatar) -> list[tuple[str, str]]:
+    """Body pairs that must not collide, derived from the kinematic tree."""
+    pairs = []
+    n = avatar.num_joints
+    for a in range(n):
+        for b in range(a + 1, n):
+            if tree_distance(avatar.parents, a, b) < SELF_COLLISION_MIN_TREE_DISTANCE:
+                pairs.append((avatar.joint_names[a], avatar.joint_names[b]))
+    return pairs
+
+
+def _visual_pieces(avatar: RiggedAvatar) -> dict[str, trimesh.Trimesh]:
+    """The skin split by skin-weight partition into one rigid piece per body, in body frames."""
+    part = avatar.partition()
+    owner = np.array([np.bincount(row, minlength=avatar.num_joints).argmax() for row in part[avatar.faces]])
+    pieces = {}
+    for j, name in enumerate(avatar.joint_names):
+        faces = avatar.faces[owner == j]
+        if len(faces) == 0:
+            continue
+        piece = trimesh.Trimesh(avatar.vertices - avatar.joints[j], faces, process=False)
+        piece.remove_unreferenced_vertices()
+        pieces[f"human_{name}.obj"] = piece
+    return pieces
+
+
+def keypoint_site_positions(avatar: RiggedAvatar) -> dict[str, tuple[str, NDArray[np.float64]]]:
+    """``{site name: (body, world rest position)}`` for every OpenPose keypoint (COCO-18 ∪ BODY_25)."""
+    table = load_data_json("openpose_sites.json")
+    scale = avatar.height / NOMINAL_HEIGHT
+    out = {}
+    for kp, d in table["sites"].items():
+        pos = sum(w * avatar.joints[avatar.joint_index(j)] for j, w in d["joints"].items())
+        out[table["site_prefix"] + kp] = (d["body"], pos + np.asarray(d["offset"], dtype=float) * scale)
+    return out
+
+
+def contact_region_vertices(avatar: RiggedAvatar) -> dict[str, NDArray[np.int_]]:
+    """``{region: vertex indices}`` of the contact-candidate regions in ``contact_regions.json``."""
+    table = load_data_json("contact_regions.json")["regions"]
+    part = avatar.partition()
+    normals = trimesh.Trimesh(avatar.vertices, avatar.faces, process=False).vertex_normals
+    out = {}
+    for region, d in table.items():
+        ids = [avatar.joint_index(b) for b in d["bodies"]]
+        mask = np.isin(part, ids)
+        if "normal" in d:
+            mask &= normals @ np.asarray(d["normal"], dtype=float) >= float(d["min_cos"])
+        out[region] = np.flatnonzero(mask)
+    return out
+
+
+def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
+                     total_mass: float | None = None) -> HumanBuild:
+    """Build the human ``MjSpec`` from ``avatar`` (starts from the ``mjcf/human.xml`` template)."""
+    spec = mujoco.MjSpec.from_file(str(template_path("human.xml")))
+    spec.compiler.degree = False
+    spec.modelname = "human"
+    capsules = fit_capsules(avatar)
+    inertials = body_inertials(avatar, capsules, density=density, total_mass=total_mass)
+    visuals = _visual_pieces(avatar)
+    human_cls = spec.find_default("human")
+    visual_cls = spec.find_default("visual")
+    collision_cls = spec.find_default("collision")
+    keypoint_cls = spec.find_default("keypoint")
+    region_cls = spec.find_default("contact_region")
+
+    for fname in visuals:
+        spec.add_mesh(name=fname[:-4], file=fname, inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+
+    bodies: dict[str, mujoco.MjsBody] = {}
+    for j, name in enumerate(avatar.joint_names):
+        p = int(avatar.parents[j])
+        parent = spec.worldbody if p < 0 else bodies[avatar.joint_names[p]]
+        pos = avatar.joints[j] - (0.0 if p < 0 else avatar.joints[p])
+        body = parent.add_body(name=name, pos=pos, childclass=human_cls.name)
+        bodies[name] = body
+        if p < 0:
+            body.add_freejoint(name=ROOT_JOINT)
+        else:
+            js = JOINT_SPECS[name]
+            for axis in js.order:
+                vec = {"x": [1.0, 0, 0], "y": [0, 1.0, 0], "z": [0, 0, 1.0]}[axis]
+                body.add_joint(name=f"{name}_{axis}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=vec,
+                               range=js.range_rad(axis), damping=js.damping)
+        cap, inert = capsules[j], inertials[j]
+        body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                      fromto=np.concatenate([cap.a - avatar.joints[j], cap.b - avatar.joints[j]]),
+                      size=[cap.radius, 0, 0])
+        if f"human_{name}.obj" in visuals:
+            body.add_geom(name=f"{name}_vis", default=visual_cls, type=mujoco.mjtGeom.mjGEOM_MESH,
+                          meshname=f"human_{name}")
+        evals, evecs = np.linalg.eigh(inert.inertia)
+        if np.linalg.det(evecs) < 0:
+            evecs[:, 0] *= -1
+        body.explicitinertial = True
+        body.mass = inert.mass
+        body.ipos = inert.com - avatar.joints[j]
+        body.iquat = mat_to_quat(evecs)
+        body.inertia = evals
+
+    for site, (body, pos) in keypoint_site_positions(avatar).items():
+        bodies[body].add_site(name=site, default=keypoint_cls, pos=pos - avatar.joints[avatar.joint_index(body)])
+
+    part = avatar.partition()
+    for region, vids in contact_region_vertices(avatar).items():
+        if len(vids) == 0:
+            continue
+        counts = np.bincount(part[vids], minlength=avatar.num_joints)
+        j = int(counts.argmax())
+        pts = avatar.vertices[vids[part[vids] == j]]
+        center = pts.mean(axis=0)
+        radius = float(np.sqrt(((pts - center) ** 2).sum(axis=1).mean()))
+        bodies[avatar.joint_names[j]].add_site(name=f"contact_{region}", default=region_cls,
+                                               pos=center - avatar.joints[j], size=[max(radius, 0.01), 0, 0])
+
+    excluded = excluded_body_pairs(avatar)
+    for a, b in excluded:
+        spec.add_exclude(name=f"exclude_{a}__{b}", bodyname1=a, bodyname2=b)
+
+    for j, name in enumerate(avatar.joint_names):
+        if avatar.parents[j] < 0:
+            continue
+        js = JOINT_SPECS[name]
+        for axis in js.order:
+            hinge = f"{name}_{axis}"
+            act = spec.add_actuator(name=hinge, target=hinge, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                                    default=spec.find_default("human"))
+            act.set_to_position(kp=js.kp, kv=0.1 * js.kp ** 0.5 * 2.0)
+            act.ctrlrange = js.range_rad(axis)
+            act.forcerange = [-2.0 * js.kp, 2.0 * js.kp]
+
+    n_hinges = 3 * (avatar.num_joints - 1)
+    # Stand the rest pose on the floor: lift the root until no capsule dips below z = 0.
+    lowest = min(min(c.a[2], c.b[2]) - c.radius for c in capsules)
+    root = avatar.joints[0] + np.array([0.0, 0.0, max(0.0, -lowest)])
+    rest_qpos = np.concatenate([root, [1.0, 0, 0, 0], np.zeros(n_hinges)])
+    return HumanBuild(spec, capsules, inertials, excluded, visuals, rest_qpos)

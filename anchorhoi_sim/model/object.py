@@ -1,0 +1,52 @@
+"""The object as an ``mujoco.MjSpec``: a free body with an explicit inertial, a visual mesh and
+convex collision hulls, all in the object frame (the mesh file's own coordinates, scaled)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import trimesh
+
+from anchorhoi_sim.conventions import mat_to_quat
+from anchorhoi_sim.model.human import template_path
+
+OBJECT_BODY = "object"
+OBJECT_JOINT = "object_root"
+
+
+@dataclass(frozen=True)
+class ObjectBuild:
+    spec: mujoco.MjSpec
+    meshes: dict[str, trimesh.Trimesh]   # asset file name -> mesh in the object frame
+
+
+def build_object_spec(asset) -> ObjectBuild:
+    """Build the object ``MjSpec`` from an :class:`anchorhoi_sim.objects.ObjectAsset`."""
+    spec = mujoco.MjSpec.from_file(str(template_path("object.xml")))
+    spec.compiler.degree = False
+    spec.modelname = "object"
+    meshes: dict[str, trimesh.Trimesh] = {"object_visual.obj": asset.visual}
+    for i, hull in enumerate(asset.hulls):
+        meshes[f"object_hull_{i:02d}.obj"] = hull
+    for fname in meshes:
+        inertia = (mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL if fname == "object_visual.obj"
+                   else mujoco.mjtMeshInertia.mjMESH_INERTIA_CONVEX)
+        spec.add_mesh(name=fname[:-4], file=fname, inertia=inertia)
+    body = spec.worldbody.add_body(name=OBJECT_BODY, childclass="object")
+    body.add_freejoint(name=OBJECT_JOINT)
+    body.add_geom(name="object_visual", default=spec.find_default("object_visual"),
+                  type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object_visual")
+    for i in range(len(asset.hulls)):
+        body.add_geom(name=f"object_hull_{i:02d}", default=spec.find_default("object_collision"),
+                      type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"object_hull_{i:02d}")
+    evals, evecs = np.linalg.eigh(np.asarray(asset.inertia, dtype=float))
+    if np.linalg.det(evecs) < 0:
+        evecs[:, 0] *= -1
+    body.explicitinertial = True
+    body.mass = float(asset.mass)
+    body.ipos = np.asarray(asset.com, dtype=float)
+    body.iquat = mat_to_quat(evecs)
+    body.inertia = np.maximum(evals, 1e-9)
+    return ObjectBuild(spec, meshes)

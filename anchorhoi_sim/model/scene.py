@@ -1,0 +1,170 @@
+"""Write the MuJoCo scene bundle (Menagerie layout) for an avatar and an object.
+
+::
+
+    scene/
+      scene.xml        includes human.xml and object.xml; floor, lights, camera, keyframe "static"
+      human.xml        the human (kinematic tree, capsules, sites, actuators, excludes)
+      object.xml       the object (free body, visual mesh, convex hulls)
+      scene_mjx.xml    the same scene flattened for MJX / MuJoCo Warp: contype/conaffinity 0 and
+                       explicit <pair>s only (primitives and small convex hulls)
+      assets/          meshes (OBJ)
+      anchorhoi_sim.json   manifest: what was built from what
+
+The directory is written to a staging name and renamed at the end: complete or absent.
+"""
+
+from __future__ import annotations
+
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.avatar.rig import RiggedAvatar
+from anchorhoi_sim.model.human import HumanBuild, build_human_spec, template_path
+from anchorhoi_sim.model.object import OBJECT_BODY, ObjectBuild, build_object_spec
+from anchorhoi_sim.outputs import staged_directory
+
+STATIC_KEY = "static"
+DEFAULT_CAMERA = "anchor_cam"
+#: Gap between the human's rest bounding box and a default-placed object, metres.
+DEFAULT_OBJECT_GAP = 0.35
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    """Summary of a written scene bundle."""
+
+    directory: Path
+    scene_xml: Path
+    nq: int
+    nv: int
+    nbody: int
+    human_mass: float
+    object_mass: float
+    keyframe_qpos: NDArray[np.float64]
+
+
+def default_object_pose(avatar: RiggedAvatar, asset) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Object position and w,x,y,z quaternion for a scene without a static HOI: upright, resting on
+    the floor, in front of the human (+X) and clear of it."""
+    lo, hi = asset.mesh.bounds
+    front = avatar.vertices[:, 0].max()
+    center_y = 0.5 * (lo[1] + hi[1])
+    pos = np.array([front + DEFAULT_OBJECT_GAP - lo[0], -center_y, -lo[2]])
+    return pos, np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def _camera_element(camera, name: str) -> ET.Element:
+    """The ``<camera>`` MJCF element for an OpenCV camera (via the keypoints camera converter)."""
+    from anchorhoi_sim.keypoints.camera import add_mujoco_camera
+
+    scratch = mujoco.MjSpec()
+    scratch.compiler.degree = False
+    add_mujoco_camera(scratch, camera, name=name)
+    root = ET.fromstring(scratch.to_xml())
+    element = root.find("./worldbody/camera")
+    assert element is not None
+    return element
+
+
+def _default_camera_element(name: str) -> ET.Element:
+    """A camera 3.5 m in front of the human, looking at the pelvis."""
+    return ET.Element("camera", name=name, mode="fixed", pos="3.5 0 1.1", xyaxes="0 1 0 -0.08 0 1", fovy="45")
+
+
+def _write_scene_xml(path: Path, camera_el: ET.Element, qpos: NDArray[np.float64],
+                     offscreen: tuple[int, int]) -> None:
+    tree = ET.parse(template_path("scene.xml"))
+    root = tree.getroot()
+    root.find("worldbody").append(camera_el)
+    glob = root.find("./visual/global")
+    glob.set("offwidth", str(max(int(glob.get("offwidth")), offscreen[0])))
+    glob.set("offheight", str(max(int(glob.get("offheight")), offscreen[1])))
+    keyframe = ET.SubElement(root, "keyframe")
+    ET.SubElement(keyframe, "key", name=STATIC_KEY, qpos=" ".join(f"{v:.9g}" for v in qpos))
+    ET.indent(tree, "  ")
+    tree.write(path, encoding="unicode", xml_declaration=False)
+
+
+def _write_mjx_variant(scene_xml: Path, out: Path, human: HumanBuild, n_hulls: int) -> None:
+    """Flattened scene with explicit contact pairs only (MJX / MuJoCo Warp friendly)."""
+    spec = mujoco.MjSpec.from_file(str(scene_xml))
+    spec.compiler.degree = False
+    for geom in spec.geoms:
+        geom.contype = 0
+        geom.conaffinity = 0
+    for ex in list(spec.excludes):
+        spec.delete(ex)
+    excluded = set(human.excluded_pairs) | {(b, a) for a, b in human.excluded_pairs}
+    names = [g.name for g in spec.geoms if g.name.endswith("_col")]
+    body_of = {n: n[:-4] for n in names}
+    hulls = [f"object_hull_{i:02d}" for i in range(n_hulls)]
+    for g in names:
+        spec.add_pair(name=f"floor__{g}", geomname1="floor", geomname2=g)
+        for h in hulls:
+            spec.add_pair(name=f"{h}__{g}", geomname1=h, geomname2=g)
+    for h in hulls:
+        spec.add_pair(name=f"floor__{h}", geomname1="floor", geomname2=h)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if (body_of[a], body_of[b]) not in excluded:
+                spec.add_pair(name=f"{a}__{b}", geomname1=a, geomname2=b)
+    spec.modelname = "anchorhoi_scene_mjx"
+    out.write_text(spec.to_xml())
+
+
+def write_scene(avatar: RiggedAvatar, asset, out_dir: str | Path, *, camera=None, density: float | None = 1000.0,
+                total_mass: float | None = None, object_pose: tuple[NDArray, NDArray] | None = None,
+                human_qpos: NDArray[np.float64] | None = None, overwrite: bool = False,
+                provenance: dict | None = None) -> SceneInfo:
+    """Build and write the scene bundle; returns a summary. ``asset`` is an ``ObjectAsset``.
+
+    Args:
+        camera: an OpenCV ``PinholeCamera`` (``None`` gives a default front camera).
+        density / total_mass: human body density (kg/m^3) or target total mass (kg).
+        object_pose: ``(position (3,), quaternion w,x,y,z (4,))`` for the keyframe; default in front.
+        human_qpos: human part of the keyframe (root pos, root quat, hinges); default rest pose.
+    """
+    t0 = time.perf_counter()
+    human = build_human_spec(avatar, density=density, total_mass=total_mass)
+    obj: ObjectBuild = build_object_spec(asset)
+    pos, quat = object_pose if object_pose is not None else default_object_pose(avatar, asset)
+    hq = human.rest_qpos if human_qpos is None else np.asarray(human_qpos, dtype=float)
+    qpos = np.concatenate([hq, np.asarray(pos, float), np.asarray(quat, float)])
+    camera_el = _camera_element(camera, camera.name if getattr(camera, "name", None) else DEFAULT_CAMERA) \
+        if camera is not None else _default_camera_element(DEFAULT_CAMERA)
+    offscreen = (int(camera.width), int(camera.height)) if camera is not None else (0, 0)
+
+    manifest = {
+        "avatar": {"name": avatar.name, **{k: v for k, v in avatar.source.items() if k != "bone_lengths"}},
+        "object": {k: v for k, v in asset.source.items() if isinstance(v, (str, int, float, bool, list))},
+        "human_density": density, "human_total_mass": total_mass,
+        "joint_convention": "3 hinges per joint, intrinsic Euler order per joint (see human.xml joint order); "
+                            "root free joint; quaternions w,x,y,z; Z-up; metres",
+    }
+    if provenance:
+        manifest.update(provenance)
+    with staged_directory(out_dir, kind="scene", overwrite=overwrite, manifest=manifest) as stage:
+        assets = stage / "assets"
+        assets.mkdir()
+        for fname, mesh in {**human.visual_meshes, **obj.meshes}.items():
+            mesh.export(assets / fname)
+        for spec, name in ((human.spec, "human.xml"), (obj.spec, "object.xml")):
+            spec.modelfiledir = str(stage)
+            (stage / name).write_text(spec.to_xml())
+        scene_xml = stage / "scene.xml"
+        _write_scene_xml(scene_xml, camera_el, qpos, offscreen)
+        model = mujoco.MjModel.from_xml_path(str(scene_xml))
+        _write_mjx_variant(scene_xml, stage / "scene_mjx.xml", human, len(asset.hulls))
+        obj_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+        human_mass = float(model.body_subtreemass[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "pelvis")])
+        info = SceneInfo(Path(out_dir).absolute(), Path(out_dir).absolute() / "scene.xml", model.nq, model.nv,
+                         model.nbody, human_mass, float(model.body_subtreemass[obj_id]), qpos)
+    _ = time.perf_counter() - t0
+    return info
