@@ -7,6 +7,7 @@ bad input prints one line ``anchorhoi-sim: error: <file>: <problem>`` and exits 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from collections.abc import Sequence
@@ -15,6 +16,10 @@ from pathlib import Path
 from anchorhoi_sim.errors import InputError
 
 PROG = "anchorhoi-sim"
+
+#: Modules that contribute sub-commands; each defines ``register(subparsers)`` and uses the shared
+#: option helpers below (``add_avatar_options``, ``add_object_options``, ...).
+COMMAND_MODULES: tuple[str, ...] = ()
 
 
 class _Parser(argparse.ArgumentParser):
@@ -199,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="anchorhoi_demo", metavar="DIR", help="run directory (default ./anchorhoi_demo)")
     d.add_argument("--overwrite", action="store_true", help="replace an earlier demo output in DIR")
     d.set_defaults(func=cmd_demo)
+
+    for module in COMMAND_MODULES:
+        importlib.import_module(module).register(sub)
     return parser
 
 
