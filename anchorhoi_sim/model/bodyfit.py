@@ -19,6 +19,9 @@ from anchorhoi_sim.avatar.rig import RiggedAvatar
 RADIUS_PERCENTILE = 50.0
 #: Axial trim: the capsule spans this central quantile range of the vertices along its axis.
 AXIAL_QUANTILES = (0.02, 0.98)
+#: A partition whose thinnest principal spread is below this fraction of the middle one is flat
+#: (a hand): it gets a box, because a capsule around it would stand off the flat faces.
+FLATNESS_FOR_BOX = 0.65
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,23 @@ class Capsule:
     def volume(self) -> float:
         r, h = self.radius, 2 * self.half_length
         return float(np.pi * r * r * h + 4.0 / 3.0 * np.pi * r ** 3)
+
+
+@dataclass(frozen=True)
+class Box:
+    """An oriented box in world rest coordinates: ``center`` (m), ``axes`` (3, 3) columns = box axes,
+    ``half_sizes`` (3,) metres."""
+
+    center: NDArray[np.float64]
+    axes: NDArray[np.float64]
+    half_sizes: NDArray[np.float64]
+
+    @property
+    def volume(self) -> float:
+        return float(8.0 * np.prod(self.half_sizes))
+
+
+CollisionShape = Capsule | Box
 
 
 @dataclass(frozen=True)
@@ -69,15 +89,36 @@ def fit_capsule(points: NDArray[np.float64]) -> Capsule:
     return Capsule(mid - half * axis, mid + half * axis, radius)
 
 
-def fit_capsules(avatar: RiggedAvatar) -> list[Capsule]:
-    """One capsule per joint (body) of ``avatar``, from its skin-weight partition."""
+def fit_box(points: NDArray[np.float64]) -> Box:
+    """Fit an oriented box to surface points ``(N, 3)``: principal axes, central-quantile extents."""
+    c = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
+    axes = vt.T.copy()
+    if np.linalg.det(axes) < 0:
+        axes[:, 2] *= -1
+    local = (points - c) @ axes
+    lo, hi = np.quantile(local, AXIAL_QUANTILES[0], axis=0), np.quantile(local, AXIAL_QUANTILES[1], axis=0)
+    return Box(c + axes @ (0.5 * (lo + hi)), axes, 0.5 * (hi - lo))
+
+
+def fit_collision_shape(points: NDArray[np.float64]) -> CollisionShape:
+    """A capsule, or a box for flat vertex sets (see :data:`FLATNESS_FOR_BOX`)."""
+    spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    if spread[2] < FLATNESS_FOR_BOX * spread[1]:
+        return fit_box(points)
+    return fit_capsule(points)
+
+
+def fit_capsules(avatar: RiggedAvatar) -> list[CollisionShape]:
+    """One collision shape per joint (body) of ``avatar``, from its skin-weight partition: a capsule,
+    or a box where the partition is flat."""
     part = avatar.partition()
     caps = []
     for j in range(avatar.num_joints):
         pts = avatar.vertices[part == j]
         if len(pts) < 8:
             raise ValueError(f"body '{avatar.joint_names[j]}' owns only {len(pts)} vertices; cannot fit a capsule")
-        caps.append(fit_capsule(pts))
+        caps.append(fit_collision_shape(pts))
     return caps
 
 
@@ -99,6 +140,15 @@ def partition_volumes(avatar: RiggedAvatar) -> NDArray[np.float64]:
     return vol * (total / vol.sum())
 
 
+def shape_inertia(shape: CollisionShape, mass: float) -> NDArray[np.float64]:
+    """``(3, 3)`` inertia (kg m^2) of a solid shape of ``mass`` about its centre, world axes."""
+    if isinstance(shape, Capsule):
+        return capsule_inertia(shape, mass)
+    a, b, c = 2 * shape.half_sizes
+    local = mass / 12.0 * np.diag([b * b + c * c, a * a + c * c, a * a + b * b])
+    return shape.axes @ local @ shape.axes.T
+
+
 def capsule_inertia(cap: Capsule, mass: float) -> NDArray[np.float64]:
     """``(3, 3)`` inertia (kg m^2) about the centre of a solid capsule of ``mass``, world axes."""
     r, h = cap.radius, 2 * cap.half_length
@@ -114,13 +164,13 @@ def capsule_inertia(cap: Capsule, mass: float) -> NDArray[np.float64]:
     return i_perp * np.eye(3) + (i_axial - i_perp) * np.outer(u, u)
 
 
-def body_inertials(avatar: RiggedAvatar, capsules: list[Capsule], density: float | None = 1000.0,
+def body_inertials(avatar: RiggedAvatar, capsules: list[CollisionShape], density: float | None = 1000.0,
                    total_mass: float | None = None) -> list[BodyInertial]:
     """Per-body mass (from partition volume × ``density``, or scaled to ``total_mass`` kg), with the
-    COM and inertia of the body's fitted capsule carrying that mass."""
+    COM and inertia of the body's fitted collision shape carrying that mass."""
     vol = partition_volumes(avatar)
     if total_mass is not None:
         masses = vol * (total_mass / vol.sum())
     else:
         masses = vol * float(density if density is not None else 1000.0)
-    return [BodyInertial(float(m), cap.center, capsule_inertia(cap, float(m))) for m, cap in zip(masses, capsules)]
+    return [BodyInertial(float(m), cap.center, shape_inertia(cap, float(m))) for m, cap in zip(masses, capsules)]

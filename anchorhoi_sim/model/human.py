@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.avatar.rig import RiggedAvatar
 from anchorhoi_sim.avatar.skeleton import NOMINAL_HEIGHT, tree_distance
 from anchorhoi_sim.conventions import mat_to_quat
-from anchorhoi_sim.model.bodyfit import BodyInertial, Capsule, body_inertials, fit_capsules
+from anchorhoi_sim.model.bodyfit import BodyInertial, Capsule, CollisionShape, body_inertials, fit_capsules
 from anchorhoi_sim.model.joints import JOINT_SPECS, ROOT_JOINT
 
 #: Bodies closer than this in the kinematic tree never collide with each other (parent/child,
@@ -42,11 +42,18 @@ class HumanBuild:
     """What the human build produced besides the spec (used by the bundle writer and tests)."""
 
     spec: mujoco.MjSpec
-    capsules: list[Capsule]
+    capsules: list[CollisionShape]
     inertials: list[BodyInertial]
     excluded_pairs: list[tuple[str, str]]
     visual_meshes: dict[str, trimesh.Trimesh]   # asset file name -> mesh in its body frame
     rest_qpos: NDArray[np.float64]              # (7 + n_hinges,) root at the rest pelvis, hinges 0
+
+
+def _lowest_point(shape: CollisionShape) -> float:
+    """Lowest z (m) of a collision shape at rest."""
+    if isinstance(shape, Capsule):
+        return min(shape.a[2], shape.b[2]) - shape.radius
+    return float(shape.center[2] - np.abs(shape.axes[2]) @ shape.half_sizes)
 
 
 def excluded_body_pairs(avatar: RiggedAvatar) -> list[tuple[str, str]]:
@@ -135,9 +142,13 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
                 body.add_joint(name=f"{name}_{axis}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=vec,
                                range=js.range_rad(axis), damping=js.damping)
         cap, inert = capsules[j], inertials[j]
-        body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                      fromto=np.concatenate([cap.a - avatar.joints[j], cap.b - avatar.joints[j]]),
-                      size=[cap.radius, 0, 0])
+        if isinstance(cap, Capsule):
+            body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                          fromto=np.concatenate([cap.a - avatar.joints[j], cap.b - avatar.joints[j]]),
+                          size=[cap.radius, 0, 0])
+        else:
+            body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_BOX,
+                          pos=cap.center - avatar.joints[j], quat=mat_to_quat(cap.axes), size=cap.half_sizes)
         if f"human_{name}.obj" in visuals:
             body.add_geom(name=f"{name}_vis", default=visual_cls, type=mujoco.mjtGeom.mjGEOM_MESH,
                           meshname=f"human_{name}")
@@ -183,7 +194,7 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
 
     n_hinges = 3 * (avatar.num_joints - 1)
     # Stand the rest pose on the floor: lift the root until no capsule dips below z = 0.
-    lowest = min(min(c.a[2], c.b[2]) - c.radius for c in capsules)
+    lowest = min(_lowest_point(c) for c in capsules)
     root = avatar.joints[0] + np.array([0.0, 0.0, max(0.0, -lowest)])
     rest_qpos = np.concatenate([root, [1.0, 0, 0, 0], np.zeros(n_hinges)])
     return HumanBuild(spec, capsules, inertials, excluded, visuals, rest_qpos)
