@@ -39,3 +39,22 @@ def import_pytetwild() -> ModuleType:
 
 
 _MISSING = object()
+
+
+def tetrahedralize(vertices, faces, **options):
+    """``pytetwild.tetrahedralize`` run in a throw-away working directory.
+
+    fTetWild writes ``__tracked_surface.stl`` into the current directory; a user's directory must not
+    collect our scratch files. Returns ``(tet_vertices (N, 3), tets (M, 4))``.
+    """
+    import os
+    import tempfile
+
+    pytetwild = import_pytetwild()
+    here = os.getcwd()
+    with tempfile.TemporaryDirectory(prefix="anchorhoi_tetwild-") as scratch:
+        os.chdir(scratch)
+        try:
+            return pytetwild.tetrahedralize(vertices, faces, **options)
+        finally:
+            os.chdir(here)

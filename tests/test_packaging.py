@@ -46,3 +46,15 @@ def test_declared_dependencies():
     assert "pytetwild==0.2.3" in names
     for dep in ("mujoco>=4.0", "trimesh", "manifold3d", "opencv-contrib-python-headless", "warp-lang"):
         assert any(n.startswith(dep.split(">=")[0]) for n in names), dep
+
+
+def test_tetrahedralize_leaves_no_scratch_files(tmp_path, monkeypatch):
+    import trimesh
+
+    from anchorhoi_sim._compat import tetrahedralize
+
+    monkeypatch.chdir(tmp_path)
+    sphere = trimesh.creation.icosphere(1)
+    verts, tets = tetrahedralize(sphere.vertices, sphere.faces, edge_length_fac=0.3)
+    assert len(verts) > 0 and tets.shape[1] == 4
+    assert list(tmp_path.iterdir()) == []
