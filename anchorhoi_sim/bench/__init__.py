@@ -1,0 +1,1 @@
+"""Tracking benchmark: scripted scenarios with ground truth, synthetic detections, baselines, tables."""

@@ -1,0 +1,69 @@
+"""Baselines on the same objective: the seed's Adam (lr 0.01, 1000 iterations, analytic gradient
+``J^T r``) and ``scipy.optimize.least_squares`` with finite-difference Jacobians."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.track.problem import TrackProblem, clamp_hinges, integrate
+from anchorhoi_sim.track.residuals import Evaluation, dense_residual, evaluate
+
+
+def gradient(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]:
+    """``J^T r`` ``(T, nv)`` of an evaluation with Jacobians (the gradient of the cost)."""
+    T, nv = ev.kp_r.shape[0], problem.nv
+    g = np.matmul(ev.kp_J.transpose(0, 2, 1), ev.kp_r[:, :, None])[:, :, 0]
+    for t in range(T):
+        if len(ev.frame_r[t]):
+            g[t] += ev.frame_J[t].T @ ev.frame_r[t]
+    sw, lin = ev.prior_sqrt_w, problem.layout.linear_dofs
+    g[:, lin] += sw[lin] * ev.prior_r[:, lin]
+    if ev.prior_rot:
+        for t, rot in enumerate(ev.prior_rot):
+            for dofs, _, Db in rot:
+                g[t, dofs] += (sw[dofs][:, None] * Db).T @ ev.prior_r[t, dofs]
+    if ev.temporal_J is not None and ev.temporal_J.shape[0]:
+        g += (ev.temporal_J.T @ ev.temporal_r).reshape(T, nv)
+    return g
+
+
+def adam(problem: TrackProblem, qpos0: NDArray[np.float64], *, lr: float = 0.01, iterations: int = 1000,
+         betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> tuple[NDArray[np.float64], float, float]:
+    """The seed's optimiser on the tangent space; returns ``(qpos, final cost, seconds)``."""
+    t0 = time.perf_counter()
+    q = clamp_hinges(problem.layout, qpos0)
+    m1 = np.zeros((len(q), problem.nv))
+    m2 = np.zeros_like(m1)
+    for k in range(1, iterations + 1):
+        g = gradient(problem, evaluate(problem, q, jac=True))
+        m1 = betas[0] * m1 + (1 - betas[0]) * g
+        m2 = betas[1] * m2 + (1 - betas[1]) * g * g
+        step = -lr * (m1 / (1 - betas[0] ** k)) / (np.sqrt(m2 / (1 - betas[1] ** k)) + eps)
+        q = clamp_hinges(problem.layout, integrate(problem.model, q, step))
+    cost = evaluate(problem, q, jac=False).cost
+    return q, cost, time.perf_counter() - t0
+
+
+def scipy_least_squares(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_nfev: int = 20
+                        ) -> tuple[NDArray[np.float64], float, float]:
+    """``scipy.optimize.least_squares`` (trf, 2-point finite differences) over tangent offsets from
+    ``qpos0``; penetration rows are kept at a fixed count by the dense mode. Small problems only."""
+    from scipy.optimize import least_squares
+
+    T, nv = len(qpos0), problem.nv
+    base = clamp_hinges(problem.layout, qpos0)
+    size = {}
+
+    def fun(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        q = clamp_hinges(problem.layout, integrate(problem.model, base, x.reshape(T, nv)))
+        r = dense_residual(evaluate(problem, q, jac=False, dense_penetration=True))
+        size.setdefault("m", len(r))
+        return r
+
+    t0 = time.perf_counter()
+    sol = least_squares(fun, np.zeros(T * nv), jac="2-point", method="trf", max_nfev=max_nfev, x_scale=1.0)
+    q = clamp_hinges(problem.layout, integrate(problem.model, base, sol.x.reshape(T, nv)))
+    return q, evaluate(problem, q, jac=False).cost, time.perf_counter() - t0

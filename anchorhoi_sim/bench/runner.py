@@ -1,0 +1,96 @@
+"""Run the benchmark: scenario -> rendered OpenPose files -> ``track`` -> metrics; baselines on the
+same objective; the real capture when present."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from anchorhoi_sim.bench.report import body_positions, f1, pose_errors, rotation_error_deg
+from anchorhoi_sim.track.residuals import evaluate
+
+
+def score(problem, model, qpos, gt_qpos, labels=None, gt_labels=None) -> dict:
+    """Metrics of ``qpos`` vs ``gt_qpos`` (see :mod:`anchorhoi_sim.bench.report`)."""
+    bodies = list(problem.layout.human_bodies)
+    P, O, Q = body_positions(model, qpos, bodies)
+    G, Og, Qg = body_positions(model, gt_qpos, bodies)
+    mp, pa = pose_errors(P, G)
+    ev = evaluate(problem, qpos, jac=False)
+    out = {"mpjpe": mp, "pa_mpjpe": pa, "obj_pos": 1000 * float(np.linalg.norm(O - Og, axis=1).mean()),
+           "obj_rot": float(rotation_error_deg(Q, Qg).mean()), "pen": 1000 * float(ev.pen_depth.max())}
+    if gt_labels is not None and len(problem.contacts):
+        col = {g: i for i, g in enumerate(problem.contact_groups)}
+        eng = np.stack([gt_labels[:, col[c.body]] for c in problem.contacts], axis=1).astype(bool)
+        ok = (ev.contact_dist <= 0.010) | ~eng
+        frames = eng.any(axis=1)
+        out["contact_ok"] = 100.0 * float(ok[frames].all(axis=1).mean()) if frames.any() else 100.0
+        out["label_f1"] = f1(labels, gt_labels) if labels is not None else float("nan")
+    return out
+
+
+def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None = None, baselines: bool = True,
+                   adam_iterations: int = 1000, scipy_frames: int = 6, iterations: int = 30,
+                   progress: bool = True, cache_dir=None) -> tuple[dict, list[dict]]:
+    """Track scenario ``name`` through real files; returns (metrics row, baseline rows)."""
+    from anchorhoi_sim.bench.baselines import adam, scipy_least_squares
+    from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
+    from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.keypoints.camera import write_camera
+    from anchorhoi_sim.track.run import contact_pairs_to_json, run_track
+    from anchorhoi_sim.motion import load_motion
+    import json
+
+    tmp = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix=f"bench_{name}_"))
+    sc = make_scenario(name, tmp / "scene", frames=frames, cache_dir=cache_dir)
+    seq, rinfo = render_keypoints(sc.model, sc.qpos, sc.camera)
+    write_keypoints(seq, tmp / "keypoints")
+    write_camera(sc.camera, tmp / "camera.json")
+    (tmp / "contacts.json").write_text(json.dumps(contact_pairs_to_json(sc.contacts)))
+    # one-time warp compilation outside the timing
+    from anchorhoi_sim.track.kernels import reproject
+    reproject(np.zeros((1, 3)) + [0, 0, 1], np.zeros((1, 2)), np.ones(1), np.array([1.0, 1, 0, 0, 0, 0, 0, 0, 0, 0]),
+              np.eye(3), np.zeros(3), 1.0)
+    t0 = time.perf_counter()
+    result = run_track(tmp / "scene", tmp / "keypoints", tmp / "camera.json", tmp / "run",
+                       contacts=tmp / "contacts.json", iterations=iterations, overwrite=True, progress=progress)
+    wall = time.perf_counter() - t0
+    motion = load_motion(tmp / "run" / "motion.npz")
+    from anchorhoi_sim.track.run import build_problem
+    problem = build_problem(sc.model, sc.camera, seq.format, seq.xy, seq.conf, sc.contacts)
+    col = {g: i for i, g in enumerate(problem.contact_groups)}
+    problem.contact_weight = np.stack([result.labels[:, col[c.body]] for c in problem.contacts], 1).astype(float)
+    row = {"scenario": name, "frames": frames, "seconds": wall, "fps": frames / wall,
+           "solve_seconds": result.seconds, "occluded": rinfo["occluded_fraction"],
+           **score(problem, sc.model, motion.qpos, sc.qpos, result.labels, sc.labels)}
+    base_rows = []
+    if baselines:
+        lm_cost = evaluate(problem, result.qpos, jac=False).cost
+        lm_time = result.passes[-1].seconds
+        q0 = result.passes[0].qpos if len(result.passes) > 1 else np.tile(problem.static_qpos, (frames, 1))
+        # same objective as LM's final pass (labels fixed), same start as that pass
+        from anchorhoi_sim.track.solver import levenberg_marquardt
+        lm = levenberg_marquardt(problem, q0, max_iterations=iterations, progress=False)
+        lm_cost, lm_time = lm.cost, lm.seconds
+        base_rows.append({"scenario": name, "frames": frames, "method": "LM (ours)", "cost": lm_cost,
+                          "seconds": lm_time, "speedup": 1.0, "loss_ratio": 1.0})
+        if adam_iterations:
+            _, c, s = adam(problem, q0, iterations=adam_iterations)
+            base_rows.append({"scenario": name, "frames": frames, "method": f"Adam-{adam_iterations}", "cost": c,
+                              "seconds": s, "speedup": s / lm_time, "loss_ratio": c / lm_cost})
+        if scipy_frames:
+            small = build_problem(sc.model, sc.camera, seq.format, seq.xy[:scipy_frames], seq.conf[:scipy_frames],
+                                  sc.contacts)
+            small.contact_weight = problem.contact_weight[:scipy_frames]
+            qs0 = q0[:scipy_frames]
+            lm_s = levenberg_marquardt(small, qs0, max_iterations=iterations, progress=False)
+            _, c, s = scipy_least_squares(small, qs0)
+            base_rows.append({"scenario": name, "frames": scipy_frames, "method": "LM (ours, reduced)",
+                              "cost": lm_s.cost, "seconds": lm_s.seconds, "speedup": 1.0, "loss_ratio": 1.0})
+            base_rows.append({"scenario": name, "frames": scipy_frames, "method": "scipy trf FD (reduced)",
+                              "cost": c, "seconds": s, "speedup": s / lm_s.seconds, "loss_ratio": c / lm_s.cost})
+    return row, base_rows

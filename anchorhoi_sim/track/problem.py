@@ -1,0 +1,190 @@
+"""The tracking problem: variables, layout and tangent-space updates.
+
+Variables are the scene's qpos per frame, ``(T, nq)`` (human root free joint, 63 hinges, object
+free joint). Every update is an nv-dimensional increment per frame applied with
+``mj_integratePos(qpos, dq, 1)``; free-joint rotations are therefore perturbed in their local
+frame (MuJoCo's qvel convention), never by raw quaternion arithmetic. Stacked increments are
+``(T, nv)``; a flat index is ``t * nv + dof``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.model.object import OBJECT_BODY
+
+#: Default weights of the objective (see :mod:`anchorhoi_sim.track.residuals` for units).
+DEFAULT_WEIGHTS: dict[str, float] = {
+    "keypoints": 1.0,        # 1 / px^2, times confidence
+    "gmof_sigma": 100.0,     # px, Geman-McClure scale
+    "contact": 1.0e5,        # 1 / m^2
+    "penetration": 1.0e7,    # 1 / m^2
+    "pen_margin": 0.0,       # m: residual max(0, margin - d)
+    "self_margin": 0.0,      # m, self-collision pairs
+    "accel": 1.0e4,          # 1 / (rad or m per frame^2)^2, human
+    "accel_object": 1.0e5,   # same, object
+    "velocity": 10.0,        # 1 / (rad or m per frame)^2, human
+    "velocity_object": 1.0e3,  # object velocity damping (keeps a released object at rest)
+    "prior": 1.0,            # 1 / rad^2, human hinges toward the static pose, every frame
+    "static": 1.0e6,         # 1 / (rad or m)^2, frame 0 toward the static HOI
+}
+
+
+@dataclass(frozen=True)
+class ContactPair:
+    """One anchor contact: a point on a human body and a point on the object that should coincide.
+
+    Attributes:
+        body: human body name (SMPL-X joint name); also the contact group.
+        human_point: ``(3,)`` m in the human body frame.
+        object_point: ``(3,)`` m in the object frame.
+    """
+
+    body: str
+    human_point: NDArray[np.float64]
+    object_point: NDArray[np.float64]
+
+
+@dataclass
+class Layout:
+    """Index bookkeeping of the scene model (all arrays are integer index arrays)."""
+
+    nq: int
+    nv: int
+    object_body: int
+    human_bodies: NDArray[np.int_]          # body ids of the human (1..)
+    human_dofs: NDArray[np.int_]            # dof indices of the human (root + hinges)
+    object_dofs: NDArray[np.int_]           # dof indices of the object free joint (6)
+    hinge_dofs: NDArray[np.int_]            # dof index of every hinge
+    hinge_qpos: NDArray[np.int_]            # qpos index of every hinge
+    hinge_lo: NDArray[np.float64]           # rad
+    hinge_hi: NDArray[np.float64]           # rad
+    rot_dofs: list[NDArray[np.int_]]        # 3 dofs of each free-joint rotation
+    linear_dofs: NDArray[np.int_]           # every other dof (differences are plain subtraction)
+
+
+def make_layout(model: mujoco.MjModel) -> Layout:
+    """The :class:`Layout` of a scene model (human bodies = every body but world and the object)."""
+    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    if obj < 0:
+        raise ValueError("scene has no body named 'object'")
+    hinge_dofs, hinge_qpos, lo, hi, rot = [], [], [], [], []
+    for j in range(model.njnt):
+        adr = int(model.jnt_dofadr[j])
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+            rot.append(np.arange(adr + 3, adr + 6))
+        elif model.jnt_type[j] == mujoco.mjtJoint.mjJNT_BALL:
+            rot.append(np.arange(adr, adr + 3))
+        elif model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
+            hinge_dofs.append(adr)
+            hinge_qpos.append(int(model.jnt_qposadr[j]))
+            if model.jnt_limited[j]:
+                lo.append(model.jnt_range[j, 0])
+                hi.append(model.jnt_range[j, 1])
+            else:
+                lo.append(-np.inf)
+                hi.append(np.inf)
+    obj_dofs = np.flatnonzero(model.dof_bodyid == obj)
+    rot_all = np.concatenate(rot) if rot else np.zeros(0, int)
+    linear = np.setdiff1d(np.arange(model.nv), rot_all)
+    return Layout(model.nq, model.nv, obj, np.array([b for b in range(1, model.nbody) if b != obj]),
+                  np.flatnonzero(model.dof_bodyid != obj), obj_dofs, np.array(hinge_dofs), np.array(hinge_qpos),
+                  np.array(lo, float), np.array(hi, float), rot, linear)
+
+
+@dataclass
+class TrackProblem:
+    """Everything the residuals need; built by :func:`anchorhoi_sim.track.run.build_problem`.
+
+    Attributes:
+        model: the scene ``MjModel``; data: one ``MjData`` reused frame by frame.
+        static_qpos: ``(nq,)`` the static HOI (scene keyframe ``static``), frame 0's target.
+        K, dist, R, t: OpenCV camera (``dist`` padded to 5: k1, k2, p1, p2, k3).
+        site_ids: ``(K,)`` MuJoCo site ids of the keypoints; kp_xy ``(T, K, 2)`` px; kp_conf ``(T, K)``.
+        contacts: anchor contact pairs; contact_weight ``(T, P)`` in [0, 1] (0 on released frames).
+        weights: objective weights (defaults :data:`DEFAULT_WEIGHTS`).
+        prior_qpos / prior_weight: optional per-frame prior targets and per-dof weights (the
+            benchmark uses them as IK targets when scripting ground truth).
+        pen_pairs: ``(G, 2)`` geom id pairs checked for penetration, with per-pair margins.
+    """
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    layout: Layout
+    static_qpos: NDArray[np.float64]
+    K: NDArray[np.float64]
+    dist: NDArray[np.float64]
+    R: NDArray[np.float64]
+    t: NDArray[np.float64]
+    site_ids: NDArray[np.int_]
+    kp_xy: NDArray[np.float64]
+    kp_conf: NDArray[np.float64]
+    contacts: list[ContactPair]
+    contact_weight: NDArray[np.float64]
+    pen_pairs: NDArray[np.int_]
+    pen_margin: NDArray[np.float64]
+    weights: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
+    pen_kind: NDArray[np.int_] | None = None           # (G,) 0 human-object, 1 floor, 2 self
+    prior_qpos: NDArray[np.float64] | None = None      # (T, nq) prior targets; default static_qpos
+    prior_weight: NDArray[np.float64] | None = None    # (nv,) 1/unit^2 per dof; default lambda_p on hinges
+
+    def prior_targets(self) -> NDArray[np.float64]:
+        """``(T, nq)`` per-frame prior targets (the static pose unless set)."""
+        if self.prior_qpos is not None:
+            return self.prior_qpos
+        return np.broadcast_to(self.static_qpos, (self.T, len(self.static_qpos)))
+
+    def prior_weights(self) -> NDArray[np.float64]:
+        """``(nv,)`` prior weight per dof (``weights['prior']`` on hinges, 0 elsewhere, unless set)."""
+        if self.prior_weight is not None:
+            return self.prior_weight
+        w = np.zeros(self.model.nv)
+        w[self.layout.hinge_dofs] = self.weights["prior"]
+        return w
+
+    @property
+    def T(self) -> int:
+        return int(self.kp_xy.shape[0])
+
+    @property
+    def nv(self) -> int:
+        return int(self.model.nv)
+
+    @property
+    def contact_groups(self) -> tuple[str, ...]:
+        """Contact groups (human body names) in first-seen order."""
+        return tuple(dict.fromkeys(c.body for c in self.contacts))
+
+
+def integrate(model: mujoco.MjModel, qpos: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(T, nq)`` qpos advanced by per-frame tangent increments ``(T, nv)`` (``mj_integratePos``)."""
+    out = np.array(qpos, dtype=float, copy=True)
+    for t in range(len(out)):
+        mujoco.mj_integratePos(model, out[t], np.ascontiguousarray(dq[t], dtype=float), 1.0)
+    return out
+
+
+def differentiate(model: mujoco.MjModel, qa: NDArray[np.float64], qb: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Tangent difference ``(nv,)`` ``v`` with ``integrate(qa, v) = qb`` (``mj_differentiatePos``, dt = 1)."""
+    v = np.empty(model.nv)
+    mujoco.mj_differentiatePos(model, v, 1.0, np.ascontiguousarray(qa, float), np.ascontiguousarray(qb, float))
+    return v
+
+
+def clamp_hinges(layout: Layout, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``qpos`` (``(T, nq)``) with hinge angles clipped to their ranges (box bounds)."""
+    out = np.array(qpos, copy=True)
+    out[:, layout.hinge_qpos] = np.clip(out[:, layout.hinge_qpos], layout.hinge_lo, layout.hinge_hi)
+    return out
+
+
+def normalize_quats(model: mujoco.MjModel, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``qpos`` with every quaternion normalised (``mj_normalizeQuat``)."""
+    out = np.array(qpos, dtype=float, copy=True)
+    for t in range(len(out)):
+        mujoco.mj_normalizeQuat(model, out[t])
+    return out

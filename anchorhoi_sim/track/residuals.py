@@ -1,0 +1,457 @@
+"""Residual blocks of the tracking objective, each with its analytic Jacobian w.r.t. the per-frame
+tangent increment ``dq`` (``qpos <- mj_integratePos(qpos, dq, 1)``).
+
+The cost is ``1/2 sum |r|^2`` over all blocks (weights are folded into the residuals as square roots):
+
+=============  ========================================================  =========================
+block          residual (per frame t unless noted)                       Jacobian
+=============  ========================================================  =========================
+keypoints      sqrt(lambda_J c) GMoF-sqrt(uv(site) - obs), px (kernels)  warp d r/d x  @  mj_jacSite
+contact        sqrt(lambda_C w_t) (x_human - x_object), m                mj_jac(body) - mj_jac(object)
+penetration    sqrt(lambda_pen) max(0, margin - d), m (mj_geomDistance)  -(p2 - p1)/d . (J2 - J1)
+accel          sqrt(lambda_a) (v_t - v_{t-1}), v_t = diff(q_t, q_{t+1})  couples t-1, t, t+1
+velocity       sqrt(lambda_v) v_t                                        couples t, t+1
+prior          sqrt(w_dof) diff(target_t, q_t) (default: hinges->static)  identity / mjd_subQuat
+static         sqrt(lambda_s) diff(q_static, q_0), frame 0 only          identity / mjd_subQuat
+=============  ========================================================  =========================
+
+``diff`` is ``mj_differentiatePos``; its Jacobians are -I / +I on linear dofs and ``mjd_subQuat``
+blocks on free-joint rotations. Per-frame blocks are dense ``(m_t, nv)``; temporal blocks are sparse
+over the stacked ``T * nv`` increments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
+from anchorhoi_sim.track.problem import Layout, TrackProblem
+
+#: Extra broad-phase slack (m) beyond bounding spheres; any pair farther apart contributes exactly 0.
+BROADPHASE_SLACK = 0.01
+#: Distance cap passed to ``mj_geomDistance`` (m).
+DISTMAX = 0.05
+
+
+@dataclass
+class Evaluation:
+    """Residuals (and Jacobians) of one configuration ``(T, nq)``.
+
+    Attributes:
+        costs: ``{block: 1/2 |r|^2}``.
+        kp_r: ``(T, 2K)`` keypoint residuals; kp_J ``(T, 2K, nv)``.
+        frame_r / frame_J: per frame, the stacked contact, penetration and static rows
+            ``(m_t,)`` / ``(m_t, nv)``.
+        prior_r: ``(T, nv)`` prior residuals ``sqrt(w) diff(target_t, q_t)``; Jacobian ``sqrt(w)`` on
+            linear dofs and ``sqrt(w) mjd_subQuat`` blocks (``prior_rot``) on rotations.
+        temporal_r: ``(M,)`` accel + velocity residuals; temporal_J sparse ``(M, T * nv)``.
+        contact_dist: ``(T, P)`` m, |x_human - x_object| per contact pair (unweighted).
+        pen_depth: ``(T,)`` m, deepest human-object penetration per frame (>= 0).
+    """
+
+    costs: dict[str, float]
+    kp_r: NDArray[np.float64]
+    kp_J: NDArray[np.float64] | None
+    frame_r: list[NDArray[np.float64]]
+    frame_J: list[NDArray[np.float64]] | None
+    prior_r: NDArray[np.float64]
+    temporal_r: NDArray[np.float64]
+    temporal_J: sp.csr_matrix | None
+    contact_dist: NDArray[np.float64]
+    pen_depth: NDArray[np.float64]
+    prior_rot: list = None            # per frame: [(dofs, d diff / d dq)] of rotation dofs (if weighted)
+    prior_sqrt_w: NDArray[np.float64] | None = None
+
+    @property
+    def cost(self) -> float:
+        return float(sum(self.costs.values()))
+
+
+# --------------------------------------------------------------------------- tangent differences
+
+def diff_jacobians(model: mujoco.MjModel, layout: Layout, qa: NDArray[np.float64], qb: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.float64], list[tuple[NDArray[np.int_], NDArray[np.float64], NDArray[np.float64]]]]:
+    """``v = diff(qa, qb)`` ``(nv,)`` and, per free-joint rotation, ``(dofs, dv/d dq_a, dv/d dq_b)`` (3x3).
+
+    Linear dofs have ``dv/d dq_a = -1`` and ``dv/d dq_b = +1``.
+    """
+    v = np.empty(model.nv)
+    mujoco.mj_differentiatePos(model, v, 1.0, qa, qb)
+    blocks = []
+    for dofs in layout.rot_dofs:
+        jnt = int(model.dof_jntid[dofs[0]])
+        adr = int(model.jnt_qposadr[jnt]) + (3 if model.jnt_type[jnt] == mujoco.mjtJoint.mjJNT_FREE else 0)
+        Db_, Da_ = np.zeros((3, 3)), np.zeros((3, 3))
+        # diff uses mju_subQuat(v, qb, qa): derivative w.r.t. its first argument is d/d qb.
+        mujoco.mjd_subQuat(qb[adr:adr + 4], qa[adr:adr + 4], Db_, Da_)
+        blocks.append((dofs, Da_, Db_))
+    return v, blocks
+
+
+def _diff_matrices(layout: Layout, blocks) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    nv = layout.nv
+    A, B = -np.eye(nv), np.eye(nv)
+    for dofs, Da, Db in blocks:
+        A[np.ix_(dofs, dofs)] = Da
+        B[np.ix_(dofs, dofs)] = Db
+    return A, B
+
+
+# --------------------------------------------------------------------------- temporal block
+
+def temporal_block(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True
+                   ) -> tuple[NDArray[np.float64], sp.csr_matrix | None, float, float]:
+    """Acceleration and velocity residuals over the sequence; returns ``(r, J, cost_acc, cost_vel)``."""
+    m, lay, w = problem.model, problem.layout, problem.weights
+    T, nv = len(qpos), m.nv
+    sa = np.full(nv, np.sqrt(w["accel"]))
+    sa[lay.object_dofs] = np.sqrt(w["accel_object"])
+    sv = np.full(nv, np.sqrt(w["velocity"]))
+    sv[lay.object_dofs] = np.sqrt(w["velocity_object"])
+    if T < 2:
+        return np.zeros(0), (sp.csr_matrix((0, T * nv)) if jac else None), 0.0, 0.0
+    vs, rotA, rotB = [], [], []
+    for t in range(T - 1):
+        v, blocks = diff_jacobians(m, lay, qpos[t], qpos[t + 1])
+        vs.append(v)
+        rotA.append([b[1] for b in blocks])
+        rotB.append([b[2] for b in blocks])
+    V = np.array(vs)                                       # (T-1, nv)
+    r_vel = (V * sv).ravel()
+    r_acc = ((V[1:] - V[:-1]) * sa).ravel() if T >= 3 else np.zeros(0)
+    r = np.concatenate([r_acc, r_vel])
+    cost_acc, cost_vel = 0.5 * float(r_acc @ r_acc), 0.5 * float(r_vel @ r_vel)
+    if not jac:
+        return r, None, cost_acc, cost_vel
+    # Jacobian, assembled in COO form: per row, the frame and dof of each entry
+    n_acc = len(r_acc)
+    lin = lay.linear_dofs
+    rows, cols, vals = [], [], []
+    ta = np.arange(1, T - 1)
+    # linear dofs: a_t = q_{t+1} - 2 q_t + q_{t-1};  v_t = q_{t+1} - q_t
+    if len(ta):
+        R0 = ((ta - 1)[:, None] * nv + lin[None, :]).ravel()
+        for off, c in ((-1, 1.0), (0, -2.0), (1, 1.0)):
+            rows.append(R0)
+            cols.append(((ta + off)[:, None] * nv + lin[None, :]).ravel())
+            vals.append(np.broadcast_to(c * sa[lin], (len(ta), len(lin))).ravel())
+    tv = np.arange(T - 1)
+    R1 = n_acc + (tv[:, None] * nv + lin[None, :]).ravel()
+    for off, c in ((0, -1.0), (1, 1.0)):
+        rows.append(R1)
+        cols.append(((tv + off)[:, None] * nv + lin[None, :]).ravel())
+        vals.append(np.broadcast_to(c * sv[lin], (len(tv), len(lin))).ravel())
+    # rotation dofs: 3x3 blocks from mjd_subQuat
+    for k, dofs in enumerate(lay.rot_dofs):
+        A = np.array([a[k] for a in rotA])               # (T-1, 3, 3) d v_t / d q_t
+        B = np.array([b[k] for b in rotB])               # d v_t / d q_{t+1}
+        ii, jj = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+        def put(row_t, col_t, M, scale, base):
+            rows.append((base + row_t[:, None, None] * nv + dofs[ii][None]).ravel())
+            cols.append((col_t[:, None, None] * nv + dofs[jj][None]).ravel())
+            vals.append((M * scale[dofs][None, :, None]).ravel())
+        if len(ta):
+            put(ta - 1, ta - 1, -A[ta - 1], sa, 0)
+            put(ta - 1, ta, A[ta] - B[ta - 1], sa, 0)
+            put(ta - 1, ta + 1, B[ta], sa, 0)
+        put(tv, tv, A, sv, n_acc)
+        put(tv, tv + 1, B, sv, n_acc)
+    J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(len(r), T * nv))
+    return r, J, cost_acc, cost_vel
+
+
+# --------------------------------------------------------------------------- penetration pairs
+
+def penetration_rows(problem: TrackProblem, jac: bool, scratch: dict, dense: bool = False
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
+    """Rows ``sqrt(lambda_pen) max(0, margin - d)`` for the current ``problem.data`` (kinematics done).
+
+    Returns ``(r (m,), J (m, nv), deepest human-object penetration >= 0)``. A conservative bounding-
+    sphere broad phase skips pairs whose residual is exactly zero.
+    """
+    m, d = problem.model, problem.data
+    pairs, margin = problem.pen_pairs, problem.pen_margin
+    if len(pairs) == 0:
+        return np.zeros(0), (np.zeros((0, m.nv)) if jac else None), 0.0
+    g1, g2 = pairs[:, 0], pairs[:, 1]
+    rb1, rb2 = m.geom_rbound[g1], m.geom_rbound[g2]
+    x1, x2 = d.geom_xpos[g1], d.geom_xpos[g2]
+    plane1 = m.geom_type[g1] == mujoco.mjtGeom.mjGEOM_PLANE
+    # plane vs geom: height of the geom above the plane (world floor is z = 0, normal +z)
+    gap = np.where(plane1, x2[:, 2] - d.geom_xpos[g1, 2] - rb2,
+                   np.linalg.norm(x2 - x1, axis=1) - rb1 - rb2)
+    near = np.flatnonzero(gap < margin + BROADPHASE_SLACK).tolist()
+    s = np.sqrt(problem.weights["penetration"])
+    fromto = scratch.setdefault("fromto", np.zeros(6))
+    if "jp" not in scratch:
+        scratch["jp"] = np.zeros((3, m.nv))
+        scratch["ho"] = set(np.flatnonzero(problem.pen_kind == 0).tolist()) if problem.pen_kind is not None else set()
+    jp, human_object = scratch["jp"], scratch["ho"]
+    bodyid = m.geom_bodyid
+    g1l, g2l, ml = scratch.setdefault("lists", (g1.tolist(), g2.tolist(), margin.tolist()))
+    rs, Js = [], []
+    dense_r = np.zeros(len(pairs))
+    deepest = 0.0
+    geomdist = mujoco.mj_geomDistance
+    for k in near:
+        a, b = g1l[k], g2l[k]
+        dist = geomdist(m, d, a, b, DISTMAX, fromto)
+        if k in human_object and -dist > deepest:
+            deepest = -dist
+        mk = ml[k]
+        if dist >= mk:
+            if dense:
+                dense_r[k] = 0.0
+            continue
+        rs.append(s * (mk - dist))
+        if dense:
+            dense_r[k] = rs[-1]
+        if jac:
+            p1, p2 = fromto[:3].copy(), fromto[3:].copy()
+            n = np.zeros(3) if abs(dist) < 1e-9 else (p2 - p1) / dist   # d(dist) = n . (dp2 - dp1)
+            row = np.zeros(m.nv)
+            for body, p, sign in ((int(bodyid[b]), p2, 1.0), (int(bodyid[a]), p1, -1.0)):
+                if body == 0:
+                    continue
+                mujoco.mj_jac(m, d, jp, None, p, body)
+                row += sign * (n @ jp)
+            Js.append(-s * row)
+    if dense:
+        return dense_r, None, deepest
+    r = np.array(rs)
+    J = (np.array(Js).reshape(len(rs), m.nv) if jac else None)
+    return r, J, deepest
+
+
+def penetration_pairs(model: mujoco.MjModel) -> tuple[NDArray[np.int_], NDArray[np.float64], NDArray[np.int_]]:
+    """Geom pairs for the penetration block: human collision geoms vs object hulls and vs the floor,
+    object hulls vs the floor, and non-excluded human self pairs (no parent-child).
+
+    Returns ``(pairs (G, 2), kind (G,) 0=human-object 1=floor 2=self)``, margins applied by the caller.
+    """
+    from anchorhoi_sim.model.object import OBJECT_BODY
+
+    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    human = [g for g in range(model.ngeom) if model.geom(g).name.endswith("_col") and model.geom_bodyid[g] != obj]
+    hulls = [g for g in range(model.ngeom) if model.geom(g).name.startswith("object_hull_")]
+    excluded = set()
+    for sig in np.asarray(model.exclude_signature).ravel():
+        excluded.add((int(sig) >> 16, int(sig) & 0xFFFF))
+    pairs, kind = [], []
+    for h in human:
+        for o in hulls:
+            pairs.append((h, o))
+            kind.append(0)
+    if floor >= 0:
+        for g in human + hulls:
+            pairs.append((floor, g))
+            kind.append(1)
+    for i, a in enumerate(human):
+        for b in human[i + 1:]:
+            ba, bb = int(model.geom_bodyid[a]), int(model.geom_bodyid[b])
+            if (ba, bb) in excluded or (bb, ba) in excluded:
+                continue
+            if model.body_parentid[ba] == bb or model.body_parentid[bb] == ba:
+                continue
+            pairs.append((a, b))
+            kind.append(2)
+    return np.array(pairs, dtype=int).reshape(-1, 2), np.array(kind, dtype=int)
+
+
+# --------------------------------------------------------------------------- per-frame sweep
+
+def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
+             blocks: tuple[str, ...] | None = None, dense_penetration: bool = False) -> Evaluation:
+    """All residual blocks at ``qpos`` ``(T, nq)`` (Jacobians if ``jac``).
+
+    ``blocks`` restricts the evaluation (used by the derivative checks); default all.
+    ``dense_penetration`` gives one penetration row per candidate pair (zeros included) so the
+    residual vector has a fixed length (finite-difference baselines).
+    """
+    want = set(blocks) if blocks is not None else {"keypoints", "contact", "penetration", "accel",
+                                                      "velocity", "prior", "static"}
+    m, d, lay, w = problem.model, problem.data, problem.layout, problem.weights
+    T, nv, K = len(qpos), m.nv, len(problem.site_ids)
+    P = len(problem.contacts)
+    site_pos = np.zeros((T, K, 3))
+    site_J = np.zeros((T, K, 3, nv)) if jac else None
+    frame_r: list[NDArray] = []
+    frame_J: list[NDArray] = [] if jac else None
+    contact_dist = np.zeros((T, P))
+    pen_depth = np.zeros(T)
+    costs = {"contact": 0.0, "penetration": 0.0, "static": 0.0}
+    scratch: dict = {}
+    jp = np.zeros((3, nv))
+    jp2 = np.zeros((3, nv))
+    cbody = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, c.body) for c in problem.contacts]
+    sC = np.sqrt(w["contact"])
+    for t in range(T):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        if jac:
+            mujoco.mj_comPos(m, d)
+        rows_r, rows_J = [], []
+        if "keypoints" in want:
+            site_pos[t] = d.site_xpos[problem.site_ids]
+            if jac:
+                for k, sid in enumerate(problem.site_ids):
+                    mujoco.mj_jacSite(m, d, site_J[t, k], None, int(sid))
+        if P and ("contact" in want or blocks is None):
+            ob = lay.object_body
+            xo_R, xo_p = d.xmat[ob].reshape(3, 3), d.xpos[ob]
+            for p, c in enumerate(problem.contacts):
+                b = cbody[p]
+                xh = d.xpos[b] + d.xmat[b].reshape(3, 3) @ c.human_point
+                xo = xo_p + xo_R @ c.object_point
+                contact_dist[t, p] = float(np.linalg.norm(xh - xo))
+                if "contact" not in want:
+                    continue
+                s = sC * np.sqrt(problem.contact_weight[t, p])
+                if s == 0.0:
+                    continue
+                rows_r.append(s * (xh - xo))
+                if jac:
+                    mujoco.mj_jac(m, d, jp, None, xh, b)
+                    mujoco.mj_jac(m, d, jp2, None, xo, ob)
+                    rows_J.append(s * (jp - jp2))
+            if "contact" in want and rows_r:
+                costs["contact"] += 0.5 * float(sum((x @ x) for x in rows_r))
+        if "penetration" in want or blocks is None:
+            r_pen, J_pen, deepest = penetration_rows(problem, jac and "penetration" in want, scratch,
+                                                     dense_penetration)
+            pen_depth[t] = deepest
+            if "penetration" in want and len(r_pen):
+                costs["penetration"] += 0.5 * float(r_pen @ r_pen)
+                rows_r.append(r_pen)
+                if jac:
+                    rows_J.append(J_pen)
+        if t == 0 and "static" in want:
+            v, rot = diff_jacobians(m, lay, problem.static_qpos, qpos[0])
+            s = np.sqrt(w["static"])
+            rows_r.append(s * v)
+            costs["static"] += 0.5 * float(s * s * (v @ v))
+            if jac:
+                _, B = _diff_matrices(lay, rot)
+                rows_J.append(s * B)
+        frame_r.append(np.concatenate([np.ravel(x) for x in rows_r]) if rows_r else np.zeros(0))
+        if jac:
+            frame_J.append(np.concatenate([x.reshape(-1, nv) for x in rows_J]) if rows_J else np.zeros((0, nv)))
+
+    # keypoints: all frames x keypoints in one warp launch, then chain with the site Jacobians
+    kp_r = np.zeros((T, 2 * K))
+    kp_J = np.zeros((T, 2 * K, nv)) if jac else None
+    costs["keypoints"] = 0.0
+    if "keypoints" in want and K:
+        wts = w["keypoints"] * problem.kp_conf[:T]
+        res, dres = reproject(site_pos.reshape(-1, 3), problem.kp_xy[:T].reshape(-1, 2), wts.ravel(),
+                              camera_intrinsics(problem.K, problem.dist), problem.R, problem.t, w["gmof_sigma"])
+        kp_r = res.reshape(T, 2 * K)
+        costs["keypoints"] = 0.5 * float((kp_r ** 2).sum())
+        if jac:
+            kp_J = np.einsum("tkij,tkjv->tkiv", dres.reshape(T, K, 2, 3), site_J).reshape(T, 2 * K, nv)
+
+    prior_r = np.zeros((T, nv))
+    prior_rot: list = []
+    costs["prior"] = 0.0
+    if "prior" in want:
+        sp_w = np.sqrt(problem.prior_weights())
+        targets = problem.prior_targets()
+        rot_idx = np.concatenate(lay.rot_dofs) if lay.rot_dofs else np.zeros(0, int)
+        rot_on = bool(np.any(sp_w[rot_idx] > 0))
+        lin = lay.linear_dofs
+        # linear dofs: plain differences (hinges, positions); rotations: diff + mjd_subQuat
+        qadr = _linear_qpos_index(m, lin)
+        prior_r[:, lin] = sp_w[lin] * (qpos[:, qadr] - targets[:T, qadr])
+        if rot_on:
+            for t in range(T):
+                v, rot = diff_jacobians(m, lay, targets[t], qpos[t])
+                prior_r[t, rot_idx] = sp_w[rot_idx] * v[rot_idx]
+                prior_rot.append(rot)
+        costs["prior"] = 0.5 * float((prior_r ** 2).sum())
+
+    temporal_r, temporal_J = np.zeros(0), (sp.csr_matrix((0, T * nv)) if jac else None)
+    costs["accel"] = costs["velocity"] = 0.0
+    if "accel" in want or "velocity" in want:
+        saved = dict(w)
+        if "accel" not in want:
+            w["accel"] = w["accel_object"] = 0.0
+        if "velocity" not in want:
+            w["velocity"] = w["velocity_object"] = 0.0
+        try:
+            temporal_r, temporal_J, costs["accel"], costs["velocity"] = temporal_block(problem, qpos, jac)
+        finally:
+            w.clear()
+            w.update(saved)
+    return Evaluation(costs, kp_r, kp_J, frame_r, frame_J, prior_r, temporal_r, temporal_J,
+                      contact_dist, pen_depth, prior_rot,
+                      np.sqrt(problem.prior_weights()) if "prior" in want else np.zeros(nv))
+
+
+def _linear_qpos_index(model: mujoco.MjModel, dofs: NDArray[np.int_]) -> NDArray[np.int_]:
+    """qpos index of each linear dof (hinge, slide, free-joint position component)."""
+    out = np.empty(len(dofs), dtype=int)
+    for k, dof in enumerate(dofs):
+        j = int(model.dof_jntid[dof])
+        out[k] = int(model.jnt_qposadr[j]) + (int(dof) - int(model.jnt_dofadr[j]))
+    return out
+
+
+# --------------------------------------------------------------------------- dense forms (tests, baselines)
+
+def dense_residual(ev: Evaluation) -> NDArray[np.float64]:
+    """All residuals of ``ev`` as one vector (same order as :func:`dense_jacobian`)."""
+    return np.concatenate([ev.kp_r.ravel(), *ev.frame_r, ev.prior_r.ravel(), ev.temporal_r])
+
+
+def dense_jacobian(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]:
+    """The full ``(M, T * nv)`` Jacobian of :func:`dense_residual` (small problems only)."""
+    T, nv = ev.kp_r.shape[0], problem.nv
+    parts = []
+    kp = np.zeros((T, ev.kp_J.shape[1], T * nv))
+    for t in range(T):
+        kp[t, :, t * nv:(t + 1) * nv] = ev.kp_J[t]
+    parts.append(kp.reshape(-1, T * nv))
+    for t in range(T):
+        J = np.zeros((len(ev.frame_r[t]), T * nv))
+        J[:, t * nv:(t + 1) * nv] = ev.frame_J[t]
+        parts.append(J)
+    Jp = np.zeros((T, nv, T * nv))
+    sw = ev.prior_sqrt_w
+    for t in range(T):
+        B = np.diag(sw)
+        if ev.prior_rot:
+            for dofs, _, Db in ev.prior_rot[t]:
+                B[np.ix_(dofs, dofs)] = sw[dofs][:, None] * Db
+        Jp[t, :, t * nv:(t + 1) * nv] = B
+    parts.append(Jp.reshape(-1, T * nv))
+    parts.append(ev.temporal_J.toarray())
+    return np.concatenate(parts, axis=0)
+
+
+def jacobian_fd_error(problem: TrackProblem, qpos: NDArray[np.float64], blocks: tuple[str, ...],
+                      eps: float = 1e-6) -> float:
+    """Max abs difference between the analytic Jacobian of ``blocks`` and central finite differences
+    in the tangent space (``mj_integratePos``), relative to the Jacobian's largest entry."""
+    from anchorhoi_sim.track.problem import integrate
+
+    T, nv = len(qpos), problem.nv
+    ev = evaluate(problem, qpos, jac=True, blocks=blocks)
+    J = dense_jacobian(problem, ev)
+    r0 = dense_residual(ev)
+    Jfd = np.zeros_like(J)
+    for k in range(T * nv):
+        dq = np.zeros((T, nv))
+        dq.flat[k] = eps
+        rp = dense_residual(evaluate(problem, integrate(problem.model, qpos, dq), jac=False, blocks=blocks))
+        rm = dense_residual(evaluate(problem, integrate(problem.model, qpos, -dq), jac=False, blocks=blocks))
+        if len(rp) != len(r0) or len(rm) != len(r0):
+            raise ValueError("active set changed under the finite-difference step")
+        Jfd[:, k] = (rp - rm) / (2 * eps)
+    return float(np.abs(J - Jfd).max() / max(np.abs(J).max(), 1e-12))

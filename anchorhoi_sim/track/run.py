@@ -1,0 +1,217 @@
+"""Track a sequence end to end: scene + keypoints + camera (+ contacts) -> ``RUN/``.
+
+``RUN/motion.npz`` (see :mod:`anchorhoi_sim.motion`), ``RUN/scene/`` (a copy of the scene) and
+``RUN/solver_log.json`` (per-iteration cost, step, time, termination reason, per pass).
+
+The solve has two passes when contacts are given: (1) contacts do not pull (the object rests,
+damped) and labels are estimated from that pass (:mod:`anchorhoi_sim.track.labels`); (2) engaged
+contacts pull, released ones do not (weight 0), warm-started from pass 1.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.track.labels import estimate_contact_labels
+from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
+from anchorhoi_sim.track.residuals import penetration_pairs
+from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
+
+STATIC_KEY = "static"
+
+
+# --------------------------------------------------------------------------- contacts file
+
+_REGION_OF_BODY = {"left_wrist": "left_hand", "right_wrist": "right_hand", "left_foot": "left_foot",
+                   "right_foot": "right_foot", "pelvis": "buttocks", "left_hip": "thighs", "right_hip": "thighs",
+                   "spine1": "back", "spine2": "back", "spine3": "back"}
+
+
+def contact_pairs_to_json(pairs: list[ContactPair], object_pose=None) -> dict:
+    """A ``contacts.json`` dict in the :mod:`anchorhoi_sim.contacts` format for ``pairs`` (normals are
+    approximated by the direction from the object origin to the object point)."""
+    from anchorhoi_sim.contacts import ContactPair as CP, ContactSet, contacts_to_dict
+
+    cps = []
+    for p in pairs:
+        n = np.asarray(p.object_point, float)
+        n = n / np.linalg.norm(n) if np.linalg.norm(n) > 1e-9 else np.array([0.0, 0.0, 1.0])
+        cps.append(CP(p.body, _REGION_OF_BODY.get(p.body, "left_hand"), np.asarray(p.human_point, float), -n,
+                      np.asarray(p.object_point, float), n, 0.0, 0.0, -1, -1))
+    regions = tuple(dict.fromkeys(c.region for c in cps))
+    pos, quat = object_pose if object_pose is not None else (np.zeros(3), np.array([1.0, 0, 0, 0]))
+    return contacts_to_dict(ContactSet(tuple(cps), None, regions, 0.02, 0.6, 0.35, 0, len(cps),
+                                       np.asarray(pos, float), np.asarray(quat, float)))
+
+
+def read_contact_pairs(path: str | Path, model: mujoco.MjModel) -> list[ContactPair]:
+    """Contact pairs from ``contacts.json`` (``anchorhoi_sim.contacts.read_contacts``); bodies must exist."""
+    from anchorhoi_sim.contacts import read_contacts
+
+    pairs = [ContactPair(str(c.body), np.asarray(c.human_point, float).reshape(3),
+                         np.asarray(c.object_point, float).reshape(3)) for c in read_contacts(path).pairs]
+    for p in pairs:
+        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p.body) < 0:
+            raise InputError(path, f"contact body {p.body!r} is not a body of the scene")
+        if not (np.isfinite(p.human_point).all() and np.isfinite(p.object_point).all()):
+            raise InputError(path, f"contact on {p.body!r} has non-finite coordinates")
+    return pairs
+
+
+# --------------------------------------------------------------------------- problem
+
+def parse_weights(text: str | None) -> dict[str, float]:
+    """``"k=v,k=v"`` -> weights over :data:`DEFAULT_WEIGHTS` (unknown keys are an error)."""
+    w = dict(DEFAULT_WEIGHTS)
+    for item in filter(None, (text or "").split(",")):
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if not eq or key not in w:
+            raise InputError("--weights", f"unknown weight {item!r}; known: {', '.join(sorted(w))}")
+        try:
+            v = float(value)
+        except ValueError:
+            raise InputError("--weights", f"weight {key} must be a number, got {value!r}") from None
+        if not np.isfinite(v) or v < 0:
+            raise InputError("--weights", f"weight {key} must be finite and >= 0, got {v!r}")
+        w[key] = v
+    return w
+
+
+def static_qpos(model: mujoco.MjModel) -> NDArray[np.float64]:
+    """The scene's ``static`` keyframe qpos (else ``qpos0``)."""
+    k = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, STATIC_KEY)
+    return np.array(model.key_qpos[k] if k >= 0 else model.qpos0, dtype=float)
+
+
+def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[np.float64],
+                  kp_conf: NDArray[np.float64], contacts: list[ContactPair] | None = None,
+                  weights: dict[str, float] | None = None, static: NDArray[np.float64] | None = None
+                  ) -> TrackProblem:
+    """A :class:`TrackProblem` for a scene model, an OpenCV camera and keypoints ``(T, K, 2)`` px."""
+    from anchorhoi_sim.keypoints.mapping import site_names
+
+    dist = np.asarray(camera.dist, float)
+    if dist.size > 5 and np.any(dist[5:] != 0):
+        raise InputError(camera.source or "camera", "only k1, k2, p1, p2, k3 distortion is supported by track")
+    ids = []
+    for name in site_names(kp_format):
+        sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
+        if sid < 0:
+            raise InputError("scene", f"scene has no keypoint site {name!r}")
+        ids.append(sid)
+    w = dict(DEFAULT_WEIGHTS)
+    w.update(weights or {})
+    pairs, kind = penetration_pairs(model)
+    margin = np.where(kind == 2, w["self_margin"], w["pen_margin"])
+    contacts = list(contacts or [])
+    T = len(kp_xy)
+    return TrackProblem(model, mujoco.MjData(model), make_layout(model),
+                        static_qpos(model) if static is None else np.asarray(static, float),
+                        np.asarray(camera.K, float), dist[:5], np.asarray(camera.R, float), np.asarray(camera.t, float),
+                        np.array(ids), np.asarray(kp_xy, float), np.asarray(kp_conf, float), contacts,
+                        np.ones((T, len(contacts))), pairs, margin, w, pen_kind=kind)
+
+
+# --------------------------------------------------------------------------- tracking
+
+@dataclass
+class TrackResult:
+    """Tracked motion and what the solver did."""
+
+    qpos: NDArray[np.float64]                     # (T, nq)
+    labels: NDArray[np.uint8]                     # (T, C) per contact group
+    groups: tuple[str, ...]
+    passes: list[SolveResult]
+    warnings: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def track(problem: TrackProblem, *, iterations: int = 30, estimate_labels: bool = True,
+          progress: bool = True) -> TrackResult:
+    """Solve the whole sequence from the static pose (every frame starts at the static HOI)."""
+    t0 = time.perf_counter()
+    notes: list[str] = []
+    if not np.any(problem.kp_conf > 0):
+        notes.append("no keypoint has positive confidence: the motion is the static pose held by the "
+                     "smoothness and prior terms")
+        warnings.warn(notes[-1], stacklevel=2)
+    T = problem.T
+    q0 = np.tile(problem.static_qpos, (T, 1))
+    groups = problem.contact_groups
+    passes = []
+    if problem.contacts and estimate_labels:
+        problem.contact_weight = np.zeros((T, len(problem.contacts)))
+        first = levenberg_marquardt(problem, q0, max_iterations=iterations, progress=progress, desc="track 1/2")
+        passes.append(first)
+        labels, _ = estimate_contact_labels(problem, first.qpos)
+        col = {g: i for i, g in enumerate(groups)}
+        problem.contact_weight = np.stack([labels[:, col[c.body]] for c in problem.contacts], axis=1).astype(float)
+        second = levenberg_marquardt(problem, first.qpos, max_iterations=iterations, progress=progress,
+                                     desc="track 2/2")
+        passes.append(second)
+        q = second.qpos
+    else:
+        labels = np.ones((T, len(groups)), np.uint8)
+        problem.contact_weight = np.ones((T, len(problem.contacts)))
+        res = levenberg_marquardt(problem, q0, max_iterations=iterations, progress=progress)
+        passes.append(res)
+        q = res.qpos
+    return TrackResult(q, labels, groups, passes, notes, time.perf_counter() - t0)
+
+
+def solver_log(result: TrackResult) -> dict:
+    """The ``solver_log.json`` content."""
+    return {"seconds": result.seconds, "warnings": result.warnings,
+            "passes": [{"iterations": p.iterations, "termination": p.reason, "final_cost": p.cost,
+                        "final_costs": p.costs, "seconds": p.seconds, "log": p.log} for p in result.passes]}
+
+
+def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path, out: str | Path, *,
+              contacts: str | Path | None = None, weights: str | dict | None = None, fps: float = 30.0,
+              iterations: int = 30, overwrite: bool = False, progress: bool = True) -> TrackResult:
+    """Read the inputs, track, and write ``out`` (complete or absent)."""
+    from anchorhoi_sim.keypoints.camera import read_camera
+    from anchorhoi_sim.keypoints.openpose import read_openpose_dir
+    from anchorhoi_sim.motion import motion_from_qpos, save_motion
+    from anchorhoi_sim.outputs import check_writable_target, staged_directory
+
+    scene = Path(scene)
+    scene_xml = scene / "scene.xml" if scene.is_dir() else scene
+    if not scene_xml.is_file():
+        raise InputError(scene, "no scene.xml (build one with 'anchorhoi-sim build')")
+    if not (np.isfinite(fps) and fps > 0):
+        raise InputError("--fps", f"must be positive, got {fps!r}")
+    if iterations < 1:
+        raise InputError("--iterations", f"must be at least 1, got {iterations!r}")
+    check_writable_target(Path(out).absolute(), overwrite)
+    try:
+        model = mujoco.MjModel.from_xml_path(str(scene_xml))
+    except ValueError as exc:
+        raise InputError(scene_xml, f"MuJoCo cannot load the scene ({' '.join(str(exc).split())})") from None
+    cam = read_camera(camera_path)
+    seq = read_openpose_dir(keypoints, width=cam.width, height=cam.height)
+    w = parse_weights(weights) if isinstance(weights, (str, type(None))) else {**DEFAULT_WEIGHTS, **weights}
+    pairs = read_contact_pairs(contacts, model) if contacts else []
+    problem = build_problem(model, cam, seq.format, seq.xy, seq.conf, pairs, w)
+    result = track(problem, iterations=iterations, progress=progress)
+    result.warnings[:0] = list(seq.warnings)
+    motion = motion_from_qpos(model, result.qpos, fps, result.groups, result.labels)
+    with staged_directory(out, kind="run", overwrite=overwrite,
+                          manifest={"scene": str(scene_xml), "keypoints": str(keypoints),
+                                    "camera": str(camera_path), "contacts": str(contacts) if contacts else None,
+                                    "weights": w, "fps": fps}) as stage:
+        save_motion(motion, stage / "motion.npz")
+        shutil.copytree(scene_xml.parent, stage / "scene", ignore=shutil.ignore_patterns("anchorhoi_sim.json"))
+        (stage / "solver_log.json").write_text(json.dumps(solver_log(result), indent=1) + "\n")
+    return result

@@ -1,0 +1,243 @@
+"""Whole-sequence Levenberg-Marquardt with box bounds, exploiting the banded structure.
+
+Frames couple only through the temporal block (velocity: t, t+1; acceleration: t-1, t, t+1), so the
+Gauss-Newton matrix ``J^T J`` over the stacked ``T * nv`` increments is block-pentadiagonal with
+``(nv x nv)`` blocks. :func:`block_cholesky_solve` factors it in ``O(T nv^3)`` (never a dense
+``(T nv)^2`` system). Hinge limits are box bounds: hinges sitting on a bound whose gradient points
+outward are frozen for the step (active set), and trial points are clipped into the box.
+
+Stopping: relative cost decrease below ``ftol``, step norm below ``xtol`` (tangent units), damping
+above ``mu_max`` (no descent possible), or ``max_iterations``; the reason is reported.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.linalg import lapack
+
+from anchorhoi_sim.track.problem import TrackProblem, clamp_hinges, integrate
+from anchorhoi_sim.track.residuals import Evaluation, evaluate
+
+
+@dataclass
+class NormalEquations:
+    """``H = J^T J`` as blocks and the gradient ``g = J^T r``.
+
+    Attributes: D ``(T, nv, nv)`` diagonal blocks; B1 ``(T-1, nv, nv)`` = H[t, t+1];
+    B2 ``(T-2, nv, nv)`` = H[t, t+2]; g ``(T, nv)``.
+    """
+
+    D: NDArray[np.float64]
+    B1: NDArray[np.float64]
+    B2: NDArray[np.float64]
+    g: NDArray[np.float64]
+
+    def matvec(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``H @ x`` for ``x`` ``(T, nv)``."""
+        y = np.einsum("tij,tj->ti", self.D, x)
+        y[:-1] += np.einsum("tij,tj->ti", self.B1, x[1:])
+        y[1:] += np.einsum("tji,tj->ti", self.B1, x[:-1])
+        if len(self.B2):
+            y[:-2] += np.einsum("tij,tj->ti", self.B2, x[2:])
+            y[2:] += np.einsum("tji,tj->ti", self.B2, x[:-2])
+        return y
+
+
+def normal_equations(problem: TrackProblem, ev: Evaluation) -> NormalEquations:
+    """Accumulate ``J^T J`` blocks and ``J^T r`` from an evaluation with Jacobians."""
+    T, nv = ev.kp_r.shape[0], problem.nv
+    JT = ev.kp_J.transpose(0, 2, 1)
+    D = np.matmul(JT, ev.kp_J)
+    g = np.matmul(JT, ev.kp_r[:, :, None])[:, :, 0]
+    for t in range(T):
+        if len(ev.frame_r[t]):
+            J = ev.frame_J[t]
+            D[t] += J.T @ J
+            g[t] += J.T @ ev.frame_r[t]
+    sw = ev.prior_sqrt_w
+    lin = problem.layout.linear_dofs
+    D[:, lin, lin] += sw[lin] ** 2
+    g[:, lin] += sw[lin] * ev.prior_r[:, lin]
+    if ev.prior_rot:
+        for t, rot in enumerate(ev.prior_rot):
+            for dofs, _, Db in rot:
+                Jb = sw[dofs][:, None] * Db
+                D[t][np.ix_(dofs, dofs)] += Jb.T @ Jb
+                g[t, dofs] += Jb.T @ ev.prior_r[t, dofs]
+    B1 = np.zeros((max(T - 1, 0), nv, nv))
+    B2 = np.zeros((max(T - 2, 0), nv, nv))
+    if ev.temporal_J is not None and ev.temporal_J.shape[0]:
+        Js = ev.temporal_J
+        g += (Js.T @ ev.temporal_r).reshape(T, nv)
+        Hs = sp.coo_matrix(Js.T @ Js)
+        i, j, v = Hs.row, Hs.col, Hs.data
+        ti, tj = i // nv, j // nv
+        off = tj - ti
+        for k, target in ((0, D), (1, B1), (2, B2)):
+            sel = off == k
+            np.add.at(target, (ti[sel], i[sel] % nv, j[sel] % nv), v[sel])
+    return NormalEquations(D, B1, B2, g)
+
+
+class NotPositiveDefinite(ArithmeticError):
+    pass
+
+
+def block_cholesky_solve(D: NDArray[np.float64], B1: NDArray[np.float64], B2: NDArray[np.float64],
+                         b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Solve the symmetric block-pentadiagonal system ``H x = b`` (``b``, ``x``: ``(T, n)``).
+
+    Block Cholesky ``H = L L^T`` with ``L[t, t]``, ``L[t, t-1]``, ``L[t, t-2]``; raises
+    :class:`NotPositiveDefinite` if a pivot block is not positive definite.
+    """
+    T, n, _ = D.shape
+    Li = np.empty_like(D)           # inverses of the diagonal factors
+    L1 = np.zeros_like(D)           # L[t, t-1]
+    L2 = np.zeros_like(D)           # L[t, t-2]
+    for t in range(T):
+        S = D[t].copy()
+        if t >= 2:
+            L2[t] = B2[t - 2].T @ Li[t - 2].T
+            S -= L2[t] @ L2[t].T
+        if t >= 1:
+            M = B1[t - 1].T
+            if t >= 2:
+                M = M - L2[t] @ L1[t - 1].T
+            L1[t] = M @ Li[t - 1].T
+            S -= L1[t] @ L1[t].T
+        c, info = lapack.dpotrf(S, lower=1, clean=1)
+        if info != 0:
+            raise NotPositiveDefinite(f"block {t} is not positive definite")
+        Li[t], info = lapack.dtrtri(c, lower=1)
+    y = np.empty_like(b)
+    for t in range(T):
+        r = b[t].copy()
+        if t >= 1:
+            r -= L1[t] @ y[t - 1]
+        if t >= 2:
+            r -= L2[t] @ y[t - 2]
+        y[t] = Li[t] @ r
+    x = np.empty_like(b)
+    for t in range(T - 1, -1, -1):
+        r = y[t].copy()
+        if t + 1 < T:
+            r -= L1[t + 1].T @ x[t + 1]
+        if t + 2 < T:
+            r -= L2[t + 2].T @ x[t + 2]
+        x[t] = Li[t].T @ r
+    return x
+
+
+@dataclass
+class SolveResult:
+    """Outcome of :func:`levenberg_marquardt`."""
+
+    qpos: NDArray[np.float64]
+    cost: float
+    costs: dict[str, float]
+    iterations: int
+    reason: str
+    log: list[dict] = field(default_factory=list)
+    evaluation: Evaluation | None = None
+    seconds: float = 0.0
+
+
+def _active_bounds(problem: TrackProblem, qpos: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``(T, nv)`` mask of hinge dofs on a bound with the gradient pushing outward (frozen this step)."""
+    lay = problem.layout
+    q = qpos[:, lay.hinge_qpos]
+    gh = g[:, lay.hinge_dofs]
+    tol = 1e-10
+    frozen = ((q <= lay.hinge_lo + tol) & (gh > 0)) | ((q >= lay.hinge_hi - tol) & (gh < 0))
+    mask = np.zeros_like(g, dtype=bool)
+    mask[:, lay.hinge_dofs] = frozen
+    return mask
+
+
+def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_iterations: int = 30,
+                        ftol: float = 1e-4, xtol: float = 1e-6, mu0: float = 1e-4, mu_max: float = 1e8,
+                        progress: bool = True, desc: str = "track") -> SolveResult:
+    """Minimise the tracking cost from ``qpos0`` ``(T, nq)``; deterministic for a given input."""
+    from tqdm import tqdm
+
+    t_start = time.perf_counter()
+    q = clamp_hinges(problem.layout, qpos0)
+    ev = evaluate(problem, q, jac=True)
+    cost = ev.cost
+    log = [{"iteration": 0, "cost": cost, "step": 0.0, "mu": mu0, "seconds": time.perf_counter() - t_start,
+            "accepted": True, **{f"cost_{k}": v for k, v in ev.costs.items()}}]
+    mu = mu0
+    reason = "max_iterations"
+    it = 0
+    bar = tqdm(total=max_iterations, desc=desc, unit="it", disable=not progress, leave=False)
+    try:
+        while it < max_iterations:
+            it += 1
+            ne = normal_equations(problem, ev)
+            frozen = _active_bounds(problem, q, ne.g)
+            diag = np.einsum("tii->ti", ne.D).copy()
+            scale = np.maximum(diag, 1e-6)
+            accepted = False
+            while mu <= mu_max:
+                D = ne.D.copy()
+                idx = np.arange(problem.nv)
+                D[:, idx, idx] += mu * scale
+                g = np.where(frozen, 0.0, ne.g)
+                B1, B2 = ne.B1, ne.B2
+                if frozen.any():
+                    t_f, i_f = np.nonzero(frozen)
+                    D[t_f, i_f, :] = 0.0
+                    D[t_f, :, i_f] = 0.0
+                    D[t_f, i_f, i_f] = 1.0
+                    B1 = B1.copy()
+                    B2 = B2.copy()
+                    for off, B in ((1, B1), (2, B2)):
+                        sel = t_f < len(B)
+                        B[t_f[sel], i_f[sel], :] = 0.0
+                        sel2 = t_f >= off
+                        B[t_f[sel2] - off, :, i_f[sel2]] = 0.0
+                try:
+                    step = block_cholesky_solve(D, B1, B2, -g)
+                except NotPositiveDefinite:
+                    mu *= 10.0
+                    continue
+                predicted = -(g * step).sum() - 0.5 * (step * ne.matvec(step)).sum()
+                q_new = clamp_hinges(problem.layout, integrate(problem.model, q, step))
+                ev_new = evaluate(problem, q_new, jac=True)
+                actual = cost - ev_new.cost
+                snorm = float(np.linalg.norm(step))
+                if actual > 0:
+                    rho = actual / max(predicted, 1e-300)
+                    mu = mu * (1.0 / 3.0 if rho > 0.75 else (1.0 if rho > 0.25 else 2.0))
+                    mu = max(mu, 1e-10)
+                    rel = actual / max(cost, 1e-300)
+                    q, ev, cost = q_new, ev_new, ev_new.cost
+                    accepted = True
+                    log.append({"iteration": it, "cost": cost, "step": snorm, "mu": mu,
+                                "seconds": time.perf_counter() - t_start, "accepted": True,
+                                **{f"cost_{k}": v for k, v in ev.costs.items()}})
+                    break
+                mu *= 4.0
+                log.append({"iteration": it, "cost": ev_new.cost, "step": snorm, "mu": mu,
+                            "seconds": time.perf_counter() - t_start, "accepted": False})
+                if snorm < xtol:
+                    break
+            bar.update(1)
+            bar.set_postfix(cost=f"{cost:.4g}")
+            if not accepted:
+                reason = "step_norm" if log[-1]["step"] < xtol else "no_descent"
+                break
+            if rel < ftol:
+                reason = "relative_cost_decrease"
+                break
+            if snorm < xtol:
+                reason = "step_norm"
+                break
+    finally:
+        bar.close()
+    return SolveResult(q, cost, dict(ev.costs), it, reason, log, ev, time.perf_counter() - t_start)

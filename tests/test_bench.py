@@ -1,0 +1,51 @@
+"""Benchmark pieces: scripted ground truth keeps contacts, rendering is deterministic, metrics are right."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from anchorhoi_sim.bench.report import f1, pose_errors, procrustes, rotation_error_deg
+
+
+def test_metrics_on_known_values():
+    rng = np.random.default_rng(0)
+    G = rng.normal(size=(4, 22, 3))
+    assert pose_errors(G, G) == pytest.approx((0.0, 0.0), abs=1e-9)
+    shifted = G + np.array([0.1, 0, 0])              # a global shift is removed by root alignment
+    assert pose_errors(shifted, G)[0] < 1e-9
+    R = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])
+    np.testing.assert_allclose(procrustes(2 * G[0] @ R.T, G[0]), G[0], atol=1e-9)
+    assert f1(np.array([[1, 0], [1, 1]]), np.array([[1, 0], [0, 1]])) == pytest.approx(0.8)
+    q = np.array([[1.0, 0, 0, 0]])
+    qz = np.array([[np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)]])
+    assert rotation_error_deg(q, qz)[0] == pytest.approx(45.0)
+
+
+def test_push_scenario_ground_truth_and_rendering(tmp_path, hull_cache):
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.track.run import build_problem
+    from anchorhoi_sim.track.residuals import evaluate
+
+    sc = make_scenario("push", tmp_path / "scene", frames=20, cache_dir=hull_cache)
+    assert sc.qpos.shape == (20, sc.model.nq)
+    assert sc.labels[0].all() and not sc.labels[-1].any()       # engages then releases
+    a, info = render_keypoints(sc.model, sc.qpos, sc.camera, seed=3)
+    b, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=3)
+    assert np.array_equal(a.xy, b.xy) and np.array_equal(a.conf, b.conf)
+    assert (a.conf[0] > 0).any()
+    prob = build_problem(sc.model, sc.camera, "COCO18", a.xy, a.conf, sc.contacts)
+    ev = evaluate(prob, sc.qpos, jac=False)
+    assert ev.contact_dist[0].max() < 0.01                       # frame 0 = static HOI, in contact
+    assert ev.pen_depth.max() < 0.02
+
+
+def test_real_capture_inputs_present(real_dir):
+    from anchorhoi_sim.keypoints.camera import read_camera
+    from anchorhoi_sim.keypoints.openpose import read_openpose_dir
+
+    cam = read_camera(real_dir / "camera.json")
+    seq = read_openpose_dir(real_dir / "keypoints", width=cam.width, height=cam.height)
+    gt = np.load(real_dir / "gt.npz")
+    assert seq.num_frames == gt["joints"].shape[0]

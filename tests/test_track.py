@@ -1,0 +1,142 @@
+"""Tracking: analytic Jacobians vs finite differences per block, determinism, zero-confidence input,
+banded solver, CLI run directory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+
+from anchorhoi_sim.bench.scenarios import look_at_camera
+from anchorhoi_sim.track.problem import ContactPair
+from anchorhoi_sim.track.residuals import evaluate, jacobian_fd_error
+from anchorhoi_sim.track.run import build_problem, static_qpos
+from anchorhoi_sim.track.solver import block_cholesky_solve, levenberg_marquardt
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory, hull_cache):
+    from anchorhoi_sim.avatar.mannequin import mannequin
+    from anchorhoi_sim.bench.assets import load_asset
+    from anchorhoi_sim.demo import bundled_object
+    from anchorhoi_sim.model.scene import write_scene
+
+    out = tmp_path_factory.mktemp("track") / "scene"
+    cam = look_at_camera([3.0, -2.2, 1.4], [0.3, 0.0, 0.75])
+    asset = load_asset(bundled_object("box"), cache_dir=hull_cache)
+    # box held against the left hand so that contact and penetration rows are active
+    write_scene(mannequin(), asset, out, camera=cam, object_pose=(np.array([0.0, 0.95, 1.43]),
+                                                                   np.array([0.96, 0.1, 0.2, 0.15])))
+    return out, mujoco.MjModel.from_xml_path(str(out / "scene.xml")), cam
+
+
+def _problem(model, cam, T=3, seed=0, conf=None):
+    rng = np.random.default_rng(seed)
+    q = np.tile(static_qpos(model), (T, 1))
+    q[:, 7:70] += rng.normal(0, 0.05, (T, 63))
+    q[:, 3:7] += rng.normal(0, 0.05, (T, 4))
+    q[:, 73:77] += rng.normal(0, 0.05, (T, 4))
+    for t in range(T):
+        mujoco.mj_normalizeQuat(model, q[t])
+    xy = rng.uniform(300, 900, (T, 18, 2))
+    c = rng.uniform(0.3, 1.0, (T, 18)) if conf is None else conf
+    pairs = [ContactPair("left_wrist", np.array([0.0, 0.09, 0.0]), np.array([0.0, -0.16, 0.05])),
+             ContactPair("right_wrist", np.array([0.0, -0.09, 0.0]), np.array([0.1, 0.16, 0.0]))]
+    prob = build_problem(model, cam, "COCO18", xy, c, pairs, {"static": 1e2, "prior": 3.0})
+    return prob, q
+
+
+@pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static"])
+def test_block_jacobian_matches_finite_differences(scene, block):
+    _, model, cam = scene
+    prob, q = _problem(model, cam)
+    ev = evaluate(prob, q, jac=False, blocks=(block,))
+    assert ev.costs[block] > 0, f"{block} rows must be active in the test configuration"
+    assert jacobian_fd_error(prob, q, (block,)) < 1e-5
+
+
+def test_rotation_prior_jacobian(scene):
+    _, model, cam = scene
+    prob, q = _problem(model, cam, T=2)
+    prob.prior_qpos = np.tile(static_qpos(model), (2, 1))
+    prob.prior_weight = np.full(model.nv, 2.0)
+    assert jacobian_fd_error(prob, q, ("prior",)) < 1e-5
+
+
+def test_block_cholesky_matches_dense():
+    rng = np.random.default_rng(1)
+    T, n = 6, 5
+    A = rng.normal(size=(T * n + 3, T * n))
+    band = np.abs(np.subtract.outer(np.arange(T * n) // n, np.arange(T * n) // n)) <= 2
+    H = A.T @ A * band + np.eye(T * n) * 5
+    D = np.stack([H[t * n:(t + 1) * n, t * n:(t + 1) * n] for t in range(T)])
+    B1 = np.stack([H[t * n:(t + 1) * n, (t + 1) * n:(t + 2) * n] for t in range(T - 1)])
+    B2 = np.stack([H[t * n:(t + 1) * n, (t + 2) * n:(t + 3) * n] for t in range(T - 2)])
+    b = rng.normal(size=(T, n))
+    x = block_cholesky_solve(D, B1, B2, b)
+    np.testing.assert_allclose(x.ravel(), np.linalg.solve(H, b.ravel()), rtol=1e-9, atol=1e-10)
+
+
+def test_same_input_same_output_bit_for_bit(scene):
+    _, model, cam = scene
+    outs = []
+    for _ in range(2):
+        prob, q = _problem(model, cam, T=8)
+        outs.append(levenberg_marquardt(prob, q, max_iterations=4, progress=False).qpos)
+    assert np.array_equal(outs[0], outs[1])
+
+
+def test_lm_decreases_cost_and_respects_limits(scene):
+    _, model, cam = scene
+    prob, q = _problem(model, cam, T=8)
+    res = levenberg_marquardt(prob, q, max_iterations=6, progress=False)
+    assert res.cost < evaluate(prob, q, jac=False).cost
+    lay = prob.layout
+    h = res.qpos[:, lay.hinge_qpos]
+    assert np.all(h >= lay.hinge_lo - 1e-12) and np.all(h <= lay.hinge_hi + 1e-12)
+    assert res.reason in ("max_iterations", "relative_cost_decrease", "step_norm", "no_descent")
+
+
+def test_zero_confidence_sequence_is_smooth_and_warns(scene):
+    from anchorhoi_sim.track.run import track
+
+    _, model, cam = scene
+    T = 12
+    prob, _ = _problem(model, cam, T=T, conf=np.zeros((T, 18)))
+    prob.contacts = []
+    prob.contact_weight = np.zeros((T, 0))
+    with pytest.warns(UserWarning, match="no keypoint"):
+        res = track(prob, iterations=5, progress=False)
+    assert any("no keypoint" in w for w in res.warnings)
+    assert np.all(np.isfinite(res.qpos))
+    acc = np.abs(np.diff(res.qpos[:, 7:70], n=2, axis=0)).max()
+    assert acc < 1e-3
+    # stays near the static pose (the box in this scene overlaps the hand: penetration pushes it out)
+    assert np.abs(res.qpos - static_qpos(model)).max() < 0.1
+    ev0 = evaluate(prob, np.tile(static_qpos(model), (T, 1)), jac=False)
+    assert evaluate(prob, res.qpos, jac=False).pen_depth.max() < ev0.pen_depth.max()
+
+
+def test_cli_track_writes_a_complete_run(scene, tmp_path, monkeypatch):
+    from anchorhoi_sim import cli
+    from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
+    from anchorhoi_sim.keypoints.camera import write_camera
+    from anchorhoi_sim.motion import load_motion
+
+    scene_dir, model, cam = scene
+    q = np.tile(static_qpos(model), (6, 1))
+    seq, _ = render_keypoints(model, q, cam, drop_rate=0.0)
+    write_keypoints(seq, tmp_path / "kp")
+    write_camera(cam, tmp_path / "cam.json")
+    rc = cli.main(["track", "--scene", str(scene_dir), "--keypoints", str(tmp_path / "kp"), "--camera",
+                   str(tmp_path / "cam.json"), "--out", str(tmp_path / "run"), "--iterations", "3"])
+    assert rc == 0
+    m = load_motion(tmp_path / "run" / "motion.npz")
+    assert m.qpos.shape == (6, model.nq)
+    assert (tmp_path / "run" / "scene" / "scene.xml").is_file()
+    assert (tmp_path / "run" / "solver_log.json").is_file()
+    # a bad weight is one line, exit 2, nothing written
+    rc = cli.main(["track", "--scene", str(scene_dir), "--keypoints", str(tmp_path / "kp"), "--camera",
+                   str(tmp_path / "cam.json"), "--out", str(tmp_path / "run2"), "--weights", "nope=1"])
+    assert rc == 2 and not (tmp_path / "run2").exists()
