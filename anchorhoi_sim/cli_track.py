@@ -48,7 +48,7 @@ def register(subparsers) -> None:
     t.add_argument("--masks", metavar="DIR", help="person/object masks (not supported yet: rejected)")
     t.add_argument("--weights", metavar="k=v,...", help="objective weights, e.g. keypoints=1,contact=1e5")
     t.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
-    t.add_argument("--iterations", type=int, default=30, help="max LM iterations per pass (default 30)")
+    t.add_argument("--iterations", type=int, default=6, help="whole-sequence LM iterations after the warm start (default 6)")
     t.add_argument("--overwrite", action="store_true", help="replace RUN if it is an earlier anchorhoi-sim run")
     t.set_defaults(func=_track_entry)
     b = subparsers.add_parser("bench", help="tracking benchmark with ground truth and baselines")

@@ -49,3 +49,21 @@ def test_real_capture_inputs_present(real_dir):
     seq = read_openpose_dir(real_dir / "keypoints", width=cam.width, height=cam.height)
     gt = np.load(real_dir / "gt.npz")
     assert seq.num_frames == gt["joints"].shape[0]
+
+
+def test_carry_ground_truth_keeps_contacts_on_engaged_frames(tmp_path, hull_cache):
+    from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.track.residuals import evaluate
+    from anchorhoi_sim.track.run import build_problem
+
+    sc = make_scenario("carry", tmp_path / "scene", frames=40, cache_dir=hull_cache)
+    assert sc.labels[0].all() and not sc.labels[-1].any()       # engages then releases
+    T = len(sc.qpos)
+    prob = build_problem(sc.model, sc.camera, "COCO18", np.zeros((T, 18, 2)), np.zeros((T, 18)), sc.contacts)
+    ev = evaluate(prob, sc.qpos, jac=False)
+    col = {g: i for i, g in enumerate(sc.groups)}
+    eng = np.stack([sc.labels[:, col[c.body]] for c in sc.contacts], axis=1).astype(bool)
+    assert ev.contact_dist[eng].max() < 0.005                    # hands really hold the box
+    assert ev.pen_depth.max() < 0.005
+    lifted = sc.qpos[:, -5].max() - sc.qpos[0, -5]
+    assert lifted > 0.5                                          # the box is lifted off the floor

@@ -140,3 +140,30 @@ def test_cli_track_writes_a_complete_run(scene, tmp_path, monkeypatch):
     rc = cli.main(["track", "--scene", str(scene_dir), "--keypoints", str(tmp_path / "kp"), "--camera",
                    str(tmp_path / "cam.json"), "--out", str(tmp_path / "run2"), "--weights", "nope=1"])
     assert rc == 2 and not (tmp_path / "run2").exists()
+
+
+def test_object_velocity_weight_follows_rest_flags(scene):
+    _, model, cam = scene
+    prob, q = _problem(model, cam, T=4)
+    prob.object_rest = np.array([1.0, 0.0, 1.0])
+    assert jacobian_fd_error(prob, q, ("velocity",)) < 1e-5
+    held = evaluate(prob, q, jac=False, blocks=("velocity",)).costs["velocity"]
+    prob.object_rest = np.ones(3)
+    rest = evaluate(prob, q, jac=False, blocks=("velocity",)).costs["velocity"]
+    assert rest > held                                           # released frames hold the object still
+
+
+def test_warm_start_follows_noiseless_keypoints(scene):
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.track.warmstart import sequential_warm_start
+
+    _, model, cam = scene
+    T = 6
+    gt = np.tile(static_qpos(model), (T, 1))
+    gt[:, 0] += np.linspace(0.0, 0.05, T)                        # the root slides 5 cm
+    seq, _ = render_keypoints(model, gt, cam, noise_px=0.0, drop_rate=0.0)
+    prob = build_problem(model, cam, "COCO18", seq.xy, seq.conf, [], {"static": 1e2})
+    q = sequential_warm_start(prob, iterations=5)
+    assert np.all(np.isfinite(q))
+    assert abs(q[-1, 0] - gt[-1, 0]) < abs(gt[-1, 0] - gt[0, 0]) / 2   # moved most of the way
+    np.testing.assert_array_equal(q[:, -7:], np.tile(static_qpos(model)[-7:], (T, 1)))  # object at rest

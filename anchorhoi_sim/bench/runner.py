@@ -34,7 +34,7 @@ def score(problem, model, qpos, gt_qpos, labels=None, gt_labels=None) -> dict:
 
 
 def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None = None, baselines: bool = True,
-                   adam_iterations: int = 1000, scipy_frames: int = 6, iterations: int = 30,
+                   adam_iterations: int = 1000, scipy_frames: int = 6, iterations: int = 6,
                    progress: bool = True, cache_dir=None) -> tuple[dict, list[dict]]:
     """Track scenario ``name`` through real files; returns (metrics row, baseline rows)."""
     from anchorhoi_sim.bench.baselines import adam, scipy_least_squares

@@ -109,7 +109,7 @@ def look_at_camera(eye, target, width: int = 1280, height: int = 720, f: float =
 
 def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs: list[ContactPair],
                        engaged: NDArray[np.float64], free_dofs: NDArray[np.int_], camera,
-                       iterations: int = 25) -> NDArray[np.float64]:
+                       iterations: int = 80) -> NDArray[np.float64]:
     """IK over the sequence: hold the script (strongly on trunk/legs/root/object, weakly on
     ``free_dofs``), pull engaged contacts together, keep penetration and floor terms on."""
     from anchorhoi_sim.track.run import build_problem
@@ -117,7 +117,7 @@ def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs
 
     T = len(script)
     w = {"keypoints": 0.0, "static": 0.0, "contact": 1e6, "accel": 1e2, "accel_object": 1e2,
-         "velocity": 0.0, "velocity_object": 0.0}
+         "velocity": 0.0, "velocity_object": 0.0, "velocity_object_engaged": 0.0}
     prob = build_problem(model, camera, "COCO18", np.zeros((T, 18, 2)), np.zeros((T, 18)), pairs, w,
                          static=script[0])
     pw = np.full(model.nv, 1e3)
@@ -153,6 +153,41 @@ def _arm_dofs(model: mujoco.MjModel) -> NDArray[np.int_]:
     names = ("collar", "shoulder", "elbow", "wrist")
     return np.array([int(model.jnt_dofadr[j]) for j in range(model.njnt)
                      if any(n in model.joint(j).name for n in names)])
+
+
+#: m, contact points on the box sides sit this far out from the faces (hand half thickness + slack)
+HAND_OFFSET = 0.06
+
+
+def _shoulder_mid(model: mujoco.MjModel, d: mujoco.MjData) -> NDArray[np.float64]:
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in ("left_shoulder", "right_shoulder")]
+    return d.xpos[ids].mean(axis=0)
+
+
+def _carry_object_path(model: mujoco.MjModel, q: NDArray[np.float64], lift: NDArray[np.float64],
+                       walk: NDArray[np.float64], obj_pts: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+    """Box path for ``carry``: on the floor until the lift, then at an offset from the shoulder midpoint
+    that blends (with ``lift``) from the squat's offset to a chest-height carry offset. Both offsets are
+    within arm's reach, so the hands can keep the contacts exactly; put-down mirrors the lift."""
+    d = mujoco.MjData(model)
+    out = q.copy()
+    d.qpos[:] = q[0]
+    mujoco.mj_kinematics(model, d)
+    floor_pos = q[0, -7:-4].copy()
+    off0 = floor_pos - _shoulder_mid(model, d)             # squat: box on the floor
+    grip = np.mean([p[0] for p in obj_pts])                 # object-frame x of the grip points
+    off1 = np.array([0.28 - grip, 0.0, -0.42])               # carry: hands 0.28 m ahead, 0.42 m below
+    for t in range(len(q)):
+        d.qpos[:] = q[t]
+        mujoco.mj_kinematics(model, d)
+        if lift[t] > 0:
+            target = _shoulder_mid(model, d) + (1 - lift[t]) * off0 + lift[t] * off1
+            target[0] += 0.08 * np.sin(np.pi * lift[t])      # swing out in front of the knees
+            target[2] = max(target[2], floor_pos[2])
+            out[t, -7:-4] = target
+        else:                                   # resting: where it was put (or never moved)
+            out[t, -7:-4] = floor_pos if t == 0 else out[t - 1, -7:-4]
+    return out
 
 
 def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: float = 30.0,
@@ -197,26 +232,27 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
         setj("right_elbow_z", elbow)
 
     if name == "carry":
-        # box on the floor in front; squat and grasp (static HOI), lift, walk forward, put down, release
-        bx0, bx1 = 0.50, 1.05
+        # box on the floor in front; squat with the trunk pitched forward and grasp its rear sides (static
+        # HOI), stand up lifting it to the chest, walk forward, squat and put it down, release, stand up.
+        bx0 = 0.62
         lift = keyframes(s, [(0.15, 0.0), (0.35, 1.0), (0.60, 1.0), (0.80, 0.0)])
         walk = keyframes(s, [(0.35, 0.0), (0.60, 1.0)])
-        crouch = np.maximum(1.0 - lift, 0.0) * (s < 0.9) + (s >= 0.9) * (1.0 - smoothstep((s - 0.9) / 0.1))
-        legs(-1.55 * crouch, 1.9 * crouch, -0.45 * crouch)
-        setj("spine1_y", 0.55 * crouch + 0.05)
-        setj("spine2_y", 0.2 * crouch)
+        crouch = np.where(s < 0.85, 1.0 - lift, 1.0 - smoothstep((s - 0.85) / 0.15))
+        pitch = 0.45 * crouch                                 # root pitch forward (rad)
+        legs(-1.5 * crouch - pitch, 1.9 * crouch, -0.45 * crouch)
+        setj("spine1_y", 0.35 * crouch + 0.05)
+        setj("spine2_y", 0.25 * crouch)
         release = keyframes(s, [(0.82, 0.0), (0.95, 1.0)])
-        arms_forward(1.35 * (1 - release), elbow=0.2 * (1 - release), down=0.9 * crouch * (1 - release) + 1.2 * release)
-        q[:, 0] = walk * (bx1 - bx0)
-        box_z = 0.14 + lift * 0.62
-        q[:, -7] = bx0 + walk * (bx1 - bx0) - 0.12 * lift
-        q[:, -6] = 0.0
-        q[:, -5] = box_z
+        arms_forward(1.35 * (1 - release), elbow=0.3 * (1 - release), down=0.6 * crouch * (1 - release) + 1.2 * release)
+        q[:, 3:7] = np.stack([np.cos(pitch / 2), 0 * pitch, np.sin(pitch / 2), 0 * pitch], axis=1)
+        q[:, 0] = walk * 0.55
+        q[:, -7:-4] = [bx0, 0.0, 0.14]
         q[:, -4:] = [1, 0, 0, 0]
         engaged_t = (s < 0.83).astype(float)
         bodies = ["left_wrist", "right_wrist"]
         hpts = [_site_in_body(model, "contact_left_hand"), _site_in_body(model, "contact_right_hand")]
-        obj_pts = [np.array([0.0, 0.16, 0.06]), np.array([0.0, -0.16, 0.06])]
+        # rear corners of the box's side faces, offset out by the hand's half thickness (no penetration)
+        obj_pts = [np.array([-0.15, 0.16 + HAND_OFFSET, 0.07]), np.array([-0.15, -0.16 - HAND_OFFSET, 0.07])]
     elif name == "push":
         # stand behind the chair's backrest, hands on its top; push it 0.6 m forward; let go
         cx0 = 0.62
@@ -257,6 +293,8 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
         hpts = [np.array([-r_thigh, 0.0, -0.12]) for _ in bodies]
         obj_pts = None
     q = ground_root(model, q)
+    if name == "carry":
+        q = _carry_object_path(model, q, lift, walk, obj_pts)
     if name == "sit":
         # lower the seated frames onto the seat: the thigh backs rest on the seat top (0.47 m)
         d = mujoco.MjData(model)

@@ -47,7 +47,7 @@ def _hull_vertices(model: mujoco.MjModel, obj: int) -> NDArray[np.float64]:
 
 
 def estimate_contact_labels(problem: TrackProblem, qpos: NDArray[np.float64], *, tau_touch: float = 0.03,
-                            tau_rigid: float = 0.03, tau_floor: float = 0.02, window: int = 5
+                            tau_rigid: float = 0.04, tau_floor: float = 0.03, window: int = 7
                             ) -> tuple[NDArray[np.uint8], dict[str, NDArray[np.float64]]]:
     """Labels ``(T, C)`` (1 = engaged) per contact group and the evidence arrays (m)."""
     m, d, lay = problem.model, problem.data, problem.layout
@@ -92,7 +92,33 @@ def estimate_contact_labels(problem: TrackProblem, qpos: NDArray[np.float64], *,
                 a = op @ implied[c][0].T + implied[c][1]
                 b = op @ implied[k][0].T + implied[k][1]
                 rigid[t, c] = min(rigid[t, c], float(np.linalg.norm(a - b, axis=1).max()))
-    engaged = (touch < tau_touch) | ((rigid < tau_rigid) & (floor > -tau_floor))
+    # grip: the groups' contact points keep their static separation (hands around the object) and do
+    # not sink below their static height (the held object would go into the floor). Wrist rotations are
+    # not observed by body keypoints, so this uses positions only; it is informative only when the
+    # separation actually varies over the sequence (not fixed by the skeleton, e.g. both thighs).
+    grip = np.zeros((T, C), bool)
+    if C >= 2:
+        cen = np.zeros((T, C, 3))
+        cen0 = np.zeros((C, 3))
+        for t in range(-1, T):
+            d.qpos[:] = problem.static_qpos if t < 0 else qpos[t]
+            mujoco.mj_kinematics(m, d)
+            for c, b in enumerate(gbody):
+                Rb, pb = _pose(d, b)
+                x = (hp[members[c]] @ Rb.T + pb).mean(axis=0)
+                if t < 0:
+                    cen0[c] = x
+                else:
+                    cen[t, c] = x
+        for c in range(C):
+            others = [k for k in range(C) if k != c]
+            sep = np.stack([np.linalg.norm(cen[:, c] - cen[:, k], axis=1) for k in others], 1)
+            sep0 = np.array([np.linalg.norm(cen0[c] - cen0[k]) for k in others])
+            dev = np.abs(sep - sep0).min(axis=1)
+            if np.ptp(sep) > 3 * tau_rigid:
+                grip[:, c] = (dev < tau_rigid) & (cen[:, c, 2] > cen0[c, 2] - tau_floor)
+        rigid = np.minimum(rigid, np.where(grip, 0.0, np.inf))
+    engaged = (touch < tau_touch) | grip
     if window > 1 and T >= window:
         engaged = median_filter(engaged.astype(np.uint8), size=(window, 1), mode="nearest").astype(bool)
     return engaged.astype(np.uint8), {"touch": touch, "rigid": rigid, "floor": floor}

@@ -28,7 +28,8 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "accel": 1.0e4,          # 1 / (rad or m per frame^2)^2, human
     "accel_object": 1.0e5,   # same, object
     "velocity": 10.0,        # 1 / (rad or m per frame)^2, human
-    "velocity_object": 1.0e3,  # object velocity damping (keeps a released object at rest)
+    "velocity_object": 1.0e6,  # object velocity on frames where it is released (stays where it was put)
+    "velocity_object_engaged": 10.0,  # object velocity while a contact group holds it
     "prior": 1.0,            # 1 / rad^2, human hinges toward the static pose, every frame
     "static": 1.0e6,         # 1 / (rad or m)^2, frame 0 toward the static HOI
 }
@@ -110,6 +111,8 @@ class TrackProblem:
         prior_qpos / prior_weight: optional per-frame prior targets and per-dof weights (the
             benchmark uses them as IK targets when scripting ground truth).
         pen_pairs: ``(G, 2)`` geom id pairs checked for penetration, with per-pair margins.
+        object_rest: ``(T-1,)`` in [0, 1] per frame interval: 1 where no contact holds the object (its
+            velocity weight is then ``velocity_object``, else ``velocity_object_engaged``); default all 1.
     """
 
     model: mujoco.MjModel
@@ -131,6 +134,7 @@ class TrackProblem:
     pen_kind: NDArray[np.int_] | None = None           # (G,) 0 human-object, 1 floor, 2 self
     prior_qpos: NDArray[np.float64] | None = None      # (T, nq) prior targets; default static_qpos
     prior_weight: NDArray[np.float64] | None = None    # (nv,) 1/unit^2 per dof; default lambda_p on hinges
+    object_rest: NDArray[np.float64] | None = None     # (T-1,) 1 = object released over [t, t+1]; default 1
 
     def prior_targets(self) -> NDArray[np.float64]:
         """``(T, nq)`` per-frame prior targets (the static pose unless set)."""

@@ -111,8 +111,10 @@ def temporal_block(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool =
     T, nv = len(qpos), m.nv
     sa = np.full(nv, np.sqrt(w["accel"]))
     sa[lay.object_dofs] = np.sqrt(w["accel_object"])
-    sv = np.full(nv, np.sqrt(w["velocity"]))
-    sv[lay.object_dofs] = np.sqrt(w["velocity_object"])
+    SV = np.tile(np.sqrt(w["velocity"]), (max(T - 1, 0), nv))          # (T-1, nv) per interval and dof
+    rest = problem.object_rest if problem.object_rest is not None else np.ones(max(T - 1, 0))
+    w_obj = w["velocity_object_engaged"] + (w["velocity_object"] - w["velocity_object_engaged"]) * rest[:T - 1]
+    SV[:, lay.object_dofs] = np.sqrt(w_obj)[:, None]
     if T < 2:
         return np.zeros(0), (sp.csr_matrix((0, T * nv)) if jac else None), 0.0, 0.0
     vs, rotA, rotB = [], [], []
@@ -122,7 +124,7 @@ def temporal_block(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool =
         rotA.append([b[1] for b in blocks])
         rotB.append([b[2] for b in blocks])
     V = np.array(vs)                                       # (T-1, nv)
-    r_vel = (V * sv).ravel()
+    r_vel = (V * SV).ravel()
     r_acc = ((V[1:] - V[:-1]) * sa).ravel() if T >= 3 else np.zeros(0)
     r = np.concatenate([r_acc, r_vel])
     cost_acc, cost_vel = 0.5 * float(r_acc @ r_acc), 0.5 * float(r_vel @ r_vel)
@@ -145,7 +147,7 @@ def temporal_block(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool =
     for off, c in ((0, -1.0), (1, 1.0)):
         rows.append(R1)
         cols.append(((tv + off)[:, None] * nv + lin[None, :]).ravel())
-        vals.append(np.broadcast_to(c * sv[lin], (len(tv), len(lin))).ravel())
+        vals.append((c * SV[:, lin]).ravel())
     # rotation dofs: 3x3 blocks from mjd_subQuat
     for k, dofs in enumerate(lay.rot_dofs):
         A = np.array([a[k] for a in rotA])               # (T-1, 3, 3) d v_t / d q_t
@@ -154,13 +156,14 @@ def temporal_block(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool =
         def put(row_t, col_t, M, scale, base):
             rows.append((base + row_t[:, None, None] * nv + dofs[ii][None]).ravel())
             cols.append((col_t[:, None, None] * nv + dofs[jj][None]).ravel())
-            vals.append((M * scale[dofs][None, :, None]).ravel())
+            sc = scale[dofs][None, :, None] if scale.ndim == 1 else scale[:, dofs][:, :, None]
+            vals.append((M * sc).ravel())
         if len(ta):
             put(ta - 1, ta - 1, -A[ta - 1], sa, 0)
             put(ta - 1, ta, A[ta] - B[ta - 1], sa, 0)
             put(ta - 1, ta + 1, B[ta], sa, 0)
-        put(tv, tv, A, sv, n_acc)
-        put(tv, tv + 1, B, sv, n_acc)
+        put(tv, tv, A, SV, n_acc)
+        put(tv, tv + 1, B, SV, n_acc)
     J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                       shape=(len(r), T * nv))
     return r, J, cost_acc, cost_vel
@@ -383,7 +386,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
         if "accel" not in want:
             w["accel"] = w["accel_object"] = 0.0
         if "velocity" not in want:
-            w["velocity"] = w["velocity_object"] = 0.0
+            w["velocity"] = w["velocity_object"] = w["velocity_object_engaged"] = 0.0
         try:
             temporal_r, temporal_J, costs["accel"], costs["velocity"] = temporal_block(problem, qpos, jac)
         finally:

@@ -3,9 +3,8 @@
 ``RUN/motion.npz`` (see :mod:`anchorhoi_sim.motion`), ``RUN/scene/`` (a copy of the scene) and
 ``RUN/solver_log.json`` (per-iteration cost, step, time, termination reason, per pass).
 
-The solve has two passes when contacts are given: (1) contacts do not pull (the object rests,
-damped) and labels are estimated from that pass (:mod:`anchorhoi_sim.track.labels`); (2) engaged
-contacts pull, released ones do not (weight 0), warm-started from pass 1.
+The solve: a per-frame warm start, contact labels and an object path from it, then whole-sequence
+LM with the labels re-estimated once half-way (see :func:`track`).
 """
 
 from __future__ import annotations
@@ -137,9 +136,29 @@ class TrackResult:
     seconds: float = 0.0
 
 
-def track(problem: TrackProblem, *, iterations: int = 30, estimate_labels: bool = True,
+def _pair_weights(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[np.float64]:
+    col = {g: i for i, g in enumerate(problem.contact_groups)}
+    return np.stack([labels[:, col[c.body]] for c in problem.contacts], axis=1).astype(float)
+
+
+def object_rest(labels: NDArray[np.uint8]) -> NDArray[np.float64]:
+    """``(T-1,)`` 1 where no group is engaged on either end of the interval [t, t+1]."""
+    held = labels.any(axis=1) if labels.size else np.zeros(len(labels), bool)
+    return (~(held[:-1] | held[1:])).astype(float)
+
+
+def track(problem: TrackProblem, *, iterations: int = 6, estimate_labels: bool = True,
           progress: bool = True) -> TrackResult:
-    """Solve the whole sequence from the static pose (every frame starts at the static HOI)."""
+    """Track the whole sequence.
+
+    1. per-frame warm start (:func:`~anchorhoi_sim.track.warmstart.sequential_warm_start`), object at rest;
+    2. contact labels from that motion (:mod:`~anchorhoi_sim.track.labels`), object path from the labels;
+    3. whole-sequence LM (``iterations``) with engaged contacts pulling, the object's velocity held to
+       zero where released; labels are re-estimated once half-way (on the motion with the object
+       tracked) and the solve continues from there.
+    """
+    from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
+
     t0 = time.perf_counter()
     notes: list[str] = []
     if not np.any(problem.kp_conf > 0):
@@ -147,27 +166,30 @@ def track(problem: TrackProblem, *, iterations: int = 30, estimate_labels: bool 
                      "smoothness and prior terms")
         warnings.warn(notes[-1], stacklevel=2)
     T = problem.T
-    q0 = np.tile(problem.static_qpos, (T, 1))
     groups = problem.contact_groups
-    passes = []
+    q = sequential_warm_start(problem)
     if problem.contacts and estimate_labels:
-        problem.contact_weight = np.zeros((T, len(problem.contacts)))
-        first = levenberg_marquardt(problem, q0, max_iterations=iterations, progress=progress, desc="track 1/2")
-        passes.append(first)
-        labels, _ = estimate_contact_labels(problem, first.qpos)
-        col = {g: i for i, g in enumerate(groups)}
-        problem.contact_weight = np.stack([labels[:, col[c.body]] for c in problem.contacts], axis=1).astype(float)
-        second = levenberg_marquardt(problem, first.qpos, max_iterations=iterations, progress=progress,
-                                     desc="track 2/2")
-        passes.append(second)
-        q = second.qpos
+        labels, _ = estimate_contact_labels(problem, q)
     else:
         labels = np.ones((T, len(groups)), np.uint8)
-        problem.contact_weight = np.ones((T, len(problem.contacts)))
-        res = levenberg_marquardt(problem, q0, max_iterations=iterations, progress=progress)
-        passes.append(res)
+    q = object_path(problem, q, labels)
+    problem.contact_weight = _pair_weights(problem, labels) if problem.contacts else np.zeros((T, 0))
+    problem.object_rest = object_rest(labels)
+    passes = []
+    first = max(1, iterations // 2) if problem.contacts and estimate_labels else iterations
+    res = levenberg_marquardt(problem, q, max_iterations=first, progress=progress, desc="track")
+    passes.append(res)
+    if problem.contacts and estimate_labels and iterations - first > 0:
+        new, _ = estimate_contact_labels(problem, res.qpos)
         q = res.qpos
-    return TrackResult(q, labels, groups, passes, notes, time.perf_counter() - t0)
+        if not np.array_equal(new, labels):
+            labels = new
+            problem.contact_weight = _pair_weights(problem, labels)
+            problem.object_rest = object_rest(labels)
+        res = levenberg_marquardt(problem, q, max_iterations=iterations - first, progress=progress,
+                                  desc="track (labels updated)")
+        passes.append(res)
+    return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0)
 
 
 def solver_log(result: TrackResult) -> dict:
@@ -179,7 +201,7 @@ def solver_log(result: TrackResult) -> dict:
 
 def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path, out: str | Path, *,
               contacts: str | Path | None = None, weights: str | dict | None = None, fps: float = 30.0,
-              iterations: int = 30, overwrite: bool = False, progress: bool = True) -> TrackResult:
+              iterations: int = 6, overwrite: bool = False, progress: bool = True) -> TrackResult:
     """Read the inputs, track, and write ``out`` (complete or absent)."""
     from anchorhoi_sim.keypoints.camera import read_camera
     from anchorhoi_sim.keypoints.openpose import read_openpose_dir
