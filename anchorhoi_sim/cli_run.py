@@ -1,0 +1,120 @@
+"""``anchorhoi-sim check | export | replay RUN``: commands that read a run directory.
+
+* ``check RUN [--config thresholds.json] [--video]``: physics report -> RUN/report.json, RUN/report.html
+  (and RUN/replay.mp4 with ``--video``). Exit 0 when every check passes, 1 when one fails.
+* ``export RUN --format FMT --out PATH``: robotics / graphics formats (see :mod:`anchorhoi_sim.export`).
+* ``replay RUN [--video out.mp4] [--overlay] [--width W --height H] [--camera NAME]``: interactive
+  viewer (needs a display), or an offscreen mp4.
+
+Bad input (malformed run, unknown threshold, bad target path) is one line and exit 2, with nothing written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+if "mujoco" not in sys.modules and not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
+    os.environ.setdefault("MUJOCO_GL", "egl")   # headless offscreen rendering on the CPU
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _summary(report: dict) -> str:
+    lines = [f"{'check':<26} {'result':<6} {'value':>12}  limit"]
+    for name, c in report["checks"].items():
+        v = "n/a" if c["value"] is None else f"{c['value']:.4g}"
+        lines.append(f"{name:<26} {'PASS' if c['passed'] else 'FAIL':<6} {v:>12}  {c['comparison']} "
+                     f"{c['threshold']:g} {c['unit']}")
+    lines.append("PASS" if report["passed"] else "FAIL: " + ", ".join(report["failed"]))
+    return "\n".join(lines)
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from anchorhoi_sim.physics import load_thresholds, write_report
+    from anchorhoi_sim.physics.checks import run_checks
+    from anchorhoi_sim.run_dir import REPLAY_VIDEO, open_run
+
+    thresholds = load_thresholds(args.config)
+    run = open_run(args.run)
+    report = run_checks(run, thresholds, progress=True)
+    if args.video:
+        from anchorhoi_sim.viewer.replay import render_video
+
+        info = render_video(run, run.path / REPLAY_VIDEO, overlay=True, overwrite=True, progress=True)
+        print(f"wrote {info.path} ({info.frames} frames, {info.width}x{info.height})")
+    j, h = write_report(run.path, report)
+    print(_summary(report))
+    print(f"wrote {j}\nwrote {h}")
+    return 0 if report["passed"] else 1
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from anchorhoi_sim.export import check_target, export_run
+    from anchorhoi_sim.run_dir import open_run
+
+    check_target(args.format, args.out, args.overwrite)
+    run = open_run(args.run)
+    path = export_run(run, args.format, args.out, overwrite=args.overwrite, progress=True)
+    print(f"wrote {path} ({args.format}, {run.motion.num_frames} frames at {run.motion.fps:g} fps)")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from anchorhoi_sim.run_dir import open_run
+    from anchorhoi_sim.viewer.replay import has_display, launch_viewer, render_video
+    from anchorhoi_sim.errors import InputError
+
+    run = open_run(args.run)
+    if args.video:
+        info = render_video(run, args.video, width=args.width, height=args.height, camera=args.camera,
+                            overlay=args.overlay, overwrite=args.overwrite, progress=True)
+        print(f"wrote {info.path} ({info.frames} frames, {info.width}x{info.height}, {info.fps:g} fps, "
+              f"{info.backend})")
+        return 0
+    if not has_display():
+        raise InputError("$DISPLAY", "no display for the interactive viewer; pass --video OUT.mp4 to render offscreen")
+    launch_viewer(run, camera=args.camera, overlay=args.overlay)
+    return 0
+
+
+def register(subparsers) -> None:
+    from anchorhoi_sim.export import FORMATS
+
+    c = subparsers.add_parser("check", help="physics report of a run (penetration, contact, skating, dynamics)",
+                              description="Measure a run's physical plausibility and write RUN/report.json and "
+                              "RUN/report.html. Exit status 0 = all checks pass, 1 = a check fails, 2 = bad input.")
+    c.add_argument("run", metavar="RUN", help="run directory (motion.npz + scene/)")
+    c.add_argument("--config", metavar="THRESHOLDS.json",
+                   help="JSON object overriding pass/fail thresholds (see anchorhoi_sim/physics/config.py)")
+    c.add_argument("--video", action="store_true", help="also render RUN/replay.mp4 (offscreen) and link it")
+    c.set_defaults(func=cmd_check)
+
+    e = subparsers.add_parser("export", help="export a run's motion for robotics / graphics tools",
+                              description="Formats: " + "; ".join(f"{k}: {f.description}" for k, f in FORMATS.items()))
+    e.add_argument("run", metavar="RUN", help="run directory (motion.npz + scene/)")
+    e.add_argument("--format", required=True, choices=list(FORMATS), help="output format")
+    e.add_argument("--out", required=True, metavar="PATH", help="output file (a directory for 'obj')")
+    e.add_argument("--overwrite", action="store_true", help="replace PATH if it exists (our outputs only)")
+    e.set_defaults(func=cmd_export)
+
+    r = subparsers.add_parser("replay", help="play a run in the MuJoCo viewer or render it to mp4",
+                              description="Interactive viewer (space: play/pause, left/right: step, Home: rewind) "
+                              "or, with --video, an offscreen mp4 rendered on the CPU (EGL, else OSMesa).")
+    r.add_argument("run", metavar="RUN", help="run directory (motion.npz + scene/)")
+    r.add_argument("--video", metavar="OUT.mp4", help="render offscreen to this mp4 instead of opening a window")
+    r.add_argument("--overlay", action="store_true", help="show keypoint sites, contact points and anchor pairs")
+    r.add_argument("--width", type=_positive_int, help="video width in pixels (default 640 or the camera's)")
+    r.add_argument("--height", type=_positive_int, help="video height in pixels (default 480 or the camera's)")
+    r.add_argument("--camera", metavar="NAME", help="scene camera (default anchor_cam; 'free' = MuJoCo's default free camera)")
+    r.add_argument("--overwrite", action="store_true", help="replace OUT.mp4 if it exists")
+    r.set_defaults(func=cmd_replay)

@@ -1,0 +1,79 @@
+"""Canonical motion ``.npz`` (format ``npz``): everything, with units and conventions stated inside.
+
+Keys (T frames, nq/nv of RUN/scene/scene.xml, B human bodies in MuJoCo order, C contact groups):
+
+===================== ============= ===========================================================
+key                   shape         meaning
+===================== ============= ===========================================================
+fps                   ()            frames per second
+qpos / qvel           (T,nq)/(T,nv) MuJoCo state (qvel by mj_differentiatePos finite differences)
+joint_names           (nj,)         MuJoCo joints in qpos order
+hinge_names           (63,)         human hinges in qpos order (intrinsic Euler order per joint)
+body_names            (B,)          human bodies (SMPL-X joint names), MuJoCo order
+body_pos / body_quat  (T,B,3/4)     world body poses, m / w,x,y,z (Z-up world)
+object_pos/object_quat(T,3)/(T,4)   object body pose, m / w,x,y,z (Z-up world)
+smplx_joint_names     (22,)         SMPL-X body joints, model-file order
+transl                (T,3)         SMPL-X translation, m, SMPL-X Y-up frame
+global_orient         (T,3)         SMPL-X root orientation, axis-angle rad, Y-up frame
+body_pose             (T,63)        SMPL-X body_pose (joints 1..21), axis-angle rad, Y-up frame
+object_pos_yup        (T,3)         object position in the SMPL-X Y-up frame
+object_quat_yup       (T,4)         object orientation in the Y-up frame, w,x,y,z
+contact_names         (C,)          contact groups
+contact_labels        (T,C)         1 engaged / 0 released
+units, quat_order, up_axis, smplx_frame, conventions   () str
+===================== ============= ===========================================================
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES
+from anchorhoi_sim.conventions import R_YUP_FROM_ZUP, mat_to_quat, quat_to_mat
+from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.export.common import ExportData, smplx_parameters, text_array, write_file_atomic
+
+SUFFIXES = (".npz",)
+FORMAT = "anchorhoi_sim.motion_export"
+CONVENTIONS = ("MuJoCo world Z-up, metres, human faces +X with left +Y; quaternions w,x,y,z; SMPL-X keys "
+               "(transl, global_orient, body_pose, *_yup) in SMPL-X's Y-up frame (x left, y up, z forward) "
+               "obtained with conventions.R_YUP_FROM_ZUP: R_yup = R_YUP_FROM_ZUP R R_ZUP_FROM_YUP, "
+               "p_yup = R_YUP_FROM_ZUP p")
+
+
+def arrays(data: ExportData) -> dict[str, np.ndarray]:
+    """The arrays written by :func:`write`."""
+    smplx = smplx_parameters(data)
+    obj_R = R_YUP_FROM_ZUP @ quat_to_mat(data.object_quat) @ R_YUP_FROM_ZUP.T
+    return {
+        "format": np.array(FORMAT), "fps": np.array(data.fps),
+        "qpos": data.qpos, "qvel": data.qvel, "joint_names": text_array(data.joint_names),
+        "hinge_names": text_array(data.hinge_names), "body_names": text_array(data.body_names),
+        "body_pos": data.body_pos, "body_quat": data.body_quat,
+        "object_pos": data.object_pos, "object_quat": data.object_quat,
+        "smplx_joint_names": text_array(BODY_JOINT_NAMES), **smplx,
+        "object_pos_yup": data.object_pos @ R_YUP_FROM_ZUP.T, "object_quat_yup": mat_to_quat(obj_R),
+        "contact_names": text_array(data.contact_names), "contact_labels": data.contact_labels,
+        "units": np.array("SI: m, kg, s, rad"), "quat_order": np.array("wxyz"), "up_axis": np.array("z"),
+        "smplx_frame": np.array("y-up (x left, y up, z forward)"), "conventions": np.array(CONVENTIONS),
+    }
+
+
+def write(data: ExportData, out: Path) -> Path:
+    payload = arrays(data)
+    return write_file_atomic(out, lambda tmp: np.savez(tmp, **payload))
+
+
+def read(path: str | Path) -> dict[str, np.ndarray]:
+    """All arrays of an exported ``.npz`` (strings as str arrays)."""
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            out = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise InputError(p, f"not a readable .npz ({exc.__class__.__name__})") from None
+    if str(out.get("format", "")) != FORMAT:
+        raise InputError(p, f"not an anchorhoi-sim motion export (format {FORMAT!r})")
+    return out

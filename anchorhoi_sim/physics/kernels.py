@@ -1,0 +1,92 @@
+"""Warp kernels (CPU device) of the physics check: signed distance of points to a triangle mesh.
+
+The sign comes from the mesh's generalised winding number (``wp.mesh_query_point_sign_winding_number``,
+threshold 0.5), which is robust for open or badly oriented scanned meshes; the magnitude is the exact
+distance to the closest surface point. Negative = inside.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import tempfile
+
+import numpy as np
+import warp as wp
+from numpy.typing import NDArray
+
+wp.config.log_level = logging.WARNING   # no banner on stdout
+_initialised = False
+#: Native start-up notice printed on CPU-only machines; filtered out of stderr (not an error).
+_CPU_ONLY_NOTICE = "Could not find or load the NVIDIA CUDA driver"
+#: Query radius, metres: farther points report this distance (and "outside").
+MAX_QUERY_DISTANCE = 100.0
+
+
+def _init() -> None:
+    """Initialise warp once; its native "no CUDA driver" notice is dropped, anything else is kept."""
+    global _initialised
+    if _initialised:
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as capture:
+        os.dup2(capture.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        capture.seek(0)
+        text = capture.read().decode("utf-8", "replace")
+    kept = [line for line in text.splitlines() if _CPU_ONLY_NOTICE not in line]
+    if kept:
+        print("\n".join(kept), file=sys.stderr)
+    _initialised = True
+
+
+@wp.kernel
+def signed_distance(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), max_dist: float,
+                    dist: wp.array(dtype=float), closest: wp.array(dtype=wp.vec3), face: wp.array(dtype=int)):
+    i = wp.tid()
+    p = points[i]
+    q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, 2.0, 0.5)
+    if q.result:
+        c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+        dist[i] = q.sign * wp.length(p - c)
+        closest[i] = c
+        face[i] = q.face
+    else:
+        dist[i] = max_dist
+        closest[i] = p
+        face[i] = -1
+
+
+class MeshDistance:
+    """Signed distances to one triangle mesh ``(V, 3)`` / ``(F, 3)`` (metres, the mesh's own frame)."""
+
+    def __init__(self, vertices: NDArray[np.float64], faces: NDArray[np.int_]) -> None:
+        _init()
+        self.vertices = np.asarray(vertices, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        tri = self.vertices[self.faces]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        self.face_normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-18)
+        self._mesh = wp.Mesh(points=wp.array(self.vertices.astype(np.float32), dtype=wp.vec3, device="cpu"),
+                             indices=wp.array(self.faces.astype(np.int32).reshape(-1), dtype=int, device="cpu"),
+                             support_winding_number=True)
+
+    def query(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int_]]:
+        """Signed distance ``(N,)`` m (negative inside), closest surface point ``(N, 3)`` and its face ``(N,)``."""
+        pts = np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
+        n = len(pts)
+        if n == 0:
+            return np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64)
+        p = wp.array(pts, dtype=wp.vec3, device="cpu")
+        d = wp.zeros(n, dtype=float, device="cpu")
+        c = wp.zeros(n, dtype=wp.vec3, device="cpu")
+        f = wp.zeros(n, dtype=int, device="cpu")
+        wp.launch(signed_distance, dim=n, inputs=[self._mesh.id, p, MAX_QUERY_DISTANCE], outputs=[d, c, f],
+                  device="cpu")
+        return d.numpy().astype(np.float64), c.numpy().astype(np.float64), f.numpy().astype(np.int64)
