@@ -19,7 +19,7 @@ PROG = "anchorhoi-sim"
 
 #: Modules that contribute sub-commands; each defines ``register(subparsers)`` and uses the shared
 #: option helpers below (``add_avatar_options``, ``add_object_options``, ...).
-COMMAND_MODULES: tuple[str, ...] = ("anchorhoi_sim.cli_track",)
+COMMAND_MODULES: tuple[str, ...] = ("anchorhoi_sim.cli_track", "anchorhoi_sim.cli_run")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -155,7 +155,9 @@ def make_object(args: argparse.Namespace, path: str | None = None, progress: boo
 
 def cmd_build(args: argparse.Namespace) -> int:
     from anchorhoi_sim.model.scene import write_scene
+    from anchorhoi_sim.outputs import check_writable_target
 
+    check_writable_target(Path(args.out).absolute(), args.overwrite)  # refuse before any work
     camera = None
     if args.camera:
         from anchorhoi_sim.keypoints.camera import read_camera

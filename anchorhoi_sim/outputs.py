@@ -21,6 +21,12 @@ from anchorhoi_sim.errors import InputError
 MANIFEST_NAME = "anchorhoi_sim.json"
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _is_ours(path: Path) -> bool:
     return (path / MANIFEST_NAME).is_file()
 
@@ -50,6 +56,7 @@ def staged_directory(out: str | os.PathLike[str], kind: str, overwrite: bool = F
     out = Path(out).absolute()
     check_writable_target(out, overwrite)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    staging.chmod(0o777 & ~_umask())  # mkdtemp makes it 0700; the result is an ordinary directory
     try:
         yield staging
         info = {"kind": kind, "writer": "anchorhoi-sim"}

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import mujoco
+import numpy as np
 import pytest
 import trimesh
 
@@ -46,8 +47,10 @@ def test_skeleton_option_sets_bone_lengths(tmp_path):
     model = mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    thigh = abs(model.body("left_knee").pos[2])
-    assert thigh == pytest.approx(abs(long_legs["left_knee"][2] - long_legs["left_hip"][2]), abs=1e-6)
+    thigh = np.linalg.norm(model.body("left_knee").pos)
+    expect = np.linalg.norm(np.subtract(long_legs["left_knee"], long_legs["left_hip"]))
+    assert thigh == pytest.approx(expect, abs=1e-6)
+    assert thigh > np.linalg.norm(mannequin().joints[4] - mannequin().joints[1]) + 0.04
 
 
 @pytest.mark.parametrize("case", ["missing_mesh", "mm_mesh", "bad_camera", "bad_avatar", "user_dir"])

@@ -118,3 +118,33 @@ def test_total_mass_option(tmp_path, hull_cache):
     asset = load_object(bundled_object("box"), density=500.0, cache_dir=hull_cache)
     info = write_scene(mannequin(1.75), asset, tmp_path / "heavy", total_mass=80.0)
     assert info.human_mass == pytest.approx(80.0, rel=1e-6)
+
+
+def test_smplx_scene_has_smplx_tree(tmp_path, hull_cache, monkeypatch):
+    """A scene from a (synthesised, official-layout) SMPL-X file: the tree, joints and physics."""
+    from smplx_synth import synth_model, write_npz
+
+    from anchorhoi_sim.avatar.smplx import load_smplx_model, shaped_rest, smplx_avatar
+    from anchorhoi_sim.cli import main
+    from anchorhoi_sim.conventions import yup_to_zup
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(hull_cache))
+    path = write_npz(tmp_path / "SMPLX_NEUTRAL.npz", synth_model(S=10))
+    betas = "0.8,-0.5,0.2"
+    out = tmp_path / "scene"
+    assert main(["build", "--avatar", "smplx", "--smplx-model", str(path), "--betas", betas,
+                 "--object", str(bundled_object("box")), "--out", str(out)]) == 0
+    model = mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
+    for j, name in enumerate(BODY_JOINT_NAMES):
+        parent = model.body(int(model.body(name).parentid[0])).name
+        assert parent == ("world" if BODY_PARENTS[j] < 0 else BODY_JOINT_NAMES[BODY_PARENTS[j]])
+    # Body rest offsets are the regressed SMPL-X joints of the shaped template.
+    _, joints_yup = shaped_rest(load_smplx_model(path), [0.8, -0.5, 0.2])
+    joints = yup_to_zup(joints_yup[:22])
+    for j, name in enumerate(BODY_JOINT_NAMES[1:], start=1):
+        expect = joints[j] - joints[BODY_PARENTS[j]]
+        assert np.allclose(model.body(name).pos, expect, atol=1e-6)
+    avatar = smplx_avatar(path, [0.8, -0.5, 0.2])
+    assert np.allclose(avatar.joints - avatar.joints[0], joints - joints[0], atol=1e-9)
+    report = check_scene(out / "scene.xml", steps=200)
+    assert report.finite_after_steps and report.max_floor_penetration_mm <= 1.0

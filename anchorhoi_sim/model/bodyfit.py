@@ -22,6 +22,8 @@ AXIAL_QUANTILES = (0.02, 0.98)
 #: A partition whose thinnest principal spread is below this fraction of the middle one is flat
 #: (a hand): it gets a box, because a capsule around it would stand off the flat faces.
 FLATNESS_FOR_BOX = 0.65
+#: Smallest box half-thickness as a fraction of its middle half-size (for one-sided skin patches).
+MIN_BOX_THICKNESS_RATIO = 0.2
 
 
 @dataclass(frozen=True)
@@ -98,7 +100,10 @@ def fit_box(points: NDArray[np.float64]) -> Box:
         axes[:, 2] *= -1
     local = (points - c) @ axes
     lo, hi = np.quantile(local, AXIAL_QUANTILES[0], axis=0), np.quantile(local, AXIAL_QUANTILES[1], axis=0)
-    return Box(c + axes @ (0.5 * (lo + hi)), axes, 0.5 * (hi - lo))
+    half = 0.5 * (hi - lo)
+    # A one-sided skin patch has no thickness of its own; give it a solid's minimum thickness.
+    half[2] = max(half[2], MIN_BOX_THICKNESS_RATIO * half[1], 0.005)
+    return Box(c + axes @ (0.5 * (lo + hi)), axes, half)
 
 
 def fit_collision_shape(points: NDArray[np.float64]) -> CollisionShape:
@@ -116,6 +121,11 @@ def fit_capsules(avatar: RiggedAvatar) -> list[CollisionShape]:
     caps = []
     for j in range(avatar.num_joints):
         pts = avatar.vertices[part == j]
+        if len(pts) < 8:
+            # A body that dominates no vertex (e.g. its weights overlap a neighbour's everywhere):
+            # take the vertices where its own influence is strongest.
+            w = avatar.weights[:, j]
+            pts = avatar.vertices[w >= 0.5 * w.max()] if w.max() > 0 else pts
         if len(pts) < 8:
             raise ValueError(f"body '{avatar.joint_names[j]}' owns only {len(pts)} vertices; cannot fit a capsule")
         caps.append(fit_collision_shape(pts))

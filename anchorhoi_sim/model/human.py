@@ -26,6 +26,8 @@ from anchorhoi_sim.model.joints import JOINT_SPECS, ROOT_JOINT
 #: Bodies closer than this in the kinematic tree never collide with each other (parent/child,
 #: siblings, grandparent/grandchild): their capsules overlap by construction at the shared joints.
 SELF_COLLISION_MIN_TREE_DISTANCE = 3
+#: A fitted capsule shorter than this (half length, metres) is written as a sphere.
+MIN_CAPSULE_HALF_LENGTH = 1e-3
 
 
 def template_path(name: str) -> Path:
@@ -142,7 +144,10 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
                 body.add_joint(name=f"{name}_{axis}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=vec,
                                range=js.range_rad(axis), damping=js.damping)
         cap, inert = capsules[j], inertials[j]
-        if isinstance(cap, Capsule):
+        if isinstance(cap, Capsule) and cap.half_length < MIN_CAPSULE_HALF_LENGTH:
+            body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                          pos=cap.center - avatar.joints[j], size=[cap.radius, 0, 0])
+        elif isinstance(cap, Capsule):
             body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                           fromto=np.concatenate([cap.a - avatar.joints[j], cap.b - avatar.joints[j]]),
                           size=[cap.radius, 0, 0])

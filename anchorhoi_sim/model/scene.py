@@ -142,7 +142,9 @@ def write_scene(avatar: RiggedAvatar, asset, out_dir: str | Path, *, camera=None
     offscreen = (int(camera.width), int(camera.height)) if camera is not None else (0, 0)
 
     manifest = {
-        "avatar": {"name": avatar.name, **{k: v for k, v in avatar.source.items() if k != "bone_lengths"}},
+        "avatar": {"name": avatar.name, "rest_offset_m": [float(v) for v in avatar.rest_offset],
+                   "rest_pelvis_m": [float(v) for v in avatar.joints[0]],
+                   **{k: v for k, v in avatar.source.items() if isinstance(v, (str, int, float, bool, list))}},
         "object": {k: v for k, v in asset.source.items() if isinstance(v, (str, int, float, bool, list))},
         "human_density": density, "human_total_mass": total_mass,
         "joint_convention": "3 hinges per joint, intrinsic Euler order per joint (see human.xml joint order); "
