@@ -77,7 +77,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     run = open_run(args.run)
     if args.video:
         info = render_video(run, args.video, width=args.width, height=args.height, camera=args.camera,
-                            overlay=args.overlay, overwrite=args.overwrite, progress=True)
+                            overlay=args.overlay, overwrite=args.overwrite, progress=True, fast=args.fast)
         print(f"wrote {info.path} ({info.frames} frames, {info.width}x{info.height}, {info.fps:g} fps, "
               f"{info.backend})")
         return 0
@@ -113,6 +113,8 @@ def register(subparsers) -> None:
     r.add_argument("run", metavar="RUN", help="run directory (motion.npz + scene/)")
     r.add_argument("--video", metavar="OUT.mp4", help="render offscreen to this mp4 instead of opening a window")
     r.add_argument("--overlay", action="store_true", help="show keypoint sites, contact points and anchor pairs")
+    r.add_argument("--fast", action="store_true",
+                   help="no shadows or floor reflections: several times faster on a software (CPU) renderer")
     r.add_argument("--width", type=_positive_int, help="video width in pixels (default 640 or the camera's)")
     r.add_argument("--height", type=_positive_int, help="video height in pixels (default 480 or the camera's)")
     r.add_argument("--camera", metavar="NAME", help="scene camera (default anchor_cam; 'free' = MuJoCo's default free camera)")

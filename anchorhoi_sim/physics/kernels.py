@@ -7,43 +7,14 @@ distance to the closest surface point. Negative = inside.
 
 from __future__ import annotations
 
-import logging
-import os
-import sys
-import tempfile
-
 import numpy as np
 import warp as wp
 from numpy.typing import NDArray
 
-wp.config.log_level = logging.WARNING   # no banner on stdout
-_initialised = False
-#: Native start-up notice printed on CPU-only machines; filtered out of stderr (not an error).
-_CPU_ONLY_NOTICE = "Could not find or load the NVIDIA CUDA driver"
+from anchorhoi_sim.warp_runtime import init_warp
+
 #: Query radius, metres: farther points report this distance (and "outside").
 MAX_QUERY_DISTANCE = 100.0
-
-
-def _init() -> None:
-    """Initialise warp once; its native "no CUDA driver" notice is dropped, anything else is kept."""
-    global _initialised
-    if _initialised:
-        return
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile(mode="w+b") as capture:
-        os.dup2(capture.fileno(), 2)
-        try:
-            wp.init()
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-        capture.seek(0)
-        text = capture.read().decode("utf-8", "replace")
-    kept = [line for line in text.splitlines() if _CPU_ONLY_NOTICE not in line]
-    if kept:
-        print("\n".join(kept), file=sys.stderr)
-    _initialised = True
 
 
 @wp.kernel
@@ -67,7 +38,7 @@ class MeshDistance:
     """Signed distances to one triangle mesh ``(V, 3)`` / ``(F, 3)`` (metres, the mesh's own frame)."""
 
     def __init__(self, vertices: NDArray[np.float64], faces: NDArray[np.int_]) -> None:
-        _init()
+        init_warp()
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         tri = self.vertices[self.faces]

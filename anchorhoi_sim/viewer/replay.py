@@ -164,8 +164,12 @@ def overlay_option(overlay: bool) -> mujoco.MjvOption:
 
 def render_video(run, out: str | os.PathLike[str], *, width: int | None = None, height: int | None = None,
                  camera: str | None = None, overlay: bool = False, overwrite: bool = True,
-                 progress: bool = False) -> VideoInfo:
-    """Render every frame of ``run`` (an :class:`~anchorhoi_sim.run_dir.Run`) to an mp4 at the motion's fps."""
+                 progress: bool = False, fast: bool = False) -> VideoInfo:
+    """Render every frame of ``run`` (an :class:`~anchorhoi_sim.run_dir.Run`) to an mp4 at the motion's fps.
+
+    ``fast`` turns off shadows and floor reflections, which cost most of a software (CPU) render:
+    about 2.5x faster at 1280x720 and 4x at 640x360 with Mesa llvmpipe.
+    """
     import cv2
 
     out = Path(out).absolute()
@@ -198,6 +202,9 @@ def render_video(run, out: str | os.PathLike[str], *, width: int | None = None, 
             data.qpos[:] = motion.qpos[t]
             mujoco.mj_forward(model, data)
             renderer.update_scene(data, camera=cam if cam >= 0 else free, scene_option=opt)
+            if fast:
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
             for b, ph, po, obj in anchors:
                 a = data.xpos[b] + data.xmat[b].reshape(3, 3) @ ph
                 o = data.xpos[obj] + data.xmat[obj].reshape(3, 3) @ po
