@@ -23,6 +23,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from anchorhoi_sim.bench.runner import bench_scenario
     from anchorhoi_sim.bench.scenarios import SCENARIOS
 
+    if args.real:
+        from anchorhoi_sim.errors import InputError
+
+        raise InputError(args.real, "--real is not implemented yet (real-capture scoring is pending)")
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
     rows, base = [], []
     for n in names:
@@ -54,7 +58,7 @@ def register(subparsers) -> None:
     b = subparsers.add_parser("bench", help="tracking benchmark with ground truth and baselines")
     b.add_argument("--scenario", choices=("sit", "carry", "push", "all"), default="all")
     b.add_argument("--frames", type=int, default=150)
-    b.add_argument("--real", metavar="DIR", help="also score a real capture directory (not implemented yet)")
+    b.add_argument("--real", metavar="DIR", help="score a real capture directory (not implemented yet: rejected)")
     b.add_argument("--no-baselines", action="store_true", help="skip Adam / scipy baselines")
     b.set_defaults(func=_cmd_bench)
 

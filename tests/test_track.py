@@ -47,7 +47,8 @@ def _problem(model, cam, T=3, seed=0, conf=None):
     return prob, q
 
 
-@pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static"])
+@pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
+                                   "ground"])
 def test_block_jacobian_matches_finite_differences(scene, block):
     _, model, cam = scene
     prob, q = _problem(model, cam)
@@ -167,3 +168,36 @@ def test_warm_start_follows_noiseless_keypoints(scene):
     assert np.all(np.isfinite(q))
     assert abs(q[-1, 0] - gt[-1, 0]) < abs(gt[-1, 0] - gt[0, 0]) / 2   # moved most of the way
     np.testing.assert_array_equal(q[:, -7:], np.tile(static_qpos(model)[-7:], (T, 1)))  # object at rest
+
+
+def test_warm_start_interpolates_dropped_frames(scene):
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.track.warmstart import sequential_warm_start
+
+    _, model, cam = scene
+    T = 7
+    gt = np.tile(static_qpos(model), (T, 1))
+    gt[:, 0] += np.linspace(0.0, 0.06, T)                        # the root slides 6 cm
+    seq, _ = render_keypoints(model, gt, cam, noise_px=0.0, drop_rate=0.0)
+    conf = seq.conf.copy()
+    conf[3] = 0.0                                                # a dropped frame in the middle
+    prob = build_problem(model, cam, "COCO18", seq.xy, conf, [], {"static": 1e2})
+    q = sequential_warm_start(prob, iterations=5)
+    # the dropped frame is the tangent-space midpoint of its neighbours, not an extrapolation
+    np.testing.assert_allclose(q[3, :3], 0.5 * (q[2, :3] + q[4, :3]), atol=1e-9)
+    assert q[2, 0] < q[3, 0] < q[4, 0]
+
+
+def test_grounding_pulls_floating_feet_down(scene):
+    _, model, cam = scene
+    T = 2
+    q = np.tile(static_qpos(model), (T, 1))
+    # grounding in isolation (the fixture's box overlaps the hand: its penetration would dominate)
+    prob = build_problem(model, cam, "COCO18", np.zeros((T, 18, 2)), np.zeros((T, 18)), [],
+                         {"static": 0.0, "penetration": 0.0})
+    on_floor = evaluate(prob, q, jac=False, blocks=("ground",)).costs["ground"]
+    q[:, 2] += 0.03                                              # lift the whole body 3 cm
+    lifted = evaluate(prob, q, jac=False, blocks=("ground",)).costs["ground"]
+    assert on_floor < 1e-3 * lifted
+    res = levenberg_marquardt(prob, q, max_iterations=5, progress=False)
+    assert res.costs["ground"] < 1e-3 * lifted                  # the lowest foot is back on the floor

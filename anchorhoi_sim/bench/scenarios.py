@@ -117,7 +117,8 @@ def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs
 
     T = len(script)
     w = {"keypoints": 0.0, "static": 0.0, "contact": 1e6, "accel": 1e2, "accel_object": 1e2,
-         "velocity": 0.0, "velocity_object": 0.0, "velocity_object_engaged": 0.0}
+         "velocity": 0.0, "velocity_object": 0.0, "velocity_object_engaged": 0.0,
+         "ground": 0.0, "accel_root": 1e2}
     prob = build_problem(model, camera, "COCO18", np.zeros((T, 18, 2)), np.zeros((T, 18)), pairs, w,
                          static=script[0])
     pw = np.full(model.nv, 1e3)

@@ -13,6 +13,7 @@ accel          sqrt(lambda_a) (v_t - v_{t-1}), v_t = diff(q_t, q_{t+1})  couples
 velocity       sqrt(lambda_v) v_t                                        couples t, t+1
 prior          sqrt(w_dof) diff(target_t, q_t) (default: hinges->static)  identity / mjd_subQuat
 static         sqrt(lambda_s) diff(q_static, q_0), frame 0 only          identity / mjd_subQuat
+ground         sqrt(lambda_g w_t) GMoF-sqrt(min_foot d(floor, foot)), m  psi'(d) n . J(foot point)
 =============  ========================================================  =========================
 
 ``diff`` is ``mj_differentiatePos``; its Jacobians are -I / +I on linear dofs and ``mjd_subQuat``
@@ -111,6 +112,7 @@ def temporal_block(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool =
     T, nv = len(qpos), m.nv
     sa = np.full(nv, np.sqrt(w["accel"]))
     sa[lay.object_dofs] = np.sqrt(w["accel_object"])
+    sa[root_linear_dofs(m, lay)] = np.sqrt(w.get("accel_root", w["accel"]))
     SV = np.tile(np.sqrt(w["velocity"]), (max(T - 1, 0), nv))          # (T-1, nv) per interval and dof
     rest = problem.object_rest if problem.object_rest is not None else np.ones(max(T - 1, 0))
     w_obj = w["velocity_object_engaged"] + (w["velocity_object"] - w["velocity_object_engaged"]) * rest[:T - 1]
@@ -167,6 +169,76 @@ def temporal_block(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool =
     J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                       shape=(len(r), T * nv))
     return r, J, cost_acc, cost_vel
+
+
+def root_linear_dofs(model: mujoco.MjModel, layout: Layout) -> NDArray[np.int_]:
+    """The 3 translation dofs of the human root free joint (empty if the human has no free root)."""
+    for j in range(model.njnt):
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE and model.jnt_bodyid[j] != layout.object_body:
+            a = int(model.jnt_dofadr[j])
+            return np.arange(a, a + 3)
+    return np.zeros(0, int)
+
+
+# --------------------------------------------------------------------------- grounding
+
+FOOT_BODIES = ("left_ankle", "left_foot", "right_ankle", "right_foot")
+#: Distance cap of the grounding query (m); a foot farther above the floor counts as this far.
+GROUND_DISTMAX = 1.0
+
+
+def foot_geoms(model: mujoco.MjModel) -> NDArray[np.int_]:
+    """Collision geoms (``<body>_col``) of the ankle and foot bodies present in ``model``."""
+    out = []
+    for b in FOOT_BODIES:
+        g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{b}_col")
+        if g >= 0:
+            out.append(g)
+    return np.array(out, dtype=int)
+
+
+def ground_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
+    """Grounding row of frame ``t`` for the current ``problem.data`` (kinematics [+ comPos] done).
+
+    ``d`` = signed distance (m) of the lowest foot geom to the floor; the residual is the Geman-McClure
+    square root ``sqrt(lambda_g w_t) sigma d / sqrt(sigma^2 + d^2)`` (``|r|^2 -> lambda_g w_t sigma^2``
+    for a foot far off the floor: a jump costs a bounded amount). Returns ``(r (0|1,), J (0|1, nv), d)``.
+    """
+    m, d = problem.model, problem.data
+    geoms = scratch.get("ground_geoms")
+    if geoms is None:
+        geoms = problem.ground_geoms if problem.ground_geoms is not None else foot_geoms(m)
+        floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        scratch["ground_geoms"] = geoms = [int(g) for g in geoms] if floor >= 0 else []
+        scratch["floor"] = floor
+        scratch["gft"] = np.zeros(6)
+        scratch["gjp"] = np.zeros((3, m.nv))
+    wt = 1.0 if problem.ground_weight is None else float(problem.ground_weight[t])
+    lam = problem.weights.get("ground", 0.0) * wt
+    if not geoms or lam <= 0.0:
+        return np.zeros(0), (np.zeros((0, m.nv)) if jac else None), 0.0
+    floor, ft = scratch["floor"], scratch["gft"]
+    best, best_g, best_ft = np.inf, -1, None
+    for g in geoms:
+        dist = mujoco.mj_geomDistance(m, d, floor, g, GROUND_DISTMAX, ft)
+        if dist < best:
+            best, best_g, best_ft = dist, g, ft.copy()
+    sig = problem.weights.get("ground_sigma", 0.05)
+    s = np.sqrt(lam)
+    den = np.sqrt(sig * sig + best * best)
+    r = np.array([s * sig * best / den])
+    if not jac:
+        return r, None, best
+    if best >= GROUND_DISTMAX:          # capped: no gradient information
+        return r, np.zeros((1, m.nv)), best
+    # d(dist) = n . (dp_geom - dp_floor), floor static; n = unit normal from floor point to geom point
+    p1, p2 = best_ft[:3], best_ft[3:]
+    n = (p2 - p1) / best if abs(best) > 1e-9 else np.array([0.0, 0.0, 1.0])
+    jp = scratch["gjp"]
+    mujoco.mj_jac(m, d, jp, None, p2, int(m.geom_bodyid[best_g]))
+    dr = s * sig ** 3 / den ** 3
+    return r, (dr * (n @ jp))[None, :], best
 
 
 # --------------------------------------------------------------------------- penetration pairs
@@ -279,7 +351,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     residual vector has a fixed length (finite-difference baselines).
     """
     want = set(blocks) if blocks is not None else {"keypoints", "contact", "penetration", "accel",
-                                                      "velocity", "prior", "static"}
+                                                      "velocity", "prior", "static", "ground"}
     m, d, lay, w = problem.model, problem.data, problem.layout, problem.weights
     T, nv, K = len(qpos), m.nv, len(problem.site_ids)
     P = len(problem.contacts)
@@ -289,7 +361,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     frame_J: list[NDArray] = [] if jac else None
     contact_dist = np.zeros((T, P))
     pen_depth = np.zeros(T)
-    costs = {"contact": 0.0, "penetration": 0.0, "static": 0.0}
+    costs = {"contact": 0.0, "penetration": 0.0, "static": 0.0, "ground": 0.0}
     scratch: dict = {}
     jp = np.zeros((3, nv))
     jp2 = np.zeros((3, nv))
@@ -335,6 +407,13 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                 rows_r.append(r_pen)
                 if jac:
                     rows_J.append(J_pen)
+        if "ground" in want:
+            r_g, J_g, _ = ground_rows(problem, t, jac, scratch)
+            if len(r_g):
+                costs["ground"] += 0.5 * float(r_g @ r_g)
+                rows_r.append(r_g)
+                if jac:
+                    rows_J.append(J_g)
         if t == 0 and "static" in want:
             v, rot = diff_jacobians(m, lay, problem.static_qpos, qpos[0])
             s = np.sqrt(w["static"])

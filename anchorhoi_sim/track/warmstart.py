@@ -4,7 +4,7 @@
 from a constant-velocity prediction of the previous frames: keypoints (warp kernel) + one quadratic
 pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
 prediction ``q_{t-1} + (q_{t-1} - q_{t-2})``) and the velocity term (toward ``q_{t-1}``) into a single
-target, + human-floor penetration. The object does not move in this sweep and human-object terms are
+target, + human-floor penetration + grounding (lowest foot on the floor). The object does not move in this sweep and human-object terms are
 off (the object is not observed; contacts are labelled afterwards). Frame 0 is the static HOI.
 
 :func:`object_path` places the object on every frame from the contact labels: where groups are
@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
 from anchorhoi_sim.track.problem import TrackProblem
-from anchorhoi_sim.track.residuals import penetration_rows
+from anchorhoi_sim.track.residuals import ground_rows, penetration_rows
 
 
 def _blend_targets(problem: TrackProblem, prev: NDArray | None, pred: NDArray | None, scale: float = 1.0
@@ -33,21 +33,23 @@ def _blend_targets(problem: TrackProblem, prev: NDArray | None, pred: NDArray | 
     static = problem.static_qpos
     if prev is None:                                    # frame 0: the static HOI
         return static.copy(), np.full(m.nv, w["static"]) + wp_
-    wa, wv = scale * w["accel"], scale * w["velocity"]
+    from anchorhoi_sim.track.residuals import _linear_qpos_index, root_linear_dofs
+
+    wa = np.full(m.nv, scale * w["accel"])
+    wa[root_linear_dofs(m, lay)] = scale * w.get("accel_root", w["accel"])
+    wv = scale * w["velocity"]
     target = pred.copy()
     W = wp_ + wa + wv
     lin = lay.linear_dofs
-    from anchorhoi_sim.track.residuals import _linear_qpos_index
-
     qa = _linear_qpos_index(m, lin)
-    target[qa] = (wp_[lin] * static[qa] + wa * pred[qa] + wv * prev[qa]) / W[lin]
+    target[qa] = (wp_[lin] * static[qa] + wa[lin] * pred[qa] + wv * prev[qa]) / W[lin]
     for dofs in lay.rot_dofs:                          # quaternions: weighted blend of pred and prev
         j = int(m.dof_jntid[dofs[0]])
         a = int(m.jnt_qposadr[j]) + (3 if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE else 0)
         qp, qv = pred[a:a + 4], prev[a:a + 4]
         if qp @ qv < 0:
             qv = -qv
-        qb = wa * qp + wv * qv
+        qb = wa[dofs[0]] * qp + wv * qv
         target[a:a + 4] = qb / np.linalg.norm(qb)
     return target, W
 
@@ -81,6 +83,11 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 3, mu: float 
         mujoco.mj_differentiatePos(m, tmp, 1.0, target, q)
         r_pr = sW * tmp
         r_pen, J_pen, _ = penetration_rows(floor, jac, scratch)
+        r_g, J_g, _ = ground_rows(problem, t, jac, scratch)
+        if len(r_g):
+            r_pen = np.concatenate([r_pen, r_g])
+            if jac:
+                J_pen = np.concatenate([J_pen.reshape(-1, nv), J_g])
         cost = 0.5 * (float((r_kp ** 2).sum()) + float(r_pr @ r_pr) + float(r_pen @ r_pen))
         if not jac:
             return cost, None
@@ -101,6 +108,10 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 3, mu: float 
     step = np.zeros(nv)
     for t in range(T):
         prev = out[t - 1] if t >= 1 else None
+        observed = bool(np.any(problem.kp_conf[t] > 0))
+        if not observed and t >= 1:          # dropped frame: hold, then interpolate after the sweep
+            out[t] = out[t - 1]
+            continue
         if t >= 2:
             v = np.empty(nv)
             mujoco.mj_differentiatePos(m, v, 1.0, out[t - 2], out[t - 1])
@@ -135,44 +146,79 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 3, mu: float 
             else:
                 lam *= 8
         out[t] = q
+    return _fill_unobserved(m, out, np.any(problem.kp_conf > 0, axis=1))
+
+
+def _fill_unobserved(model: mujoco.MjModel, q: NDArray[np.float64], observed: NDArray[np.bool_]
+                     ) -> NDArray[np.float64]:
+    """``q`` ``(T, nq)`` with frames without keypoints interpolated between their observed neighbours
+    (tangent-space interpolation, ``mj_differentiatePos`` / ``mj_integratePos``); trailing ones held."""
+    out = q.copy()
+    obs = np.flatnonzero(observed)
+    v = np.empty(model.nv)
+    for a, b in zip(obs[:-1], obs[1:]):
+        if b - a < 2:
+            continue
+        mujoco.mj_differentiatePos(model, v, 1.0, out[a], out[b])
+        for t in range(a + 1, b):
+            out[t] = out[a]
+            mujoco.mj_integratePos(model, out[t], v, (t - a) / (b - a))
     return out
 
 
-def object_path(problem: TrackProblem, qpos: NDArray[np.float64], labels: NDArray[np.uint8]
-                ) -> NDArray[np.float64]:
-    """``qpos`` with the object pose set from the labels ``(T, C)`` (see module docstring)."""
+def _swing(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Smallest rotation matrix taking direction ``a`` to direction ``b`` (both ``(3,)``)."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    v, c = np.cross(a, b), float(a @ b)
+    if c < -1 + 1e-9:
+        return np.eye(3)
+    V = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + V + V @ V / (1 + c)
+
+
+def object_path(problem: TrackProblem, qpos: NDArray[np.float64], labels: NDArray[np.uint8],
+                tau_move: float = 0.05) -> NDArray[np.float64]:
+    """``qpos`` with the object pose set from the labels ``(T, C)``.
+
+    Where groups are engaged, the object is placed so that its contact points best meet the engaged
+    human contact points: translation by the mean offset, rotation by the smallest swing of the
+    object-point spread onto the human-point spread (wrist rotations are not observed by body
+    keypoints, so the rotation about that spread is kept). Elsewhere it stays where it was last.
+    A resting object starts to move only once the pose the hands imply departs from it by more than
+    ``tau_move`` (m; static friction: hands settling on a resting object do not drag it).
+    """
     m, d, lay = problem.model, problem.data, problem.layout
     groups = problem.contact_groups
     out = np.array(qpos, copy=True)
     if not groups:
         return out
     ob = lay.object_body
-    jnt = int(m.body_jntadr[ob])
-    a = int(m.jnt_qposadr[jnt])
-    bodies = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, g) for g in groups]
-    d.qpos[:] = problem.static_qpos
-    mujoco.mj_kinematics(m, d)
-    Ro0, po0 = d.xmat[ob].reshape(3, 3).copy(), d.xpos[ob].copy()
-    rel = []
-    for b in bodies:
-        Rb, pb = d.xmat[b].reshape(3, 3), d.xpos[b]
-        rel.append((Rb.T @ Ro0, Rb.T @ (po0 - pb)))
-    # object pose from its free joint at the static HOI (body frame == joint frame for a free body)
+    a = int(m.jnt_qposadr[int(m.body_jntadr[ob])])
+    col = {g: i for i, g in enumerate(groups)}
+    cb = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, c.body) for c in problem.contacts]
     pose = problem.static_qpos[a:a + 7].copy()
-    quat = np.zeros(4)
+    R = np.zeros(9)
+    moving = False
     for t in range(len(out)):
-        eng = np.flatnonzero(labels[t])
-        if len(eng):
+        eng = [p for p, c in enumerate(problem.contacts) if labels[t, col[c.body]]]
+        if not eng:
+            moving = False
+        if eng:
             d.qpos[:] = out[t]
             mujoco.mj_kinematics(m, d)
-            ps, qs = [], []
-            for c in eng:
-                Rb, pb = d.xmat[bodies[c]].reshape(3, 3), d.xpos[bodies[c]]
-                ps.append(Rb @ rel[c][1] + pb)
-                mujoco.mju_mat2Quat(quat, (Rb @ rel[c][0]).ravel())
-                qs.append(quat.copy() if not qs or quat @ qs[0] >= 0 else -quat)
-            qm = np.mean(qs, axis=0)
-            # world pose of the body -> free-joint qpos (the object body has no offset from its joint)
-            pose = np.concatenate([np.mean(ps, axis=0), qm / np.linalg.norm(qm)])
+            xh = np.array([d.xpos[cb[p]] + d.xmat[cb[p]].reshape(3, 3) @ problem.contacts[p].human_point
+                           for p in eng])
+            mujoco.mju_quat2Mat(R, pose[3:])
+            Ro = R.reshape(3, 3)
+            xo = np.array([Ro @ problem.contacts[p].object_point for p in eng])   # about the origin
+            if len(eng) >= 2 and np.linalg.norm(xh[-1] - xh[0]) > 1e-3 and np.linalg.norm(xo[-1] - xo[0]) > 1e-3:
+                Ro = _swing(xo[-1] - xo[0], xh[-1] - xh[0]) @ Ro
+            xo = np.array([Ro @ problem.contacts[p].object_point for p in eng])
+            quat = np.zeros(4)
+            mujoco.mju_mat2Quat(quat, Ro.ravel())
+            new = np.concatenate([(xh - xo).mean(axis=0), quat])
+            moving = moving or float(np.linalg.norm(new[:3] - pose[:3])) > tau_move
+            if moving:
+                pose = new
         out[t, a:a + 7] = pose
     return out
