@@ -1,0 +1,64 @@
+"""``anchorhoi-sim demo``: one complete run directory from the embedded default."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import mujoco
+import numpy as np
+import pytest
+
+from anchorhoi_sim.demo import EXPORT_NAMES, run_demo
+from anchorhoi_sim.export import read_export
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory, hull_cache):
+    import os
+
+    os.environ["XDG_CACHE_HOME"] = str(hull_cache)
+    out = tmp_path_factory.mktemp("demo") / "run"
+    code = run_demo(out, frames=30)
+    return out, code
+
+
+def test_demo_writes_a_complete_run(demo_run):
+    out, code = demo_run
+    assert code in (0, 1)
+    for rel in ("scene/scene.xml", "motion.npz", "report.json", "report.html", "replay.mp4", "solver_log.json",
+                "contacts.json", "inputs/keypoints", "anchorhoi_sim.json"):
+        assert (out / rel).exists(), rel
+    assert not [p for p in out.parent.iterdir() if ".partial-" in p.name]
+
+
+def test_demo_scene_and_keyframes_load(demo_run):
+    out, _ = demo_run
+    model = mujoco.MjModel.from_xml_path(str(out / "scene" / "scene.xml"))
+    assert model.nkey >= 1
+    keys = out / "exports" / EXPORT_NAMES["mjcf-keyframes"]
+    frames = read_export("mjcf-keyframes", keys)
+    assert np.asarray(frames["qpos"]).shape[1] == model.nq
+
+
+def test_demo_report_reports_drift_and_penetration(demo_run):
+    out, code = demo_run
+    report = json.loads((out / "report.json").read_text())
+    assert "object_drift" in report["checks"] and report["checks"]["object_drift"]["value"] is not None
+    assert "human_object_penetration" in report["checks"]
+    assert (code == 0) == report["passed"]
+
+
+def test_demo_video_is_valid_and_not_blank(demo_run):
+    out, _ = demo_run
+    cap = cv2.VideoCapture(str(out / "replay.mp4"))
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    cap.release()
+    assert len(frames) == 30
+    assert frames[0].shape[:2] == (360, 640)
+    assert all(float(f.std()) > 5.0 for f in frames)
