@@ -1,0 +1,148 @@
+"""Input files of compose: static HOI JSON and SMPL-X parameters."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES, SMPLX_JOINT_NAMES
+from anchorhoi_sim.conventions import quat_normalize
+from anchorhoi_sim.errors import InputError
+
+
+@dataclass(frozen=True)
+class StaticHOI:
+    """``static_hoi.json``: 3D joints (m, Z-up world) by SMPL-X name and the object pose (or None)."""
+
+    joints3d: dict[str, NDArray[np.float64]]
+    object_position: NDArray[np.float64] | None
+    object_quat: NDArray[np.float64] | None
+    source: str = "static_hoi.json"
+
+    @property
+    def object_pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        if self.object_position is None:
+            return None
+        return self.object_position, self.object_quat
+
+
+def _finite_vector(v: object, n: int, what: str, src: str) -> NDArray[np.float64]:
+    if not isinstance(v, (list, tuple)) or len(v) != n or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        raise InputError(src, f"{what} must be a list of {n} numbers")
+    arr = np.asarray(v, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise InputError(src, f"{what} must be finite")
+    return arr
+
+
+def parse_object_pose(obj: object, src: str, what: str = "object") -> tuple[NDArray, NDArray]:
+    """``{"position": [x,y,z], "quaternion_wxyz": [w,x,y,z]}`` -> (position (3,), unit quat (4,))."""
+    if not isinstance(obj, dict) or "position" not in obj or "quaternion_wxyz" not in obj:
+        raise InputError(src, f"{what} must hold 'position' [x, y, z] and 'quaternion_wxyz' [w, x, y, z]")
+    pos = _finite_vector(obj["position"], 3, f"{what}.position", src)
+    quat = _finite_vector(obj["quaternion_wxyz"], 4, f"{what}.quaternion_wxyz", src)
+    norm = float(np.linalg.norm(quat))
+    if abs(norm - 1.0) > 1e-3:
+        raise InputError(src, f"{what}.quaternion_wxyz must be a unit quaternion (norm {norm:.4g})")
+    return pos, quat_normalize(quat)
+
+
+def static_hoi_from_dict(data: object, src: str = "static_hoi.json") -> StaticHOI:
+    """Validate the static-HOI dict (layout in the module docstring of :mod:`anchorhoi_sim.compose`)."""
+    if not isinstance(data, dict) or not isinstance(data.get("human"), dict):
+        raise InputError(src, "expected {'human': {'joints3d': {name: [x, y, z]}}, 'object': {...}}")
+    up = data.get("world_up", "z")
+    if up != "z":
+        raise InputError(src, f"world_up must be 'z' (Z-up metres), got {up!r}; convert Y-up data first")
+    joints = data["human"].get("joints3d")
+    if not isinstance(joints, dict) or not joints:
+        raise InputError(src, "human.joints3d must map SMPL-X joint names to [x, y, z]")
+    unknown = [n for n in joints if n not in SMPLX_JOINT_NAMES]
+    if unknown:
+        raise InputError(src, f"unknown joint name(s) {', '.join(map(str, unknown[:5]))}; expected SMPL-X names")
+    j3d = {n: _finite_vector(v, 3, f"human.joints3d.{n}", src) for n, v in joints.items()}
+    body = [n for n in j3d if n in BODY_JOINT_NAMES]
+    if "pelvis" not in j3d or len(body) < 6:
+        raise InputError(src, f"human.joints3d needs the pelvis and at least 6 body joints (has {len(body)})")
+    pos = quat = None
+    if data.get("object") is not None:
+        pos, quat = parse_object_pose(data["object"], src)
+    return StaticHOI(j3d, pos, quat, src)
+
+
+def read_static_hoi(path: str | os.PathLike[str]) -> StaticHOI:
+    """Read and validate ``static_hoi.json``."""
+    return static_hoi_from_dict(_read_json(path, "static HOI"), str(path))
+
+
+def _read_json(path: str | os.PathLike[str], what: str) -> object:
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(p, f"{what} file not found")
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(p, f"not valid JSON ({exc.__class__.__name__}: {exc})") from None
+
+
+@dataclass(frozen=True)
+class SMPLXParams:
+    """SMPL-X body parameters of one frame (SMPL-X's Y-up model frame, radians, metres)."""
+
+    global_orient: NDArray[np.float64]        # (3,) axis-angle
+    body_pose: NDArray[np.float64]            # (21, 3) axis-angle, SMPL-X joints 1..21
+    transl: NDArray[np.float64]               # (3,) metres
+    betas: NDArray[np.float64] | None = None  # (n,)
+
+
+def smplx_params_from_arrays(arrays: Mapping[str, object], src: str = "SMPL-X parameters") -> SMPLXParams:
+    """Validate SMPL-X arrays; a leading frame axis (e.g. ``(1, 63)``) is accepted and frame 0 is used."""
+    def get(key: str, size: int, required: bool = True) -> NDArray[np.float64] | None:
+        if key not in arrays:
+            if required:
+                raise InputError(src, f"missing {key!r} (need global_orient, body_pose, transl; betas optional)")
+            return None
+        try:
+            a = np.asarray(arrays[key], dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(src, f"{key} is not numeric") from None
+        if a.size % size or a.size == 0:
+            raise InputError(src, f"{key} must hold {size} values per frame, got shape {a.shape}")
+        a = a.reshape(-1, size)[0]
+        if not np.all(np.isfinite(a)):
+            raise InputError(src, f"{key} contains NaN or infinite values")
+        return a
+
+    betas = None
+    if "betas" in arrays:
+        b = np.asarray(arrays["betas"], dtype=float)
+        betas = b.reshape(-1) if b.ndim <= 1 else b.reshape(b.shape[0], -1)[0]
+        if not np.all(np.isfinite(betas)):
+            raise InputError(src, "betas contains NaN or infinite values")
+    return SMPLXParams(get("global_orient", 3), get("body_pose", 63).reshape(21, 3), get("transl", 3), betas)
+
+
+def read_smplx_params(path: str | os.PathLike[str]) -> SMPLXParams:
+    """Read SMPL-X parameters from ``.npz`` (keys ``global_orient``, ``body_pose``, ``transl``, ``betas``)
+    or ``.json`` (same keys, nested lists)."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(p, "SMPL-X parameter file not found")
+    if p.suffix.lower() == ".json":
+        data = _read_json(p, "SMPL-X parameter")
+        if not isinstance(data, dict):
+            raise InputError(p, "expected a JSON object with global_orient, body_pose, transl")
+        return smplx_params_from_arrays(data, str(p))
+    try:
+        with np.load(p, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError) as exc:
+        raise InputError(p, f"not a readable .npz ({' '.join(str(exc).split())})") from None
+    return smplx_params_from_arrays(arrays, str(p))

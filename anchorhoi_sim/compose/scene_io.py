@@ -1,0 +1,77 @@
+"""Writing the composed frame 0: a new scene, or the static keyframe of an existing one."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike
+
+from anchorhoi_sim.compose.constants import STATIC_KEY
+from anchorhoi_sim.compose.pipelines import ComposeResult
+from anchorhoi_sim.errors import InputError
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        return float(v)
+    if isinstance(v, (np.integer, int)) and not isinstance(v, bool):
+        return int(v)
+    return v
+
+
+def write_composed_scene(result: ComposeResult, asset, out: str | os.PathLike[str], *, camera=None,
+                         density: float | None = 1000.0, total_mass: float | None = None,
+                         overwrite: bool = False, provenance: dict | None = None):
+    """Write a new scene directory whose ``static`` keyframe is the composed frame 0 (complete or
+    absent). The manifest records the fit metrics and, for a mannequin, its bone lengths so later
+    commands can rebuild the same avatar."""
+    from anchorhoi_sim.model.scene import write_scene
+
+    prov = {"compose": _jsonable(result.metrics)}
+    bones = result.avatar.source.get("bone_lengths") if result.avatar.name == "mannequin" else None
+    if bones:
+        prov["avatar_bone_lengths"] = {k: float(v) for k, v in bones.items()}
+    if provenance:
+        prov.update(provenance)
+    return write_scene(result.avatar, asset, out, camera=camera, density=density, total_mass=total_mass,
+                       object_pose=result.object_pose, human_qpos=result.human_qpos, overwrite=overwrite,
+                       provenance=prov)
+
+
+def set_static_keyframe(scene_dir: str | os.PathLike[str], qpos: ArrayLike) -> Path:
+    """Rewrite ``<key name="static" qpos=...>`` of an existing ``scene_dir/scene.xml`` in place
+    (validated by loading the edited scene; written to a temporary file and renamed)."""
+    scene_xml = Path(scene_dir) / "scene.xml"
+    if not scene_xml.is_file():
+        raise InputError(scene_dir, "is not a scene directory (no scene.xml)")
+    q = np.asarray(qpos, dtype=float).reshape(-1)
+    if not np.all(np.isfinite(q)):
+        raise InputError(scene_xml, "the new keyframe qpos is not finite")
+    tree = ET.parse(scene_xml)
+    key = tree.getroot().find(f"./keyframe/key[@name='{STATIC_KEY}']")
+    if key is None:
+        raise InputError(scene_xml, f"has no keyframe {STATIC_KEY!r}")
+    key.set("qpos", " ".join(f"{v:.9g}" for v in q))
+    fd, tmp = tempfile.mkstemp(prefix=".scene.xml.partial-", suffix=".xml", dir=scene_xml.parent)
+    os.close(fd)
+    try:
+        tree.write(tmp, encoding="unicode", xml_declaration=False)
+        try:
+            model = mujoco.MjModel.from_xml_path(tmp)
+        except ValueError as exc:
+            raise InputError(scene_xml, f"the edited keyframe does not load: {' '.join(str(exc).split())}") from None
+        if model.nq != q.size:
+            raise InputError(scene_xml, f"the scene has nq = {model.nq}, the keyframe has {q.size} values")
+        os.replace(tmp, scene_xml)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    return scene_xml
