@@ -333,13 +333,13 @@ def test_smplx_params_file(tmp_path):
         C.read_smplx_params(tmp_path / "p.json")
 
 
-def _cli(monkeypatch, argv):
+def _cli(argv):
     import anchorhoi_sim.cli as cli
 
     return cli.main(argv)
 
 
-def test_cli_compose_static_hoi(truth, tmp_path, monkeypatch, capsys):
+def test_cli_compose_static_hoi(truth, tmp_path, capsys):
     avatar, model, q = truth
     hoi = {"human": {"joints3d": _joints_of(model, q, avatar.joint_names)},
            "object": {"position": [2.0, 1.5, 0.14], "quaternion_wxyz": [1, 0, 0, 0]}}
@@ -347,7 +347,7 @@ def test_cli_compose_static_hoi(truth, tmp_path, monkeypatch, capsys):
     path.write_text(json.dumps(hoi))
     out = tmp_path / "scene"
     args = ["compose", "--static-hoi", str(path), "--object", str(bundled_object("box")), "--out", str(out)]
-    assert _cli(monkeypatch, args) == 0
+    assert _cli(args) == 0
     assert "joint error" in capsys.readouterr().out
     m = mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
     qk = m.key_qpos[m.key("static").id]
@@ -358,23 +358,23 @@ def test_cli_compose_static_hoi(truth, tmp_path, monkeypatch, capsys):
     manifest = json.loads((out / "anchorhoi_sim.json").read_text())
     assert manifest["compose"]["mode"] == "joints3d" and "avatar_bone_lengths" in manifest
     # The contacts command rebuilds the same avatar from the manifest (bone lengths) without options.
-    assert _cli(monkeypatch, ["contacts", "--scene", str(out), "--interaction", "hold",
+    assert _cli(["contacts", "--scene", str(out), "--interaction", "hold",
                               "--out", str(tmp_path / "c.json")]) == 0
     # Existing output is not overwritten; bad input is one line, exit 2, nothing written.
-    assert _cli(monkeypatch, args) == 2
+    assert _cli(args) == 2
     assert "--overwrite" in capsys.readouterr().err
     bad = tmp_path / "bad"
     (tmp_path / "hoi_bad.json").write_text('{"human": {"joints3d": {"pelvis": [0, 0, 1]}}}')
-    assert _cli(monkeypatch, ["compose", "--static-hoi", str(tmp_path / "hoi_bad.json"), "--object",
+    assert _cli(["compose", "--static-hoi", str(tmp_path / "hoi_bad.json"), "--object",
                               str(bundled_object("box")), "--out", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "hoi_bad.json" in err and not bad.exists()
-    assert _cli(monkeypatch, ["compose", "--views", str(tmp_path), str(tmp_path), "--cameras", str(path),
+    assert _cli(["compose", "--views", str(tmp_path), str(tmp_path), "--cameras", str(path),
                               "--object", str(bundled_object("box")), "--out", str(bad)]) == 2
     assert "one camera file per view" in capsys.readouterr().err and not bad.exists()
-    assert _cli(monkeypatch, ["compose", "--object", str(bundled_object("box")), "--out", str(bad)]) == 2
+    assert _cli(["compose", "--object", str(bundled_object("box")), "--out", str(bad)]) == 2
     assert "one of the arguments" in capsys.readouterr().err
-    assert _cli(monkeypatch, ["compose", "--help"]) == 0
+    assert _cli(["compose", "--help"]) == 0
     text = capsys.readouterr().out
     for option in ("--static-hoi", "--views", "--cameras", "--smplx-params", "--frame", "--no-fit-scale",
                    "--object-pose", "--contacts", "--camera", "--object", "--avatar", "--out", "--overwrite"):

@@ -243,20 +243,20 @@ def test_unknown_interaction_and_region():
     assert C.regions_for("hold", ["back"]) == ("back",)
 
 
-def _cli(monkeypatch, argv):
+def _cli(argv):
     import anchorhoi_sim.cli as cli
 
     return cli.main(argv)
 
 
-def test_cli_contacts(sitting, avatar, seat, tmp_path, monkeypatch, capsys):
+def test_cli_contacts(sitting, avatar, seat, tmp_path, capsys):
     from anchorhoi_sim.model.scene import write_scene
 
     model, q = sitting
     scene = tmp_path / "scene"
     write_scene(avatar, seat, scene, human_qpos=q[:-7], object_pose=(q[-7:-4], q[-4:]))
     out = tmp_path / "contacts.json"
-    assert _cli(monkeypatch, ["contacts", "--scene", str(scene), "--interaction", "sit", "--out", str(out)]) == 0
+    assert _cli(["contacts", "--scene", str(scene), "--interaction", "sit", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     cs = C.read_contacts(out)
     assert len(cs.pairs) >= 10 and f"{len(cs.pairs)} contact pairs" in printed
@@ -264,20 +264,20 @@ def test_cli_contacts(sitting, avatar, seat, tmp_path, monkeypatch, capsys):
     assert len(direct.pairs) == len(cs.pairs)
     before = out.read_bytes()
     # Refuses to overwrite, and bad input is one line with exit status 2; nothing is written.
-    assert _cli(monkeypatch, ["contacts", "--scene", str(scene), "--interaction", "sit", "--out", str(out)]) == 2
+    assert _cli(["contacts", "--scene", str(scene), "--interaction", "sit", "--out", str(out)]) == 2
     assert "already exists" in capsys.readouterr().err
     assert out.read_bytes() == before
     bad = tmp_path / "bad.json"
-    assert _cli(monkeypatch, ["contacts", "--scene", str(scene), "--interaction", "juggle", "--out", str(bad)]) == 2
+    assert _cli(["contacts", "--scene", str(scene), "--interaction", "juggle", "--out", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "unknown interaction" in err and not bad.exists()
-    assert _cli(monkeypatch, ["contacts", "--scene", str(tmp_path), "--interaction", "sit", "--out", str(bad)]) == 2
+    assert _cli(["contacts", "--scene", str(tmp_path), "--interaction", "sit", "--out", str(bad)]) == 2
     assert "no scene.xml" in capsys.readouterr().err and not bad.exists()
     # A scene built from another avatar is refused rather than paired against the wrong surface.
-    assert _cli(monkeypatch, ["contacts", "--scene", str(scene), "--interaction", "sit", "--avatar",
+    assert _cli(["contacts", "--scene", str(scene), "--interaction", "sit", "--avatar",
                               "mannequin:height=1.6", "--out", str(bad)]) == 2
     assert "differs from the avatar" in capsys.readouterr().err and not bad.exists()
-    assert _cli(monkeypatch, ["contacts", "--help"]) == 0
+    assert _cli(["contacts", "--help"]) == 0
     text = capsys.readouterr().out
     for option in ("--scene", "--interaction", "--regions", "--num-object-points", "--seed", "--tau-d",
                    "--tau-n", "--sigma", "--out", "--overwrite"):
