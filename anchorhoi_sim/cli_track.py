@@ -23,20 +23,35 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from anchorhoi_sim.bench.runner import bench_scenario
     from anchorhoi_sim.bench.scenarios import SCENARIOS
 
-    if args.real:
-        from anchorhoi_sim.errors import InputError
-
-        raise InputError(args.real, "--real is not implemented yet (real-capture scoring is pending)")
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+    if args.scenario == "none":
+        names = ()
     rows, base = [], []
     for n in names:
         r, b = bench_scenario(n, args.frames, baselines=not args.no_baselines)
         rows.append(r)
         base.extend(b)
         print(format_table([r], TRACK_COLUMNS), flush=True)
-    print("\ntracking\n" + format_table(rows, TRACK_COLUMNS))
+    if rows:
+        print("\ntracking\n" + format_table(rows, TRACK_COLUMNS))
+        stage_cols = [("scenario", "scenario", "{}")] + [(k, k[2:].replace("_", " ") + " s", "{:.2f}")
+                                                          for k in rows[0] if k.startswith("t_")]
+        print("\nstage timings\n" + format_table(rows, stage_cols))
     if base:
         print("\nbaselines (same objective)\n" + format_table(base, BASELINE_COLUMNS))
+    if args.real is not None:
+        from pathlib import Path
+
+        from anchorhoi_sim.bench.real import DEFAULT_REAL, bench_real
+
+        real = Path(args.real) if args.real else DEFAULT_REAL
+        if not args.real and not (real / "camera.json").is_file():
+            print(f"real capture: {real} is absent, skipped")
+        else:
+            r = bench_real(real)
+            cols = [c for c in TRACK_COLUMNS if c[0] in ("scenario", "frames", "mpjpe", "pa_mpjpe", "obj_pos",
+                                                            "seconds", "fps")]
+            print("\nreal capture\n" + format_table([r], cols) + f"\nnotes: {r['notes']}")
     return 0
 
 
@@ -52,13 +67,16 @@ def register(subparsers) -> None:
     t.add_argument("--masks", metavar="DIR", help="person/object masks (not supported yet: rejected)")
     t.add_argument("--weights", metavar="k=v,...", help="objective weights, e.g. keypoints=1,contact=1e5")
     t.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
-    t.add_argument("--iterations", type=int, default=6, help="whole-sequence LM iterations after the warm start (default 6)")
+    t.add_argument("--iterations", type=int, default=25, help="maximum whole-sequence LM iterations of the final solve (default 25; "
+                   "stops earlier on relative cost decrease < 1e-4)")
     t.add_argument("--overwrite", action="store_true", help="replace RUN if it is an earlier anchorhoi-sim run")
     t.set_defaults(func=_track_entry)
     b = subparsers.add_parser("bench", help="tracking benchmark with ground truth and baselines")
-    b.add_argument("--scenario", choices=("sit", "carry", "push", "all"), default="all")
+    b.add_argument("--scenario", choices=("sit", "carry", "push", "all", "none"), default="all",
+                   help="synthetic scenario(s) to run ('none' with --real: only the capture)")
     b.add_argument("--frames", type=int, default=150)
-    b.add_argument("--real", metavar="DIR", help="score a real capture directory (not implemented yet: rejected)")
+    b.add_argument("--real", metavar="DIR", nargs="?", const="",
+                   help="also score a real capture (default ../shared/real/plasticbox_000; skipped if absent)")
     b.add_argument("--no-baselines", action="store_true", help="skip Adam / scipy baselines")
     b.set_defaults(func=_cmd_bench)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from anchorhoi_sim.bench.report import f1, pose_errors, procrustes, rotation_error_deg
+from anchorhoi_sim.bench.report import f1, macro_f1, pose_errors, procrustes, rotation_error_deg
 
 
 def test_metrics_on_known_values():
@@ -17,6 +17,10 @@ def test_metrics_on_known_values():
     R = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])
     np.testing.assert_allclose(procrustes(2 * G[0] @ R.T, G[0]), G[0], atol=1e-9)
     assert f1(np.array([[1, 0], [1, 1]]), np.array([[1, 0], [0, 1]])) == pytest.approx(0.8)
+    truth = np.array([1, 1, 1, 1, 0, 0])
+    assert f1(np.ones(6, np.uint8), truth) == pytest.approx(0.8)        # "always engaged" looks good ...
+    assert macro_f1(np.ones(6, np.uint8), truth) == pytest.approx(0.4)  # ... but not on the macro F1
+    assert macro_f1(truth, truth) == pytest.approx(1.0)
     q = np.array([[1.0, 0, 0, 0]])
     qz = np.array([[np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)]])
     assert rotation_error_deg(q, qz)[0] == pytest.approx(45.0)

@@ -201,3 +201,48 @@ def test_grounding_pulls_floating_feet_down(scene):
     assert on_floor < 1e-3 * lifted
     res = levenberg_marquardt(prob, q, max_iterations=5, progress=False)
     assert res.costs["ground"] < 1e-3 * lifted                  # the lowest foot is back on the floor
+
+
+def test_fit_switches_finds_one_change_point_and_respects_support():
+    from anchorhoi_sim.track.labels import fit_switches
+
+    rng = np.random.default_rng(0)
+    T = 60
+    # engaged cost minus released cost, after the estimator's noise margin: below 0 while in contact ...
+    diff = rng.normal(-10.0, 5.0, T)
+    diff[40:] += 60.0                            # ... until the hands leave at frame 40
+    free = np.ones(T, bool)
+    lab = fit_switches(diff, np.zeros(T), free, switch_penalty=100.0)
+    assert lab[:40].all() and not lab[40:].any()
+    # a release may start only where the object rests on its support
+    resting = np.zeros(T, bool)
+    resting[45:] = True
+    lab = fit_switches(diff, np.zeros(T), resting, switch_penalty=100.0)
+    assert lab[:45].all() and not lab[45:].any()
+    # isolated costly frames below the switch penalty never release (no per-frame flicker)
+    spiky = rng.normal(-10.0, 5.0, T)
+    spiky[[10, 30, 50]] = 80.0
+    lab = fit_switches(spiky, np.zeros(T), free, switch_penalty=100.0)
+    assert lab.all()
+
+
+def test_cli_track_copies_contacts_into_the_run(scene, tmp_path, monkeypatch):
+    import json
+
+    from anchorhoi_sim import cli
+    from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
+    from anchorhoi_sim.keypoints.camera import write_camera
+    from anchorhoi_sim.track.run import contact_pairs_to_json
+
+    scene_dir, model, cam = scene
+    q = np.tile(static_qpos(model), (4, 1))
+    seq, _ = render_keypoints(model, q, cam, drop_rate=0.0)
+    write_keypoints(seq, tmp_path / "kp")
+    write_camera(cam, tmp_path / "cam.json")
+    pairs = [ContactPair("left_wrist", np.array([0.0, 0.09, 0.0]), np.array([0.0, -0.16, 0.05]))]
+    (tmp_path / "c.json").write_text(json.dumps(contact_pairs_to_json(pairs)))
+    rc = cli.main(["track", "--scene", str(scene_dir), "--keypoints", str(tmp_path / "kp"), "--camera",
+                   str(tmp_path / "cam.json"), "--out", str(tmp_path / "run"), "--contacts", str(tmp_path / "c.json"),
+                   "--iterations", "2"])
+    assert rc == 0
+    assert (tmp_path / "run" / "contacts.json").read_bytes() == (tmp_path / "c.json").read_bytes()

@@ -4,7 +4,8 @@ MPJPE: mean over frames and the 22 SMPL-X bodies of |(p - p_pelvis) - (g - g_pel
 root-aligned); PA-MPJPE after a per-frame similarity Procrustes fit. Object errors: mean position
 (mm) and rotation (deg) error. Penetration: max human-object depth over all frames (mm, exact
 ``mj_geomDistance`` capsule/hull). Contact: fraction of ground-truth engaged frames whose contact
-pairs are all within 10 mm. Label F1 over frames x contact groups.
+pairs are all within 10 mm. Label F1 over frames x contact groups (positive class) and macro F1 (mean of the engaged- and
+released-class F1).
 """
 
 from __future__ import annotations
@@ -60,6 +61,13 @@ def f1(pred: NDArray[np.uint8], truth: NDArray[np.uint8]) -> float:
     return 1.0 if tp + fp + fn == 0 else 2 * tp / max(2 * tp + fp + fn, 1e-12)
 
 
+def macro_f1(pred: NDArray[np.uint8], truth: NDArray[np.uint8]) -> float:
+    """Mean of the engaged-class and the released-class F1 (the trivial "always engaged" scores 0.5
+    at best when a release exists)."""
+    p, t = np.asarray(pred).astype(np.uint8), np.asarray(truth).astype(np.uint8)
+    return 0.5 * (f1(p, t) + f1(1 - p, 1 - t))
+
+
 def format_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
     """A plain-text table; ``columns`` = ``[(key, header, format)]``."""
     head = [h for _, h, _ in columns]
@@ -74,6 +82,7 @@ TRACK_COLUMNS = [("scenario", "scenario", "{}"), ("frames", "T", "{:d}"), ("mpjp
                  ("pa_mpjpe", "PA-MPJPE mm", "{:.1f}"), ("obj_pos", "obj pos mm", "{:.1f}"),
                  ("obj_rot", "obj rot deg", "{:.2f}"), ("pen", "max pen mm", "{:.2f}"),
                  ("contact_ok", "contact<=10mm %", "{:.1f}"), ("label_f1", "label F1", "{:.3f}"),
+                 ("label_macro_f1", "macro F1", "{:.3f}"),
                  ("seconds", "wall s", "{:.2f}"), ("fps", "frames/s", "{:.1f}")]
 BASELINE_COLUMNS = [("scenario", "scenario", "{}"), ("frames", "T", "{:d}"), ("method", "method", "{}"),
                     ("cost", "final cost", "{:.1f}"), ("seconds", "wall s", "{:.2f}"),

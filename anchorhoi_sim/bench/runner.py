@@ -10,7 +10,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from anchorhoi_sim.bench.report import body_positions, f1, pose_errors, rotation_error_deg
+from anchorhoi_sim.bench.report import body_positions, f1, macro_f1, pose_errors, rotation_error_deg
 from anchorhoi_sim.track.residuals import evaluate
 
 
@@ -30,11 +30,12 @@ def score(problem, model, qpos, gt_qpos, labels=None, gt_labels=None) -> dict:
         frames = eng.any(axis=1)
         out["contact_ok"] = 100.0 * float(ok[frames].all(axis=1).mean()) if frames.any() else 100.0
         out["label_f1"] = f1(labels, gt_labels) if labels is not None else float("nan")
+        out["label_macro_f1"] = macro_f1(labels, gt_labels) if labels is not None else float("nan")
     return out
 
 
 def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None = None, baselines: bool = True,
-                   adam_iterations: int = 1000, scipy_frames: int = 6, iterations: int = 6,
+                   adam_iterations: int = 1000, scipy_frames: int = 6, iterations: int = 25,
                    progress: bool = True, cache_dir=None) -> tuple[dict, list[dict]]:
     """Track scenario ``name`` through real files; returns (metrics row, baseline rows)."""
     from anchorhoi_sim.bench.baselines import adam, scipy_least_squares
@@ -64,14 +65,17 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     problem = build_problem(sc.model, sc.camera, seq.format, seq.xy, seq.conf, sc.contacts)
     col = {g: i for i, g in enumerate(problem.contact_groups)}
     problem.contact_weight = np.stack([result.labels[:, col[c.body]] for c in problem.contacts], 1).astype(float)
+    from anchorhoi_sim.track.run import object_rest
+    problem.object_rest = object_rest(result.labels)
     row = {"scenario": name, "frames": frames, "seconds": wall, "fps": frames / wall,
            "solve_seconds": result.seconds, "occluded": rinfo["occluded_fraction"],
+           **{f"t_{k.replace(' ', '_')}": v for k, v in result.stages.items()},
            **score(problem, sc.model, motion.qpos, sc.qpos, result.labels, sc.labels)}
     base_rows = []
     if baselines:
         lm_cost = evaluate(problem, result.qpos, jac=False).cost
         lm_time = result.passes[-1].seconds
-        q0 = result.passes[0].qpos if len(result.passes) > 1 else np.tile(problem.static_qpos, (frames, 1))
+        q0 = result.final_start
         # same objective as LM's final pass (labels fixed), same start as that pass
         from anchorhoi_sim.track.solver import levenberg_marquardt
         lm = levenberg_marquardt(problem, q0, max_iterations=iterations, progress=False)
@@ -86,6 +90,7 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
             small = build_problem(sc.model, sc.camera, seq.format, seq.xy[:scipy_frames], seq.conf[:scipy_frames],
                                   sc.contacts)
             small.contact_weight = problem.contact_weight[:scipy_frames]
+            small.object_rest = problem.object_rest[:scipy_frames - 1]
             qs0 = q0[:scipy_frames]
             lm_s = levenberg_marquardt(small, qs0, max_iterations=iterations, progress=False)
             _, c, s = scipy_least_squares(small, qs0)

@@ -1,32 +1,80 @@
-"""Per-frame contact labels (engaged / released) from the evidence of an object-unconstrained pass.
+"""Contact labels (engaged / released) by a hypothesis test with change points.
 
-Evidence per contact group g (a human body carrying anchor contacts) at frame t, from a solve in
-which contacts do not pull (the object then stays where it is, damped):
+Two solutions of the sequence are compared per frame and contact group g (a human body carrying
+anchor contacts):
 
-* touch: the group's human contact points lie within ``tau_touch`` of their object points on the
-  object as it currently is (hand on a resting box, buttocks on the seat);
-* rigid grasp: the object pose implied by the group's body, ``X_g(t) X_g(static)^-1 O(static)``,
-  agrees (object contact points within ``tau_rigid``) with the pose implied by another group, and
-  that implied object does not sink below the floor by more than ``tau_floor`` (two hands that keep
-  their grip geometry are carrying or pushing the object; hands that open or drop are not).
+* hypothesis E ("engaged"): the whole sequence solved with every contact engaged and the object free
+  (contacts hold the object rigidly; this also keeps the grip width where wrists are occluded);
+* hypothesis R ("released"): the warm start, which fits the keypoints with no contact at all.
 
-A group is engaged when touch or rigid grasp holds; labels are then median-filtered over
-``window`` frames. A single-group contact that moves the object cannot be told from a hand leaving
-it without object observations (masks): such a group is labelled by touch only.
+Evidence (cost units of the objective, ``1/2 |r|^2``):
+
+* ``engaged_cost[t, g]``: robust keypoint cost of g's kinematic chain (e.g. shoulder, elbow, wrist)
+  under E + g's contact cost under E (forcing a contact that is not there distorts the chain or
+  stretches the contact). Penetration under E is not used: it is shared by all groups and, with a
+  few iterations, mostly reflects the unconverged solve;
+* ``released_cost[t, g]``: the same chain's keypoint cost under R.
+
+Physics, from the object's clearance above the floor under E (lowest hull vertex, m):
+
+* a group that cannot grasp (thighs, buttocks, back, feet: support contacts) cannot hold an object
+  that is lifted off its support (clearance > ``lift_tol``, 4 cm by default: the hypothesis solve is not converged): there it is released;
+* a grasping group (hands) can let go only while the object rests on its support (clearance
+  <= ``lift_tol``): an engaged -> released switch is allowed only on such frames.
+
+Labels are then fitted per group as the state sequence that minimises the summed evidence plus
+``switch_penalty`` per switch (dynamic programming over frames), starting engaged at frame 0 (the
+static HOI, from which the contacts come): a change point model, not a per-frame threshold.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import median_filter
 
 from anchorhoi_sim.track.problem import TrackProblem
 
+#: Bodies that can grasp (hold an object off its support).
+GRASP_BODIES = frozenset({"left_wrist", "right_wrist", "left_elbow", "right_elbow"})
 
-def _pose(d: mujoco.MjData, body: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    return d.xmat[body].reshape(3, 3).copy(), d.xpos[body].copy()
+#: OpenPose keypoints of each contact body's kinematic chain (fallback: every keypoint).
+CHAIN_KEYPOINTS: dict[str, tuple[str, ...]] = {
+    "left_wrist": ("lshoulder", "lelbow", "lwrist"),
+    "right_wrist": ("rshoulder", "relbow", "rwrist"),
+    "left_elbow": ("lshoulder", "lelbow", "lwrist"),
+    "right_elbow": ("rshoulder", "relbow", "rwrist"),
+    "left_hip": ("lhip", "lknee", "lankle"),
+    "right_hip": ("rhip", "rknee", "rankle"),
+    "left_knee": ("lhip", "lknee", "lankle"),
+    "right_knee": ("rhip", "rknee", "rankle"),
+    "left_foot": ("lknee", "lankle", "lbigtoe", "lsmalltoe", "lheel"),
+    "right_foot": ("rknee", "rankle", "rbigtoe", "rsmalltoe", "rheel"),
+    "left_ankle": ("lknee", "lankle", "lbigtoe", "lsmalltoe", "lheel"),
+    "right_ankle": ("rknee", "rankle", "rbigtoe", "rsmalltoe", "rheel"),
+    "pelvis": ("lhip", "rhip", "neck"),
+    "spine1": ("lhip", "rhip", "neck", "lshoulder", "rshoulder"),
+    "spine2": ("lhip", "rhip", "neck", "lshoulder", "rshoulder"),
+    "spine3": ("lhip", "rhip", "neck", "lshoulder", "rshoulder"),
+}
+
+
+@dataclass
+class LabelEvidence:
+    """Per-frame evidence of the hypothesis test.
+
+    Attributes:
+        engaged_cost / released_cost: ``(T, C)`` cost of each state per frame and group.
+        clearance: ``(T,)`` m, lowest object hull point above the floor under hypothesis E.
+        grasp: ``(C,)`` whether each group can grasp.
+    """
+
+    engaged_cost: NDArray[np.float64]
+    released_cost: NDArray[np.float64]
+    clearance: NDArray[np.float64]
+    grasp: NDArray[np.bool_]
 
 
 def _hull_vertices(model: mujoco.MjModel, obj: int) -> NDArray[np.float64]:
@@ -46,79 +94,115 @@ def _hull_vertices(model: mujoco.MjModel, obj: int) -> NDArray[np.float64]:
     return np.concatenate(pts) if pts else np.zeros((1, 3))
 
 
-def estimate_contact_labels(problem: TrackProblem, qpos: NDArray[np.float64], *, tau_touch: float = 0.03,
-                            tau_rigid: float = 0.04, tau_floor: float = 0.03, window: int = 7
-                            ) -> tuple[NDArray[np.uint8], dict[str, NDArray[np.float64]]]:
-    """Labels ``(T, C)`` (1 = engaged) per contact group and the evidence arrays (m)."""
-    m, d, lay = problem.model, problem.data, problem.layout
-    groups = problem.contact_groups
-    T, C = len(qpos), len(groups)
-    obj = lay.object_body
-    gbody = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, g) for g in groups]
-    members = [[p for p, c in enumerate(problem.contacts) if c.body == g] for g in groups]
-    hp = np.array([c.human_point for c in problem.contacts]).reshape(-1, 3)
-    op = np.array([c.object_point for c in problem.contacts]).reshape(-1, 3)
+def object_clearance(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(T,)`` m: lowest object hull vertex above the floor (z of the ``floor`` geom, else 0)."""
+    m, d = problem.model, problem.data
+    obj = problem.layout.object_body
     verts = _hull_vertices(m, obj)
-
-    d.qpos[:] = problem.static_qpos
-    mujoco.mj_kinematics(m, d)
-    Ro0, po0 = _pose(d, obj)
-    rel = []                                     # object pose in each group body's frame, static HOI
-    for b in gbody:
-        Rb, pb = _pose(d, b)
-        rel.append((Rb.T @ Ro0, Rb.T @ (po0 - pb)))
-
-    touch = np.zeros((T, C))
-    rigid = np.full((T, C), np.inf)
-    floor = np.zeros((T, C))
-    for t in range(T):
-        d.qpos[:] = qpos[t]
+    a = int(m.jnt_qposadr[int(m.body_jntadr[obj])])
+    floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    fz = 0.0
+    if floor >= 0:
         mujoco.mj_kinematics(m, d)
-        Ro, po = _pose(d, obj)
-        implied = []
-        for c, b in enumerate(gbody):
-            Rb, pb = _pose(d, b)
-            ps = members[c]
-            xh = hp[ps] @ Rb.T + pb
-            xo = op[ps] @ Ro.T + po
-            touch[t, c] = float(np.linalg.norm(xh - xo, axis=1).mean())
-            Ri, pi = Rb @ rel[c][0], Rb @ rel[c][1] + pb
-            implied.append((Ri, pi))
-            floor[t, c] = float((verts @ Ri.T + pi)[:, 2].min())
-        for c in range(C):
-            for k in range(C):
-                if k == c:
-                    continue
-                a = op @ implied[c][0].T + implied[c][1]
-                b = op @ implied[k][0].T + implied[k][1]
-                rigid[t, c] = min(rigid[t, c], float(np.linalg.norm(a - b, axis=1).max()))
-    # grip: the groups' contact points keep their static separation (hands around the object) and do
-    # not sink below their static height (the held object would go into the floor). Wrist rotations are
-    # not observed by body keypoints, so this uses positions only; it is informative only when the
-    # separation actually varies over the sequence (not fixed by the skeleton, e.g. both thighs).
-    grip = np.zeros((T, C), bool)
-    if C >= 2:
-        cen = np.zeros((T, C, 3))
-        cen0 = np.zeros((C, 3))
-        for t in range(-1, T):
-            d.qpos[:] = problem.static_qpos if t < 0 else qpos[t]
-            mujoco.mj_kinematics(m, d)
-            for c, b in enumerate(gbody):
-                Rb, pb = _pose(d, b)
-                x = (hp[members[c]] @ Rb.T + pb).mean(axis=0)
-                if t < 0:
-                    cen0[c] = x
-                else:
-                    cen[t, c] = x
-        for c in range(C):
-            others = [k for k in range(C) if k != c]
-            sep = np.stack([np.linalg.norm(cen[:, c] - cen[:, k], axis=1) for k in others], 1)
-            sep0 = np.array([np.linalg.norm(cen0[c] - cen0[k]) for k in others])
-            dev = np.abs(sep - sep0).min(axis=1)
-            if np.ptp(sep) > 3 * tau_rigid:
-                grip[:, c] = (dev < tau_rigid) & (cen[:, c, 2] > cen0[c, 2] - tau_floor)
-        rigid = np.minimum(rigid, np.where(grip, 0.0, np.inf))
-    engaged = (touch < tau_touch) | grip
-    if window > 1 and T >= window:
-        engaged = median_filter(engaged.astype(np.uint8), size=(window, 1), mode="nearest").astype(bool)
-    return engaged.astype(np.uint8), {"touch": touch, "rigid": rigid, "floor": floor}
+        fz = float(d.geom_xpos[floor, 2])
+    R = np.zeros(9)
+    out = np.empty(len(qpos))
+    for t, q in enumerate(qpos):
+        mujoco.mju_quat2Mat(R, q[a + 3:a + 7])
+        out[t] = float((verts @ R.reshape(3, 3)[2] + q[a + 2]).min()) - fz
+    return out
+
+
+def _chain_columns(problem: TrackProblem, group: str) -> NDArray[np.int_]:
+    """Residual columns (``2K`` layout) of the keypoints of ``group``'s chain."""
+    names = [problem.model.site(int(s)).name.removeprefix("kp_") for s in problem.site_ids]
+    chain = CHAIN_KEYPOINTS.get(group)
+    ks = [k for k, n in enumerate(names) if chain is None or n in chain] or list(range(len(names)))
+    return np.array([c for k in ks for c in (2 * k, 2 * k + 1)], dtype=int)
+
+
+def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
+                        q_released: NDArray[np.float64], *, lift_tol: float = 0.04) -> LabelEvidence:
+    """Evidence (see module docstring) from the all-engaged solution and the contact-free one.
+
+    ``problem.contact_weight`` is ignored (all pairs count under hypothesis E)."""
+    from anchorhoi_sim.track.residuals import evaluate
+
+    groups = problem.contact_groups
+    saved = problem.contact_weight
+    problem.contact_weight = np.ones((problem.T, len(problem.contacts)))
+    try:
+        ev_e = evaluate(problem, q_engaged, jac=False, blocks=("keypoints", "contact"))
+    finally:
+        problem.contact_weight = saved
+    ev_r = evaluate(problem, q_released, jac=False, blocks=("keypoints",))
+    w = problem.weights
+    C = len(groups)
+    E = np.zeros((problem.T, C))
+    Rc = np.zeros((problem.T, C))
+    grasp = np.array([g in GRASP_BODIES for g in groups], bool)
+    for c, g in enumerate(groups):
+        cols = _chain_columns(problem, g)
+        members = [p for p, pc in enumerate(problem.contacts) if pc.body == g]
+        E[:, c] = 0.5 * (ev_e.kp_r[:, cols] ** 2).sum(axis=1) \
+            + 0.5 * w["contact"] * (ev_e.contact_dist[:, members] ** 2).sum(axis=1)
+        Rc[:, c] = 0.5 * (ev_r.kp_r[:, cols] ** 2).sum(axis=1)
+    clear = object_clearance(problem, q_engaged)
+    lifted = clear > lift_tol
+    if (~grasp).any():                         # support contacts cannot hold a lifted object
+        E[:, ~grasp] = np.where(lifted[:, None], np.inf, E[:, ~grasp])
+    return LabelEvidence(E, Rc, clear, grasp)
+
+
+def fit_switches(engaged_cost: NDArray[np.float64], released_cost: NDArray[np.float64],
+                 can_release: NDArray[np.bool_], switch_penalty: float, start_engaged: bool = True
+                 ) -> NDArray[np.uint8]:
+    """``(T,)`` 1/0 labels minimising ``sum_t cost_t(state_t) + switch_penalty * #switches``.
+
+    Viterbi over two states; an engaged -> released switch into frame ``t`` is allowed only where
+    ``can_release[t]``; frame 0 is engaged when ``start_engaged``.
+    """
+    T = len(engaged_cost)
+    cost = np.stack([released_cost, engaged_cost], axis=1)          # state 0 released, 1 engaged
+    acc = np.full((T, 2), np.inf)
+    back = np.zeros((T, 2), dtype=np.int8)
+    acc[0] = cost[0] if not start_engaged else [np.inf, cost[0, 1]]
+    for t in range(1, T):
+        for s in (0, 1):
+            stay = acc[t - 1, s]
+            other = acc[t - 1, 1 - s] + switch_penalty
+            if s == 0 and not can_release[t]:
+                other = np.inf                                       # engaged -> released forbidden
+            if stay <= other:
+                acc[t, s], back[t, s] = stay + cost[t, s], s
+            else:
+                acc[t, s], back[t, s] = other + cost[t, s], 1 - s
+    s = int(np.argmin(acc[-1]))
+    if not np.isfinite(acc[-1, s]):                                  # no feasible path: stay engaged
+        return np.ones(T, np.uint8)
+    out = np.empty(T, np.uint8)
+    for t in range(T - 1, -1, -1):
+        out[t] = s
+        s = back[t, s]
+    return out
+
+
+def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64],
+                            q_released: NDArray[np.float64], *, switch_penalty: float = 200.0,
+                            margin: float = 300.0, lift_tol: float = 0.04
+                            ) -> tuple[NDArray[np.uint8], LabelEvidence]:
+    """Labels ``(T, C)`` (1 = engaged) per contact group and the evidence (see module docstring).
+
+    The per-frame cost of staying engaged is ``clip(E - R - margin, -margin, inf)`` (released: 0):
+    forcing a contact must cost clearly more than the keypoint noise (``margin``, cost units) before
+    it counts against the contact, so an unconverged hypothesis solve does not release it.
+    """
+    ev = hypothesis_evidence(problem, q_engaged, q_released, lift_tol=lift_tol)
+    resting = ev.clearance <= lift_tol
+    labels = np.ones((problem.T, len(problem.contact_groups)), np.uint8)
+    for c in range(labels.shape[1]):
+        can = resting if ev.grasp[c] else np.ones(problem.T, bool)
+        diff = np.clip(ev.engaged_cost[:, c] - ev.released_cost[:, c] - margin, -margin, 1e12)
+        diff = np.where(np.isfinite(diff), diff, 1e12)
+        labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty)
+    return labels, ev

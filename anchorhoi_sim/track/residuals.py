@@ -254,14 +254,19 @@ def penetration_rows(problem: TrackProblem, jac: bool, scratch: dict, dense: boo
     pairs, margin = problem.pen_pairs, problem.pen_margin
     if len(pairs) == 0:
         return np.zeros(0), (np.zeros((0, m.nv)) if jac else None), 0.0
-    g1, g2 = pairs[:, 0], pairs[:, 1]
-    rb1, rb2 = m.geom_rbound[g1], m.geom_rbound[g2]
-    x1, x2 = d.geom_xpos[g1], d.geom_xpos[g2]
-    plane1 = m.geom_type[g1] == mujoco.mjtGeom.mjGEOM_PLANE
+    static = scratch.get("broad")
+    if static is None:              # per-problem constants of the broad phase (int compare: no enum loop)
+        g1, g2 = pairs[:, 0], pairs[:, 1]
+        plane1 = m.geom_type[g1] == int(mujoco.mjtGeom.mjGEOM_PLANE)
+        static = scratch["broad"] = (g1, g2, m.geom_rbound[g1] + m.geom_rbound[g2], m.geom_rbound[g2],
+                                     plane1, ~plane1, margin + BROADPHASE_SLACK)
+    g1, g2, rsum, rb2, plane1, sphere, limit = static
+    xpos = d.geom_xpos
+    x1, x2 = xpos[g1], xpos[g2]
     # plane vs geom: height of the geom above the plane (world floor is z = 0, normal +z)
-    gap = np.where(plane1, x2[:, 2] - d.geom_xpos[g1, 2] - rb2,
-                   np.linalg.norm(x2 - x1, axis=1) - rb1 - rb2)
-    near = np.flatnonzero(gap < margin + BROADPHASE_SLACK).tolist()
+    dx = x2 - x1
+    gap = np.where(plane1, dx[:, 2] - rb2, np.sqrt(np.einsum("ij,ij->i", dx, dx)) - rsum)
+    near = np.flatnonzero(gap < limit).tolist()
     s = np.sqrt(problem.weights["penetration"])
     fromto = scratch.setdefault("fromto", np.zeros(6))
     if "jp" not in scratch:
@@ -269,7 +274,9 @@ def penetration_rows(problem: TrackProblem, jac: bool, scratch: dict, dense: boo
         scratch["ho"] = set(np.flatnonzero(problem.pen_kind == 0).tolist()) if problem.pen_kind is not None else set()
     jp, human_object = scratch["jp"], scratch["ho"]
     bodyid = m.geom_bodyid
-    g1l, g2l, ml = scratch.setdefault("lists", (g1.tolist(), g2.tolist(), margin.tolist()))
+    if "lists" not in scratch:
+        scratch["lists"] = (g1.tolist(), g2.tolist(), margin.tolist())
+    g1l, g2l, ml = scratch["lists"]
     rs, Js = [], []
     dense_r = np.zeros(len(pairs))
     deepest = 0.0

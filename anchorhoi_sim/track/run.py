@@ -126,7 +126,11 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
 
 @dataclass
 class TrackResult:
-    """Tracked motion and what the solver did."""
+    """Tracked motion and what the solver did.
+
+    ``stages``: seconds per stage (warm start, hypothesis solve, labels, final solve);
+    ``final_start``: ``(T, nq)`` the start of the final solve (baselines start there too).
+    """
 
     qpos: NDArray[np.float64]                     # (T, nq)
     labels: NDArray[np.uint8]                     # (T, C) per contact group
@@ -134,6 +138,8 @@ class TrackResult:
     passes: list[SolveResult]
     warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    stages: dict[str, float] = field(default_factory=dict)
+    final_start: NDArray[np.float64] | None = None
 
 
 def _pair_weights(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[np.float64]:
@@ -147,19 +153,40 @@ def object_rest(labels: NDArray[np.uint8]) -> NDArray[np.float64]:
     return (~(held[:-1] | held[1:])).astype(float)
 
 
-def track(problem: TrackProblem, *, iterations: int = 6, estimate_labels: bool = True,
-          progress: bool = True) -> TrackResult:
+def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free: NDArray[np.float64],
+                   labels: NDArray[np.uint8]) -> NDArray[np.float64]:
+    """Start of the final solve ``(T, nq)``: the all-engaged solution on frames where every group is
+    engaged, the contact-free one elsewhere; the object follows the engaged solution while any group
+    holds it and stays where it was last held (at rest) otherwise."""
+    out = np.where(labels.all(axis=1)[:, None], q_engaged, q_free)
+    a = problem.layout.object_dofs[0]
+    jnt = int(problem.model.dof_jntid[a])
+    qa = int(problem.model.jnt_qposadr[jnt])
+    held = labels.any(axis=1)
+    pose = problem.static_qpos[qa:qa + 7]
+    for t in range(len(out)):
+        if held[t]:
+            pose = q_engaged[t, qa:qa + 7]
+        out[t, qa:qa + 7] = pose
+    return out
+
+
+def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations: int = 5,
+          estimate_labels: bool = True, progress: bool = True) -> TrackResult:
     """Track the whole sequence.
 
-    1. per-frame warm start (:func:`~anchorhoi_sim.track.warmstart.sequential_warm_start`), object at rest;
-    2. contact labels from that motion (:mod:`~anchorhoi_sim.track.labels`), object path from the labels;
-    3. whole-sequence LM (``iterations``) with engaged contacts pulling, the object's velocity held to
-       zero where released; labels are re-estimated once half-way (on the motion with the object
-       tracked) and the solve continues from there.
+    1. per-frame warm start (:func:`~anchorhoi_sim.track.warmstart.sequential_warm_start`): keypoints
+       only, object at rest (hypothesis "released");
+    2. with contacts: whole-sequence LM (``hypothesis_iterations``) with every contact engaged and the
+       object free (hypothesis "engaged"); labels by the hypothesis test with change points
+       (:mod:`~anchorhoi_sim.track.labels`);
+    3. final whole-sequence LM (up to ``iterations``, stops on relative cost decrease < 1e-4) with the
+       labels: engaged contacts pull, the released object is held still.
     """
     from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
 
     t0 = time.perf_counter()
+    stages: dict[str, float] = {}
     notes: list[str] = []
     if not np.any(problem.kp_conf > 0):
         notes.append("no keypoint has positive confidence: the motion is the static pose held by the "
@@ -168,41 +195,46 @@ def track(problem: TrackProblem, *, iterations: int = 6, estimate_labels: bool =
     T = problem.T
     groups = problem.contact_groups
     q = sequential_warm_start(problem)
-    if problem.contacts and estimate_labels:
-        labels, _ = estimate_contact_labels(problem, q)
-    else:
-        labels = np.ones((T, len(groups)), np.uint8)
-    q = object_path(problem, q, labels)
-    problem.contact_weight = _pair_weights(problem, labels) if problem.contacts else np.zeros((T, 0))
-    problem.object_rest = object_rest(labels)
+    stages["warm start"] = time.perf_counter() - t0
     passes = []
-    first = max(1, iterations // 2) if problem.contacts and estimate_labels else iterations
-    res = levenberg_marquardt(problem, q, max_iterations=first, progress=progress, desc="track")
+    labels = np.ones((T, len(groups)), np.uint8)
+    if problem.contacts:
+        problem.contact_weight = _pair_weights(problem, labels)
+        problem.object_rest = np.zeros(max(T - 1, 0))
+        q_e = object_path(problem, q, labels)
+        if estimate_labels:
+            t1 = time.perf_counter()
+            hyp = levenberg_marquardt(problem, q_e, max_iterations=hypothesis_iterations, progress=progress,
+                                      desc="track (hypothesis: engaged)")
+            passes.append(hyp)
+            stages["hypothesis solve"] = time.perf_counter() - t1
+            t1 = time.perf_counter()
+            labels, _ = estimate_contact_labels(problem, hyp.qpos, q)
+            q = labelled_start(problem, hyp.qpos, q, labels)
+            stages["labels"] = time.perf_counter() - t1
+        else:
+            q = q_e
+        problem.contact_weight = _pair_weights(problem, labels)
+        problem.object_rest = object_rest(labels)
+    t1 = time.perf_counter()
+    res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
     passes.append(res)
-    if problem.contacts and estimate_labels and iterations - first > 0:
-        new, _ = estimate_contact_labels(problem, res.qpos)
-        q = res.qpos
-        if not np.array_equal(new, labels):
-            labels = new
-            problem.contact_weight = _pair_weights(problem, labels)
-            problem.object_rest = object_rest(labels)
-        res = levenberg_marquardt(problem, q, max_iterations=iterations - first, progress=progress,
-                                  desc="track (labels updated)")
-        passes.append(res)
-    return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0)
+    stages["final solve"] = time.perf_counter() - t1
+    return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q)
 
 
 def solver_log(result: TrackResult) -> dict:
     """The ``solver_log.json`` content."""
-    return {"seconds": result.seconds, "warnings": result.warnings,
+    return {"seconds": result.seconds, "stages": result.stages, "warnings": result.warnings,
             "passes": [{"iterations": p.iterations, "termination": p.reason, "final_cost": p.cost,
                         "final_costs": p.costs, "seconds": p.seconds, "log": p.log} for p in result.passes]}
 
 
 def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path, out: str | Path, *,
               contacts: str | Path | None = None, weights: str | dict | None = None, fps: float = 30.0,
-              iterations: int = 6, overwrite: bool = False, progress: bool = True) -> TrackResult:
-    """Read the inputs, track, and write ``out`` (complete or absent)."""
+              iterations: int = 25, overwrite: bool = False, progress: bool = True) -> TrackResult:
+    """Read the inputs, track, and write ``out`` (complete or absent); ``contacts`` is copied to
+    ``out/contacts.json``."""
     from anchorhoi_sim.keypoints.camera import read_camera
     from anchorhoi_sim.keypoints.openpose import read_openpose_dir
     from anchorhoi_sim.motion import motion_from_qpos, save_motion
@@ -235,5 +267,7 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
                                     "weights": w, "fps": fps}) as stage:
         save_motion(motion, stage / "motion.npz")
         shutil.copytree(scene_xml.parent, stage / "scene", ignore=shutil.ignore_patterns("anchorhoi_sim.json"))
+        if contacts:                  # the physics check reads RUN/contacts.json
+            shutil.copyfile(contacts, stage / "contacts.json")
         (stage / "solver_log.json").write_text(json.dumps(solver_log(result), indent=1) + "\n")
     return result

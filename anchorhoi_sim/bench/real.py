@@ -1,0 +1,114 @@
+"""Score the tracker on a real capture directory (``camera.json``, ``keypoints/``, ``object.obj``,
+``static_hoi.json``, ``gt.npz`` with ``joints`` (T, 22, 3) m by ``joint_names``, ``obj_pos`` (T, 3)).
+
+Frame 0 is composed from the static HOI's 3D joints (object at its given pose), contacts are
+extracted from it (``interaction="carry"``); when frame 0 has no contact pairs (hands away from the
+object), contact pairs are taken from the first frame of a contact-free track where a hand comes
+within ``touch_tol`` of the object surface, else the sequence is tracked without contacts (noted).
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from anchorhoi_sim.errors import InputError
+
+#: Default capture, relative to the repository (present on developer machines only).
+DEFAULT_REAL = Path(__file__).resolve().parents[2].parent / "shared" / "real" / "plasticbox_000"
+
+
+def _first_touch_pairs(model, qpos, avatar, mesh, touch_tol: float):
+    """(frame, ContactSet) of the first frame whose contact extraction finds pairs and whose hands are
+    within ``touch_tol`` (m) of the object hulls (``mj_geomDistance``), else ``(None, None)``."""
+    from anchorhoi_sim.contacts import extract_contacts
+
+    d = mujoco.MjData(model)
+    hands = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{b}_col") for b in ("left_wrist", "right_wrist")]
+    hulls = [g for g in range(model.ngeom) if model.geom(g).name.startswith("object_hull_")]
+    ft = np.zeros(6)
+    for t, q in enumerate(qpos):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(model, d)
+        near = min(mujoco.mj_geomDistance(model, d, h, o, 0.5, ft) for h in hands if h >= 0 for o in hulls)
+        if near <= touch_tol:
+            cs = extract_contacts(model, q, avatar, mesh, interaction="carry")
+            if cs.pairs:
+                return t, cs
+    return None, None
+
+
+def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | None = None, cache_dir=None,
+               iterations: int = 25, touch_tol: float = 0.03, progress: bool = True) -> dict:
+    """Track the capture and score it; returns a metrics row (mm) with notes."""
+    from anchorhoi_sim.bench.report import pose_errors
+    from anchorhoi_sim.compose import compose_from_joints, read_static_hoi, write_composed_scene
+    from anchorhoi_sim.contacts import extract_contacts, write_contacts
+    from anchorhoi_sim.keypoints.camera import read_camera
+    from anchorhoi_sim.objects import load_object
+    from anchorhoi_sim.track.run import run_track
+
+    real = Path(real_dir)
+    for f in ("camera.json", "static_hoi.json", "object.obj", "gt.npz", "keypoints"):
+        if not (real / f).exists():
+            raise InputError(real, f"is not a real capture directory (no {f})")
+    tmp = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="bench_real_"))
+    notes = []
+    cam = read_camera(real / "camera.json")
+    hoi = read_static_hoi(real / "static_hoi.json")
+    asset = load_object(real / "object.obj", cache_dir=cache_dir)
+    pose = (hoi.object_position, hoi.object_quat) if hoi.object_position is not None else None
+    comp = compose_from_joints(hoi.joints3d, asset, object_pose=pose)
+    scene = tmp / "scene"
+    write_composed_scene(comp, asset, scene, camera=cam, overwrite=True)
+    model = mujoco.MjModel.from_xml_path(str(scene / "scene.xml"))
+    cs = extract_contacts(model, comp.qpos, comp.avatar, asset.mesh, interaction="carry")
+    gt = np.load(real / "gt.npz")
+    t0 = time.perf_counter()
+    contacts, free = None, None
+    if cs.pairs:
+        write_contacts(cs, tmp / "contacts.json", overwrite=True)
+        contacts = tmp / "contacts.json"
+        notes.append(f"{len(cs.pairs)} contact pairs at frame 0")
+    else:
+        free = run_track(scene, real / "keypoints", real / "camera.json", tmp / "run_free", iterations=iterations,
+                         overwrite=True, progress=progress)
+        t_touch, cs_t = _first_touch_pairs(model, free.qpos, comp.avatar, asset.mesh, touch_tol)
+        if cs_t is None:
+            notes.append("no contact pairs at frame 0 and no hand within "
+                         f"{1000 * touch_tol:.0f} mm of the object: tracked without contacts")
+        else:
+            write_contacts(cs_t, tmp / "contacts.json", overwrite=True)
+            contacts = tmp / "contacts.json"
+            notes.append(f"no contact pairs at frame 0; {len(cs_t.pairs)} pairs from frame {t_touch} "
+                         "(first hand touch of the contact-free track)")
+    if contacts is not None:
+        result = run_track(scene, real / "keypoints", real / "camera.json", tmp / "run", contacts=contacts,
+                           iterations=iterations, overwrite=True, progress=progress)
+    else:
+        result = free
+    wall = time.perf_counter() - t0
+    d = mujoco.MjData(model)
+    names = [str(n) for n in gt["joint_names"]]
+    bodies = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names]
+    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
+    T = min(len(result.qpos), len(gt["joints"]))
+    P, O = np.zeros((T, len(names), 3)), np.zeros((T, 3))
+    for t in range(T):
+        d.qpos[:] = result.qpos[t]
+        mujoco.mj_kinematics(model, d)
+        P[t], O[t] = d.xpos[bodies], d.xpos[obj]
+    G = np.asarray(gt["joints"][:T], float)
+    pel = names.index("pelvis")
+    order = [pel] + [i for i in range(len(names)) if i != pel]   # pose_errors aligns on column 0
+    mp, pa = pose_errors(P[:, order], G[:, order])
+    obj_err = 1000 * float(np.linalg.norm(O - np.asarray(gt["obj_pos"][:T], float), axis=1).mean())
+    (tmp / "notes.json").write_text(json.dumps(notes))
+    return {"scenario": f"real:{real.name}", "frames": T, "mpjpe": mp, "pa_mpjpe": pa, "obj_pos": obj_err,
+            "seconds": wall, "fps": T / wall, "notes": "; ".join(notes),
+            "labels_engaged": float(result.labels.mean()) if result.labels.size else float("nan")}
