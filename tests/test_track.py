@@ -18,13 +18,13 @@ from anchorhoi_sim.track.solver import block_cholesky_solve, levenberg_marquardt
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory, hull_cache):
     from anchorhoi_sim.avatar.mannequin import mannequin
-    from anchorhoi_sim.bench.assets import load_asset
+    from anchorhoi_sim.objects import load_object
     from anchorhoi_sim.demo import bundled_object
     from anchorhoi_sim.model.scene import write_scene
 
     out = tmp_path_factory.mktemp("track") / "scene"
     cam = look_at_camera([3.0, -2.2, 1.4], [0.3, 0.0, 0.75])
-    asset = load_asset(bundled_object("box"), cache_dir=hull_cache)
+    asset = load_object(bundled_object("box"), cache_dir=hull_cache)
     # box held against the left hand so that contact and penetration rows are active
     write_scene(mannequin(), asset, out, camera=cam, object_pose=(np.array([0.0, 0.95, 1.43]),
                                                                    np.array([0.96, 0.1, 0.2, 0.15])))

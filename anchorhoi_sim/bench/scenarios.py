@@ -195,15 +195,15 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
                   cache_dir: str | Path | None = None) -> Scenario:
     """Script and solve scenario ``name`` (one of :data:`SCENARIOS`); writes the scene to ``out_dir``."""
     from anchorhoi_sim.avatar.mannequin import mannequin
-    from anchorhoi_sim.bench.assets import load_asset
     from anchorhoi_sim.demo import bundled_object
+    from anchorhoi_sim.objects import load_object
 
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; expected one of {SCENARIOS}")
     out_dir = Path(out_dir)
     avatar = mannequin()
     obj_name = "box" if name == "carry" else "chair"
-    asset = load_asset(bundled_object(obj_name), density=300.0 if obj_name == "box" else 500.0,
+    asset = load_object(bundled_object(obj_name), density=300.0 if obj_name == "box" else 500.0,
                        cache_dir=cache_dir)
     T = int(frames)
     s = np.linspace(0.0, 1.0, T)

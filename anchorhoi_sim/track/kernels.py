@@ -25,16 +25,7 @@ import numpy as np
 import warp as wp
 from numpy.typing import NDArray
 
-wp.config.quiet = True
-_DEVICE = "cpu"
-_initialised = False
-
-
-def _init() -> None:
-    global _initialised
-    if not _initialised:
-        wp.init()
-        _initialised = True
+from anchorhoi_sim.warp_runtime import DEVICE, init_warp
 
 
 @wp.kernel
@@ -133,15 +124,15 @@ def reproject(points: NDArray[np.float64], obs: NDArray[np.float64], weight: NDA
 
     ``obs`` ``(N, 2)`` px, ``weight`` ``(N,)`` (lambda_J x confidence), ``sigma`` px (GMoF scale).
     """
-    _init()
+    init_warp()
     n = len(points)
-    res = wp.zeros(n, dtype=wp.vec2d, device=_DEVICE)
-    jac = wp.zeros((n, 6), dtype=wp.float64, device=_DEVICE)
-    wp.launch(robust_reprojection, dim=n, device=_DEVICE, inputs=[
-        wp.array(np.ascontiguousarray(points, np.float64), dtype=wp.vec3d, device=_DEVICE),
-        wp.array(np.ascontiguousarray(obs, np.float64), dtype=wp.vec2d, device=_DEVICE),
-        wp.array(np.ascontiguousarray(weight, np.float64), dtype=wp.float64, device=_DEVICE),
-        wp.array(np.ascontiguousarray(intr, np.float64), dtype=wp.float64, device=_DEVICE),
-        wp.array(np.ascontiguousarray(R, np.float64).ravel(), dtype=wp.float64, device=_DEVICE),
+    res = wp.zeros(n, dtype=wp.vec2d, device=DEVICE)
+    jac = wp.zeros((n, 6), dtype=wp.float64, device=DEVICE)
+    wp.launch(robust_reprojection, dim=n, device=DEVICE, inputs=[
+        wp.array(np.ascontiguousarray(points, np.float64), dtype=wp.vec3d, device=DEVICE),
+        wp.array(np.ascontiguousarray(obs, np.float64), dtype=wp.vec2d, device=DEVICE),
+        wp.array(np.ascontiguousarray(weight, np.float64), dtype=wp.float64, device=DEVICE),
+        wp.array(np.ascontiguousarray(intr, np.float64), dtype=wp.float64, device=DEVICE),
+        wp.array(np.ascontiguousarray(R, np.float64).ravel(), dtype=wp.float64, device=DEVICE),
         wp.vec3d(*np.asarray(t, np.float64)), wp.float64(sigma), res, jac])
     return res.numpy().reshape(n, 2), jac.numpy().reshape(n, 2, 3)
