@@ -58,3 +58,23 @@ def tetrahedralize(vertices, faces, **options):
             return pytetwild.tetrahedralize(vertices, faces, **options)
         finally:
             os.chdir(here)
+
+
+def choose_gl_backend() -> str | None:
+    """Pick MuJoCo's OpenGL backend before ``mujoco`` is imported, when the user has not.
+
+    Without a display, MuJoCo's default (GLFW) cannot render offscreen; prefer EGL, then OSMesa, as
+    far as their libraries are installed. An explicit ``MUJOCO_GL`` is always respected. Returns the
+    backend set, or ``None`` if nothing was changed.
+    """
+    import ctypes.util
+    import os
+
+    if os.environ.get("MUJOCO_GL") or os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return None
+    for backend, library in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        if ctypes.util.find_library(library):
+            os.environ["MUJOCO_GL"] = backend
+            os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+            return backend
+    return None

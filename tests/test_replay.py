@@ -113,3 +113,22 @@ def test_malformed_run_is_one_line_error_and_nothing_written(run_path, tmp_path,
     assert len(err.splitlines()) == 1 and err.startswith("anchorhoi-sim: error: ")
     assert not out.exists() and not list(tmp_path.glob(".out*"))
     assert tree_state(bad) == before
+
+
+def test_headless_video_without_mujoco_gl(run_path, tmp_path):
+    """A user on a headless machine who never heard of MUJOCO_GL still gets a video (EGL/OSMesa)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY",
+                                                            "WAYLAND_DISPLAY")}
+    out = tmp_path / "headless.mp4"
+    proc = subprocess.run([sys.executable, "-m", "anchorhoi_sim.cli", "replay", str(run_path), "--video", str(out),
+                           "--width", "160", "--height", "120", "--fast"],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    cap = cv2.VideoCapture(str(out))
+    ok, frame = cap.read()
+    cap.release()
+    assert ok and frame.shape[:2] == (120, 160) and float(frame.std()) > 5.0
