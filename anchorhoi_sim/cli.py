@@ -175,7 +175,9 @@ def cmd_build(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from anchorhoi_sim.demo import run_demo
 
-    return run_demo(args.out, overwrite=args.overwrite)
+    if not 10 <= args.frames <= 3000:
+        raise InputError("--frames", f"must be between 10 and 3000, got {args.frames}")
+    return run_demo(args.out, overwrite=args.overwrite, frames=args.frames)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -201,9 +203,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_build)
 
     d = sub.add_parser("demo", help="run the embedded default end to end",
-                       description="Build the default 1.75 m mannequin scene with the bundled object, "
-                       "check it, and print where everything was written.")
+                       description="The embedded default, end to end, with no licensed assets: the built-in "
+                       "1.75 m mannequin lifts and carries the bundled box (a scripted benchmark scenario); its "
+                       "anchor keypoints are rendered through a camera, tracked, checked, exported in every "
+                       "format and replayed to replay.mp4, all into one run directory. Exit 0 when the physics "
+                       "report passes, 1 when it fails, 2 on bad input.")
     d.add_argument("--out", default="anchorhoi_demo", metavar="DIR", help="run directory (default ./anchorhoi_demo)")
+    d.add_argument("--frames", type=int, default=150, help="length of the scenario in frames at 30 fps (default 150)")
     d.add_argument("--overwrite", action="store_true", help="replace an earlier demo output in DIR")
     d.set_defaults(func=cmd_demo)
 
