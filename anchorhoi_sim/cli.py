@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.model.bodyfit import COLLISION_KINDS, DEFAULT_COLLISION
 
 PROG = "anchorhoi-sim"
 
@@ -94,6 +95,10 @@ def add_avatar_options(p: argparse.ArgumentParser) -> None:
                    help="human body density in kg/m^3 (default 1000)")
     g.add_argument("--human-mass", type=_positive_float, metavar="KG",
                    help="target total human mass in kg (instead of --density)")
+    g.add_argument("--collision", choices=COLLISION_KINDS, default=DEFAULT_COLLISION,
+                   help="human collision shapes fitted to each body's skin partition: 'hull' (convex hull, "
+                        "<= 48 vertices, follows tapered limbs) or 'primitive' (capsules, boxes for flat parts; "
+                        f"fastest in simulation). Default {DEFAULT_COLLISION}")
 
 
 def make_avatar(args: argparse.Namespace):
@@ -166,7 +171,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     avatar = make_avatar(args)
     asset = make_object(args)
     info = write_scene(avatar, asset, args.out, camera=camera, density=args.density,
-                       total_mass=args.human_mass, overwrite=args.overwrite)
+                       total_mass=args.human_mass, collision=args.collision, overwrite=args.overwrite)
     print(f"wrote {info.scene_xml}  (human {info.human_mass:.1f} kg, object {info.object_mass:.2f} kg, "
           f"nq={info.nq}, nbody={info.nbody})")
     return 0

@@ -148,3 +148,36 @@ def test_smplx_scene_has_smplx_tree(tmp_path, hull_cache, monkeypatch):
     assert np.allclose(avatar.joints - avatar.joints[0], joints - joints[0], atol=1e-9)
     report = check_scene(out / "scene.xml", steps=200)
     assert report.finite_after_steps and report.max_floor_penetration_mm <= 1.0
+
+
+def test_hull_collision_follows_the_skin(tmp_path, hull_cache):
+    """Convex hulls per body: small, loadable, no rest contacts, and the skin stays on their surface."""
+    import trimesh
+
+    avatar = mannequin(1.75)
+    asset = load_object(bundled_object("box"), density=500.0, cache_dir=hull_cache)
+    info = write_scene(avatar, asset, tmp_path / "hull", collision="hull")
+    report = check_scene(info.scene_xml, steps=200)
+    assert report.finite_after_steps and report.self_contacts_not_excluded == 0
+    assert report.max_floor_penetration_mm <= 1.0
+    model = mujoco.MjModel.from_xml_path(str(info.scene_xml))
+    cols = [g for g in range(model.ngeom) if model.geom(g).name.endswith("_col")]
+    assert all(model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH for g in cols)
+    assert max(model.mesh_vertnum[model.geom_dataid[g]] for g in cols) <= 48
+    # At rest every skin vertex lies within 1.5 cm outside its body's hull (a capsule leaves up to 5 cm).
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    mujoco.mj_kinematics(model, data)
+    shift = data.xpos[model.body("pelvis").id] - avatar.joints[0]
+    part = avatar.partition()
+    worst = 0.0
+    for j, name in enumerate(avatar.joint_names):
+        g = model.geom(f"{name}_col").id
+        mid = model.geom_dataid[g]
+        v = model.mesh_vert[model.mesh_vertadr[mid]:model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
+        hull = trimesh.convex.convex_hull(v @ data.geom_xmat[g].reshape(3, 3).T + data.geom_xpos[g])
+        pts = avatar.vertices[part == j] + shift
+        plane = np.einsum("fi,fi->f", hull.face_normals, hull.triangles[:, 0])
+        outside = (pts @ hull.face_normals.T - plane).max(axis=1)
+        worst = max(worst, float(outside.max()))
+    assert worst <= 0.015

@@ -62,7 +62,26 @@ class Box:
         return float(8.0 * np.prod(self.half_sizes))
 
 
-CollisionShape = Capsule | Box
+@dataclass(frozen=True)
+class Hull:
+    """A convex hull in world rest coordinates: ``vertices`` (N, 3) metres, ``faces`` (F, 3)."""
+
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int_]
+
+    @property
+    def center(self) -> NDArray[np.float64]:
+        import trimesh
+
+        return np.asarray(trimesh.Trimesh(self.vertices, self.faces, process=False).center_mass, float)
+
+
+CollisionShape = Capsule | Box | Hull
+#: Collision shape families ``build`` can fit: primitives (capsules, boxes for flat parts) or hulls.
+COLLISION_KINDS = ("primitive", "hull")
+DEFAULT_COLLISION = "primitive"
+#: Cap on vertices of a human collision hull (MJX / MuJoCo Warp want small hulls).
+MAX_HULL_VERTICES = 48
 
 
 @dataclass(frozen=True)
@@ -106,6 +125,39 @@ def fit_box(points: NDArray[np.float64]) -> Box:
     return Box(c + axes @ (0.5 * (lo + hi)), axes, half)
 
 
+def _outside_distance(hull, points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """How far each point ``(N, 3)`` lies outside a convex ``hull`` (largest face-plane distance)."""
+    plane = np.einsum("fi,fi->f", hull.face_normals, hull.triangles[:, 0])
+    return (points @ hull.face_normals.T - plane).max(axis=1)
+
+
+def fit_hull(points: NDArray[np.float64], max_vertices: int = MAX_HULL_VERTICES) -> Hull:
+    """Convex hull of surface points ``(N, 3)`` with at most ``max_vertices`` vertices.
+
+    Greedy and incremental, like quickhull stopped early: start from the extreme points along the
+    principal axes, then keep adding the point farthest outside the current hull, which minimises the
+    worst skin-outside-hull distance for the vertex budget.
+    """
+    import trimesh
+
+    candidates = np.asarray(trimesh.convex.convex_hull(points).vertices, float)
+    if len(candidates) > max_vertices:
+        c = candidates.mean(axis=0)
+        _, _, vt = np.linalg.svd(candidates - c, full_matrices=False)
+        proj = (candidates - c) @ vt.T
+        chosen = sorted({int(i) for k in range(3) for i in (proj[:, k].argmin(), proj[:, k].argmax())})
+        while len(chosen) < max_vertices:
+            hull = trimesh.convex.convex_hull(candidates[chosen])
+            gap = _outside_distance(hull, candidates)
+            gap[chosen] = -np.inf
+            if gap.max() <= 1e-6:
+                break
+            chosen.append(int(gap.argmax()))
+        candidates = candidates[chosen]
+    hull = trimesh.convex.convex_hull(candidates)
+    return Hull(np.asarray(hull.vertices, float), np.asarray(hull.faces, np.int64))
+
+
 def fit_collision_shape(points: NDArray[np.float64]) -> CollisionShape:
     """A capsule, or a box for flat vertex sets (see :data:`FLATNESS_FOR_BOX`)."""
     spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
@@ -114,9 +166,14 @@ def fit_collision_shape(points: NDArray[np.float64]) -> CollisionShape:
     return fit_capsule(points)
 
 
-def fit_capsules(avatar: RiggedAvatar) -> list[CollisionShape]:
-    """One collision shape per joint (body) of ``avatar``, from its skin-weight partition: a capsule,
-    or a box where the partition is flat."""
+def fit_capsules(avatar: RiggedAvatar, kind: str = DEFAULT_COLLISION) -> list[CollisionShape]:
+    """One collision shape per joint (body) of ``avatar``, from its skin-weight partition.
+
+    ``kind="primitive"``: a capsule, or a box where the partition is flat. ``kind="hull"``: the convex
+    hull of the partition (at most :data:`MAX_HULL_VERTICES` vertices), which follows tapered limbs.
+    """
+    if kind not in COLLISION_KINDS:
+        raise ValueError(f"unknown collision kind {kind!r}; one of {COLLISION_KINDS}")
     part = avatar.partition()
     caps = []
     for j in range(avatar.num_joints):
@@ -128,7 +185,7 @@ def fit_capsules(avatar: RiggedAvatar) -> list[CollisionShape]:
             pts = avatar.vertices[w >= 0.5 * w.max()] if w.max() > 0 else pts
         if len(pts) < 8:
             raise ValueError(f"body '{avatar.joint_names[j]}' owns only {len(pts)} vertices; cannot fit a capsule")
-        caps.append(fit_collision_shape(pts))
+        caps.append(fit_hull(pts) if kind == "hull" else fit_collision_shape(pts))
     return caps
 
 
@@ -154,6 +211,11 @@ def shape_inertia(shape: CollisionShape, mass: float) -> NDArray[np.float64]:
     """``(3, 3)`` inertia (kg m^2) of a solid shape of ``mass`` about its centre, world axes."""
     if isinstance(shape, Capsule):
         return capsule_inertia(shape, mass)
+    if isinstance(shape, Hull):
+        import trimesh
+
+        mesh = trimesh.Trimesh(shape.vertices, shape.faces, process=False)
+        return np.asarray(mesh.moment_inertia, float) * (mass / max(mesh.volume, 1e-12))
     a, b, c = 2 * shape.half_sizes
     local = mass / 12.0 * np.diag([b * b + c * c, a * a + c * c, a * a + b * b])
     return shape.axes @ local @ shape.axes.T

@@ -20,7 +20,15 @@ from numpy.typing import NDArray
 from anchorhoi_sim.avatar.rig import RiggedAvatar
 from anchorhoi_sim.avatar.skeleton import NOMINAL_HEIGHT, tree_distance
 from anchorhoi_sim.conventions import mat_to_quat
-from anchorhoi_sim.model.bodyfit import BodyInertial, Capsule, CollisionShape, body_inertials, fit_capsules
+from anchorhoi_sim.model.bodyfit import (
+    DEFAULT_COLLISION,
+    BodyInertial,
+    Capsule,
+    CollisionShape,
+    Hull,
+    body_inertials,
+    fit_capsules,
+)
 from anchorhoi_sim.model.joints import JOINT_SPECS, ROOT_JOINT
 
 #: Bodies closer than this in the kinematic tree never collide with each other (parent/child,
@@ -47,7 +55,7 @@ class HumanBuild:
     capsules: list[CollisionShape]
     inertials: list[BodyInertial]
     excluded_pairs: list[tuple[str, str]]
-    visual_meshes: dict[str, trimesh.Trimesh]   # asset file name -> mesh in its body frame
+    meshes: dict[str, trimesh.Trimesh]          # asset file name -> mesh in its body frame
     rest_qpos: NDArray[np.float64]              # (7 + n_hinges,) root at the rest pelvis, hinges 0
 
 
@@ -55,6 +63,8 @@ def _lowest_point(shape: CollisionShape) -> float:
     """Lowest z (m) of a collision shape at rest."""
     if isinstance(shape, Capsule):
         return min(shape.a[2], shape.b[2]) - shape.radius
+    if isinstance(shape, Hull):
+        return float(shape.vertices[:, 2].min())
     return float(shape.center[2] - np.abs(shape.axes[2]) @ shape.half_sizes)
 
 
@@ -111,14 +121,19 @@ def contact_region_vertices(avatar: RiggedAvatar) -> dict[str, NDArray[np.int_]]
 
 
 def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
-                     total_mass: float | None = None) -> HumanBuild:
-    """Build the human ``MjSpec`` from ``avatar`` (starts from the ``mjcf/human.xml`` template)."""
+                     total_mass: float | None = None, collision: str = DEFAULT_COLLISION) -> HumanBuild:
+    """Build the human ``MjSpec`` from ``avatar`` (starts from the ``mjcf/human.xml`` template).
+
+    ``collision``: ``"primitive"`` (capsules, boxes for flat parts) or ``"hull"`` (convex hull per body).
+    """
     spec = mujoco.MjSpec.from_file(str(template_path("human.xml")))
     spec.compiler.degree = False
     spec.modelname = "human"
-    capsules = fit_capsules(avatar)
+    capsules = fit_capsules(avatar, collision)
     inertials = body_inertials(avatar, capsules, density=density, total_mass=total_mass)
     visuals = _visual_pieces(avatar)
+    hull_meshes = {f"human_{avatar.joint_names[j]}_col.obj": trimesh.Trimesh(c.vertices - avatar.joints[j], c.faces)
+                   for j, c in enumerate(capsules) if isinstance(c, Hull)}
     human_cls = spec.find_default("human")
     visual_cls = spec.find_default("visual")
     collision_cls = spec.find_default("collision")
@@ -127,6 +142,8 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
 
     for fname in visuals:
         spec.add_mesh(name=fname[:-4], file=fname, inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL)
+    for fname in hull_meshes:
+        spec.add_mesh(name=fname[:-4], file=fname, inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_CONVEX)
 
     bodies: dict[str, mujoco.MjsBody] = {}
     for j, name in enumerate(avatar.joint_names):
@@ -144,7 +161,10 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
                 body.add_joint(name=f"{name}_{axis}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=vec,
                                range=js.range_rad(axis), damping=js.damping)
         cap, inert = capsules[j], inertials[j]
-        if isinstance(cap, Capsule) and cap.half_length < MIN_CAPSULE_HALF_LENGTH:
+        if isinstance(cap, Hull):
+            body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_MESH,
+                          meshname=f"human_{name}_col")
+        elif isinstance(cap, Capsule) and cap.half_length < MIN_CAPSULE_HALF_LENGTH:
             body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_SPHERE,
                           pos=cap.center - avatar.joints[j], size=[cap.radius, 0, 0])
         elif isinstance(cap, Capsule):
@@ -202,4 +222,4 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
     lowest = min(_lowest_point(c) for c in capsules)
     root = avatar.joints[0] + np.array([0.0, 0.0, max(0.0, -lowest)])
     rest_qpos = np.concatenate([root, [1.0, 0, 0, 0], np.zeros(n_hinges)])
-    return HumanBuild(spec, capsules, inertials, excluded, visuals, rest_qpos)
+    return HumanBuild(spec, capsules, inertials, excluded, {**visuals, **hull_meshes}, rest_qpos)

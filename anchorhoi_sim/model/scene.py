@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar
+from anchorhoi_sim.model.bodyfit import DEFAULT_COLLISION
 from anchorhoi_sim.model.human import HumanBuild, build_human_spec, template_path
 from anchorhoi_sim.model.object import OBJECT_BODY, ObjectBuild, build_object_spec
 from anchorhoi_sim.outputs import staged_directory
@@ -120,7 +121,8 @@ def _write_mjx_variant(scene_xml: Path, out: Path, human: HumanBuild, n_hulls: i
 
 
 def write_scene(avatar: RiggedAvatar, asset, out_dir: str | Path, *, camera=None, density: float | None = 1000.0,
-                total_mass: float | None = None, object_pose: tuple[NDArray, NDArray] | None = None,
+                total_mass: float | None = None, collision: str = DEFAULT_COLLISION,
+                object_pose: tuple[NDArray, NDArray] | None = None,
                 human_qpos: NDArray[np.float64] | None = None, overwrite: bool = False,
                 provenance: dict | None = None) -> SceneInfo:
     """Build and write the scene bundle; returns a summary. ``asset`` is an ``ObjectAsset``.
@@ -128,11 +130,12 @@ def write_scene(avatar: RiggedAvatar, asset, out_dir: str | Path, *, camera=None
     Args:
         camera: an OpenCV ``PinholeCamera`` (``None`` gives a default front camera).
         density / total_mass: human body density (kg/m^3) or target total mass (kg).
+        collision: human collision shapes, ``"primitive"`` (capsules/boxes) or ``"hull"`` (convex hulls).
         object_pose: ``(position (3,), quaternion w,x,y,z (4,))`` for the keyframe; default in front.
         human_qpos: human part of the keyframe (root pos, root quat, hinges); default rest pose.
     """
     t0 = time.perf_counter()
-    human = build_human_spec(avatar, density=density, total_mass=total_mass)
+    human = build_human_spec(avatar, density=density, total_mass=total_mass, collision=collision)
     obj: ObjectBuild = build_object_spec(asset)
     pos, quat = object_pose if object_pose is not None else default_object_pose(avatar, asset)
     hq = human.rest_qpos if human_qpos is None else np.asarray(human_qpos, dtype=float)
@@ -146,7 +149,7 @@ def write_scene(avatar: RiggedAvatar, asset, out_dir: str | Path, *, camera=None
                    "rest_pelvis_m": [float(v) for v in avatar.joints[0]],
                    **{k: v for k, v in avatar.source.items() if isinstance(v, (str, int, float, bool, list))}},
         "object": {k: v for k, v in asset.source.items() if isinstance(v, (str, int, float, bool, list))},
-        "human_density": density, "human_total_mass": total_mass,
+        "human_density": density, "human_total_mass": total_mass, "human_collision": collision,
         "joint_convention": "3 hinges per joint, intrinsic Euler order per joint (see human.xml joint order); "
                             "root free joint; quaternions w,x,y,z; Z-up; metres",
     }
@@ -155,7 +158,7 @@ def write_scene(avatar: RiggedAvatar, asset, out_dir: str | Path, *, camera=None
     with staged_directory(out_dir, kind="scene", overwrite=overwrite, manifest=manifest) as stage:
         assets = stage / "assets"
         assets.mkdir()
-        for fname, mesh in {**human.visual_meshes, **obj.meshes}.items():
+        for fname, mesh in {**human.meshes, **obj.meshes}.items():
             mesh.export(assets / fname)
         for spec, name in ((human.spec, "human.xml"), (obj.spec, "object.xml")):
             spec.modelfiledir = str(stage)
