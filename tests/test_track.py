@@ -246,3 +246,21 @@ def test_cli_track_copies_contacts_into_the_run(scene, tmp_path, monkeypatch):
                    "--iterations", "2"])
     assert rc == 0
     assert (tmp_path / "run" / "contacts.json").read_bytes() == (tmp_path / "c.json").read_bytes()
+
+
+def test_warm_start_graduated_sigma_recovers_a_frame_beyond_sigma(scene):
+    """A jump of the person far beyond the Geman-McClure scale: with the final scale the keypoints
+    saturate and barely pull; the sweep's wider scale (graduated non-convexity) follows the jump."""
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.track.warmstart import sequential_warm_start
+
+    _, model, cam = scene
+    T = 6
+    gt = np.tile(static_qpos(model), (T, 1))
+    gt[1:, 1] += 0.3                                     # sidestep of 0.3 m at frame 1 (~ 10 sigma in px)
+    seq, _ = render_keypoints(model, gt, cam, noise_px=0.0, drop_rate=0.0)
+    prob = build_problem(model, cam, "COCO18", seq.xy, seq.conf, [], {"static": 1e2, "gmof_sigma": 10.0})
+    wide = sequential_warm_start(prob)
+    narrow = sequential_warm_start(prob, sigma_scale=1.0)
+    err_wide, err_narrow = abs(wide[-1, 1] - gt[-1, 1]), abs(narrow[-1, 1] - gt[-1, 1])
+    assert err_wide < 0.1 and err_wide < 0.5 * err_narrow

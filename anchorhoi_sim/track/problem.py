@@ -21,7 +21,7 @@ from anchorhoi_sim.model.object import OBJECT_BODY
 DEFAULT_WEIGHTS: dict[str, float] = {
     "keypoints": 1.0,        # 1 / px^2, times confidence
     "gmof_sigma": 100.0,     # px, Geman-McClure scale
-    "contact": 1.0e5,        # 1 / m^2
+    "contact": 1.0e6,        # 1 / m^2 (engaged frames only: a carried object follows its contacts)
     "penetration": 1.0e7,    # 1 / m^2
     "pen_margin": 0.0,       # m: residual max(0, margin - d)
     "self_margin": 0.0,      # m, self-collision pairs

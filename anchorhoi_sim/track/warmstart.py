@@ -1,11 +1,15 @@
 """Initialisation of the whole-sequence solve: a per-frame sweep, then an object path from the labels.
 
 :func:`sequential_warm_start` solves the frames in order, each with a few damped Gauss-Newton steps
-from a constant-velocity prediction of the previous frames: keypoints (warp kernel) + one quadratic
+from a prediction of the previous frames (constant velocity for the root translation, damped by
+``momentum`` elsewhere): keypoints (warp kernel) + one quadratic
 pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
 prediction ``q_{t-1} + (q_{t-1} - q_{t-2})``) and the velocity term (toward ``q_{t-1}``) into a single
 target, + human-floor penetration + grounding (lowest foot on the floor). The object does not move in this sweep and human-object terms are
 off (the object is not observed; contacts are labelled afterwards). Frame 0 is the static HOI.
+The sweep uses a 10x wider keypoint Geman-McClure scale than the final solves (graduated
+non-convexity: with the final scale a frame that starts > sigma off is no longer pulled back and
+the track runs away), and hinges on a bound are handled by an active set, not by clipping alone.
 
 :func:`object_path` places the object on every frame from the contact labels: where groups are
 engaged, the pose their bodies imply (the static HOI's object pose carried rigidly by each engaged
@@ -22,21 +26,27 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
 from anchorhoi_sim.track.problem import TrackProblem
-from anchorhoi_sim.track.residuals import ground_rows, penetration_rows
+from anchorhoi_sim.track.residuals import ground_rows, penetration_rows, root_linear_dofs
 
 
-def _blend_targets(problem: TrackProblem, prev: NDArray | None, pred: NDArray | None, scale: float = 1.0
-                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+#: Scale of the root-translation acceleration pull in the sweep relative to ``weights['accel_root']``
+#: (the other dofs use ``temporal_scale``): single-view depth is weakly observed, but a stiffer root
+#: lags a root that really moves in depth.
+ROOT_SCALE = 0.1
+
+
+def _blend_targets(problem: TrackProblem, prev: NDArray | None, pred: NDArray | None, scale: float = 1.0,
+                   root_scale: float = ROOT_SCALE) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Combined per-dof target qpos ``(nq,)`` and weight ``(nv,)`` of prior + accel + velocity terms."""
     m, lay, w = problem.model, problem.layout, problem.weights
     wp_ = problem.prior_weights()
     static = problem.static_qpos
     if prev is None:                                    # frame 0: the static HOI
         return static.copy(), np.full(m.nv, w["static"]) + wp_
-    from anchorhoi_sim.track.residuals import _linear_qpos_index, root_linear_dofs
+    from anchorhoi_sim.track.residuals import _linear_qpos_index
 
     wa = np.full(m.nv, scale * w["accel"])
-    wa[root_linear_dofs(m, lay)] = scale * w.get("accel_root", w["accel"])
+    wa[root_linear_dofs(m, lay)] = root_scale * w.get("accel_root", w["accel"])
     wv = scale * w["velocity"]
     target = pred.copy()
     W = wp_ + wa + wv
@@ -54,10 +64,17 @@ def _blend_targets(problem: TrackProblem, prev: NDArray | None, pred: NDArray | 
     return target, W
 
 
-def sequential_warm_start(problem: TrackProblem, iterations: int = 3, mu: float = 1e-3, momentum: float = 0.8,
-                          temporal_scale: float = 0.03) -> NDArray[np.float64]:
-    """``(T, nq)`` per-frame solution (see module docstring); the object stays at the static pose."""
-    m, d, lay, w = problem.model, problem.data, problem.layout, problem.weights
+def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float = 1e-3, momentum: float = 0.8,
+                          temporal_scale: float = 0.3, sigma_scale: float = 10.0) -> NDArray[np.float64]:
+    """``(T, nq)`` per-frame solution (see module docstring); the object stays at the static pose.
+
+    ``sigma_scale``: graduated non-convexity, the keypoint Geman-McClure scale of the sweep is
+    ``sigma_scale * weights['gmof_sigma']`` (a frame that starts far off is still pulled back; the
+    whole-sequence solves use the final scale). Hinges on a bound whose gradient points outward are
+    frozen for the step (active set), so a limb on a joint limit does not stall the other dofs.
+    """
+    m, d, lay = problem.model, problem.data, problem.layout
+    w = {**problem.weights, "gmof_sigma": sigma_scale * problem.weights["gmof_sigma"]}
     T, nv, K = problem.T, m.nv, len(problem.site_ids)
     hum = lay.human_dofs
     kind = problem.pen_kind if problem.pen_kind is not None else np.zeros(len(problem.pen_pairs), int)
@@ -106,6 +123,8 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 3, mu: float 
         return cost, (H, g)
 
     step = np.zeros(nv)
+    hinge_in_hum = np.searchsorted(hum, lay.hinge_dofs)      # position of each hinge dof within ``hum``
+    root_lin = root_linear_dofs(m, lay)
     for t in range(T):
         prev = out[t - 1] if t >= 1 else None
         observed = bool(np.any(problem.kp_conf[t] > 0))
@@ -117,6 +136,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 3, mu: float 
             mujoco.mj_differentiatePos(m, v, 1.0, out[t - 2], out[t - 1])
             v[lay.object_dofs] = 0.0
             v *= momentum
+            v[root_lin] /= momentum            # the root translation: constant-velocity prediction
             pred = out[t - 1].copy()
             mujoco.mj_integratePos(m, pred, v, 1.0)
         else:
@@ -128,14 +148,21 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 3, mu: float 
         cost, (H, g) = frame_terms(q, t, target, sW, True)
         lam = mu
         for _ in range(iterations):
-            A = H + lam * np.diag(np.maximum(np.diag(H), 1e-6))
+            # active set: hinges on a bound whose gradient pushes outward are frozen for this step
+            qh = q[lay.hinge_qpos]
+            gh = g[hinge_in_hum]
+            frozen = ((qh <= lay.hinge_lo + 1e-9) & (gh > 0)) | ((qh >= lay.hinge_hi - 1e-9) & (gh < 0))
+            free = np.ones(len(hum), bool)
+            free[hinge_in_hum[frozen]] = False
+            Hf = H[np.ix_(free, free)]
+            A = Hf + lam * np.diag(np.maximum(np.diag(Hf), 1e-6))
             try:
-                dx = -np.linalg.solve(A, g)
+                dx = -np.linalg.solve(A, g[free])
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
             step[:] = 0.0
-            step[hum] = dx
+            step[hum[free]] = dx
             qn = q.copy()
             mujoco.mj_integratePos(m, qn, step, 1.0)
             qn[lay.hinge_qpos] = np.clip(qn[lay.hinge_qpos], lay.hinge_lo, lay.hinge_hi)
