@@ -26,7 +26,7 @@ from anchorhoi_sim import compose as C  # noqa: E402
 from anchorhoi_sim import contacts as K  # noqa: E402
 from anchorhoi_sim.avatar.mannequin import mannequin  # noqa: E402
 from anchorhoi_sim.demo import bundled_object  # noqa: E402
-from anchorhoi_sim.keypoints.camera import PinholeCamera  # noqa: E402
+from anchorhoi_sim.keypoints.camera import look_at_camera  # noqa: E402
 from anchorhoi_sim.keypoints.mapping import keypoint_names  # noqa: E402
 from anchorhoi_sim.keypoints.openpose import KeypointSequence  # noqa: E402
 from anchorhoi_sim.model.human import contact_region_vertices  # noqa: E402
@@ -38,17 +38,6 @@ POSE = {"left_hip_y": -0.5, "right_hip_y": 0.2, "left_knee_y": 0.7, "right_knee_
         "spine1_y": 0.2, "spine2_y": 0.1, "spine1_z": 0.15, "neck_z": 0.3, "head_y": 0.2,
         "left_shoulder_x": -0.8, "left_shoulder_z": -0.6, "left_elbow_z": -1.0,
         "right_shoulder_x": 0.9, "right_shoulder_z": 0.4, "right_elbow_z": 0.3}
-
-
-def look_at(center, target, width=1280, height=720, f=1000.0) -> PinholeCamera:
-    c = np.asarray(center, float)
-    z = np.asarray(target, float) - c
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    return PinholeCamera(np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1]]), np.zeros(5), R, -R @ c,
-                         width, height)
 
 
 def posed(model, values, root=(0.2, -0.1), yaw=0.4):
@@ -66,7 +55,7 @@ def multiview(cache: Path) -> None:
     model = C.build_scene_model(truth, box, FAR)
     q = posed(model, POSE)
     target = np.array([0.2, -0.1, 1.0])
-    cams = [look_at(target + [3.5 * np.cos(a), 3.5 * np.sin(a), 0.3], target)
+    cams = [look_at_camera(target + [3.5 * np.cos(a), 3.5 * np.sin(a), 0.3], target)
             for a in np.deg2rad([0.0, 90.0, 180.0, 270.0]) + 0.3]
     uv = C.project_keypoints(model, q, cams, "COCO18")
     rng = np.random.default_rng(0)

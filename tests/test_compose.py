@@ -14,7 +14,7 @@ from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES
 from anchorhoi_sim.conventions import R_YUP_FROM_ZUP, R_ZUP_FROM_YUP, mat_to_axis_angle, quat_to_mat
 from anchorhoi_sim.demo import bundled_object
 from anchorhoi_sim.errors import InputError
-from anchorhoi_sim.keypoints.camera import PinholeCamera
+from anchorhoi_sim.keypoints.camera import PinholeCamera, look_at_camera
 from anchorhoi_sim.keypoints.mapping import keypoint_names
 from anchorhoi_sim.keypoints.openpose import KeypointSequence
 from anchorhoi_sim.model.joints import JOINT_SPECS, euler_to_matrix
@@ -26,18 +26,6 @@ POSE = {"left_hip_y": -0.5, "right_hip_y": 0.2, "left_knee_y": 0.7, "right_knee_
         "spine1_y": 0.2, "spine2_y": 0.1, "spine1_z": 0.15, "neck_z": 0.3, "head_y": 0.2,
         "left_shoulder_x": -0.8, "left_shoulder_z": -0.6, "left_elbow_z": -1.0,
         "right_shoulder_x": 0.9, "right_shoulder_z": 0.4, "right_elbow_z": 0.3}
-
-
-def look_at(center, target, width=1280, height=720, f=1000.0) -> PinholeCamera:
-    """An OpenCV camera at ``center`` looking at ``target`` (world Z up)."""
-    c = np.asarray(center, float)
-    z = np.asarray(target, float) - c
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    return PinholeCamera(np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1]]), np.zeros(5), R, -R @ c,
-                         width, height)
 
 
 def posed(model: mujoco.MjModel, values: dict[str, float], root=(0.2, -0.1), yaw=0.4) -> np.ndarray:
@@ -74,7 +62,7 @@ def views(truth):
     """4 views around the subject, 2 px noise, 10% of keypoints dropped (fixed seed)."""
     _, model, q = truth
     target = np.array([0.2, -0.1, 1.0])
-    cams = [look_at(target + [3.5 * np.cos(a), 3.5 * np.sin(a), 0.3], target)
+    cams = [look_at_camera(target + [3.5 * np.cos(a), 3.5 * np.sin(a), 0.3], target)
             for a in np.deg2rad([0.0, 90.0, 180.0, 270.0]) + 0.3]
     uv = C.project_keypoints(model, q, cams, "COCO18")
     rng = np.random.default_rng(0)
@@ -119,7 +107,7 @@ def test_jacobians_match_finite_differences(base, box):
     q[3:7] = np.array([0.9, 0.1, 0.2, 0.3]) / np.linalg.norm([0.9, 0.1, 0.2, 0.3])
     sites = np.array([model.site("kp_" + n).id for n in keypoint_names("COCO18")])
     cam = PinholeCamera(np.array([[900.0, 3.0, 640], [0, 990.0, 360], [0, 0, 1]]), np.zeros(5),
-                        look_at([3, 1, 1.3], [0, 0, 1.0]).R, look_at([3, 1, 1.3], [0, 0, 1.0]).t, 1280, 720)
+                        look_at_camera([3, 1, 1.3], [0, 0, 1.0]).R, look_at_camera([3, 1, 1.3], [0, 0, 1.0]).t, 1280, 720)
     for fit_scale in (True, False):
         f = C.PoseFitter(model, q, base.joint_names, fit_scale=fit_scale, scale=1.1)
         f.add_reprojection(sites, [cam], np.full((1, 18, 2), 600.0), np.ones((1, 18)))
@@ -383,14 +371,14 @@ def test_cli_compose_static_hoi(truth, tmp_path, capsys):
 
 
 def test_undistortion_inverts_the_camera_model():
-    cam = look_at([3.0, 1.0, 1.4], [0.0, 0.0, 1.0])
+    cam = look_at_camera([3.0, 1.0, 1.4], [0.0, 0.0, 1.0])
     cam = PinholeCamera(np.array([[1000.0, 2.0, 630], [0, 1010.0, 370], [0, 0, 1]]),
                         np.array([-0.12, 0.03, 0.001, -0.002, 0.0]), cam.R, cam.t, 1280, 720)
     pts = np.random.default_rng(2).uniform([-0.5, -0.5, 0.2], [0.5, 0.5, 1.8], (50, 3))
     ideal = cam.project_undistorted(pts)
     assert np.abs(C.undistort_pixels(cam, cam.project(pts)) - ideal).max() < 1e-3       # pixels
     # Triangulation from undistorted pixels of two such cameras recovers the points.
-    cam2 = PinholeCamera(cam.K, cam.dist, look_at([0.5, 3.0, 1.2], [0, 0, 1.0]).R, look_at([0.5, 3.0, 1.2], [0, 0, 1.0]).t,
+    cam2 = PinholeCamera(cam.K, cam.dist, look_at_camera([0.5, 3.0, 1.2], [0, 0, 1.0]).R, look_at_camera([0.5, 3.0, 1.2], [0, 0, 1.0]).t,
                          1280, 720)
     uv = np.stack([C.undistort_pixels(c, c.project(pts)) for c in (cam, cam2)])
     X, _ = C.triangulate([cam, cam2], uv, np.ones((2, len(pts))))

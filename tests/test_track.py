@@ -8,7 +8,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from anchorhoi_sim.bench.scenarios import look_at_camera
+from anchorhoi_sim.keypoints.camera import look_at_camera
 from anchorhoi_sim.track.problem import ContactPair
 from anchorhoi_sim.track.residuals import evaluate, jacobian_fd_error
 from anchorhoi_sim.track.run import build_problem, static_qpos

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from anchorhoi_sim.keypoints.camera import look_at_camera
 from anchorhoi_sim.track.problem import ContactPair
 
 SCENARIOS = ("sit", "carry", "push")
@@ -90,21 +91,6 @@ def _scene(avatar, asset, out_dir: Path, qpos0: NDArray[np.float64], camera) -> 
     write_scene(avatar, asset, out_dir, camera=camera, object_pose=(qpos0[-7:-4], qpos0[-4:]),
                 human_qpos=qpos0[:-7], overwrite=True)
     return mujoco.MjModel.from_xml_path(str(out_dir / "scene.xml"))
-
-
-def look_at_camera(eye, target, width: int = 1280, height: int = 720, f: float = 1000.0):
-    """An OpenCV ``PinholeCamera`` at ``eye`` looking at ``target`` (Z-up world)."""
-    from anchorhoi_sim.keypoints.camera import PinholeCamera
-
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    K = np.array([[f, 0, width / 2 - 0.5], [0, f, height / 2 - 0.5], [0, 0, 1.0]])
-    return PinholeCamera(K, np.zeros(5), R, -R @ eye, width, height)
 
 
 def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs: list[ContactPair],

@@ -45,6 +45,7 @@ __all__ = [
     "validate",
     "mujoco_camera_params",
     "add_mujoco_camera",
+    "look_at_camera",
     "MAX_IMAGE_SIZE",
     "DIST_LENGTHS",
 ]
@@ -376,3 +377,19 @@ def add_mujoco_camera(spec: Any, camera: PinholeCamera, name: str | None = None)
     glob.offwidth = max(int(glob.offwidth), camera.width)
     glob.offheight = max(int(glob.offheight), camera.height)
     return cam
+
+
+def look_at_camera(eye: ArrayLike, target: ArrayLike, width: int = 1280, height: int = 720,
+                   focal: float = 1000.0, name: str = "anchor_cam") -> PinholeCamera:
+    """An undistorted camera at ``eye`` (m) looking at ``target`` (m), image x level with the Z-up
+    floor, principal point at the image centre, square pixels of focal length ``focal`` (px)."""
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("look_at_camera: the viewing direction is vertical; the image x axis is undefined")
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    K = np.array([[focal, 0.0, (width - 1) / 2.0], [0.0, focal, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+    return PinholeCamera(K, np.zeros(5), R, -R @ eye, int(width), int(height), name=name)
