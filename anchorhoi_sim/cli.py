@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.errors import InputError, read_json_file
 from anchorhoi_sim.model.bodyfit import COLLISION_KINDS, DEFAULT_COLLISION
 
 PROG = "anchorhoi-sim"
@@ -55,19 +54,9 @@ def _parse_avatar(text: str) -> tuple[str, dict[str, float]]:
     return kind, params
 
 
-def _read_json(path: str, what: str) -> object:
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(p, f"{what} file not found")
-    try:
-        return json.loads(p.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(p, f"not valid JSON ({exc.__class__.__name__}: {exc})") from None
-
-
 def _skeleton_from_file(path: str) -> dict[str, object]:
     """Joint positions by SMPL-X name: ``{"human": {"joints3d": {...}}}`` (static_hoi.json) or a flat dict."""
-    data = _read_json(path, "skeleton")
+    data = read_json_file(path, "skeleton")
     if isinstance(data, dict) and isinstance(data.get("human"), dict) and "joints3d" in data["human"]:
         data = data["human"]["joints3d"]
     elif isinstance(data, dict) and "joints3d" in data:
@@ -127,7 +116,7 @@ def make_avatar(args: argparse.Namespace):
     if args.skeleton:
         return mannequin(skeleton=_skeleton_from_file(args.skeleton))
     if args.bone_lengths:
-        data = _read_json(args.bone_lengths, "bone lengths")
+        data = read_json_file(args.bone_lengths, "bone lengths")
         if not isinstance(data, dict) or not all(isinstance(v, (int, float)) for v in data.values()):
             raise InputError(args.bone_lengths, "expected {joint name: length in metres}")
         return mannequin(bone_lengths=data)

@@ -59,7 +59,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar, skin
-from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.errors import InputError, read_json_file
 
 FORMAT = "anchorhoi_sim.contacts"
 VERSION = 1
@@ -513,11 +513,4 @@ def contacts_from_dict(data: object, src: str = "contacts.json") -> ContactSet:
 
 def read_contacts(path: str | os.PathLike[str]) -> ContactSet:
     """Read and validate ``contacts.json``; every problem is one-line :class:`InputError`."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(p, "contacts file not found")
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(p, f"not valid JSON ({exc.__class__.__name__}: {exc})") from None
-    return contacts_from_dict(data, str(p))
+    return contacts_from_dict(read_json_file(path, "contacts"), str(Path(path)))

@@ -23,14 +23,13 @@ up_axis             () str              "z"
 
 from __future__ import annotations
 
-import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.errors import InputError, read_npz_file
 
 UNITS = "SI: m, kg, s, rad"
 QUAT_ORDER = "wxyz"
@@ -87,13 +86,7 @@ def save_motion(motion: Motion, path: str | Path) -> None:
 def load_motion(path: str | Path) -> Motion:
     """Read and validate a ``motion.npz``; any problem is one :class:`InputError` naming the file."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "motion file not found")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            raw = {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise InputError(path, f"not a readable .npz ({exc.__class__.__name__})") from None
+    raw = read_npz_file(path, "motion")
     missing = [f.name for f in fields(Motion) if f.name not in raw]
     if missing:
         raise InputError(path, f"missing arrays: {', '.join(missing)}")

@@ -62,14 +62,9 @@ from anchorhoi_sim.compose.constants import (  # noqa: F401
 )
 from anchorhoi_sim.compose.fitter import (  # noqa: F401
     PoseFitter,
-    _gm_residual,
-    _Layout,
-    _layout,
-    _skew,
     right_jacobian_so3,
 )
 from anchorhoi_sim.compose.geometry import (  # noqa: F401
-    _site_ids,
     body_positions,
     build_scene_model,
     penetration_depths,
@@ -82,8 +77,6 @@ from anchorhoi_sim.compose.geometry import (  # noqa: F401
 from anchorhoi_sim.compose.inputs import (  # noqa: F401
     SMPLXParams,
     StaticHOI,
-    _finite_vector,
-    _read_json,
     parse_object_pose,
     read_smplx_params,
     read_static_hoi,
@@ -92,7 +85,6 @@ from anchorhoi_sim.compose.inputs import (  # noqa: F401
 )
 from anchorhoi_sim.compose.pipelines import (  # noqa: F401
     ComposeResult,
-    _finish,
     compose_from_joints,
     compose_from_smplx,
     compose_from_views,
@@ -100,7 +92,6 @@ from anchorhoi_sim.compose.pipelines import (  # noqa: F401
     smplx_to_local_rotations,
 )
 from anchorhoi_sim.compose.placement import (  # noqa: F401
-    _object_pairs_penetration,
     object_in_front,
     place_object_from_contacts,
     push_object_out,

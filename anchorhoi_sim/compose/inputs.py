@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -13,7 +12,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES, SMPLX_JOINT_NAMES
 from anchorhoi_sim.conventions import quat_normalize
-from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.errors import InputError, read_json_file
 
 
 @dataclass(frozen=True)
@@ -79,17 +78,7 @@ def static_hoi_from_dict(data: object, src: str = "static_hoi.json") -> StaticHO
 
 def read_static_hoi(path: str | os.PathLike[str]) -> StaticHOI:
     """Read and validate ``static_hoi.json``."""
-    return static_hoi_from_dict(_read_json(path, "static HOI"), str(path))
-
-
-def _read_json(path: str | os.PathLike[str], what: str) -> object:
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(p, f"{what} file not found")
-    try:
-        return json.loads(p.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(p, f"not valid JSON ({exc.__class__.__name__}: {exc})") from None
+    return static_hoi_from_dict(read_json_file(path, "static HOI"), str(path))
 
 
 @dataclass(frozen=True)
@@ -136,7 +125,7 @@ def read_smplx_params(path: str | os.PathLike[str]) -> SMPLXParams:
     if not p.is_file():
         raise InputError(p, "SMPL-X parameter file not found")
     if p.suffix.lower() == ".json":
-        data = _read_json(p, "SMPL-X parameter")
+        data = read_json_file(p, "SMPL-X parameter")
         if not isinstance(data, dict):
             raise InputError(p, "expected a JSON object with global_orient, body_pose, transl")
         return smplx_params_from_arrays(data, str(p))

@@ -34,7 +34,7 @@ import numpy as np
 
 from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES
 from anchorhoi_sim.conventions import quat_wxyz_to_xyzw
-from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.errors import InputError, read_npz_file
 from anchorhoi_sim.export.common import ExportData, text_array, write_file_atomic
 
 SUFFIXES = (".npz",)
@@ -92,11 +92,7 @@ def write(data: ExportData, out: Path) -> Path:
 def read(path: str | Path) -> dict[str, object]:
     """``hoi_data`` (T, D), ``columns``, ``fps`` and each block by name (``blocks[name]`` -> (T, n))."""
     p = Path(path)
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            raw = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(p, f"not a readable .npz ({exc.__class__.__name__})") from None
+    raw = read_npz_file(p, "export")
     if str(raw.get("format", "")) != FORMAT:
         raise InputError(p, f"not an InterMimic-style export (format {FORMAT!r})")
     hoi = raw["hoi_data"]

@@ -32,7 +32,7 @@ import numpy as np
 
 from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES
 from anchorhoi_sim.conventions import R_YUP_FROM_ZUP, mat_to_quat, quat_to_mat
-from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.errors import InputError, read_npz_file
 from anchorhoi_sim.export.common import ExportData, smplx_parameters, text_array, write_file_atomic
 
 SUFFIXES = (".npz",)
@@ -69,11 +69,7 @@ def write(data: ExportData, out: Path) -> Path:
 def read(path: str | Path) -> dict[str, np.ndarray]:
     """All arrays of an exported ``.npz`` (strings as str arrays)."""
     p = Path(path)
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            out = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(p, f"not a readable .npz ({exc.__class__.__name__})") from None
+    out = read_npz_file(p, "export")
     if str(out.get("format", "")) != FORMAT:
         raise InputError(p, f"not an anchorhoi-sim motion export (format {FORMAT!r})")
     return out

@@ -8,12 +8,11 @@ out-of-range values are :class:`~anchorhoi_sim.errors.InputError`.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
-from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.errors import InputError, read_json_file
 
 
 @dataclass(frozen=True)
@@ -102,11 +101,4 @@ def load_thresholds(path: str | Path | None) -> Thresholds:
     """The defaults, or the defaults overridden by the JSON file at ``path``."""
     if path is None:
         return DEFAULTS
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(p, "threshold config file not found")
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(p, f"not valid JSON ({exc.__class__.__name__}: {exc})") from None
-    return thresholds_from_dict(data, str(p))
+    return thresholds_from_dict(read_json_file(path, "threshold config"), str(Path(path)))
