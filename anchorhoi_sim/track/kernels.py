@@ -126,13 +126,19 @@ def reproject(points: NDArray[np.float64], obs: NDArray[np.float64], weight: NDA
     """
     init_warp()
     n = len(points)
-    res = wp.zeros(n, dtype=wp.vec2d, device=DEVICE)
-    jac = wp.zeros((n, 6), dtype=wp.float64, device=DEVICE)
+    # CPU device: warp arrays alias the numpy buffers (no copies); the kernel writes every output
+    res = np.empty((n, 2))
+    jac = np.empty((n, 6))
+
+    keep = []                       # the contiguous buffers stay alive until the launch returns
+
+    def view(a: NDArray, dtype) -> wp.array:
+        keep.append(np.ascontiguousarray(a, np.float64))
+        return wp.array(keep[-1], dtype=dtype, device=DEVICE, copy=False)
+
     wp.launch(robust_reprojection, dim=n, device=DEVICE, inputs=[
-        wp.array(np.ascontiguousarray(points, np.float64), dtype=wp.vec3d, device=DEVICE),
-        wp.array(np.ascontiguousarray(obs, np.float64), dtype=wp.vec2d, device=DEVICE),
-        wp.array(np.ascontiguousarray(weight, np.float64), dtype=wp.float64, device=DEVICE),
-        wp.array(np.ascontiguousarray(intr, np.float64), dtype=wp.float64, device=DEVICE),
-        wp.array(np.ascontiguousarray(R, np.float64).ravel(), dtype=wp.float64, device=DEVICE),
-        wp.vec3d(*np.asarray(t, np.float64)), wp.float64(sigma), res, jac])
-    return res.numpy().reshape(n, 2), jac.numpy().reshape(n, 2, 3)
+        view(points, wp.vec3d), view(obs, wp.vec2d), view(weight, wp.float64), view(intr, wp.float64),
+        view(np.ravel(R), wp.float64), wp.vec3d(*np.asarray(t, np.float64)), wp.float64(sigma),
+        wp.array(res, dtype=wp.vec2d, device=DEVICE, copy=False),
+        wp.array(jac, dtype=wp.float64, device=DEVICE, copy=False)])
+    return res, jac.reshape(n, 2, 3)

@@ -51,24 +51,35 @@ class NormalEquations:
 def normal_equations(problem: TrackProblem, ev: Evaluation) -> NormalEquations:
     """Accumulate ``J^T J`` blocks and ``J^T r`` from an evaluation with Jacobians."""
     T, nv = ev.kp_r.shape[0], problem.nv
-    JT = ev.kp_J.transpose(0, 2, 1)
-    D = np.matmul(JT, ev.kp_J)
-    g = np.matmul(JT, ev.kp_r[:, :, None])[:, :, 0]
-    for t in range(T):
-        if len(ev.frame_r[t]):
-            J = ev.frame_J[t]
-            D[t] += J.T @ J
-            g[t] += J.T @ ev.frame_r[t]
+    # per-frame rows (keypoints + contact/penetration/ground; frame 0's static rows apart), zero-padded
+    # to a common count so one batched product forms every diagonal block
+    m = [len(r) for r in ev.frame_r]
+    m_pad = max(m[1:], default=0)
+    nk = ev.kp_J.shape[1]
+    J = np.zeros((T, nk + m_pad, nv))
+    r = np.zeros((T, nk + m_pad))
+    J[:, :nk] = ev.kp_J
+    r[:, :nk] = ev.kp_r
+    for t in range(1, T):
+        if m[t]:
+            J[t, nk:nk + m[t]] = ev.frame_J[t]
+            r[t, nk:nk + m[t]] = ev.frame_r[t]
+    JT = J.transpose(0, 2, 1)
+    D = np.matmul(JT, J)
+    g = np.matmul(JT, r[:, :, None])[:, :, 0]
+    if T and m[0]:
+        J0 = ev.frame_J[0]
+        D[0] += J0.T @ J0
+        g[0] += J0.T @ ev.frame_r[0]
     sw = ev.prior_sqrt_w
     lin = problem.layout.linear_dofs
     D[:, lin, lin] += sw[lin] ** 2
     g[:, lin] += sw[lin] * ev.prior_r[:, lin]
     if ev.prior_rot:
-        for t, rot in enumerate(ev.prior_rot):
-            for dofs, _, Db in rot:
-                Jb = sw[dofs][:, None] * Db
-                D[t][np.ix_(dofs, dofs)] += Jb.T @ Jb
-                g[t, dofs] += Jb.T @ ev.prior_r[t, dofs]
+        for k, (dofs, _, _) in enumerate(ev.prior_rot[0]):
+            Jb = sw[dofs][None, :, None] * np.array([rot[k][2] for rot in ev.prior_rot])   # (T, 3, 3)
+            D[:, dofs[:, None], dofs[None, :]] += np.matmul(Jb.transpose(0, 2, 1), Jb)
+            g[:, dofs] += np.einsum("tki,tk->ti", Jb, ev.prior_r[:, dofs])
     B1 = np.zeros((max(T - 1, 0), nv, nv))
     B2 = np.zeros((max(T - 2, 0), nv, nv))
     if ev.temporal_J is not None and ev.temporal_J.shape[0]:
@@ -79,8 +90,8 @@ def normal_equations(problem: TrackProblem, ev: Evaluation) -> NormalEquations:
         ti, tj = i // nv, j // nv
         off = tj - ti
         for k, target in ((0, D), (1, B1), (2, B2)):
-            sel = off == k
-            np.add.at(target, (ti[sel], i[sel] % nv, j[sel] % nv), v[sel])
+            sel = off == k      # a CSR product has no duplicate entries: a plain scatter-add is exact
+            target[ti[sel], i[sel] % nv, j[sel] % nv] += v[sel]
     return NormalEquations(D, B1, B2, g)
 
 
@@ -183,24 +194,24 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
             diag = np.einsum("tii->ti", ne.D).copy()
             scale = np.maximum(diag, 1e-6)
             accepted = False
+            # frozen dofs: rows and columns of H cleared, unit pivot, zero gradient (once per iteration)
+            D0, B1, B2 = ne.D, ne.B1, ne.B2
+            g = np.where(frozen, 0.0, ne.g)
+            if frozen.any():
+                t_f, i_f = np.nonzero(frozen)
+                D0, B1, B2 = D0.copy(), B1.copy(), B2.copy()
+                D0[t_f, i_f, :] = 0.0
+                D0[t_f, :, i_f] = 0.0
+                D0[t_f, i_f, i_f] = 1.0
+                for off, B in ((1, B1), (2, B2)):
+                    sel = t_f < len(B)
+                    B[t_f[sel], i_f[sel], :] = 0.0
+                    sel2 = t_f >= off
+                    B[t_f[sel2] - off, :, i_f[sel2]] = 0.0
+            idx = np.arange(problem.nv)
             while mu <= mu_max:
-                D = ne.D.copy()
-                idx = np.arange(problem.nv)
-                D[:, idx, idx] += mu * scale
-                g = np.where(frozen, 0.0, ne.g)
-                B1, B2 = ne.B1, ne.B2
-                if frozen.any():
-                    t_f, i_f = np.nonzero(frozen)
-                    D[t_f, i_f, :] = 0.0
-                    D[t_f, :, i_f] = 0.0
-                    D[t_f, i_f, i_f] = 1.0
-                    B1 = B1.copy()
-                    B2 = B2.copy()
-                    for off, B in ((1, B1), (2, B2)):
-                        sel = t_f < len(B)
-                        B[t_f[sel], i_f[sel], :] = 0.0
-                        sel2 = t_f >= off
-                        B[t_f[sel2] - off, :, i_f[sel2]] = 0.0
+                D = D0.copy()
+                D[:, idx, idx] += np.where(frozen, 0.0, mu * scale)
                 try:
                     step = block_cholesky_solve(D, B1, B2, -g)
                 except NotPositiveDefinite:
