@@ -64,13 +64,12 @@ def register(subparsers) -> None:
     t.add_argument("--camera", required=True, metavar="CAM.json", help="OpenCV camera file")
     t.add_argument("--out", required=True, metavar="RUN", help="run directory to write")
     t.add_argument("--contacts", metavar="contacts.json", help="anchor contact pairs")
-    t.add_argument("--masks", metavar="DIR", help="person/object masks (not supported yet: rejected)")
     t.add_argument("--weights", metavar="k=v,...", help="objective weights, e.g. keypoints=1,contact=1e5")
     t.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     t.add_argument("--iterations", type=int, default=25, help="maximum whole-sequence LM iterations of the final solve (default 25; "
                    "stops earlier on relative cost decrease < 1e-4)")
     t.add_argument("--overwrite", action="store_true", help="replace RUN if it is an earlier anchorhoi-sim run")
-    t.set_defaults(func=_track_entry)
+    t.set_defaults(func=_cmd_track)
     b = subparsers.add_parser("bench", help="tracking benchmark with ground truth and baselines")
     b.add_argument("--scenario", choices=("sit", "carry", "push", "all", "none"), default="all",
                    help="synthetic scenario(s) to run ('none' with --real: only the capture)")
@@ -79,11 +78,3 @@ def register(subparsers) -> None:
                    help="also score a real capture (default ../shared/real/plasticbox_000; skipped if absent)")
     b.add_argument("--no-baselines", action="store_true", help="skip Adam / scipy baselines")
     b.set_defaults(func=_cmd_bench)
-
-
-def _track_entry(args: argparse.Namespace) -> int:
-    from anchorhoi_sim.errors import InputError
-
-    if args.masks:
-        raise InputError(args.masks, "--masks is not supported yet (silhouette term not implemented)")
-    return _cmd_track(args)
