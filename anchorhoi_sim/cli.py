@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from anchorhoi_sim.errors import InputError, read_json_file
@@ -31,14 +32,34 @@ class _Parser(argparse.ArgumentParser):
 
 # --------------------------------------------------------------------------- avatar / object options
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0 or value != value or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
+def bounded(kind: type, low: float | None = None, high: float | None = None, *, low_open: bool = False,
+            high_open: bool = False) -> Callable[[str], float]:
+    """An argparse ``type=``: parse ``kind`` (int or float) and require ``low <= v <= high`` (``<`` where
+    ``*_open``); NaN and infinities are refused."""
+    name = "an integer" if kind is int else "a number"
+    if low is not None and high is not None:
+        what = f"{name} in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+    elif low is not None:
+        what = f"{name} {'>' if low_open else '>='} {low:g}"
+    else:
+        what = name
+
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        bad = not math.isfinite(value)
+        bad |= low is not None and (value <= low if low_open else value < low)
+        bad |= high is not None and (value >= high if high_open else value > high)
+        if bad:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return value
+
+    return parse
+
+
+_positive_float = bounded(float, 0, low_open=True)
 
 
 def _parse_avatar(text: str) -> tuple[str, dict[str, float]]:

@@ -14,49 +14,17 @@ from pathlib import Path
 
 import numpy as np
 
+from anchorhoi_sim.cli import bounded
 from anchorhoi_sim.errors import InputError
 
 _DEFAULT_AVATAR = ("mannequin", {})
 
 
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return v
-
-
-def _fraction(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}") from None
-    if not 0 < v < 1:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}")
-    return v
-
-
-def _tau_n(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 2], got {text!r}") from None
-    if not 0 < v <= 2:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 2], got {text!r}")
-    return v
+_count = bounded(int, 1)
+_nonneg_int = bounded(int, 0)
+_fraction = bounded(float, 0, 1, low_open=True, high_open=True)
+_tau_n = bounded(float, 0, 2, low_open=True)
+_positive = bounded(float, 0, low_open=True)
 
 
 def _regions(text: str) -> list[str]:
@@ -252,7 +220,7 @@ def register(sub) -> None:
                    help=f"farthest-point samples on the object surface (default {DEFAULT_NUM_OBJECT_POINTS})")
     c.add_argument("--seed", type=_nonneg_int, default=0,
                    help="seed of the dense surface sampling; the same seed gives an identical file (default 0)")
-    c.add_argument("--sigma", type=float, default=DEFAULT_SIGMA, metavar="M",
+    c.add_argument("--sigma", type=_positive, default=DEFAULT_SIGMA, metavar="M",
                    help=f"Geman-McClure scale in metres (default {DEFAULT_SIGMA})")
     c.add_argument("--tau-d", type=_fraction, default=DEFAULT_TAU_D, metavar="T",
                    help=f"keep pairs with rho(d) < T, in (0, 1); default {DEFAULT_TAU_D} keeps d < 2.45 cm "

@@ -12,21 +12,10 @@ Bad input (malformed run, unknown threshold, bad target path) is one line and ex
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 
-if "mujoco" not in sys.modules and not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
-    os.environ.setdefault("MUJOCO_GL", "egl")   # headless offscreen rendering on the CPU
+from anchorhoi_sim.cli import bounded
 
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
+_positive_int = bounded(int, 1)
 
 
 def _summary(report: dict) -> str:
