@@ -222,3 +222,19 @@ def add_contacts(run_dir: str | Path, frame: int = 0) -> Path:
     cs = extract_contacts(model, motion.qpos[frame], mannequin(), scene_object_mesh(run_dir / "scene"),
                           interaction=None, regions=["left_hand", "right_hand"], sigma=0.03)
     return write_contacts(cs, run_dir / "contacts.json")
+
+
+def read_video(path) -> list[np.ndarray]:
+    """Every frame (BGR) of the video at ``path``; fails the test if it cannot be opened."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    assert cap.isOpened(), f"cannot open {path}"
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    cap.release()
+    return frames

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import json
 
-import cv2
 import mujoco
 import numpy as np
 import pytest
 
 from anchorhoi_sim.demo import EXPORT_NAMES, run_demo
 from anchorhoi_sim.export import read_export
+from runs import read_video
 
 
 @pytest.fixture(scope="module")
@@ -51,14 +51,7 @@ def test_demo_report_reports_drift_and_penetration(demo_run):
 
 def test_demo_video_is_valid_and_not_blank(demo_run):
     out, _ = demo_run
-    cap = cv2.VideoCapture(str(out / "replay.mp4"))
-    frames = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        frames.append(frame)
-    cap.release()
+    frames = read_video(out / "replay.mp4")
     assert len(frames) == 30
     assert frames[0].shape[:2] == (360, 640)
     assert all(float(f.std()) > 5.0 for f in frames)

@@ -9,7 +9,7 @@ import pytest
 
 import anchorhoi_sim.cli as cli
 from anchorhoi_sim.viewer.replay import KEY_LEFT, KEY_RIGHT, KEY_SPACE, _Player
-from runs import MALFORMED, add_contacts, make_scripted_run, malformed_run, tree_state
+from runs import MALFORMED, add_contacts, make_scripted_run, malformed_run, read_video, tree_state
 
 W, H = 160, 120
 
@@ -20,19 +20,6 @@ def run_path(tmp_path_factory, hull_cache):
     run = make_scripted_run(tmp_path_factory.mktemp("replay") / "run", hull_cache=hull_cache, frames=12)
     add_contacts(run)                                          # the overlay draws the anchor pairs
     return run
-
-
-def read_video(path) -> list[np.ndarray]:
-    cap = cv2.VideoCapture(str(path))
-    assert cap.isOpened()
-    frames = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        frames.append(frame)
-    cap.release()
-    return frames
 
 
 def skin_pixels(frame_bgr: np.ndarray) -> int:
@@ -128,7 +115,5 @@ def test_headless_video_without_mujoco_gl(run_path, tmp_path):
                            "--width", "160", "--height", "120", "--fast"],
                           capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    cap = cv2.VideoCapture(str(out))
-    ok, frame = cap.read()
-    cap.release()
-    assert ok and frame.shape[:2] == (120, 160) and float(frame.std()) > 5.0
+    frame = read_video(out)[0]
+    assert frame.shape[:2] == (120, 160) and float(frame.std()) > 5.0
