@@ -204,6 +204,25 @@ def compose_from_views(views: Sequence, cameras: Sequence, asset, *, avatar: Rig
     return ComposeResult(fitted, qfull[:70], (qfull[-7:-4], qfull[-4:]), s, metrics)
 
 
+def _finish_joint_targets(avatar: RiggedAvatar, asset, q_h: NDArray[np.float64], object_pose, contacts,
+                          names: Sequence[str], targets: NDArray[np.float64], prior_weight: float, metrics: dict,
+                          bar, model: mujoco.MjModel) -> ComposeResult:
+    """Shared end of the 3D-target pipelines (joints, SMPL-X): penetration refit with the body
+    targets (m) kept as data terms, then the joint-error metrics (mm)."""
+
+    def data_terms(f: PoseFitter) -> None:
+        f.add_point_targets(targets, np.ones(len(names)), bodies=np.array([f.m.body(n).id for n in names]))
+
+    model, qfull = _finish(avatar, asset, q_h, object_pose, contacts, data_terms,
+                           PENETRATION_WEIGHT_M, prior_weight, metrics, bar, model=model)
+    err = np.linalg.norm(body_positions(model, qfull, names) - targets, axis=1)
+    metrics.update(joint_error_mm_mean=float(1000 * err.mean()), joint_error_mm_max=float(1000 * err.max()),
+                   height_m=avatar.height, scale=1.0)
+    bar.update(1)
+    bar.close()
+    return ComposeResult(avatar, qfull[:70], (qfull[-7:-4], qfull[-4:]), 1.0, metrics)
+
+
 def compose_from_joints(joints3d: Mapping[str, ArrayLike], asset, *, object_pose=None,
                         avatar: RiggedAvatar | None = None, contacts=None, progress: bool = False) -> ComposeResult:
     """Case (b): IK of the avatar's bodies to 3D joints by SMPL-X name (m, Z-up world).
@@ -241,17 +260,8 @@ def compose_from_joints(joints3d: Mapping[str, ArrayLike], asset, *, object_pose
         1000 * np.mean(np.linalg.norm(body_positions(base, fitter.qpos_of(x), names) - targets, axis=1)))
     bar.update(1)
 
-    def data_terms(f: PoseFitter) -> None:
-        f.add_point_targets(targets, np.ones(len(names)), bodies=np.array([f.m.body(n).id for n in names]))
-
-    model, qfull = _finish(avatar, asset, q_h, object_pose, contacts, data_terms,
-                           PENETRATION_WEIGHT_M, PRIOR_WEIGHT_M, metrics, bar, model=base)
-    err = np.linalg.norm(body_positions(model, qfull, names) - targets, axis=1)
-    metrics.update(joint_error_mm_mean=float(1000 * err.mean()), joint_error_mm_max=float(1000 * err.max()),
-                   height_m=avatar.height, scale=1.0)
-    bar.update(1)
-    bar.close()
-    return ComposeResult(avatar, qfull[:70], (qfull[-7:-4], qfull[-4:]), 1.0, metrics)
+    return _finish_joint_targets(avatar, asset, q_h, object_pose, contacts, names, targets, PRIOR_WEIGHT_M,
+                                 metrics, bar, base)
 
 
 def smplx_to_local_rotations(params: SMPLXParams) -> NDArray[np.float64]:
@@ -308,14 +318,5 @@ def compose_from_smplx(params: SMPLXParams, asset, avatar: RiggedAvatar, *, obje
     metrics["iterations"] = fitter.iterations
     bar.update(1)
 
-    def data_terms(f: PoseFitter) -> None:
-        f.add_point_targets(targets, np.ones(len(names)), bodies=np.array([f.m.body(n).id for n in names]))
-
-    model, qfull = _finish(avatar, asset, q[:70], object_pose, contacts, data_terms,
-                           PENETRATION_WEIGHT_M, PRIOR_WEIGHT_M * 0.1, metrics, bar, model=model)
-    err = np.linalg.norm(body_positions(model, qfull, names) - targets, axis=1)
-    metrics.update(joint_error_mm_mean=float(1000 * err.mean()), joint_error_mm_max=float(1000 * err.max()),
-                   height_m=avatar.height, scale=1.0)
-    bar.update(1)
-    bar.close()
-    return ComposeResult(avatar, qfull[:70], (qfull[-7:-4], qfull[-4:]), 1.0, metrics)
+    return _finish_joint_targets(avatar, asset, q[:70], object_pose, contacts, names, targets,
+                                 PRIOR_WEIGHT_M * 0.1, metrics, bar, model)
