@@ -48,10 +48,11 @@ def _problem(model, cam, T=3, seed=0, conf=None):
 
 
 @pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
-                                   "ground"])
+                                   "ground", "stance"])
 def test_block_jacobian_matches_finite_differences(scene, block):
     _, model, cam = scene
     prob, q = _problem(model, cam)
+    prob.stance = np.array([[1.0, 0.5], [0.0, 1.0]])
     ev = evaluate(prob, q, jac=False, blocks=(block,))
     assert ev.costs[block] > 0, f"{block} rows must be active in the test configuration"
     assert jacobian_fd_error(prob, q, (block,)) < 1e-5
@@ -161,9 +162,9 @@ def test_warm_start_follows_noiseless_keypoints(scene):
     _, model, cam = scene
     T = 6
     gt = np.tile(static_qpos(model), (T, 1))
-    gt[:, 0] += np.linspace(0.0, 0.05, T)                        # the root slides 5 cm
-    seq, _ = render_keypoints(model, gt, cam, noise_px=0.0, drop_rate=0.0)
-    prob = build_problem(model, cam, "COCO18", seq.xy, seq.conf, [], {"static": 1e2})
+    gt[:, 0] += np.linspace(0.0, 0.05, T)                        # the root slides 5 cm (feet skate:
+    seq, _ = render_keypoints(model, gt, cam, noise_px=0.0, drop_rate=0.0)   # no stance term here)
+    prob = build_problem(model, cam, "COCO18", seq.xy, seq.conf, [], {"static": 1e2, "stance": 0.0})
     q = sequential_warm_start(prob, iterations=5)
     assert np.all(np.isfinite(q))
     assert abs(q[-1, 0] - gt[-1, 0]) < abs(gt[-1, 0] - gt[0, 0]) / 2   # moved most of the way

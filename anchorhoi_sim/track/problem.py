@@ -32,9 +32,11 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "velocity_object_engaged": 10.0,  # object velocity while a contact group holds it
     "prior": 1.0,            # 1 / rad^2, human hinges toward the static pose, every frame
     "static": 1.0e6,         # 1 / (rad or m)^2, frame 0 toward the static HOI
-    "ground": 1.0e6,         # 1 / m^2: lowest foot geom on the floor (robust, see ``ground_sigma``)
+    "ground": 1.0e6,         # 1 / m^2: each foot's lowest geom on the floor (robust, see ``ground_sigma``)
     "ground_sigma": 0.05,    # m, Geman-McClure scale of the grounding residual
     "accel_root": 1.0e6,     # 1 / (m per frame^2)^2, human root translation (single-view depth)
+    "stance": 1.0e6,         # 1 / (m per frame)^2: a planted foot's ankle and toe joints stay put
+    "stance_sigma": 0.01,    # m per frame, Geman-McClure scale of the stance residual (0.3 m/s at 30 fps)
 }
 
 
@@ -114,10 +116,15 @@ class TrackProblem:
         prior_qpos / prior_weight: optional per-frame prior targets and per-dof weights (the
             benchmark uses them as IK targets when scripting ground truth).
         pen_pairs: ``(G, 2)`` geom id pairs checked for penetration, with per-pair margins.
-        ground_geoms / ground_weight: foot collision geoms whose lowest one should touch the floor
-            and a per-frame weight in [0, 1] (0 where both feet are airborne); default all 1.
+        ground_geoms / ground_weight: collision geoms whose lowest one should touch the floor (default:
+            each foot's ankle and foot geoms, one row per foot) and a per-frame weight in [0, 1] (0
+            where the feet are airborne); default all 1.
         object_rest: ``(T-1,)`` in [0, 1] per frame interval: 1 where no contact holds the object (its
             velocity weight is then ``velocity_object``, else ``velocity_object_engaged``); default all 1.
+        stance: ``(T-1, 2)`` in [0, 1]: the left / right foot is planted over [t, t+1] (its ankle and
+            toe joints are pulled still); ``None`` = no stance rows.
+        fixed: ``(T, nv)`` dofs the solver never moves (a resting object's pose on frames where nothing
+            grasps it: the human cannot push it by penetration or drag it by a support contact).
     """
 
     model: mujoco.MjModel
@@ -142,6 +149,8 @@ class TrackProblem:
     object_rest: NDArray[np.float64] | None = None     # (T-1,) 1 = object released over [t, t+1]; default 1
     ground_geoms: NDArray[np.int_] | None = None       # foot collision geoms of the grounding term
     ground_weight: NDArray[np.float64] | None = None   # (T,) in [0, 1] per frame (0 = airborne); default 1
+    fixed: NDArray[np.bool_] | None = None             # (T, nv) dofs held at their starting value
+    stance: NDArray[np.float64] | None = None          # (T-1, 2) planted left/right foot per interval
 
     def prior_targets(self) -> NDArray[np.float64]:
         """``(T, nq)`` per-frame prior targets (the static pose unless set)."""

@@ -13,7 +13,8 @@ accel          sqrt(lambda_a) (v_t - v_{t-1}), v_t = diff(q_t, q_{t+1})  couples
 velocity       sqrt(lambda_v) v_t                                        couples t, t+1
 prior          sqrt(w_dof) diff(target_t, q_t) (default: hinges->static)  identity / mjd_subQuat
 static         sqrt(lambda_s) diff(q_static, q_0), frame 0 only          identity / mjd_subQuat
-ground         sqrt(lambda_g w_t) GMoF-sqrt(min_foot d(floor, foot)), m  psi'(d) n . J(foot point)
+ground         sqrt(lambda_g w_t) GMoF-sqrt(d(floor, foot)), m, per foot  psi'(d) n . J(foot point)
+stance         sqrt(lambda_st s_t) GMoF-sqrt(x_f(t+1) - x_f(t)), m       couples t, t+1 (mj_jacBody)
 =============  ========================================================  =========================
 
 ``diff`` is ``mj_differentiatePos``; its Jacobians are -I / +I on linear dofs and ``mjd_subQuat``
@@ -197,48 +198,146 @@ def foot_geoms(model: mujoco.MjModel) -> NDArray[np.int_]:
     return np.array(out, dtype=int)
 
 
+def _ground_groups(problem: TrackProblem) -> list[list[int]]:
+    """Geom groups of the grounding term: one per foot (left, right) by default, or the single
+    group ``problem.ground_geoms``."""
+    m = problem.model
+    if problem.ground_geoms is not None:
+        return [[int(g) for g in problem.ground_geoms]] if len(problem.ground_geoms) else []
+    groups = []
+    for side in ("left", "right"):
+        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{side}_{b}_col") for b in ("ankle", "foot")]
+        if all(g >= 0 for g in ids):
+            groups.append(ids)
+    return groups
+
+
 def ground_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
-    """Grounding row of frame ``t`` for the current ``problem.data`` (kinematics [+ comPos] done).
+    """Grounding rows of frame ``t`` for the current ``problem.data`` (kinematics [+ comPos] done).
 
-    ``d`` = signed distance (m) of the lowest foot geom to the floor; the residual is the Geman-McClure
-    square root ``sqrt(lambda_g w_t) sigma d / sqrt(sigma^2 + d^2)`` (``|r|^2 -> lambda_g w_t sigma^2``
-    for a foot far off the floor: a jump costs a bounded amount). Returns ``(r (0|1,), J (0|1, nv), d)``.
+    Per foot (ankle and foot geoms), ``d`` = signed distance (m) of its lowest geom to the floor; the
+    residual is the Geman-McClure square root ``sqrt(lambda_g w_t) sigma d / sqrt(sigma^2 + d^2)``
+    (``|r|^2 -> lambda_g w_t sigma^2`` for a foot far off the floor: a step or a jump costs a bounded
+    amount, while a foot floating a few cm is pulled down). Returns ``(r (n,), J (n, nv), lowest d)``.
     """
     m, d = problem.model, problem.data
-    geoms = scratch.get("ground_geoms")
-    if geoms is None:
-        geoms = problem.ground_geoms if problem.ground_geoms is not None else foot_geoms(m)
+    groups = scratch.get("ground_groups")
+    if groups is None:
         floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-        scratch["ground_geoms"] = geoms = [int(g) for g in geoms] if floor >= 0 else []
+        scratch["ground_groups"] = groups = _ground_groups(problem) if floor >= 0 else []
         scratch["floor"] = floor
         scratch["gft"] = np.zeros(6)
         scratch["gjp"] = np.zeros((3, m.nv))
     wt = 1.0 if problem.ground_weight is None else float(problem.ground_weight[t])
     lam = problem.weights.get("ground", 0.0) * wt
-    if not geoms or lam <= 0.0:
+    if not groups or lam <= 0.0:
         return np.zeros(0), (np.zeros((0, m.nv)) if jac else None), 0.0
     floor, ft = scratch["floor"], scratch["gft"]
-    best, best_g, best_ft = np.inf, -1, None
-    for g in geoms:
-        dist = mujoco.mj_geomDistance(m, d, floor, g, GROUND_DISTMAX, ft)
-        if dist < best:
-            best, best_g, best_ft = dist, g, ft.copy()
     sig = problem.weights.get("ground_sigma", 0.05)
     s = np.sqrt(lam)
-    den = np.sqrt(sig * sig + best * best)
-    r = np.array([s * sig * best / den])
-    if not jac:
-        return r, None, best
-    if best >= GROUND_DISTMAX:          # capped: no gradient information
-        return r, np.zeros((1, m.nv)), best
-    # d(dist) = n . (dp_geom - dp_floor), floor static; n = unit normal from floor point to geom point
-    p1, p2 = best_ft[:3], best_ft[3:]
-    n = (p2 - p1) / best if abs(best) > 1e-9 else np.array([0.0, 0.0, 1.0])
-    jp = scratch["gjp"]
-    mujoco.mj_jac(m, d, jp, None, p2, int(m.geom_bodyid[best_g]))
-    dr = s * sig ** 3 / den ** 3
-    return r, (dr * (n @ jp))[None, :], best
+    rs, Js, lowest = [], [], np.inf
+    for geoms in groups:
+        best, best_g, best_ft = np.inf, -1, None
+        for g in geoms:
+            dist = mujoco.mj_geomDistance(m, d, floor, g, GROUND_DISTMAX, ft)
+            if dist < best:
+                best, best_g, best_ft = dist, g, ft.copy()
+        lowest = min(lowest, best)
+        den = np.sqrt(sig * sig + best * best)
+        rs.append(s * sig * best / den)
+        if not jac:
+            continue
+        if best >= GROUND_DISTMAX:          # capped: no gradient information
+            Js.append(np.zeros(m.nv))
+            continue
+        # d(dist) = n . (dp_geom - dp_floor), floor static; n = unit normal from floor point to geom point
+        p1, p2 = best_ft[:3], best_ft[3:]
+        n = (p2 - p1) / best if abs(best) > 1e-9 else np.array([0.0, 0.0, 1.0])
+        jp = scratch["gjp"]
+        mujoco.mj_jac(m, d, jp, None, p2, int(m.geom_bodyid[best_g]))
+        Js.append(s * sig ** 3 / den ** 3 * (n @ jp))
+    return np.array(rs), (np.array(Js).reshape(len(rs), m.nv) if jac else None), lowest
+
+
+# --------------------------------------------------------------------------- stance (planted feet)
+
+#: Joints of each foot whose world positions a planted foot keeps still: (left, right).
+STANCE_BODIES = (("left_ankle", "left_foot"), ("right_ankle", "right_foot"))
+
+
+def stance_body_ids(model: mujoco.MjModel) -> NDArray[np.int_]:
+    """``(2, 2)`` body ids of :data:`STANCE_BODIES` (-1 where the model lacks one)."""
+    return np.array([[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in side]
+                     for side in STANCE_BODIES], dtype=int)
+
+
+#: m: a foot is planted when its toe joint is below TOE_HEIGHT and its ankle joint below ANKLE_HEIGHT
+#: (the mannequin standing flat: toe 0.025 m, ankle 0.085 m).
+TOE_HEIGHT, ANKLE_HEIGHT = 0.06, 0.13
+
+
+def foot_planted(pos: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``(2,)`` left / right planted, from stance joint positions ``(2, 2, 3)`` (side, [ankle, toe])."""
+    return (pos[:, 1, 2] < TOE_HEIGHT) & (pos[:, 0, 2] < ANKLE_HEIGHT)
+
+
+def stance_weights(model: mujoco.MjModel, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(T-1, 2)`` 1 on intervals [t, t+1] where a foot (left, right) is planted at both ends in
+    ``qpos`` (:func:`foot_planted`)."""
+    ids = stance_body_ids(model)
+    d = mujoco.MjData(model)
+    T = len(qpos)
+    low = np.zeros((T, 2), dtype=bool)
+    if (ids < 0).any():
+        return np.zeros((max(T - 1, 0), 2))
+    for t in range(T):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(model, d)
+        low[t] = foot_planted(d.xpos[ids])
+    return (low[:-1] & low[1:]).astype(float)
+
+
+def stance_block(problem: TrackProblem, pos: NDArray[np.float64], jacs: NDArray[np.float64] | None
+                 ) -> tuple[NDArray[np.float64], sp.csr_matrix | None, float]:
+    """Planted-foot rows ``sqrt(lambda_st s_t) sigma v / sqrt(sigma^2 + |v|^2)``, ``v = x(t+1) - x(t)``
+    (m per frame) for each stance joint on intervals with ``problem.stance[t, side] > 0``.
+
+    A planted foot is pulled still; a foot that really moves costs at most ``lambda_st sigma^2 / 2``
+    (Geman-McClure), so a wrong stance flag cannot pin a stepping foot. ``pos`` ``(T, 2, 2, 3)`` and
+    ``jacs`` ``(T, 2, 2, 3, nv)`` are the stance joints' world positions and translational Jacobians.
+    Returns ``(r, J (rows, T * nv), cost)``.
+    """
+    T, nv = len(pos), problem.nv
+    lam, sig = problem.weights.get("stance", 0.0), problem.weights.get("stance_sigma", 0.01)
+    W = problem.stance
+    if W is None or lam <= 0.0 or T < 2:
+        return np.zeros(0), (sp.csr_matrix((0, T * nv)) if jacs is not None else None), 0.0
+    ts, sides = np.nonzero(W[:T - 1] > 0)
+    rs, rows, cols, vals = [], [], [], []
+    eye = np.eye(3)
+    for t, side in zip(ts.tolist(), sides.tolist()):
+        scale = np.sqrt(lam * W[t, side])
+        for j in range(pos.shape[2]):
+            v = pos[t + 1, side, j] - pos[t, side, j]
+            den = np.sqrt(sig * sig + v @ v)
+            base = len(rs) * 3
+            rs.append(scale * sig * v / den)
+            if jacs is None:
+                continue
+            dr = scale * sig * (eye / den - np.outer(v, v) / den ** 3)        # d r / d v, (3, 3)
+            for frame, sign in ((t + 1, 1.0), (t, -1.0)):
+                blk = sign * dr @ jacs[frame, side, j]                         # (3, nv)
+                rows.append(np.repeat(base + np.arange(3), nv))
+                cols.append(np.tile(frame * nv + np.arange(nv), 3))
+                vals.append(blk.ravel())
+    r = np.concatenate(rs) if rs else np.zeros(0)
+    cost = 0.5 * float(r @ r)
+    if jacs is None:
+        return r, None, cost
+    J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(len(r), T * nv)) if rs else sp.csr_matrix((0, T * nv))
+    return r, J, cost
 
 
 # --------------------------------------------------------------------------- penetration pairs
@@ -358,7 +457,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     residual vector has a fixed length (finite-difference baselines).
     """
     want = set(blocks) if blocks is not None else {"keypoints", "contact", "penetration", "accel",
-                                                      "velocity", "prior", "static", "ground"}
+                                                      "velocity", "prior", "static", "ground", "stance"}
     m, d, lay, w = problem.model, problem.data, problem.layout, problem.weights
     T, nv, K = len(qpos), m.nv, len(problem.site_ids)
     P = len(problem.contacts)
@@ -374,6 +473,12 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     jp2 = np.zeros((3, nv))
     cbody = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, c.body) for c in problem.contacts]
     sC = np.sqrt(w["contact"])
+    use_stance = "stance" in want and problem.stance is not None
+    stance_ids = stance_body_ids(m) if use_stance else None
+    if use_stance and (stance_ids < 0).any():
+        use_stance = False
+    stance_pos = np.zeros((T, 2, 2, 3)) if use_stance else None
+    stance_J = np.zeros((T, 2, 2, 3, nv)) if use_stance and jac else None
     for t in range(T):
         d.qpos[:] = qpos[t]
         mujoco.mj_kinematics(m, d)
@@ -421,6 +526,12 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                 rows_r.append(r_g)
                 if jac:
                     rows_J.append(J_g)
+        if use_stance:
+            stance_pos[t] = d.xpos[stance_ids]
+            if jac:
+                for i in range(2):
+                    for j in range(2):
+                        mujoco.mj_jacBody(m, d, stance_J[t, i, j], None, int(stance_ids[i, j]))
         if t == 0 and "static" in want:
             v, rot = diff_jacobians(m, lay, problem.static_qpos, qpos[0])
             s = np.sqrt(w["static"])
@@ -478,6 +589,13 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
         finally:
             w.clear()
             w.update(saved)
+    costs["stance"] = 0.0
+    if use_stance:
+        r_st, J_st, costs["stance"] = stance_block(problem, stance_pos, stance_J)
+        if len(r_st):
+            temporal_r = np.concatenate([temporal_r, r_st])
+            if jac:
+                temporal_J = sp.vstack([temporal_J, J_st], format="csr")
     return Evaluation(costs, kp_r, kp_J, frame_r, frame_J, prior_r, temporal_r, temporal_J,
                       contact_dist, pen_depth, prior_rot,
                       np.sqrt(problem.prior_weights()) if "prior" in want else np.zeros(nv))

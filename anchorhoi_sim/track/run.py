@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.track.labels import estimate_contact_labels
 from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
-from anchorhoi_sim.track.residuals import penetration_pairs
+from anchorhoi_sim.track.residuals import penetration_pairs, stance_weights
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
 
 STATIC_KEY = "static"
@@ -147,22 +147,46 @@ def _pair_weights(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[n
     return np.stack([labels[:, col[c.body]] for c in problem.contacts], axis=1).astype(float)
 
 
-def object_rest(labels: NDArray[np.uint8]) -> NDArray[np.float64]:
-    """``(T-1,)`` 1 where no group is engaged on either end of the interval [t, t+1]."""
-    held = labels.any(axis=1) if labels.size else np.zeros(len(labels), bool)
+def grasp_mask(groups: tuple[str, ...]) -> NDArray[np.bool_]:
+    """``(C,)`` whether each contact group can move the object (hands and forearms grasp; thighs,
+    buttocks, back and feet only rest on it: a chair being sat on stays where it stands)."""
+    from anchorhoi_sim.track.labels import GRASP_BODIES
+
+    return np.array([g in GRASP_BODIES for g in groups], dtype=bool)
+
+
+def object_held(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.bool_]:
+    """``(T,)`` frames where a grasping contact group is engaged (the object may move)."""
+    mask = grasp_mask(groups)
+    if not labels.size or not mask.any():
+        return np.zeros(len(labels), bool)
+    return labels[:, mask].astype(bool).any(axis=1)
+
+
+def object_rest(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.float64]:
+    """``(T-1,)`` 1 where no grasping group is engaged on either end of the interval [t, t+1]."""
+    held = object_held(labels, groups)
     return (~(held[:-1] | held[1:])).astype(float)
+
+
+def fixed_object(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[np.bool_]:
+    """``(T, nv)`` mask of the object dofs on frames where no grasping group holds the object."""
+    fixed = np.zeros((problem.T, problem.nv), dtype=bool)
+    free = ~object_held(labels, problem.contact_groups)
+    fixed[np.ix_(free, problem.layout.object_dofs)] = True
+    return fixed
 
 
 def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free: NDArray[np.float64],
                    labels: NDArray[np.uint8]) -> NDArray[np.float64]:
     """Start of the final solve ``(T, nq)``: the all-engaged solution on frames where every group is
-    engaged, the contact-free one elsewhere; the object follows the engaged solution while any group
+    engaged, the contact-free one elsewhere; the object follows the engaged solution while a grasping group
     holds it and stays where it was last held (at rest) otherwise."""
     out = np.where(labels.all(axis=1)[:, None], q_engaged, q_free)
     a = problem.layout.object_dofs[0]
     jnt = int(problem.model.dof_jntid[a])
     qa = int(problem.model.jnt_qposadr[jnt])
-    held = labels.any(axis=1)
+    held = object_held(labels, problem.contact_groups)
     pose = problem.static_qpos[qa:qa + 7]
     for t in range(len(out)):
         if held[t]:
@@ -194,13 +218,16 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
         warnings.warn(notes[-1], stacklevel=2)
     T = problem.T
     groups = problem.contact_groups
-    q = sequential_warm_start(problem)
+    static_object = bool(problem.contacts) and not grasp_mask(groups).any()
+    q = sequential_warm_start(problem, static_object=static_object)
     stages["warm start"] = time.perf_counter() - t0
+    problem.stance = stance_weights(problem.model, q)
     passes = []
     labels = np.ones((T, len(groups)), np.uint8)
     if problem.contacts:
         problem.contact_weight = _pair_weights(problem, labels)
-        problem.object_rest = np.zeros(max(T - 1, 0))
+        problem.object_rest = object_rest(labels, groups)
+        problem.fixed = fixed_object(problem, labels)
         q_e = object_path(problem, q, labels)
         if estimate_labels:
             t1 = time.perf_counter()
@@ -215,7 +242,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
         else:
             q = q_e
         problem.contact_weight = _pair_weights(problem, labels)
-        problem.object_rest = object_rest(labels)
+        problem.object_rest = object_rest(labels, groups)
+        problem.fixed = fixed_object(problem, labels)
+    problem.stance = stance_weights(problem.model, q)
     t1 = time.perf_counter()
     res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
     passes.append(res)

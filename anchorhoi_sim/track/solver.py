@@ -6,6 +6,8 @@ Gauss-Newton matrix ``J^T J`` over the stacked ``T * nv`` increments is block-pe
 ``(T nv)^2`` system). Hinge limits are box bounds: hinges sitting on a bound whose gradient points
 outward are frozen for the step (active set), and trial points are clipped into the box.
 
+Dofs in ``problem.fixed`` are frozen the same way on every iteration (held at their start value).
+
 Stopping: relative cost decrease below ``ftol``, step norm below ``xtol`` (tangent units), damping
 above ``mu_max`` (no descent possible), or ``max_iterations``; the reason is reported.
 """
@@ -191,6 +193,8 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
             it += 1
             ne = normal_equations(problem, ev)
             frozen = _active_bounds(problem, q, ne.g)
+            if problem.fixed is not None:
+                frozen |= problem.fixed
             diag = np.einsum("tii->ti", ne.D).copy()
             scale = np.maximum(diag, 1e-6)
             accepted = False

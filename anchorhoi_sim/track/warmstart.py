@@ -5,8 +5,10 @@ from a prediction of the previous frames (constant velocity for the root transla
 ``momentum`` elsewhere): keypoints (warp kernel) + one quadratic
 pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
 prediction ``q_{t-1} + (q_{t-1} - q_{t-2})``) and the velocity term (toward ``q_{t-1}``) into a single
-target, + human-floor penetration + grounding (lowest foot on the floor). The object does not move in this sweep and human-object terms are
-off (the object is not observed; contacts are labelled afterwards). Frame 0 is the static HOI.
+target, + human-floor penetration + grounding (each foot's lowest geom on the floor) + stance (a
+foot planted on the previous frame is pulled to where it was, robustly). The object does not move in this sweep and human-object terms are
+off (the object is not observed; contacts are labelled afterwards) unless the object is static.
+Frame 0 is the static HOI.
 The sweep uses a 10x wider keypoint Geman-McClure scale than the final solves (graduated
 non-convexity: with the final scale a frame that starts > sigma off is no longer pulled back and
 the track runs away), and hinges on a bound are handled by an active set, not by clipping alone.
@@ -26,7 +28,8 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
 from anchorhoi_sim.track.problem import TrackProblem
-from anchorhoi_sim.track.residuals import ground_rows, penetration_rows, root_linear_dofs
+from anchorhoi_sim.track.residuals import (foot_planted, ground_rows, penetration_rows, root_linear_dofs,
+                                           stance_body_ids)
 
 
 #: Scale of the root-translation acceleration pull in the sweep relative to ``weights['accel_root']``
@@ -65,8 +68,13 @@ def _blend_targets(problem: TrackProblem, prev: NDArray | None, pred: NDArray | 
 
 
 def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float = 1e-3, momentum: float = 0.8,
-                          temporal_scale: float = 0.3, sigma_scale: float = 10.0) -> NDArray[np.float64]:
+                          temporal_scale: float = 0.3, sigma_scale: float = 10.0,
+                          static_object: bool = False) -> NDArray[np.float64]:
     """``(T, nq)`` per-frame solution (see module docstring); the object stays at the static pose.
+
+    ``static_object``: the object never moves (nothing grasps it, e.g. a chair being sat on), so the
+    human-object penetration pairs are on in the sweep too: the track stays outside the object from
+    frame 0 on instead of drifting into it along the camera rays.
 
     ``sigma_scale``: graduated non-convexity, the keypoint Geman-McClure scale of the sweep is
     ``sigma_scale * weights['gmof_sigma']`` (a frame that starts far off is still pulled back; the
@@ -80,7 +88,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     kind = problem.pen_kind if problem.pen_kind is not None else np.zeros(len(problem.pen_pairs), int)
     human_geom = np.isin(problem.pen_pairs[:, 1], np.flatnonzero(
         ~np.isin(m.geom_bodyid, [lay.object_body])))
-    sel = (kind == 1) & human_geom
+    sel = ((kind == 1) & human_geom) | ((kind == 0) & static_object)   # (floor, human) | (human, object)
     floor = dataclasses.replace(problem, pen_pairs=problem.pen_pairs[sel], pen_margin=problem.pen_margin[sel],
                                 pen_kind=kind[sel])
     intr = camera_intrinsics(problem.K, problem.dist)
@@ -88,6 +96,27 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     out = np.tile(problem.static_qpos, (T, 1))
     scratch: dict = {}
     tmp = np.zeros(nv)
+    feet = stance_body_ids(m)
+    use_stance = w.get("stance", 0.0) > 0 and not (feet < 0).any()
+    s_st, sig_st = np.sqrt(w.get("stance", 0.0)), w.get("stance_sigma", 0.01)
+    anchor = np.zeros((2, 2, 3))                 # previous frame's stance joint positions
+    planted = np.zeros(2, bool)                  # left / right foot planted on the previous frame
+    jb = np.zeros((3, nv))
+
+    def stance_terms(jac: bool):
+        """Rows pulling each planted foot's ankle and toe joints to the previous frame's positions."""
+        rows, J = [], []
+        for side in np.flatnonzero(planted):
+            for j in range(2):
+                v = d.xpos[feet[side, j]] - anchor[side, j]
+                den = np.sqrt(sig_st * sig_st + v @ v)
+                rows.append(s_st * sig_st * v / den)
+                if jac:
+                    mujoco.mj_jacBody(m, d, jb, None, int(feet[side, j]))
+                    J.append(s_st * sig_st * (np.eye(3) / den - np.outer(v, v) / den ** 3) @ jb)
+        if not rows:
+            return np.zeros(0), np.zeros((0, nv))
+        return np.concatenate(rows), (np.concatenate(J) if jac else None)
 
     def frame_terms(q: NDArray, t: int, target: NDArray, sW: NDArray, jac: bool):
         d.qpos[:] = q
@@ -101,6 +130,11 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
         r_pr = sW * tmp
         r_pen, J_pen, _ = penetration_rows(floor, jac, scratch)
         r_g, J_g, _ = ground_rows(problem, t, jac, scratch)
+        if use_stance and planted.any():
+            r_s, J_s = stance_terms(jac)
+            r_g = np.concatenate([r_g, r_s])
+            if jac:
+                J_g = np.concatenate([J_g.reshape(-1, nv), J_s])
         if len(r_g):
             r_pen = np.concatenate([r_pen, r_g])
             if jac:
@@ -173,6 +207,11 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             else:
                 lam *= 8
         out[t] = q
+        if use_stance:
+            d.qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+            anchor[:] = d.xpos[feet]
+            planted[:] = foot_planted(d.xpos[feet])
     return _fill_unobserved(m, out, np.any(problem.kp_conf > 0, axis=1))
 
 
@@ -207,7 +246,7 @@ def object_path(problem: TrackProblem, qpos: NDArray[np.float64], labels: NDArra
                 tau_move: float = 0.05) -> NDArray[np.float64]:
     """``qpos`` with the object pose set from the labels ``(T, C)``.
 
-    Where groups are engaged, the object is placed so that its contact points best meet the engaged
+    Where grasping groups (hands, forearms) are engaged, the object is placed so that its contact points best meet the engaged
     human contact points: translation by the mean offset, rotation by the smallest swing of the
     object-point spread onto the human-point spread (wrist rotations are not observed by body
     keypoints, so the rotation about that spread is kept). Elsewhere it stays where it was last.
@@ -226,8 +265,10 @@ def object_path(problem: TrackProblem, qpos: NDArray[np.float64], labels: NDArra
     pose = problem.static_qpos[a:a + 7].copy()
     R = np.zeros(9)
     moving = False
+    from anchorhoi_sim.track.labels import GRASP_BODIES
+
     for t in range(len(out)):
-        eng = [p for p, c in enumerate(problem.contacts) if labels[t, col[c.body]]]
+        eng = [p for p, c in enumerate(problem.contacts) if labels[t, col[c.body]] and c.body in GRASP_BODIES]
         if not eng:
             moving = False
         if eng:
