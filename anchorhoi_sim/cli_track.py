@@ -28,7 +28,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         names = ()
     rows, base = [], []
     for n in names:
-        r, b = bench_scenario(n, args.frames, baselines=not args.no_baselines)
+        r, b = bench_scenario(n, args.frames, baselines=not args.no_baselines, collision=args.collision)
         rows.append(r)
         base.extend(b)
         print(format_table([r], TRACK_COLUMNS), flush=True)
@@ -77,4 +77,6 @@ def register(subparsers) -> None:
     b.add_argument("--real", metavar="DIR", nargs="?", const="",
                    help="also score a real capture (default ../shared/real/plasticbox_000; skipped if absent)")
     b.add_argument("--no-baselines", action="store_true", help="skip Adam / scipy baselines")
+    b.add_argument("--collision", choices=("primitive", "hull"), default="primitive",
+                   help="human collision shapes of the scenario scenes (see 'build --collision')")
     b.set_defaults(func=_cmd_bench)

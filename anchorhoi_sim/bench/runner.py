@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 
 from anchorhoi_sim.bench.report import body_positions, f1, macro_f1, pose_errors, rotation_error_deg
-from anchorhoi_sim.track.residuals import evaluate
+from anchorhoi_sim.track.residuals import evaluate, stance_weights
 
 
 def score(problem, model, qpos, gt_qpos, labels=None, gt_labels=None) -> dict:
@@ -36,7 +36,7 @@ def score(problem, model, qpos, gt_qpos, labels=None, gt_labels=None) -> dict:
 
 def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None = None, baselines: bool = True,
                    adam_iterations: int = 1000, scipy_frames: int = 6, iterations: int = 25,
-                   progress: bool = True, cache_dir=None) -> tuple[dict, list[dict]]:
+                   progress: bool = True, cache_dir=None, collision: str = "primitive") -> tuple[dict, list[dict]]:
     """Track scenario ``name`` through real files; returns (metrics row, baseline rows)."""
     from anchorhoi_sim.bench.baselines import adam, scipy_least_squares
     from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
@@ -47,7 +47,8 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     import json
 
     tmp = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix=f"bench_{name}_"))
-    sc = make_scenario(name, tmp / "scene", frames=frames, cache_dir=cache_dir)
+    sc = make_scenario(name, tmp / "scene", frames=frames, cache_dir=cache_dir, collision=collision)
+    np.savez(tmp / "ground_truth.npz", qpos=sc.qpos, labels=sc.labels, groups=np.array(sc.groups))
     seq, rinfo = render_keypoints(sc.model, sc.qpos, sc.camera)
     write_keypoints(seq, tmp / "keypoints")
     write_camera(sc.camera, tmp / "camera.json")
@@ -65,8 +66,10 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     problem = build_problem(sc.model, sc.camera, seq.format, seq.xy, seq.conf, sc.contacts)
     col = {g: i for i, g in enumerate(problem.contact_groups)}
     problem.contact_weight = np.stack([result.labels[:, col[c.body]] for c in problem.contacts], 1).astype(float)
-    from anchorhoi_sim.track.run import object_rest
-    problem.object_rest = object_rest(result.labels)
+    from anchorhoi_sim.track.run import fixed_object, object_rest
+    problem.object_rest = object_rest(result.labels, problem.contact_groups)
+    problem.fixed = fixed_object(problem, result.labels)
+    problem.stance = stance_weights(sc.model, result.final_start)
     row = {"scenario": name, "frames": frames, "seconds": wall, "fps": frames / wall,
            "solve_seconds": result.seconds, "occluded": rinfo["occluded_fraction"],
            **{f"t_{k.replace(' ', '_')}": v for k, v in result.stages.items()},
@@ -91,6 +94,8 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
                                   sc.contacts)
             small.contact_weight = problem.contact_weight[:scipy_frames]
             small.object_rest = problem.object_rest[:scipy_frames - 1]
+            small.fixed = problem.fixed[:scipy_frames]
+            small.stance = problem.stance[:scipy_frames - 1]
             qs0 = q0[:scipy_frames]
             lm_s = levenberg_marquardt(small, qs0, max_iterations=iterations, progress=False)
             _, c, s = scipy_least_squares(small, qs0)

@@ -85,19 +85,20 @@ def ground_root(model: mujoco.MjModel, qpos: NDArray[np.float64]) -> NDArray[np.
     return out
 
 
-def _scene(avatar, asset, out_dir: Path, qpos0: NDArray[np.float64], camera) -> mujoco.MjModel:
+def _scene(avatar, asset, out_dir: Path, qpos0: NDArray[np.float64], camera, collision: str) -> mujoco.MjModel:
     from anchorhoi_sim.model.scene import write_scene
 
     write_scene(avatar, asset, out_dir, camera=camera, object_pose=(qpos0[-7:-4], qpos0[-4:]),
-                human_qpos=qpos0[:-7], overwrite=True)
+                human_qpos=qpos0[:-7], overwrite=True, collision=collision)
     return mujoco.MjModel.from_xml_path(str(out_dir / "scene.xml"))
 
 
 def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs: list[ContactPair],
                        engaged: NDArray[np.float64], free_dofs: NDArray[np.int_], camera,
-                       iterations: int = 80) -> NDArray[np.float64]:
+                       iterations: int = 80, stance: bool = False) -> NDArray[np.float64]:
     """IK over the sequence: hold the script (strongly on trunk/legs/root/object, weakly on
-    ``free_dofs``), pull engaged contacts together, keep penetration and floor terms on."""
+    ``free_dofs``), pull engaged contacts together, keep penetration and floor terms on; with
+    ``stance`` both feet are planted on every frame (their ankle and toe joints held still)."""
     from anchorhoi_sim.track.run import build_problem
     from anchorhoi_sim.track.solver import levenberg_marquardt
 
@@ -113,6 +114,9 @@ def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs
     prob.prior_qpos = script
     prob.prior_weight = pw
     prob.contact_weight = np.asarray(engaged, float)
+    if stance:
+        prob.stance = np.ones((max(T - 1, 0), 2))
+        prob.weights.update(stance=1e8, stance_sigma=1.0)
     return levenberg_marquardt(prob, script, max_iterations=iterations, progress=False).qpos
 
 
@@ -177,8 +181,125 @@ def _carry_object_path(model: mujoco.MjModel, q: NDArray[np.float64], lift: NDAr
     return out
 
 
+#: m, seat height of the bundled chair and the height it is scaled to for ``sit``
+CHAIR_SEAT_HEIGHT = 0.47
+SIT_SEAT_HEIGHT = 0.42
+
+
+def _leg_ik(model: mujoco.MjModel, d: mujoco.MjData, q: NDArray[np.float64], side: str,
+            ankle_target: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``q`` with ``side``'s hip, knee and ankle pitch set so that the ankle joint is at
+    ``ankle_target`` (x, z; m) and the foot is level (Gauss-Newton on the sagittal chain)."""
+    jnt = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{side}_{j}_y") for j in ("hip", "knee", "ankle")]
+    adr = [int(model.jnt_qposadr[j]) for j in jnt]
+    lo, hi = model.jnt_range[jnt, 0], model.jnt_range[jnt, 1]
+    ankle = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{side}_ankle")
+    out = q.copy()
+
+    def residual(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        out[adr] = x
+        d.qpos[:] = out
+        mujoco.mj_kinematics(model, d)
+        return np.array([d.xpos[ankle, 0] - ankle_target[0], d.xpos[ankle, 2] - ankle_target[1],
+                         0.3 * d.xmat[ankle, 6]])          # foot level: its x axis has no z component
+
+    x = out[adr].copy()
+    for _ in range(30):
+        r = residual(x)
+        if np.abs(r).max() < 1e-7:
+            break
+        J = np.empty((3, 3))
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = 1e-6
+            J[:, k] = (residual(x + e) - r) / 1e-6
+        x = np.clip(x - np.linalg.lstsq(J, r, rcond=None)[0], lo, hi)
+    residual(x)
+    return out
+
+
+def _human_skin(model: mujoco.MjModel, d: mujoco.MjData) -> tuple[NDArray[np.float64], NDArray[np.int_]]:
+    """World vertices of every human visual mesh (``<body>_vis``) and the body id of each."""
+    pts, owner = [], []
+    for g in range(model.ngeom):
+        if not model.geom(g).name.endswith("_vis") or model.geom_dataid[g] < 0:
+            continue
+        mid = model.geom_dataid[g]
+        v = model.mesh_vert[model.mesh_vertadr[mid]:model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
+        pts.append(d.geom_xpos[g] + v @ d.geom_xmat[g].reshape(3, 3).T)
+        owner.append(np.full(len(v), model.geom_bodyid[g]))
+    return np.concatenate(pts), np.concatenate(owner)
+
+
+def _script_sit(model: mujoco.MjModel, q: NDArray[np.float64], up: NDArray[np.float64], asset_top: float
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[NDArray[np.float64]]]:
+    """Root path and legs of ``sit``: the pelvis moves from the seat (skin resting on the seat top
+    ``asset_top``) to upright over the feet and back; the ankles stay at one floor point each with
+    the feet level. Returns ``(qpos, engaged (T,), thigh contact points in the hip body frames)``."""
+    d = mujoco.MjData(model)
+    chair_x = float(q[0, -7])
+    half = 0.225 * asset_top / CHAIR_SEAT_HEIGHT            # half width of the (scaled) chair, m
+    seat_front = chair_x + half
+    rest = q[0].copy()
+    rest[:7] = [0, 0, 0, 1, 0, 0, 0]
+    d.qpos[:] = rest
+    mujoco.mj_kinematics(model, d)
+    skin, _ = _human_skin(model, d)
+    ankle0 = d.xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "left_ankle")].copy()
+    sole = float(skin[:, 2].min())                       # floor under the rest pose (m, relative)
+    ankle_z = ankle0[2] - sole
+    feet_x = chair_x + 0.40                                # ankles in front of the seat
+    stand = np.array([feet_x - ankle0[0], 0.0, 0.0])       # pelvis over the ankles ...
+    stand_z = -sole - 0.005                                # ... knees slightly bent
+    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
+
+    legs = {side: [_qadr(model, f"{side}_{j}_y") for j in ("hip", "knee", "ankle")] for side in ("left", "right")}
+    guess = {side: np.array([-1.5, 1.5, 0.0]) for side in legs}      # seated: thighs forward, shins down
+
+    def pose(t: int, root_xz: tuple[float, float]) -> NDArray[np.float64]:
+        qt = q[t].copy()
+        qt[0], qt[2] = root_xz
+        for side, adr in legs.items():
+            qt[adr] = guess[side]
+            qt = _leg_ik(model, d, qt, side, np.array([feet_x, ankle_z]))
+            guess[side] = qt[adr]
+        return qt
+
+    def seat_gap(qt: NDArray[np.float64]) -> float:
+        d.qpos[:] = qt
+        mujoco.mj_kinematics(model, d)
+        pts, owner = _human_skin(model, d)
+        over = (pts[:, 0] < seat_front) & (np.abs(pts[:, 1]) < half) & (owner != obj)
+        return float(pts[over, 2].min() - asset_top) if over.any() else np.inf
+
+    # seated root: x behind the seat front, z so that the lowest skin over the seat touches it
+    seat_x = chair_x + 0.0
+    z = asset_top + 0.15
+    for _ in range(6):
+        z -= seat_gap(pose(0, (seat_x, z)))
+    out = q.copy()
+    gaps = np.zeros(len(q))
+    for t in range(len(q)):
+        a = float(up[t])
+        root = ((1 - a) * seat_x + a * stand[0], (1 - a) * z + a * stand_z)
+        out[t] = pose(t, root)
+        gaps[t] = seat_gap(out[t])
+    out[:, -7:] = q[:, -7:]
+    # thigh contact points: the lowest skin point of each thigh over the seat at frame 0
+    d.qpos[:] = out[0]
+    mujoco.mj_kinematics(model, d)
+    pts, owner = _human_skin(model, d)
+    hpts = []
+    for side in ("left", "right"):
+        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{side}_hip")
+        sel = np.flatnonzero((owner == b) & (pts[:, 0] < seat_front - 0.05))
+        i = sel[np.argmin(pts[sel, 2])]
+        hpts.append(d.xmat[b].reshape(3, 3).T @ (pts[i] - d.xpos[b]))
+    return out, (gaps < 0.01).astype(float), hpts
+
+
 def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: float = 30.0,
-                  cache_dir: str | Path | None = None) -> Scenario:
+                  cache_dir: str | Path | None = None, collision: str = "primitive") -> Scenario:
     """Script and solve scenario ``name`` (one of :data:`SCENARIOS`); writes the scene to ``out_dir``."""
     from anchorhoi_sim.avatar.mannequin import mannequin
     from anchorhoi_sim.demo import bundled_object
@@ -189,14 +310,17 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
     out_dir = Path(out_dir)
     avatar = mannequin()
     obj_name = "box" if name == "carry" else "chair"
+    # the bundled chair's seat is 0.47 m high; for sitting it is scaled so that the 1.75 m mannequin's
+    # feet rest flat on the floor with the thighs on the seat
+    scale = SIT_SEAT_HEIGHT / CHAIR_SEAT_HEIGHT if name == "sit" else 1.0
     asset = load_object(bundled_object(obj_name), density=300.0 if obj_name == "box" else 500.0,
-                       cache_dir=cache_dir)
+                        scale=scale, cache_dir=cache_dir)
     T = int(frames)
     s = np.linspace(0.0, 1.0, T)
     camera = look_at_camera([3.0, -2.2, 1.4], [0.3, 0.0, 0.75])
     # a provisional scene (rest pose) to get the model layout
     model = _scene(avatar, asset, out_dir, np.concatenate([[0, 0, 0.97, 1, 0, 0, 0], np.zeros(63),
-                                                           [2.0, 0, 0.5, 1, 0, 0, 0]]), camera)
+                                                           [2.0, 0, 0.5, 1, 0, 0, 0]]), camera, collision)
     nq = model.nq
     rest = np.array(model.key_qpos[0])
     q = np.tile(rest, (T, 1))
@@ -259,39 +383,23 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
         hpts = [_site_in_body(model, "contact_left_hand"), _site_in_body(model, "contact_right_hand")]
         obj_pts = [np.array([-0.20, 0.15, 0.93]), np.array([-0.20, -0.15, 0.93])]
     else:  # sit
-        # seated on the chair (static HOI), stand up, stand, sit down again
+        # seated on the chair (static HOI), stand up, stand, sit down again; the feet stay planted and
+        # flat on the floor throughout (legs by inverse kinematics), the trunk leans forward to rise
         up = keyframes(s, [(0.15, 0.0), (0.35, 1.0), (0.60, 1.0), (0.80, 0.0)])
-        sit = 1.0 - up
-        legs(-1.57 * sit, 1.57 * sit, 0.0 * sit)
-        setj("spine1_y", 0.35 * np.sin(np.pi * np.clip((s - 0.15) / 0.2, 0, 1)) * (s < 0.35)
-             + 0.35 * np.sin(np.pi * np.clip((s - 0.6) / 0.2, 0, 1)) * (s > 0.6))
+        lean = np.sin(np.pi * up) ** 2
+        setj("spine1_y", 0.45 * lean)
+        setj("spine2_y", 0.25 * lean)
         arms_forward(0.0, down=1.25)
-        q[:, 0] = 0.28 * up
         q[:, -7:-4] = [-0.03, 0.0, 0.0]
         q[:, -4:] = [1, 0, 0, 0]
-        engaged_t = (up < 0.15).astype(float)
         bodies = ["left_hip", "right_hip"]
-        r_thigh = 0.0
-        for b in bodies:
-            g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{b}_col")
-            r_thigh = float(model.geom_size[g, 0])
-        hpts = [np.array([0.0, 0.0, -0.20]) + np.array([0.0, 0.0, 0.0]) for _ in bodies]
-        # a point on the back of each thigh, near the hip (thigh axis is -z at rest; back is -x)
-        hpts = [np.array([-r_thigh, 0.0, -0.12]) for _ in bodies]
         obj_pts = None
-    q = ground_root(model, q)
+    if name == "sit":
+        q, engaged_t, hpts = _script_sit(model, q, up, asset_top=SIT_SEAT_HEIGHT)
+    if name != "sit":
+        q = ground_root(model, q)
     if name == "carry":
         q = _carry_object_path(model, q, lift, walk, obj_pts)
-    if name == "sit":
-        # lower the seated frames onto the seat: the thigh backs rest on the seat top (0.47 m)
-        d = mujoco.MjData(model)
-        for t in range(T):
-            if up[t] < 1.0:
-                d.qpos[:] = q[t]
-                mujoco.mj_kinematics(model, d)
-                b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "left_hip")
-                z = (d.xpos[b] + d.xmat[b].reshape(3, 3) @ hpts[0])[2]
-                q[t, 2] += (0.47 - z) * sit[t] if sit[t] > 0 else 0.0
     engaged = np.repeat(engaged_t[:, None], 2, axis=1)
     if obj_pts is None:
         pairs = _pairs_from_frame(model, q[0], bodies, hpts)
@@ -300,9 +408,9 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
     free = _arm_dofs(model)
     if name == "sit":
         free = np.array([], dtype=int)
-    gt = solve_ground_truth(model, q, pairs, engaged, free, camera)
+    gt = solve_ground_truth(model, q, pairs, engaged, free, camera, stance=name == "sit")
     pairs = _pairs_from_frame(model, gt[0], bodies, [p.human_point for p in pairs])
-    model = _scene(avatar, asset, out_dir, gt[0], camera)
+    model = _scene(avatar, asset, out_dir, gt[0], camera, collision)
     groups = tuple(dict.fromkeys(bodies))
     labels = np.stack([engaged[:, bodies.index(g)] for g in groups], axis=1).astype(np.uint8)
     return Scenario(name, out_dir, model, gt, fps, pairs, groups, labels, camera,
