@@ -219,7 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="run the embedded default end to end",
                        description="The embedded default, end to end, with no licensed assets: the built-in "
-                       "1.75 m mannequin lifts and carries the bundled box (a scripted benchmark scenario); its "
+                       "1.75 m mannequin, seated on the bundled chair, stands up and sits down again (the scripted "
+                       "'sit' benchmark scenario, convex-hull collision); its "
                        "anchor keypoints are rendered through a camera, tracked, checked, exported in every "
                        "format and replayed to replay.mp4, all into one run directory. Exit 0 when the physics "
                        "report passes, 1 when it fails, 2 on bad input.")

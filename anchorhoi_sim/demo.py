@@ -1,8 +1,9 @@
 """``anchorhoi-sim demo``: the embedded default, end to end, on the built-in mannequin and the bundled
-box (no licensed assets, no downloads).
+chair (no licensed assets, no downloads).
 
-Stages: build the scripted ``carry`` benchmark scenario (mannequin + bundled box, scene with the
-static HOI as keyframe), render its anchor keypoints through a camera (3 px noise, occlusion, dropped
+Stages: build the scripted ``sit`` benchmark scenario (the mannequin seated on the bundled chair
+stands up and sits down again, feet planted; scene with convex-hull collision per body and the static
+HOI as keyframe), render its anchor keypoints through a camera (3 px noise, occlusion, dropped
 frames) and its anchor contacts, track them, check the physics, export every format and render the
 replay video. Everything lands in one run directory that is complete or absent.
 """
@@ -19,8 +20,11 @@ from pathlib import Path
 
 from anchorhoi_sim.errors import InputError
 
-DEMO_SCENARIO = "carry"
+DEMO_SCENARIO = "sit"
 DEMO_FRAMES = 150
+#: Human collision shapes of the demo scene: convex hulls follow the skin the check measures to
+#: within millimetres (capsules sit inside tapered limbs by centimetres).
+DEMO_COLLISION = "hull"
 EXPORT_NAMES = {"npz": "motion_smplx.npz", "mjcf-keyframes": "keyframes.xml", "csv": "motion.csv",
                 "phc": "motion_phc.pkl", "intermimic": "hoi_intermimic.npz", "obj": "meshes",
                 "gltf": "motion.glb"}
@@ -60,10 +64,10 @@ def run_demo(out: str | Path, overwrite: bool = False, frames: int = DEMO_FRAMES
     n = 6
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
-        t = _stage(1, n, f"building the '{DEMO_SCENARIO}' scenario: 1.75 m mannequin + bundled box, "
-                         f"{frames} frames at 30 fps (scripted ground truth)")
+        t = _stage(1, n, f"building the '{DEMO_SCENARIO}' scenario: 1.75 m mannequin + bundled chair, "
+                         f"{frames} frames at 30 fps (scripted ground truth, {DEMO_COLLISION} collision)")
         (work / "inputs").mkdir()
-        sc = make_scenario(DEMO_SCENARIO, work / "inputs" / "scene", frames=frames)
+        sc = make_scenario(DEMO_SCENARIO, work / "inputs" / "scene", frames=frames, collision=DEMO_COLLISION)
         print(f"      {time.perf_counter() - t:.1f} s")
         t = _stage(2, n, "rendering anchor keypoints (OpenPose COCO-18, 3 px noise, occlusion) and contacts")
         seq, info = render_keypoints(sc.model, sc.qpos, sc.camera)
@@ -97,7 +101,7 @@ def run_demo(out: str | Path, overwrite: bool = False, frames: int = DEMO_FRAMES
 
         shutil.move(str(work / "inputs"), str(run / "inputs"))
         manifest = json.loads((run / MANIFEST_NAME).read_text())
-        manifest.update(demo={"scenario": DEMO_SCENARIO, "frames": frames})
+        manifest.update(demo={"scenario": DEMO_SCENARIO, "frames": frames, "collision": DEMO_COLLISION})
         (run / MANIFEST_NAME).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
         if out.exists():
             shutil.rmtree(out)

@@ -1,8 +1,8 @@
 """Write the README's pictures from a run directory (e.g. the demo's):
 
-    python examples/readme_media.py anchorhoi_demo [--out examples/media]
+    python examples/readme_media.py anchorhoi_demo [--out examples/media] [--at 0.25]
 
-- ``replay_frame.png``: the middle frame of ``RUN/replay.mp4``;
+- ``replay_frame.png``: the frame of ``RUN/replay.mp4`` at ``--at`` (a fraction of the clip, default 0.25);
 - ``report_penetration.svg`` and ``report_drift.svg``: plots of ``RUN/report.json`` as drawn in report.html.
 """
 
@@ -21,12 +21,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", type=Path)
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "media")
+    ap.add_argument("--at", type=float, default=0.25, help="which frame to show, as a fraction of the clip")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
 
     cap = cv2.VideoCapture(str(args.run / "replay.mp4"))
     n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-    cap.set(cv2.CAP_PROP_POS_FRAMES, max(0, n // 2))
+    cap.set(cv2.CAP_PROP_POS_FRAMES, min(max(0, int(args.at * n)), max(n - 1, 0)))
     ok, frame = cap.read()
     cap.release()
     if not ok:

@@ -19,7 +19,7 @@ def demo_run(tmp_path_factory, hull_cache):
 
     os.environ["XDG_CACHE_HOME"] = str(hull_cache)
     out = tmp_path_factory.mktemp("demo") / "run"
-    code = run_demo(out, frames=30)
+    code = run_demo(out)                        # the default: 150 frames, as a user runs it
     return out, code
 
 
@@ -49,9 +49,17 @@ def test_demo_report_reports_drift_and_penetration(demo_run):
     assert (code == 0) == report["passed"]
 
 
+def test_demo_report_passes(demo_run):
+    out, code = demo_run
+    report = json.loads((out / "report.json").read_text())
+    failed = [name for name, c in report["checks"].items() if not c["passed"]]
+    assert report["passed"] and code == 0, failed
+    assert report["checks"]["human_object_penetration"]["value"] <= 5.0
+
+
 def test_demo_video_is_valid_and_not_blank(demo_run):
     out, _ = demo_run
     frames = read_video(out / "replay.mp4")
-    assert len(frames) == 30
+    assert len(frames) == 150
     assert frames[0].shape[:2] == (360, 640)
     assert all(float(f.std()) > 5.0 for f in frames)
