@@ -27,7 +27,7 @@ def gradient(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]:
                 g[t, dofs] += (sw[dofs][:, None] * Db).T @ ev.prior_r[t, dofs]
     if ev.temporal_J is not None and ev.temporal_J.shape[0]:
         g += (ev.temporal_J.T @ ev.temporal_r).reshape(T, nv)
-    return g
+    return g + ev.pair_gradient(nv)
 
 
 def adam(problem: TrackProblem, qpos0: NDArray[np.float64], *, lr: float = 0.01, iterations: int = 1000,

@@ -52,6 +52,9 @@ class Evaluation:
         prior_r: ``(T, nv)`` prior residuals ``sqrt(w) diff(target_t, q_t)``; Jacobian ``sqrt(w)`` on
             linear dofs and ``sqrt(w) mjd_subQuat`` blocks (``prior_rot``) on rotations.
         temporal_r: ``(M,)`` accel + velocity residuals; temporal_J sparse ``(M, T * nv)``.
+        pair: stance rows, each block coupling frames t and t+1 only: ``(t (n,), r (n, k),
+            d r / d dq_t (n, k, nv), d r / d dq_{t+1} (n, k, nv))`` (accumulated into the banded
+            normal equations directly, never as a sparse matrix).
         contact_dist: ``(T, P)`` m, |x_human - x_object| per contact pair (unweighted).
         pen_depth: ``(T,)`` m, deepest human-object penetration per frame (>= 0).
     """
@@ -68,10 +71,30 @@ class Evaluation:
     pen_depth: NDArray[np.float64]
     prior_rot: list = None            # per frame: [(dofs, d diff / d dq)] of rotation dofs (if weighted)
     prior_sqrt_w: NDArray[np.float64] | None = None
+    pair: tuple | None = None         # rows coupling frames t, t+1: (t (n,), r (n, k), J_t, J_t+1 (n, k, nv))
 
     @property
     def cost(self) -> float:
         return float(sum(self.costs.values()))
+
+    def pair_gradient(self, nv: int) -> NDArray[np.float64]:
+        """``J^T r`` ``(T, nv)`` of the pair rows (zeros without them)."""
+        T = self.kp_r.shape[0]
+        g = np.zeros((T, nv))
+        if self.pair is not None and len(self.pair[0]) and self.pair[2] is not None:
+            t, r, Ja, Jb = self.pair
+            scatter_add(g, t, np.einsum("nkv,nk->nv", Ja, r))
+            scatter_add(g, t + 1, np.einsum("nkv,nk->nv", Jb, r))
+        return g
+
+
+def scatter_add(target: NDArray[np.float64], index: NDArray[np.int_], values: NDArray[np.float64]) -> None:
+    """``target[index] += values`` summing repeated indices (``index`` sorted ascending); a fast
+    ``np.add.at`` for sorted indices (``np.add.reduceat`` over runs)."""
+    if not len(index):
+        return
+    uniq, start = np.unique(index, return_index=True)
+    target[uniq] += np.add.reduceat(values, start, axis=0)
 
 
 # --------------------------------------------------------------------------- tangent differences
@@ -299,45 +322,37 @@ def stance_weights(model: mujoco.MjModel, qpos: NDArray[np.float64]) -> NDArray[
 
 
 def stance_block(problem: TrackProblem, pos: NDArray[np.float64], jacs: NDArray[np.float64] | None
-                 ) -> tuple[NDArray[np.float64], sp.csr_matrix | None, float]:
+                 ) -> tuple[NDArray[np.int_], NDArray[np.float64], NDArray[np.float64] | None,
+                            NDArray[np.float64] | None]:
     """Planted-foot rows ``sqrt(lambda_st s_t) sigma v / sqrt(sigma^2 + |v|^2)``, ``v = x(t+1) - x(t)``
     (m per frame) for each stance joint on intervals with ``problem.stance[t, side] > 0``.
 
     A planted foot is pulled still; a foot that really moves costs at most ``lambda_st sigma^2 / 2``
-    (Geman-McClure), so a wrong stance flag cannot pin a stepping foot. ``pos`` ``(T, 2, 2, 3)`` and
-    ``jacs`` ``(T, 2, 2, 3, nv)`` are the stance joints' world positions and translational Jacobians.
-    Returns ``(r, J (rows, T * nv), cost)``.
+    per joint (Geman-McClure), so a wrong stance flag cannot pin a stepping foot. ``pos``
+    ``(T, 2, 2, 3)`` and ``jacs`` ``(T, 2, 2, 3, nv)`` are the stance joints' world positions and
+    translational Jacobians. Returns, per active (interval, foot), ``(t (n,), r (n, 6),
+    dr/d dq_t (n, 6, nv), dr/d dq_{t+1} (n, 6, nv))``: rows that couple frames t and t+1 only.
     """
     T, nv = len(pos), problem.nv
     lam, sig = problem.weights.get("stance", 0.0), problem.weights.get("stance_sigma", 0.01)
     W = problem.stance
     if W is None or lam <= 0.0 or T < 2:
-        return np.zeros(0), (sp.csr_matrix((0, T * nv)) if jacs is not None else None), 0.0
+        empty = np.zeros((0, 6, nv))
+        return np.zeros(0, int), np.zeros((0, 6)), (empty if jacs is not None else None), \
+            (empty.copy() if jacs is not None else None)
     ts, sides = np.nonzero(W[:T - 1] > 0)
-    rs, rows, cols, vals = [], [], [], []
-    eye = np.eye(3)
-    for t, side in zip(ts.tolist(), sides.tolist()):
-        scale = np.sqrt(lam * W[t, side])
-        for j in range(pos.shape[2]):
-            v = pos[t + 1, side, j] - pos[t, side, j]
-            den = np.sqrt(sig * sig + v @ v)
-            base = len(rs) * 3
-            rs.append(scale * sig * v / den)
-            if jacs is None:
-                continue
-            dr = scale * sig * (eye / den - np.outer(v, v) / den ** 3)        # d r / d v, (3, 3)
-            for frame, sign in ((t + 1, 1.0), (t, -1.0)):
-                blk = sign * dr @ jacs[frame, side, j]                         # (3, nv)
-                rows.append(np.repeat(base + np.arange(3), nv))
-                cols.append(np.tile(frame * nv + np.arange(nv), 3))
-                vals.append(blk.ravel())
-    r = np.concatenate(rs) if rs else np.zeros(0)
-    cost = 0.5 * float(r @ r)
+    scale = np.sqrt(lam * W[ts, sides])[:, None, None]                  # (n, 1, 1)
+    v = pos[ts + 1, sides] - pos[ts, sides]                              # (n, 2 joints, 3)
+    den = np.sqrt(sig * sig + np.einsum("nji,nji->nj", v, v))[:, :, None]
+    r = (scale * sig * v / den).reshape(len(ts), 6)
     if jacs is None:
-        return r, None, cost
-    J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(len(r), T * nv)) if rs else sp.csr_matrix((0, T * nv))
-    return r, J, cost
+        return ts, r, None, None
+    # d r / d v per joint: scale sigma (I / den - v v^T / den^3), (n, 2, 3, 3)
+    dr = scale[:, :, :, None] * sig * (np.eye(3)[None, None] / den[:, :, :, None]
+                                       - v[:, :, :, None] * v[:, :, None, :] / den[:, :, :, None] ** 3)
+    Jb = np.einsum("njab,njbv->njav", dr, jacs[ts + 1, sides]).reshape(len(ts), 6, nv)
+    Ja = -np.einsum("njab,njbv->njav", dr, jacs[ts, sides]).reshape(len(ts), 6, nv)
+    return ts, r, Ja, Jb
 
 
 # --------------------------------------------------------------------------- penetration pairs
@@ -590,15 +605,13 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
             w.clear()
             w.update(saved)
     costs["stance"] = 0.0
+    pair = None
     if use_stance:
-        r_st, J_st, costs["stance"] = stance_block(problem, stance_pos, stance_J)
-        if len(r_st):
-            temporal_r = np.concatenate([temporal_r, r_st])
-            if jac:
-                temporal_J = sp.vstack([temporal_J, J_st], format="csr")
+        pair = stance_block(problem, stance_pos, stance_J)
+        costs["stance"] = 0.5 * float((pair[1] ** 2).sum())
     return Evaluation(costs, kp_r, kp_J, frame_r, frame_J, prior_r, temporal_r, temporal_J,
                       contact_dist, pen_depth, prior_rot,
-                      np.sqrt(problem.prior_weights()) if "prior" in want else np.zeros(nv))
+                      np.sqrt(problem.prior_weights()) if "prior" in want else np.zeros(nv), pair)
 
 
 def _linear_qpos_index(model: mujoco.MjModel, dofs: NDArray[np.int_]) -> NDArray[np.int_]:
@@ -614,7 +627,8 @@ def _linear_qpos_index(model: mujoco.MjModel, dofs: NDArray[np.int_]) -> NDArray
 
 def dense_residual(ev: Evaluation) -> NDArray[np.float64]:
     """All residuals of ``ev`` as one vector (same order as :func:`dense_jacobian`)."""
-    return np.concatenate([ev.kp_r.ravel(), *ev.frame_r, ev.prior_r.ravel(), ev.temporal_r])
+    pair_r = ev.pair[1].ravel() if ev.pair is not None else np.zeros(0)
+    return np.concatenate([ev.kp_r.ravel(), *ev.frame_r, ev.prior_r.ravel(), ev.temporal_r, pair_r])
 
 
 def dense_jacobian(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]:
@@ -639,6 +653,13 @@ def dense_jacobian(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]
         Jp[t, :, t * nv:(t + 1) * nv] = B
     parts.append(Jp.reshape(-1, T * nv))
     parts.append(ev.temporal_J.toarray())
+    if ev.pair is not None and len(ev.pair[0]):
+        t, r, Ja, Jb = ev.pair
+        Jp = np.zeros((len(t), r.shape[1], T * nv))
+        for i, ti in enumerate(t):
+            Jp[i, :, ti * nv:(ti + 1) * nv] = Ja[i]
+            Jp[i, :, (ti + 1) * nv:(ti + 2) * nv] = Jb[i]
+        parts.append(Jp.reshape(-1, T * nv))
     return np.concatenate(parts, axis=0)
 
 

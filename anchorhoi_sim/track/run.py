@@ -204,7 +204,7 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     2. with contacts: whole-sequence LM (``hypothesis_iterations``) with every contact engaged and the
        object free (hypothesis "engaged"); labels by the hypothesis test with change points
        (:mod:`~anchorhoi_sim.track.labels`);
-    3. final whole-sequence LM (up to ``iterations``, stops on relative cost decrease < 1e-4) with the
+    3. final whole-sequence LM (up to ``iterations``, stops on relative cost decrease < 1e-3) with the
        labels: engaged contacts pull, the released object is held still.
     """
     from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start

@@ -1,6 +1,6 @@
 """Whole-sequence Levenberg-Marquardt with box bounds, exploiting the banded structure.
 
-Frames couple only through the temporal block (velocity: t, t+1; acceleration: t-1, t, t+1), so the
+Frames couple only through the temporal block (velocity and stance: t, t+1; acceleration: t-1, t, t+1), so the
 Gauss-Newton matrix ``J^T J`` over the stacked ``T * nv`` increments is block-pentadiagonal with
 ``(nv x nv)`` blocks. :func:`block_cholesky_solve` factors it in ``O(T nv^3)`` (never a dense
 ``(T nv)^2`` system). Hinge limits are box bounds: hinges sitting on a bound whose gradient points
@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from scipy.linalg import lapack
 
 from anchorhoi_sim.track.problem import TrackProblem, clamp_hinges, integrate
-from anchorhoi_sim.track.residuals import Evaluation, evaluate
+from anchorhoi_sim.track.residuals import Evaluation, evaluate, scatter_add
 
 
 @dataclass
@@ -94,6 +94,13 @@ def normal_equations(problem: TrackProblem, ev: Evaluation) -> NormalEquations:
         for k, target in ((0, D), (1, B1), (2, B2)):
             sel = off == k      # a CSR product has no duplicate entries: a plain scatter-add is exact
             target[ti[sel], i[sel] % nv, j[sel] % nv] += v[sel]
+    if ev.pair is not None and len(ev.pair[0]):
+        t, r, Ja, Jb = ev.pair
+        JaT, JbT = Ja.transpose(0, 2, 1), Jb.transpose(0, 2, 1)
+        scatter_add(D, t, np.matmul(JaT, Ja))
+        scatter_add(D, t + 1, np.matmul(JbT, Jb))
+        scatter_add(B1, t, np.matmul(JaT, Jb))
+        g += ev.pair_gradient(nv)
     return NormalEquations(D, B1, B2, g)
 
 
@@ -173,7 +180,7 @@ def _active_bounds(problem: TrackProblem, qpos: NDArray[np.float64], g: NDArray[
 
 
 def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_iterations: int = 30,
-                        ftol: float = 1e-4, xtol: float = 1e-6, mu0: float = 1e-4, mu_max: float = 1e8,
+                        ftol: float = 1e-3, xtol: float = 1e-6, mu0: float = 1e-3, mu_max: float = 1e8,
                         progress: bool = True, desc: str = "track") -> SolveResult:
     """Minimise the tracking cost from ``qpos0`` ``(T, nq)``; deterministic for a given input."""
     from tqdm import tqdm
@@ -184,7 +191,7 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
     cost = ev.cost
     log = [{"iteration": 0, "cost": cost, "step": 0.0, "mu": mu0, "seconds": time.perf_counter() - t_start,
             "accepted": True, **{f"cost_{k}": v for k, v in ev.costs.items()}}]
-    mu = mu0
+    mu, nu = mu0, 2.0
     reason = "max_iterations"
     it = 0
     bar = tqdm(total=max_iterations, desc=desc, unit="it", disable=not progress, leave=False)
@@ -228,8 +235,9 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
                 snorm = float(np.linalg.norm(step))
                 if actual > 0:
                     rho = actual / max(predicted, 1e-300)
-                    mu = mu * (1.0 / 3.0 if rho > 0.75 else (1.0 if rho > 0.25 else 2.0))
-                    mu = max(mu, 1e-10)
+                    # Nielsen's damping update: shrink by up to 3x on a good model fit, reset the growth
+                    mu = max(mu * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-10)
+                    nu = 2.0
                     rel = actual / max(cost, 1e-300)
                     q, ev, cost = q_new, ev_new, ev_new.cost
                     accepted = True
@@ -237,7 +245,8 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
                                 "seconds": time.perf_counter() - t_start, "accepted": True,
                                 **{f"cost_{k}": v for k, v in ev.costs.items()}})
                     break
-                mu *= 4.0
+                mu *= nu
+                nu *= 2.0
                 log.append({"iteration": it, "cost": ev_new.cost, "step": snorm, "mu": mu,
                             "seconds": time.perf_counter() - t_start, "accepted": False})
                 if snorm < xtol:
