@@ -1,11 +1,14 @@
 """Benchmark scenarios with ground truth: sit on a chair (and stand up and sit again), lift and carry a
 box, push a chair.
 
-Each scenario scripts the trunk, legs, root and object per frame (smooth keyframes) and then solves
-an inverse-kinematics problem with the tracking machinery itself (no keypoints; contacts pull on
-engaged frames; penetration and floor terms on; arms free, trunk and legs held to the script), so the
-ground truth keeps the hands on the object while it moves and the object on the floor otherwise.
-Contact pairs are then taken from the ground truth at frame 0 (the static HOI).
+Each scenario scripts the trunk, arms, root and object per frame (smooth keyframes); the legs are set
+by inverse kinematics so that every foot is either planted (still, level, on the floor) or swinging
+(lifted clear of the floor on its way to the next footprint): the body crosses the floor only by
+alternating steps (:class:`Walk`, :func:`walk_feet`). An inverse-kinematics problem solved with the
+tracking machinery itself (no keypoints; contacts pull on engaged frames; penetration, floor and
+planted-foot terms on; arms free, trunk and legs held to the script) then keeps the hands on the object
+while it moves and the object on the floor otherwise. Contact pairs are taken from the ground truth at
+frame 0 (the static HOI).
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ class Scenario:
 
 
 def smoothstep(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``3x^2 - 2x^3`` of ``x`` clipped to [0, 1]: 0 before 0, 1 after 1, flat at both ends."""
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3 - 2 * x)
 
@@ -69,22 +73,6 @@ def _yaw_quat(yaw: float) -> NDArray[np.float64]:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
-def ground_root(model: mujoco.MjModel, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Shift each frame's root height so the lowest human collision geom touches z = 0."""
-    d = mujoco.MjData(model)
-    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
-    geoms = [g for g in range(model.ngeom) if model.geom(g).name.endswith("_col") and model.geom_bodyid[g] != obj]
-    out = qpos.copy()
-    ft = np.zeros(6)
-    for t in range(len(out)):
-        d.qpos[:] = out[t]
-        mujoco.mj_kinematics(model, d)
-        low = min(mujoco.mj_geomDistance(model, d, floor, g, 2.0, ft) for g in geoms)
-        out[t, 2] -= low
-    return out
-
-
 def _scene(avatar, asset, out_dir: Path, qpos0: NDArray[np.float64], camera, collision: str) -> mujoco.MjModel:
     from anchorhoi_sim.model.scene import write_scene
 
@@ -95,10 +83,13 @@ def _scene(avatar, asset, out_dir: Path, qpos0: NDArray[np.float64], camera, col
 
 def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs: list[ContactPair],
                        engaged: NDArray[np.float64], free_dofs: NDArray[np.int_], camera,
-                       iterations: int = 80, stance: bool = False) -> NDArray[np.float64]:
+                       iterations: int = 80, stance: bool | NDArray[np.float64] = False) -> NDArray[np.float64]:
     """IK over the sequence: hold the script (strongly on trunk/legs/root/object, weakly on
-    ``free_dofs``), pull engaged contacts together, keep penetration and floor terms on; with
-    ``stance`` both feet are planted on every frame (their ankle and toe joints held still)."""
+    ``free_dofs``), pull engaged contacts together, keep penetration and floor terms on.
+
+    ``stance`` holds planted feet still (their ankle and toe joints): ``(T-1, 2)`` flags per frame
+    interval for the left and right foot (:meth:`Feet.stance`), True for both feet on every interval,
+    False for none."""
     from anchorhoi_sim.track.run import build_problem
     from anchorhoi_sim.track.solver import levenberg_marquardt
 
@@ -114,8 +105,10 @@ def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs
     prob.prior_qpos = script
     prob.prior_weight = pw
     prob.contact_weight = np.asarray(engaged, float)
-    if stance:
-        prob.stance = np.ones((max(T - 1, 0), 2))
+    if isinstance(stance, (bool, np.bool_)):
+        stance = np.full((max(T - 1, 0), 2), float(stance))
+    if np.any(stance):
+        prob.stance = np.asarray(stance, float)
         prob.weights.update(stance=1e8, stance_sigma=1.0)
     return levenberg_marquardt(prob, script, max_iterations=iterations, progress=False).qpos
 
@@ -156,7 +149,7 @@ def _shoulder_mid(model: mujoco.MjModel, d: mujoco.MjData) -> NDArray[np.float64
 
 
 def _carry_object_path(model: mujoco.MjModel, q: NDArray[np.float64], lift: NDArray[np.float64],
-                       walk: NDArray[np.float64], obj_pts: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+                       obj_pts: list[NDArray[np.float64]]) -> NDArray[np.float64]:
     """Box path for ``carry``: on the floor until the lift, then at an offset from the shoulder midpoint
     that blends (with ``lift``) from the squat's offset to a chest-height carry offset. Both offsets are
     within arm's reach, so the hands can keep the contacts exactly; put-down mirrors the lift."""
@@ -218,6 +211,160 @@ def _leg_ik(model: mujoco.MjModel, d: mujoco.MjData, q: NDArray[np.float64], sid
     return out
 
 
+#: Legs in the order of the stance flags and foot arrays (axis 1 of :class:`Feet`).
+SIDES = ("left", "right")
+
+
+def _leg_adr(model: mujoco.MjModel, side: str) -> list[int]:
+    """qpos addresses of ``side``'s hip, knee and ankle pitch (the joints :func:`_leg_ik` solves)."""
+    return [_qadr(model, f"{side}_{j}_y") for j in ("hip", "knee", "ankle")]
+
+
+class LegIK:
+    """Both legs by :func:`_leg_ik`, frame after frame; each solve starts from the previous solution
+    (``guess``: hip, knee, ankle pitch in rad for the first one)."""
+
+    def __init__(self, model: mujoco.MjModel, guess: NDArray[np.float64]) -> None:
+        self.model, self.data = model, mujoco.MjData(model)
+        self.adr = {side: _leg_adr(model, side) for side in SIDES}
+        self.guess = {side: np.array(guess, float) for side in SIDES}
+
+    def __call__(self, qt: NDArray[np.float64], targets: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``qt`` (nq,) with both legs solved so the ankle joints reach ``targets`` ``(2, 2)`` (left,
+        right; x, z in m) with the feet level."""
+        for side, target in zip(SIDES, np.asarray(targets, float)):
+            qt = qt.copy()
+            qt[self.adr[side]] = self.guess[side]
+            qt = _leg_ik(self.model, self.data, qt, side, target)
+            self.guess[side] = qt[self.adr[side]]
+        return qt
+
+
+def _rest_stance(model: mujoco.MjModel) -> tuple[NDArray[np.float64], float]:
+    """Standing rest pose (joints at zero, feet level): the left ankle joint's offset from the root
+    ``(3,)`` and the root's height above the sole (the lowest skin point), m."""
+    d = mujoco.MjData(model)
+    d.qpos[:] = model.qpos0
+    d.qpos[:7] = [0, 0, 0, 1, 0, 0, 0]
+    mujoco.mj_kinematics(model, d)
+    skin, owner = _human_skin(model, d)
+    sole = skin[owner != mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object"), 2].min()
+    return d.xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "left_ankle")].copy(), -float(sole)
+
+
+# --------------------------------------------------------------------------- stepping
+
+#: m, height a swinging foot is lifted to (level, ankle and toe together) above its planted height
+STEP_LIFT = 0.06
+#: Swing shape, in fractions of the swing: the foot rises over the first SWING_LIFT and comes down
+#: over the last; it travels to its next footprint between SWING_TRAVEL and 1 - SWING_TRAVEL, when
+#: it is already most of the way up (so it never slides over the floor).
+SWING_LIFT, SWING_TRAVEL = 0.3, 0.2
+#: Fraction of each step's time slot spent swinging; the rest is double support.
+SWING_SHARE = 0.85
+#: m, the pelvis is held this much lower than its scripted (straight-legged) height, so that both
+#: legs reach footprints a step apart with the knees slightly bent.
+KNEE_SLACK = 0.03
+
+
+@dataclass(frozen=True)
+class Walk:
+    """Walking ``distance`` m forward (+x) in ``steps`` (>= 2) alternating steps over the sequence
+    fractions ``span``; the first step is taken by the ``lead`` foot (0 left, 1 right). The first and
+    last steps are half strides: the feet start and end side by side."""
+
+    distance: float
+    span: tuple[float, float]
+    steps: int
+    lead: int = 1
+
+    def __post_init__(self) -> None:
+        if self.steps < 2 or not 0.0 <= self.span[0] < self.span[1] <= 1.0:
+            raise ValueError(f"a walk needs >= 2 steps over an increasing span in [0, 1], got {self}")
+
+    def progress(self, s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(T,)`` pelvis progress 0 -> 1 (smooth) at sequence fractions ``s``."""
+        return keyframes(s, [(self.span[0], 0.0), (self.span[1], 1.0)])
+
+    def footprint(self, k: int) -> float:
+        """m, how far the foot of step ``k`` has advanced once it lands (0 for k < 0)."""
+        return 0.0 if k < 0 else self.distance * min(1.0, (k + 1) / (self.steps - 1))
+
+
+@dataclass(frozen=True)
+class Feet:
+    """Scripted ankle joints of both feet (axis 1: :data:`SIDES`): ``x`` ``(T, 2)`` m forward, ``lift``
+    ``(T, 2)`` m above the planted height, ``planted`` ``(T, 2)`` bool (not in a swing)."""
+
+    x: NDArray[np.float64]
+    lift: NDArray[np.float64]
+    planted: NDArray[np.bool_]
+
+    def stance(self) -> NDArray[np.float64]:
+        """``(T-1, 2)`` 1 on frame intervals where the foot is planted at both ends, else 0."""
+        return (self.planted[:-1] & self.planted[1:]).astype(float)
+
+
+def swing_profile(u: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Horizontal progress (0 -> 1) and lift (fraction of :data:`STEP_LIFT`) of a swinging foot at swing
+    fractions ``u`` (0 at lift-off, 1 at touch-down; both are 0 before and after the swing, progress 1
+    after)."""
+    travel = smoothstep((u - SWING_TRAVEL) / (1.0 - 2.0 * SWING_TRAVEL))
+    lift = smoothstep(u / SWING_LIFT) - smoothstep((u - 1.0 + SWING_LIFT) / SWING_LIFT)
+    return travel, lift
+
+
+def walk_feet(s: NDArray[np.float64], start: NDArray[np.float64], walk: Walk) -> Feet:
+    """Footsteps of ``walk`` at sequence fractions ``s`` ``(T,)`` from the ankle x ``start`` ``(2,)`` (m):
+    step k takes the middle :data:`SWING_SHARE` of the k-th of ``walk.steps`` equal time slots."""
+    x = np.tile(np.asarray(start, float), (len(s), 1))
+    lift = np.zeros_like(x)
+    planted = np.ones(x.shape, dtype=bool)
+    slot = (walk.span[1] - walk.span[0]) / walk.steps
+    for k in range(walk.steps):
+        side = (walk.lead + k) % 2
+        t0 = walk.span[0] + slot * (k + 0.5 * (1.0 - SWING_SHARE))
+        u = (s - t0) / (slot * SWING_SHARE)
+        travel, up = swing_profile(u)
+        x[:, side] += (walk.footprint(k) - walk.footprint(k - 2)) * travel
+        lift[:, side] += STEP_LIFT * up
+        planted[(u > 0.0) & (u < 1.0), side] = False
+    return Feet(x, lift, planted)
+
+
+def _ankles_from_root(model: mujoco.MjModel, q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(T, 2, 3)`` world offsets of the left and right ankle joints from the root, m."""
+    d = mujoco.MjData(model)
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{side}_ankle") for side in SIDES]
+    out = np.empty((len(q), 2, 3))
+    for t in range(len(q)):
+        d.qpos[:] = q[t]
+        mujoco.mj_kinematics(model, d)
+        out[t] = d.xpos[ids] - q[t, :3]
+    return out
+
+
+def _script_walk(model: mujoco.MjModel, q: NDArray[np.float64], s: NDArray[np.float64], walk: Walk
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Root path and legs of a scenario that stands, squats and walks: each frame's pelvis keeps its
+    offset from the ankles of the scripted leg angles (lowered by :data:`KNEE_SLACK`) over feet that
+    start where frame 0 puts them and advance with ``walk`` (the pelvis smoothly, the feet by
+    :func:`walk_feet`); the legs are then solved for the footsteps (:class:`LegIK`, feet level).
+    Returns ``(qpos (T, nq), stance flags (T-1, 2))``."""
+    ankle, height = _rest_stance(model)
+    ankle_z = ankle[2] + height                         # ankle joint above the floor, foot planted
+    rel = _ankles_from_root(model, q)
+    start = q[0, 0] + rel[0, :, 0]                      # (2,) ankle x of the first footprints, m
+    out = q.copy()
+    out[:, 0] = start.mean() + walk.distance * walk.progress(s) - rel[:, :, 0].mean(axis=1)
+    out[:, 2] = ankle_z - KNEE_SLACK - rel[:, :, 2].mean(axis=1)
+    feet = walk_feet(s, start, walk)
+    legs = LegIK(model, q[0, _leg_adr(model, "left")])
+    for t in range(len(q)):
+        out[t] = legs(out[t], np.stack([feet.x[t], ankle_z + feet.lift[t]], axis=1))
+    return out, feet.stance()
+
+
 def _human_skin(model: mujoco.MjModel, d: mujoco.MjData) -> tuple[NDArray[np.float64], NDArray[np.int_]]:
     """World vertices of every human visual mesh (``<body>_vis``) and the body id of each."""
     pts, owner = [], []
@@ -240,30 +387,18 @@ def _script_sit(model: mujoco.MjModel, q: NDArray[np.float64], up: NDArray[np.fl
     chair_x = float(q[0, -7])
     half = 0.225 * asset_top / CHAIR_SEAT_HEIGHT            # half width of the (scaled) chair, m
     seat_front = chair_x + half
-    rest = q[0].copy()
-    rest[:7] = [0, 0, 0, 1, 0, 0, 0]
-    d.qpos[:] = rest
-    mujoco.mj_kinematics(model, d)
-    skin, _ = _human_skin(model, d)
-    ankle0 = d.xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "left_ankle")].copy()
-    sole = float(skin[:, 2].min())                       # floor under the rest pose (m, relative)
-    ankle_z = ankle0[2] - sole
+    ankle0, height = _rest_stance(model)
+    ankle_z = ankle0[2] + height
     feet_x = chair_x + 0.40                                # ankles in front of the seat
     stand = np.array([feet_x - ankle0[0], 0.0, 0.0])       # pelvis over the ankles ...
-    stand_z = -sole - 0.005                                # ... knees slightly bent
+    stand_z = height - 0.005                               # ... knees slightly bent
     obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
-
-    legs = {side: [_qadr(model, f"{side}_{j}_y") for j in ("hip", "knee", "ankle")] for side in ("left", "right")}
-    guess = {side: np.array([-1.5, 1.5, 0.0]) for side in legs}      # seated: thighs forward, shins down
+    legs = LegIK(model, np.array([-1.5, 1.5, 0.0]))        # seated: thighs forward, shins down
 
     def pose(t: int, root_xz: tuple[float, float]) -> NDArray[np.float64]:
         qt = q[t].copy()
         qt[0], qt[2] = root_xz
-        for side, adr in legs.items():
-            qt[adr] = guess[side]
-            qt = _leg_ik(model, d, qt, side, np.array([feet_x, ankle_z]))
-            guess[side] = qt[adr]
-        return qt
+        return legs(qt, [(feet_x, ankle_z)] * 2)
 
     def seat_gap(qt: NDArray[np.float64]) -> float:
         d.qpos[:] = qt
@@ -344,19 +479,20 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
 
     if name == "carry":
         # box on the floor in front; squat with the trunk pitched forward and grasp its rear sides (static
-        # HOI), stand up lifting it to the chest, walk forward, squat and put it down, release, stand up.
+        # HOI), stand up lifting it to the chest, walk forward in three steps, squat and put it down,
+        # release, stand up. The feet stay planted except for the steps.
         bx0 = 0.62
         lift = keyframes(s, [(0.15, 0.0), (0.35, 1.0), (0.60, 1.0), (0.80, 0.0)])
-        walk = keyframes(s, [(0.35, 0.0), (0.60, 1.0)])
+        walk = Walk(0.55, (0.35, 0.60), steps=3)
         crouch = np.where(s < 0.85, 1.0 - lift, 1.0 - smoothstep((s - 0.85) / 0.15))
         pitch = 0.45 * crouch                                 # root pitch forward (rad)
+        # the squat's shape (it places the pelvis over the feet; the legs are then solved for the feet)
         legs(-1.5 * crouch - pitch, 1.9 * crouch, -0.45 * crouch)
         setj("spine1_y", 0.35 * crouch + 0.05)
         setj("spine2_y", 0.25 * crouch)
         release = keyframes(s, [(0.82, 0.0), (0.95, 1.0)])
         arms_forward(1.35 * (1 - release), elbow=0.3 * (1 - release), down=0.6 * crouch * (1 - release) + 1.2 * release)
         q[:, 3:7] = np.stack([np.cos(pitch / 2), 0 * pitch, np.sin(pitch / 2), 0 * pitch], axis=1)
-        q[:, 0] = walk * 0.55
         q[:, -7:-4] = [bx0, 0.0, 0.14]
         q[:, -4:] = [1, 0, 0, 0]
         engaged_t = (s < 0.83).astype(float)
@@ -365,17 +501,13 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
         # rear corners of the box's side faces, offset out by the hand's half thickness (no penetration)
         obj_pts = [np.array([-0.15, 0.16 + HAND_OFFSET, 0.07]), np.array([-0.15, -0.16 - HAND_OFFSET, 0.07])]
     elif name == "push":
-        # stand behind the chair's backrest, hands on its top; push it 0.6 m forward; let go
+        # stand behind the chair's backrest, hands on its top; push it 0.6 m forward in five steps; let go
         cx0 = 0.62
-        walk = keyframes(s, [(0.15, 0.0), (0.65, 1.0)])
-        stride = np.sin(2 * np.pi * 3 * np.clip((s - 0.15) / 0.5, 0, 1))
-        setj("left_hip_y", -0.35 * stride * (walk > 0) * (walk < 1))
-        setj("right_hip_y", 0.35 * stride * (walk > 0) * (walk < 1))
+        walk = Walk(0.60, (0.15, 0.65), steps=5)
         release = keyframes(s, [(0.72, 0.0), (0.85, 1.0)])
         setj("spine1_y", 0.25)
         arms_forward(1.2 * (1 - release), elbow=0.3 * (1 - release), down=0.5 * (1 - release) + 1.2 * release)
-        q[:, 0] = walk * 0.6
-        q[:, -7] = cx0 + walk * 0.6
+        q[:, -7] = cx0 + walk.distance * walk.progress(s)
         q[:, -6:-4] = 0.0
         q[:, -4:] = [1, 0, 0, 0]
         engaged_t = (s < 0.74).astype(float)
@@ -396,10 +528,11 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
         obj_pts = None
     if name == "sit":
         q, engaged_t, hpts = _script_sit(model, q, up, asset_top=SIT_SEAT_HEIGHT)
-    if name != "sit":
-        q = ground_root(model, q)
+        stance = np.ones((T - 1, 2))                          # both feet planted throughout
+    else:
+        q, stance = _script_walk(model, q, s, walk)
     if name == "carry":
-        q = _carry_object_path(model, q, lift, walk, obj_pts)
+        q = _carry_object_path(model, q, lift, obj_pts)
     engaged = np.repeat(engaged_t[:, None], 2, axis=1)
     if obj_pts is None:
         pairs = _pairs_from_frame(model, q[0], bodies, hpts)
@@ -408,7 +541,7 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
     free = _arm_dofs(model)
     if name == "sit":
         free = np.array([], dtype=int)
-    gt = solve_ground_truth(model, q, pairs, engaged, free, camera, stance=name == "sit")
+    gt = solve_ground_truth(model, q, pairs, engaged, free, camera, stance=stance)
     pairs = _pairs_from_frame(model, gt[0], bodies, [p.human_point for p in pairs])
     model = _scene(avatar, asset, out_dir, gt[0], camera, collision)
     groups = tuple(dict.fromkeys(bodies))

@@ -82,19 +82,10 @@ class Evaluation:
         T = self.kp_r.shape[0]
         g = np.zeros((T, nv))
         if self.pair is not None and len(self.pair[0]) and self.pair[2] is not None:
-            t, r, Ja, Jb = self.pair
-            scatter_add(g, t, np.einsum("nkv,nk->nv", Ja, r))
-            scatter_add(g, t + 1, np.einsum("nkv,nk->nv", Jb, r))
+            t, r, Ja, Jb = self.pair                # one block per interval: t is unique
+            g[t] += np.einsum("nkv,nk->nv", Ja, r)
+            g[t + 1] += np.einsum("nkv,nk->nv", Jb, r)
         return g
-
-
-def scatter_add(target: NDArray[np.float64], index: NDArray[np.int_], values: NDArray[np.float64]) -> None:
-    """``target[index] += values`` summing repeated indices (``index`` sorted ascending); a fast
-    ``np.add.at`` for sorted indices (``np.add.reduceat`` over runs)."""
-    if not len(index):
-        return
-    uniq, start = np.unique(index, return_index=True)
-    target[uniq] += np.add.reduceat(values, start, axis=0)
 
 
 # --------------------------------------------------------------------------- tangent differences
@@ -330,28 +321,31 @@ def stance_block(problem: TrackProblem, pos: NDArray[np.float64], jacs: NDArray[
     A planted foot is pulled still; a foot that really moves costs at most ``lambda_st sigma^2 / 2``
     per joint (Geman-McClure), so a wrong stance flag cannot pin a stepping foot. ``pos``
     ``(T, 2, 2, 3)`` and ``jacs`` ``(T, 2, 2, 3, nv)`` are the stance joints' world positions and
-    translational Jacobians. Returns, per active (interval, foot), ``(t (n,), r (n, 6),
-    dr/d dq_t (n, 6, nv), dr/d dq_{t+1} (n, 6, nv))``: rows that couple frames t and t+1 only.
+    translational Jacobians. Returns, per interval with a planted foot, ``(t (n,), r (n, 12),
+    dr/d dq_t (n, 12, nv), dr/d dq_{t+1} (n, 12, nv))`` (rows: side, joint, xyz; an unplanted side's
+    rows are 0): rows that couple frames t and t+1 only, one block per interval.
     """
     T, nv = len(pos), problem.nv
     lam, sig = problem.weights.get("stance", 0.0), problem.weights.get("stance_sigma", 0.01)
     W = problem.stance
     if W is None or lam <= 0.0 or T < 2:
-        empty = np.zeros((0, 6, nv))
-        return np.zeros(0, int), np.zeros((0, 6)), (empty if jacs is not None else None), \
+        empty = np.zeros((0, 12, nv))
+        return np.zeros(0, int), np.zeros((0, 12)), (empty if jacs is not None else None), \
             (empty.copy() if jacs is not None else None)
-    ts, sides = np.nonzero(W[:T - 1] > 0)
-    scale = np.sqrt(lam * W[ts, sides])[:, None, None]                  # (n, 1, 1)
-    v = pos[ts + 1, sides] - pos[ts, sides]                              # (n, 2 joints, 3)
-    den = np.sqrt(sig * sig + np.einsum("nji,nji->nj", v, v))[:, :, None]
-    r = (scale * sig * v / den).reshape(len(ts), 6)
+    ts = np.flatnonzero((W[:T - 1] > 0).any(axis=1))                   # intervals with a planted foot
+    n = len(ts)
+    # both feet of an interval in one block of 12 rows (side, joint, xyz); an unplanted side has weight 0
+    scale = np.sqrt(lam * W[ts])[:, :, None, None]                       # (n, 2, 1, 1)
+    v = pos[ts + 1] - pos[ts]                                            # (n, 2 sides, 2 joints, 3)
+    den = np.sqrt(sig * sig + np.einsum("nsji,nsji->nsj", v, v))[..., None]
+    r = (scale * sig * v / den).reshape(n, 12)
     if jacs is None:
         return ts, r, None, None
-    # d r / d v per joint: scale sigma (I / den - v v^T / den^3), (n, 2, 3, 3)
-    dr = scale[:, :, :, None] * sig * (np.eye(3)[None, None] / den[:, :, :, None]
-                                       - v[:, :, :, None] * v[:, :, None, :] / den[:, :, :, None] ** 3)
-    Jb = np.einsum("njab,njbv->njav", dr, jacs[ts + 1, sides]).reshape(len(ts), 6, nv)
-    Ja = -np.einsum("njab,njbv->njav", dr, jacs[ts, sides]).reshape(len(ts), 6, nv)
+    # d r / d v per joint: scale sigma (I / den - v v^T / den^3), (n, 2, 2, 3, 3)
+    dr = scale[..., None] * sig * (np.eye(3) / den[..., None] - v[..., :, None] * v[..., None, :]
+                                   / den[..., None] ** 3)
+    Jb = np.einsum("nsjab,nsjbv->nsjav", dr, jacs[ts + 1]).reshape(n, 12, nv)
+    Ja = -np.einsum("nsjab,nsjbv->nsjav", dr, jacs[ts]).reshape(n, 12, nv)
     return ts, r, Ja, Jb
 
 

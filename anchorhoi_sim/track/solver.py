@@ -8,6 +8,8 @@ outward are frozen for the step (active set), and trial points are clipped into 
 
 Dofs in ``problem.fixed`` are frozen the same way on every iteration (held at their start value).
 
+Each step is scaled down so that no dof moves more than ``max_step`` (rad or m) per iteration.
+
 Stopping: relative cost decrease below ``ftol``, step norm below ``xtol`` (tangent units), damping
 above ``mu_max`` (no descent possible), or ``max_iterations``; the reason is reported.
 """
@@ -20,10 +22,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 from anchorhoi_sim.track.problem import TrackProblem, clamp_hinges, integrate
-from anchorhoi_sim.track.residuals import Evaluation, evaluate, scatter_add
+from anchorhoi_sim.track.residuals import Evaluation, evaluate
 
 
 @dataclass
@@ -97,9 +99,9 @@ def normal_equations(problem: TrackProblem, ev: Evaluation) -> NormalEquations:
     if ev.pair is not None and len(ev.pair[0]):
         t, r, Ja, Jb = ev.pair
         JaT, JbT = Ja.transpose(0, 2, 1), Jb.transpose(0, 2, 1)
-        scatter_add(D, t, np.matmul(JaT, Ja))
-        scatter_add(D, t + 1, np.matmul(JbT, Jb))
-        scatter_add(B1, t, np.matmul(JaT, Jb))
+        D[t] += np.matmul(JaT, Ja)              # one block per interval: t is unique
+        D[t + 1] += np.matmul(JbT, Jb)
+        B1[t] += np.matmul(JaT, Jb)
         g += ev.pair_gradient(nv)
     return NormalEquations(D, B1, B2, g)
 
@@ -112,44 +114,49 @@ def block_cholesky_solve(D: NDArray[np.float64], B1: NDArray[np.float64], B2: ND
                          b: NDArray[np.float64]) -> NDArray[np.float64]:
     """Solve the symmetric block-pentadiagonal system ``H x = b`` (``b``, ``x``: ``(T, n)``).
 
-    Block Cholesky ``H = L L^T`` with ``L[t, t]``, ``L[t, t-1]``, ``L[t, t-2]``; raises
-    :class:`NotPositiveDefinite` if a pivot block is not positive definite.
+    Block Cholesky ``H = L L^T`` with ``L[t, t] = C_t`` (lower), ``L[t, t-1]``, ``L[t, t-2]``, in
+    BLAS-3 steps per block: two triangular solves (``dtrsm``), two symmetric rank-k updates
+    (``dsyrk``), one ``dgemm`` and one ``dpotrf`` (about ``6 n^3`` flops; no explicit inverses).
+    Raises :class:`NotPositiveDefinite` if a pivot block is not positive definite.
     """
     T, n, _ = D.shape
-    Li = np.empty_like(D)           # inverses of the diagonal factors
-    L1 = np.zeros_like(D)           # L[t, t-1]
-    L2 = np.zeros_like(D)           # L[t, t-2]
+    C: list[NDArray[np.float64]] = []           # lower Cholesky factors of the pivot blocks
+    L1: list[NDArray[np.float64] | None] = []   # L[t, t-1]
+    L2: list[NDArray[np.float64] | None] = []   # L[t, t-2]
     for t in range(T):
-        S = D[t].copy()
-        if t >= 2:
-            L2[t] = B2[t - 2].T @ Li[t - 2].T
-            S -= L2[t] @ L2[t].T
-        if t >= 1:
-            M = B1[t - 1].T
-            if t >= 2:
-                M = M - L2[t] @ L1[t - 1].T
-            L1[t] = M @ Li[t - 1].T
-            S -= L1[t] @ L1[t].T
-        c, info = lapack.dpotrf(S, lower=1, clean=1)
+        S = np.array(D[t], order="F")
+        l2 = l1 = None
+        if t >= 2:                              # L2 C_{t-2}^T = H[t, t-2] = B2[t-2]^T
+            l2 = blas.dtrsm(1.0, C[t - 2], np.asfortranarray(B2[t - 2].T), side=1, lower=1, trans_a=1)
+            S = blas.dsyrk(-1.0, l2, beta=1.0, c=S, lower=1, overwrite_c=1)
+        if t >= 1:                              # L1 C_{t-1}^T = B1[t-1]^T - L2 L1[t-1]^T
+            M = np.asfortranarray(B1[t - 1].T)
+            if l2 is not None:
+                M = blas.dgemm(-1.0, l2, L1[t - 1], beta=1.0, c=M, trans_b=1, overwrite_c=1)
+            l1 = blas.dtrsm(1.0, C[t - 1], M, side=1, lower=1, trans_a=1)
+            S = blas.dsyrk(-1.0, l1, beta=1.0, c=S, lower=1, overwrite_c=1)
+        c, info = lapack.dpotrf(S, lower=1, clean=1, overwrite_a=1)
         if info != 0:
             raise NotPositiveDefinite(f"block {t} is not positive definite")
-        Li[t], info = lapack.dtrtri(c, lower=1)
+        C.append(c)
+        L1.append(l1)
+        L2.append(l2)
     y = np.empty_like(b)
     for t in range(T):
-        r = b[t].copy()
+        r = np.array(b[t], dtype=float)
         if t >= 1:
             r -= L1[t] @ y[t - 1]
         if t >= 2:
             r -= L2[t] @ y[t - 2]
-        y[t] = Li[t] @ r
+        y[t] = blas.dtrsv(C[t], r, lower=1)
     x = np.empty_like(b)
     for t in range(T - 1, -1, -1):
-        r = y[t].copy()
+        r = np.array(y[t], dtype=float)
         if t + 1 < T:
             r -= L1[t + 1].T @ x[t + 1]
         if t + 2 < T:
             r -= L2[t + 2].T @ x[t + 2]
-        x[t] = Li[t].T @ r
+        x[t] = blas.dtrsv(C[t], r, lower=1, trans=1)
     return x
 
 
@@ -180,7 +187,7 @@ def _active_bounds(problem: TrackProblem, qpos: NDArray[np.float64], g: NDArray[
 
 
 def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_iterations: int = 30,
-                        ftol: float = 1e-3, xtol: float = 1e-6, mu0: float = 1e-3, mu_max: float = 1e8,
+                        ftol: float = 1e-3, xtol: float = 1e-6, mu0: float = 1e-3, mu_max: float = 1e8, max_step: float = 0.25,
                         progress: bool = True, desc: str = "track") -> SolveResult:
     """Minimise the tracking cost from ``qpos0`` ``(T, nq)``; deterministic for a given input."""
     from tqdm import tqdm
@@ -228,6 +235,9 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
                 except NotPositiveDefinite:
                     mu *= 10.0
                     continue
+                largest = float(np.abs(step).max(initial=0.0))
+                if largest > max_step:          # trust region on each dof: poorly observed dofs (a
+                    step *= max_step / largest  # neck behind occlusion) would otherwise leap
                 predicted = -(g * step).sum() - 0.5 * (step * ne.matvec(step)).sum()
                 q_new = clamp_hinges(problem.layout, integrate(problem.model, q, step))
                 ev_new = evaluate(problem, q_new, jac=True)
