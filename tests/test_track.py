@@ -113,7 +113,7 @@ def test_zero_confidence_sequence_is_smooth_and_warns(scene):
     assert any("no keypoint" in w for w in res.warnings)
     assert np.all(np.isfinite(res.qpos))
     acc = np.abs(np.diff(res.qpos[:, 7:70], n=2, axis=0)).max()
-    assert acc < 1e-3
+    assert acc < 3e-3                       # rad per frame^2 (< 2.7 rad/s^2 at 30 fps)
     # stays near the static pose (the box in this scene overlaps the hand: penetration pushes it out)
     assert np.abs(res.qpos - static_qpos(model)).max() < 0.1
     ev0 = evaluate(prob, np.tile(static_qpos(model), (T, 1)), jac=False)

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 
 from anchorhoi_sim.bench.report import body_positions, f1, macro_f1, pose_errors, rotation_error_deg
-from anchorhoi_sim.track.residuals import evaluate, stance_weights
+from anchorhoi_sim.track.residuals import evaluate
 
 
 def score(problem, model, qpos, gt_qpos, labels=None, gt_labels=None) -> dict:
@@ -69,7 +69,7 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     from anchorhoi_sim.track.run import fixed_object, object_rest
     problem.object_rest = object_rest(result.labels, problem.contact_groups)
     problem.fixed = fixed_object(problem, result.labels)
-    problem.stance = stance_weights(sc.model, result.final_start)
+    problem.stance = result.stance
     row = {"scenario": name, "frames": frames, "seconds": wall, "fps": frames / wall,
            "solve_seconds": result.seconds, "occluded": rinfo["occluded_fraction"],
            **{f"t_{k.replace(' ', '_')}": v for k, v in result.stages.items()},

@@ -32,7 +32,7 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "velocity_object_engaged": 10.0,  # object velocity while a contact group holds it
     "prior": 1.0,            # 1 / rad^2, human hinges toward the static pose, every frame
     "static": 1.0e6,         # 1 / (rad or m)^2, frame 0 toward the static HOI
-    "ground": 1.0e6,         # 1 / m^2: each foot's lowest geom on the floor (robust, see ``ground_sigma``)
+    "ground": 1.0e6,         # 1 / m^2: lowest foot (and each still foot) on the floor (robust, ``ground_sigma``)
     "ground_sigma": 0.05,    # m, Geman-McClure scale of the grounding residual
     "accel_root": 1.0e6,     # 1 / (m per frame^2)^2, human root translation (single-view depth)
     "stance": 1.0e6,         # 1 / (m per frame)^2: a planted foot's ankle and toe joints stay put
@@ -117,8 +117,10 @@ class TrackProblem:
             benchmark uses them as IK targets when scripting ground truth).
         pen_pairs: ``(G, 2)`` geom id pairs checked for penetration, with per-pair margins.
         ground_geoms / ground_weight: collision geoms whose lowest one should touch the floor (default:
-            each foot's ankle and foot geoms, one row per foot) and a per-frame weight in [0, 1] (0
-            where the feet are airborne); default all 1.
+            the ankle and foot geoms) and a per-frame weight in [0, 1] (0 where the feet are airborne);
+            default all 1.
+        foot_ground: ``(T, 2)`` in [0, 1]: weight of an extra grounding row per foot (left, right),
+            1 where the image shows that foot still; ``None`` = only the lowest-foot row.
         object_rest: ``(T-1,)`` in [0, 1] per frame interval: 1 where no contact holds the object (its
             velocity weight is then ``velocity_object``, else ``velocity_object_engaged``); default all 1.
         stance: ``(T-1, 2)`` in [0, 1]: the left / right foot is planted over [t, t+1] (its ankle and
@@ -150,6 +152,7 @@ class TrackProblem:
     ground_geoms: NDArray[np.int_] | None = None       # foot collision geoms of the grounding term
     ground_weight: NDArray[np.float64] | None = None   # (T,) in [0, 1] per frame (0 = airborne); default 1
     fixed: NDArray[np.bool_] | None = None             # (T, nv) dofs held at their starting value
+    foot_ground: NDArray[np.float64] | None = None     # (T, 2) weight of each foot's own grounding row
     stance: NDArray[np.float64] | None = None          # (T-1, 2) planted left/right foot per interval
 
     def prior_targets(self) -> NDArray[np.float64]:

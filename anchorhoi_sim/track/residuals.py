@@ -13,7 +13,7 @@ accel          sqrt(lambda_a) (v_t - v_{t-1}), v_t = diff(q_t, q_{t+1})  couples
 velocity       sqrt(lambda_v) v_t                                        couples t, t+1
 prior          sqrt(w_dof) diff(target_t, q_t) (default: hinges->static)  identity / mjd_subQuat
 static         sqrt(lambda_s) diff(q_static, q_0), frame 0 only          identity / mjd_subQuat
-ground         sqrt(lambda_g w_t) GMoF-sqrt(d(floor, foot)), m, per foot  psi'(d) n . J(foot point)
+ground         sqrt(lambda_g w_t) GMoF-sqrt(d(floor, feet)), m (+ still feet) psi'(d) n . J(foot point)
 stance         sqrt(lambda_st s_t) GMoF-sqrt(x_f(t+1) - x_f(t)), m       couples t, t+1 (mj_jacBody)
 =============  ========================================================  =========================
 
@@ -213,16 +213,15 @@ def foot_geoms(model: mujoco.MjModel) -> NDArray[np.int_]:
 
 
 def _ground_groups(problem: TrackProblem) -> list[list[int]]:
-    """Geom groups of the grounding term: one per foot (left, right) by default, or the single
-    group ``problem.ground_geoms``."""
+    """Geom groups of the grounding term: all foot geoms (``problem.ground_geoms`` if set), then, with
+    ``problem.foot_ground``, one group per foot (left, right)."""
     m = problem.model
-    if problem.ground_geoms is not None:
-        return [[int(g) for g in problem.ground_geoms]] if len(problem.ground_geoms) else []
-    groups = []
-    for side in ("left", "right"):
-        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{side}_{b}_col") for b in ("ankle", "foot")]
-        if all(g >= 0 for g in ids):
-            groups.append(ids)
+    geoms = problem.ground_geoms if problem.ground_geoms is not None else foot_geoms(m)
+    groups = [[int(g) for g in geoms]] if len(geoms) else []
+    if problem.foot_ground is not None:
+        for side in ("left", "right"):
+            ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{side}_{b}_col") for b in ("ankle", "foot")]
+            groups.append([g for g in ids if g >= 0])
     return groups
 
 
@@ -230,10 +229,12 @@ def ground_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
     """Grounding rows of frame ``t`` for the current ``problem.data`` (kinematics [+ comPos] done).
 
-    Per foot (ankle and foot geoms), ``d`` = signed distance (m) of its lowest geom to the floor; the
-    residual is the Geman-McClure square root ``sqrt(lambda_g w_t) sigma d / sqrt(sigma^2 + d^2)``
-    (``|r|^2 -> lambda_g w_t sigma^2`` for a foot far off the floor: a step or a jump costs a bounded
-    amount, while a foot floating a few cm is pulled down). Returns ``(r (n,), J (n, nv), lowest d)``.
+    ``d`` = signed distance (m) of the lowest foot geom to the floor (some foot supports the body), and
+    with ``problem.foot_ground`` ``(T, 2)`` also of each foot's lowest geom, weighted per frame by it
+    (a foot the image shows still is on the floor; a swinging foot is left free). The residual is the
+    Geman-McClure square root ``sqrt(lambda_g w_t) sigma d / sqrt(sigma^2 + d^2)`` (``|r|^2 ->
+    lambda_g w_t sigma^2`` for a foot far off the floor: a jump costs a bounded amount, while a foot
+    floating a few cm is pulled down). Returns ``(r (n,), J (n, nv), lowest d)``.
     """
     m, d = problem.model, problem.data
     groups = scratch.get("ground_groups")
@@ -251,15 +252,18 @@ def ground_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
     sig = problem.weights.get("ground_sigma", 0.05)
     s = np.sqrt(lam)
     rs, Js, lowest = [], [], np.inf
-    for geoms in groups:
+    for k, geoms in enumerate(groups):
+        if k and problem.foot_ground[t, k - 1] <= 0:
+            continue
         best, best_g, best_ft = np.inf, -1, None
         for g in geoms:
             dist = mujoco.mj_geomDistance(m, d, floor, g, GROUND_DISTMAX, ft)
             if dist < best:
                 best, best_g, best_ft = dist, g, ft.copy()
         lowest = min(lowest, best)
+        sk = s if k == 0 else s * np.sqrt(problem.foot_ground[t, k - 1])
         den = np.sqrt(sig * sig + best * best)
-        rs.append(s * sig * best / den)
+        rs.append(sk * sig * best / den)
         if not jac:
             continue
         if best >= GROUND_DISTMAX:          # capped: no gradient information
@@ -270,7 +274,7 @@ def ground_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
         n = (p2 - p1) / best if abs(best) > 1e-9 else np.array([0.0, 0.0, 1.0])
         jp = scratch["gjp"]
         mujoco.mj_jac(m, d, jp, None, p2, int(m.geom_bodyid[best_g]))
-        Js.append(s * sig ** 3 / den ** 3 * (n @ jp))
+        Js.append(sk * sig ** 3 / den ** 3 * (n @ jp))
     return np.array(rs), (np.array(Js).reshape(len(rs), m.nv) if jac else None), lowest
 
 
@@ -286,29 +290,108 @@ def stance_body_ids(model: mujoco.MjModel) -> NDArray[np.int_]:
                      for side in STANCE_BODIES], dtype=int)
 
 
-#: m: a foot is planted when its toe joint is below TOE_HEIGHT and its ankle joint below ANKLE_HEIGHT
-#: (the mannequin standing flat: toe 0.025 m, ankle 0.085 m).
-TOE_HEIGHT, ANKLE_HEIGHT = 0.06, 0.13
+#: m: a foot is planted when its toe and ankle joints are less than this above their heights in the
+#: avatar's flat-footed rest stance (:func:`rest_foot_heights`; the mannequin: toe 0.025 m, ankle 0.085 m).
+TOE_LIFT, ANKLE_LIFT = 0.035, 0.045
 
 
-def foot_planted(pos: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """``(2,)`` left / right planted, from stance joint positions ``(2, 2, 3)`` (side, [ankle, toe])."""
-    return (pos[:, 1, 2] < TOE_HEIGHT) & (pos[:, 0, 2] < ANKLE_HEIGHT)
+def rest_foot_heights(model: mujoco.MjModel) -> NDArray[np.float64]:
+    """``(2,)`` m: heights of the ankle and toe joints above the sole (lowest skin vertex of the foot
+    bodies' ``<body>_vis`` meshes, else their collision geoms' lowest point) at the rest pose."""
+    ids = stance_body_ids(model)
+    d = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, d)           # qpos0: hinges at 0 (the rest stance)
+    lows = []
+    for g in range(model.ngeom):
+        if int(model.geom_bodyid[g]) not in ids or model.geom_dataid[g] < 0:
+            continue
+        name = model.geom(g).name
+        if not (name.endswith("_vis") or name.endswith("_col")) or model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+            continue
+        mid = model.geom_dataid[g]
+        v = model.mesh_vert[model.mesh_vertadr[mid]:model.mesh_vertadr[mid] + model.mesh_vertnum[mid]]
+        lows.append(float((d.geom_xpos[g] + v @ d.geom_xmat[g].reshape(3, 3).T)[:, 2].min()))
+    if not lows:                              # primitive feet without meshes: their bounding boxes
+        for b in ids.ravel():
+            for g in np.flatnonzero(model.geom_bodyid == b):
+                lows.append(float(d.geom_xpos[g, 2] - model.geom_rbound[g]))
+    sole = min(lows) if lows else 0.0
+    return np.array([d.xpos[ids[:, 0], 2].mean() - sole, d.xpos[ids[:, 1], 2].mean() - sole])
 
 
-def stance_weights(model: mujoco.MjModel, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
+def foot_planted(pos: NDArray[np.float64], rest: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``(2,)`` left / right planted, from stance joint positions ``(2, 2, 3)`` (side, [ankle, toe])
+    and the rest heights ``(2,)`` (ankle, toe) of :func:`rest_foot_heights` (floor at z = 0)."""
+    return (pos[:, 1, 2] < rest[1] + TOE_LIFT) & (pos[:, 0, 2] < rest[0] + ANKLE_LIFT)
+
+
+#: Keypoints whose image motion tells whether a foot is still: (left, right).
+STANCE_KEYPOINTS = ("lankle", "rankle")
+#: Half width (frames) of the window over which a foot keypoint's image speed is fitted.
+STANCE_WINDOW = 3
+#: m/s: a foot whose keypoint moves slower than this (at the foot's depth) may be planted.
+STANCE_SPEED = 0.25
+
+
+def still_in_image(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``(T, 2)`` whether the left / right ankle keypoint is still on frame t (True where unknown).
+
+    The keypoint's image velocity is the confidence-weighted least-squares slope over frames
+    ``t - STANCE_WINDOW .. t + STANCE_WINDOW`` (3 px noise gives a slope error of ~0.6 px/frame); it is
+    still when that slope is below :data:`STANCE_SPEED` projected at the ankle's depth in ``qpos``.
+    A window with fewer than 3 confident observations leaves the frame unknown (still).
+    """
+    T = problem.T
+    out = np.ones((T, 2), dtype=bool)
+    names = [problem.model.site(int(s)).name.removeprefix("kp_") for s in problem.site_ids]
+    ids = stance_body_ids(problem.model)
+    if (ids < 0).any():
+        return out
+    d = mujoco.MjData(problem.model)
+    depth = np.empty((T, 2))
+    for t in range(T):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(problem.model, d)
+        depth[t] = (d.xpos[ids[:, 0]] @ problem.R.T + problem.t)[:, 2]
+    fps_px = problem.K[0, 0] * STANCE_SPEED / 30.0                   # px/frame at 1 m depth (30 fps)
+    for side, name in enumerate(STANCE_KEYPOINTS):
+        if name not in names:
+            continue
+        k = names.index(name)
+        xy, c = problem.kp_xy[:, k], problem.kp_conf[:, k]
+        for t in range(T):
+            lo, hi = max(0, t - STANCE_WINDOW), min(T, t + STANCE_WINDOW + 1)
+            w = c[lo:hi]
+            if np.count_nonzero(w > 0.1) < 3:
+                continue
+            tau = np.arange(lo, hi) - t
+            tm = (w * tau).sum() / w.sum()
+            den = (w * (tau - tm) ** 2).sum()
+            if den <= 0:
+                continue
+            slope = ((w * (tau - tm))[:, None] * xy[lo:hi]).sum(axis=0) / den      # px/frame
+            out[t, side] = float(np.linalg.norm(slope)) < fps_px / max(depth[t, side], 0.1)
+    return out
+
+
+def stance_weights(model: mujoco.MjModel, qpos: NDArray[np.float64],
+                   still: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
     """``(T-1, 2)`` 1 on intervals [t, t+1] where a foot (left, right) is planted at both ends in
-    ``qpos`` (:func:`foot_planted`)."""
+    ``qpos`` (:func:`foot_planted`) and, if given, ``still`` ``(T, 2)`` there (image evidence,
+    :func:`still_in_image`)."""
     ids = stance_body_ids(model)
     d = mujoco.MjData(model)
     T = len(qpos)
     low = np.zeros((T, 2), dtype=bool)
     if (ids < 0).any():
         return np.zeros((max(T - 1, 0), 2))
+    rest = rest_foot_heights(model)
     for t in range(T):
         d.qpos[:] = qpos[t]
         mujoco.mj_kinematics(model, d)
-        low[t] = foot_planted(d.xpos[ids])
+        low[t] = foot_planted(d.xpos[ids], rest)
+    if still is not None:
+        low &= still
     return (low[:-1] & low[1:]).astype(float)
 
 

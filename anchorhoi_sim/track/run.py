@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.track.labels import estimate_contact_labels
 from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
-from anchorhoi_sim.track.residuals import penetration_pairs, stance_weights
+from anchorhoi_sim.track.residuals import penetration_pairs, stance_weights, still_in_image
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
 
 STATIC_KEY = "static"
@@ -140,6 +140,7 @@ class TrackResult:
     seconds: float = 0.0
     stages: dict[str, float] = field(default_factory=dict)
     final_start: NDArray[np.float64] | None = None
+    stance: NDArray[np.float64] | None = None     # (T-1, 2) planted-foot weights of the final solve
 
 
 def _pair_weights(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[np.float64]:
@@ -218,10 +219,14 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
         warnings.warn(notes[-1], stacklevel=2)
     T = problem.T
     groups = problem.contact_groups
-    static_object = bool(problem.contacts) and not grasp_mask(groups).any()
-    q = sequential_warm_start(problem, static_object=static_object)
+    static_object = not grasp_mask(groups).any()          # nothing can move the object
+    still = still_in_image(problem, np.tile(problem.static_qpos, (T, 1)))
+    problem.foot_ground = still.astype(float)
+    q = sequential_warm_start(problem, static_object=static_object, still=still)
     stages["warm start"] = time.perf_counter() - t0
-    problem.stance = stance_weights(problem.model, q)
+    still = still_in_image(problem, q)
+    problem.foot_ground = still.astype(float)
+    problem.stance = stance_weights(problem.model, q, still)
     passes = []
     labels = np.ones((T, len(groups)), np.uint8)
     if problem.contacts:
@@ -243,13 +248,14 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
             q = q_e
         problem.contact_weight = _pair_weights(problem, labels)
         problem.object_rest = object_rest(labels, groups)
-        problem.fixed = fixed_object(problem, labels)
-    problem.stance = stance_weights(problem.model, q)
+    problem.fixed = fixed_object(problem, labels)
+    problem.stance = stance_weights(problem.model, q, still)
     t1 = time.perf_counter()
     res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
     passes.append(res)
     stages["final solve"] = time.perf_counter() - t1
-    return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q)
+    return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q,
+                       problem.stance)
 
 
 def solver_log(result: TrackResult) -> dict:

@@ -28,8 +28,8 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
 from anchorhoi_sim.track.problem import TrackProblem
-from anchorhoi_sim.track.residuals import (foot_planted, ground_rows, penetration_rows, root_linear_dofs,
-                                           stance_body_ids)
+from anchorhoi_sim.track.residuals import (foot_planted, ground_rows, penetration_rows, rest_foot_heights,
+                                           root_linear_dofs, stance_body_ids)
 
 
 #: Scale of the root-translation acceleration pull in the sweep relative to ``weights['accel_root']``
@@ -69,12 +69,17 @@ def _blend_targets(problem: TrackProblem, prev: NDArray | None, pred: NDArray | 
 
 def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float = 1e-3, momentum: float = 0.8,
                           temporal_scale: float = 0.3, sigma_scale: float = 10.0,
-                          static_object: bool = False) -> NDArray[np.float64]:
+                          static_object: bool = False, still: NDArray[np.bool_] | None = None
+                          ) -> NDArray[np.float64]:
     """``(T, nq)`` per-frame solution (see module docstring); the object stays at the static pose.
 
     ``static_object``: the object never moves (nothing grasps it, e.g. a chair being sat on), so the
     human-object penetration pairs are on in the sweep too: the track stays outside the object from
     frame 0 on instead of drifting into it along the camera rays.
+
+    ``still``: ``(T, 2)`` image evidence that the left / right foot is still on each frame (see
+    :func:`~anchorhoi_sim.track.residuals.still_in_image`); a foot is pulled to its previous position
+    only when it was planted on the previous frame and is still on this one (default: always still).
 
     ``sigma_scale``: graduated non-convexity, the keypoint Geman-McClure scale of the sweep is
     ``sigma_scale * weights['gmof_sigma']`` (a frame that starts far off is still pulled back; the
@@ -98,6 +103,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     tmp = np.zeros(nv)
     feet = stance_body_ids(m)
     use_stance = w.get("stance", 0.0) > 0 and not (feet < 0).any()
+    rest = rest_foot_heights(m) if use_stance else None
     s_st, sig_st = np.sqrt(w.get("stance", 0.0)), w.get("stance_sigma", 0.01)
     anchor = np.zeros((2, 2, 3))                 # previous frame's stance joint positions
     planted = np.zeros(2, bool)                  # left / right foot planted on the previous frame
@@ -211,7 +217,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             d.qpos[:] = q
             mujoco.mj_kinematics(m, d)
             anchor[:] = d.xpos[feet]
-            planted[:] = foot_planted(d.xpos[feet])
+            planted[:] = foot_planted(d.xpos[feet], rest) & (True if still is None else still[min(t + 1, T - 1)])
     return _fill_unobserved(m, out, np.any(problem.kp_conf > 0, axis=1))
 
 
