@@ -48,11 +48,15 @@ def _problem(model, cam, T=3, seed=0, conf=None):
 
 
 @pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
-                                   "ground", "stance"])
+                                   "ground", "stance", "object_support"])
 def test_block_jacobian_matches_finite_differences(scene, block):
     _, model, cam = scene
     prob, q = _problem(model, cam)
     prob.stance = np.array([[1.0, 0.5], [0.0, 1.0]])
+    prob.foot_ground = np.array([[1.0, 0.0], [0.5, 1.0], [1.0, 1.0]])
+    prob.object_support = np.array([1.0, 0.0, 0.7])
+    if block == "object_support":
+        q[:, -5] -= 1.25                 # the box down near the floor (the distance query is capped at 1 m)
     ev = evaluate(prob, q, jac=False, blocks=(block,))
     assert ev.costs[block] > 0, f"{block} rows must be active in the test configuration"
     assert jacobian_fd_error(prob, q, (block,)) < 1e-5

@@ -62,14 +62,7 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
                        contacts=tmp / "contacts.json", iterations=iterations, overwrite=True, progress=progress)
     wall = time.perf_counter() - t0
     motion = load_motion(tmp / "run" / "motion.npz")
-    from anchorhoi_sim.track.run import build_problem
-    problem = build_problem(sc.model, sc.camera, seq.format, seq.xy, seq.conf, sc.contacts)
-    col = {g: i for i, g in enumerate(problem.contact_groups)}
-    problem.contact_weight = np.stack([result.labels[:, col[c.body]] for c in problem.contacts], 1).astype(float)
-    from anchorhoi_sim.track.run import fixed_object, object_rest
-    problem.object_rest = object_rest(result.labels, problem.contact_groups)
-    problem.fixed = fixed_object(problem, result.labels)
-    problem.stance = result.stance
+    problem = result.problem                    # the final solve's objective (labels, stance, ...)
     row = {"scenario": name, "frames": frames, "seconds": wall, "fps": frames / wall,
            "solve_seconds": result.seconds, "occluded": rinfo["occluded_fraction"],
            **{f"t_{k.replace(' ', '_')}": v for k, v in result.stages.items()},
@@ -90,12 +83,7 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
             base_rows.append({"scenario": name, "frames": frames, "method": f"Adam-{adam_iterations}", "cost": c,
                               "seconds": s, "speedup": s / lm_time, "loss_ratio": c / lm_cost})
         if scipy_frames:
-            small = build_problem(sc.model, sc.camera, seq.format, seq.xy[:scipy_frames], seq.conf[:scipy_frames],
-                                  sc.contacts)
-            small.contact_weight = problem.contact_weight[:scipy_frames]
-            small.object_rest = problem.object_rest[:scipy_frames - 1]
-            small.fixed = problem.fixed[:scipy_frames]
-            small.stance = problem.stance[:scipy_frames - 1]
+            small = problem.first_frames(scipy_frames)
             qs0 = q0[:scipy_frames]
             lm_s = levenberg_marquardt(small, qs0, max_iterations=iterations, progress=False)
             _, c, s = scipy_least_squares(small, qs0)

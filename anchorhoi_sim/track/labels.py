@@ -11,7 +11,8 @@ Evidence (cost units of the objective, ``1/2 |r|^2``):
 
 * ``engaged_cost[t, g]``: robust keypoint cost of g's kinematic chain (e.g. shoulder, elbow, wrist)
   under E + g's contact cost under E (forcing a contact that is not there distorts the chain or
-  stretches the contact). Penetration under E is not used: it is shared by all groups and, with a
+  stretches the contact) + for a grasping group, the object-support cost under E where one hand
+  alone holds the object (it would have to float off the floor). Penetration under E is not used: it is shared by all groups and, with a
   few iterations, mostly reflects the unconverged solve;
 * ``released_cost[t, g]``: the same chain's keypoint cost under R.
 
@@ -23,8 +24,9 @@ Physics, from the object's clearance above the floor under E (lowest hull vertex
   <= ``lift_tol``): an engaged -> released switch is allowed only on such frames.
 
 Labels are then fitted per group as the state sequence that minimises the summed evidence plus
-``switch_penalty`` per switch (dynamic programming over frames), starting engaged at frame 0 (the
-static HOI, from which the contacts come): a change point model, not a per-frame threshold.
+``switch_penalty`` per switch (dynamic programming over frames), starting engaged at frame 0 where the
+group's contacts meet in the static HOI (they were taken from it; else frame 0 follows the evidence):
+a change point model, not a per-frame threshold.
 """
 
 from __future__ import annotations
@@ -149,6 +151,9 @@ def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
         Rc[:, c] = 0.5 * (ev_r.kp_r[:, cols] ** 2).sum(axis=1)
     clear = object_clearance(problem, q_engaged)
     lifted = clear > lift_tol
+    if problem.object_support is not None and grasp.any():   # one hand cannot hold the object up
+        lam = w.get("object_support", 0.0) * problem.object_support[:problem.T]
+        E[:, grasp] += (0.5 * lam * clear ** 2)[:, None]
     if (~grasp).any():                         # support contacts cannot hold a lifted object
         E[:, ~grasp] = np.where(lifted[:, None], np.inf, E[:, ~grasp])
     return LabelEvidence(E, Rc, clear, grasp)
@@ -189,7 +194,7 @@ def fit_switches(engaged_cost: NDArray[np.float64], released_cost: NDArray[np.fl
 
 def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64],
                             q_released: NDArray[np.float64], *, switch_penalty: float = 200.0,
-                            margin: float = 300.0, lift_tol: float = 0.04
+                            margin: float = 300.0, lift_tol: float = 0.04, start_tol: float = 0.03
                             ) -> tuple[NDArray[np.uint8], LabelEvidence]:
     """Labels ``(T, C)`` (1 = engaged) per contact group and the evidence (see module docstring).
 
@@ -200,9 +205,22 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
     ev = hypothesis_evidence(problem, q_engaged, q_released, lift_tol=lift_tol)
     resting = ev.clearance <= lift_tol
     labels = np.ones((problem.T, len(problem.contact_groups)), np.uint8)
+    held0 = static_contact_held(problem, start_tol)
     for c in range(labels.shape[1]):
         can = resting if ev.grasp[c] else np.ones(problem.T, bool)
         diff = np.clip(ev.engaged_cost[:, c] - ev.released_cost[:, c] - margin, -margin, 1e12)
         diff = np.where(np.isfinite(diff), diff, 1e12)
-        labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty)
+        labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty, start_engaged=bool(held0[c]))
     return labels, ev
+
+
+def static_contact_held(problem: TrackProblem, tol: float) -> NDArray[np.bool_]:
+    """``(C,)`` whether each contact group's pairs meet (within ``tol`` m) in the static HOI: then the
+    group is engaged at frame 0 (the contacts were taken from it); otherwise frame 0 is left to the
+    evidence (contacts taken from a later frame)."""
+    from anchorhoi_sim.track.residuals import evaluate
+
+    ev = evaluate(problem.first_frames(1), problem.static_qpos[None], jac=False, blocks=("contact",))
+    groups = problem.contact_groups
+    return np.array([bool((ev.contact_dist[0, [p for p, pc in enumerate(problem.contacts) if pc.body == g]]
+                           <= tol).all()) for g in groups], dtype=bool)

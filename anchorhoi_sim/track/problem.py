@@ -9,6 +9,7 @@ frame (MuJoCo's qvel convention), never by raw quaternion arithmetic. Stacked in
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import mujoco
@@ -35,6 +36,7 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "ground": 1.0e6,         # 1 / m^2: lowest foot (and each still foot) on the floor (robust, ``ground_sigma``)
     "ground_sigma": 0.05,    # m, Geman-McClure scale of the grounding residual
     "accel_root": 1.0e6,     # 1 / (m per frame^2)^2, human root translation (single-view depth)
+    "object_support": 1.0e6,  # 1 / m^2: an object one hand drags stays on the floor
     "stance": 1.0e6,         # 1 / (m per frame)^2: a planted foot's ankle and toe joints stay put
     "stance_sigma": 0.01,    # m per frame, Geman-McClure scale of the stance residual (0.3 m/s at 30 fps)
 }
@@ -119,6 +121,8 @@ class TrackProblem:
         ground_geoms / ground_weight: collision geoms whose lowest one should touch the floor (default:
             the ankle and foot geoms) and a per-frame weight in [0, 1] (0 where the feet are airborne);
             default all 1.
+        object_support: ``(T,)`` in [0, 1]: 1 where fewer than two grasping groups hold the object, so
+            it stays on its support (the floor); ``None`` = never.
         foot_ground: ``(T, 2)`` in [0, 1]: weight of an extra grounding row per foot (left, right),
             1 where the image shows that foot still; ``None`` = only the lowest-foot row.
         object_rest: ``(T-1,)`` in [0, 1] per frame interval: 1 where no contact holds the object (its
@@ -153,7 +157,20 @@ class TrackProblem:
     ground_weight: NDArray[np.float64] | None = None   # (T,) in [0, 1] per frame (0 = airborne); default 1
     fixed: NDArray[np.bool_] | None = None             # (T, nv) dofs held at their starting value
     foot_ground: NDArray[np.float64] | None = None     # (T, 2) weight of each foot's own grounding row
+    object_support: NDArray[np.float64] | None = None  # (T,) 1 where the object must rest on the floor
     stance: NDArray[np.float64] | None = None          # (T-1, 2) planted left/right foot per interval
+
+    def first_frames(self, n: int) -> "TrackProblem":
+        """The same problem restricted to frames ``0 .. n-1`` (own ``MjData``; per-frame arrays cut)."""
+        def cut(a, k):
+            return None if a is None else a[:k]
+
+        return dataclasses.replace(
+            self, data=mujoco.MjData(self.model), kp_xy=self.kp_xy[:n], kp_conf=self.kp_conf[:n],
+            contact_weight=self.contact_weight[:n], prior_qpos=cut(self.prior_qpos, n),
+            object_rest=cut(self.object_rest, n - 1), ground_weight=cut(self.ground_weight, n),
+            fixed=cut(self.fixed, n), stance=cut(self.stance, n - 1), foot_ground=cut(self.foot_ground, n),
+            object_support=cut(self.object_support, n), weights=dict(self.weights))
 
     def prior_targets(self) -> NDArray[np.float64]:
         """``(T, nq)`` per-frame prior targets (the static pose unless set)."""

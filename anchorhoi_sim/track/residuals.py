@@ -14,6 +14,7 @@ velocity       sqrt(lambda_v) v_t                                        couples
 prior          sqrt(w_dof) diff(target_t, q_t) (default: hinges->static)  identity / mjd_subQuat
 static         sqrt(lambda_s) diff(q_static, q_0), frame 0 only          identity / mjd_subQuat
 ground         sqrt(lambda_g w_t) GMoF-sqrt(d(floor, feet)), m (+ still feet) psi'(d) n . J(foot point)
+object_support sqrt(lambda_os w_t) d(floor, object hulls), m             n . J(hull point)
 stance         sqrt(lambda_st s_t) GMoF-sqrt(x_f(t+1) - x_f(t)), m       couples t, t+1 (mj_jacBody)
 =============  ========================================================  =========================
 
@@ -225,6 +226,28 @@ def _ground_groups(problem: TrackProblem) -> list[list[int]]:
     return groups
 
 
+def lowest_geom(model: mujoco.MjModel, data: mujoco.MjData, floor: int, geoms: list[int], jac: bool,
+                scratch: dict) -> tuple[float, NDArray[np.float64] | None]:
+    """Signed distance (m) of the lowest of ``geoms`` to the ``floor`` geom (``mj_geomDistance``, capped
+    at :data:`GROUND_DISTMAX`) and its gradient ``n . J(point)`` ``(nv,)`` (zeros when capped)."""
+    ft = scratch.setdefault("gft", np.zeros(6))
+    best, best_g, best_ft = np.inf, -1, None
+    for g in geoms:
+        dist = mujoco.mj_geomDistance(model, data, floor, g, GROUND_DISTMAX, ft)
+        if dist < best:
+            best, best_g, best_ft = dist, g, ft.copy()
+    if not jac:
+        return best, None
+    if best >= GROUND_DISTMAX:              # capped: no gradient information
+        return best, np.zeros(model.nv)
+    # d(dist) = n . (dp_geom - dp_floor), floor static; n = unit normal from floor point to geom point
+    p1, p2 = best_ft[:3], best_ft[3:]
+    n = (p2 - p1) / best if abs(best) > 1e-9 else np.array([0.0, 0.0, 1.0])
+    jp = scratch.setdefault("gjp", np.zeros((3, model.nv)))
+    mujoco.mj_jac(model, data, jp, None, p2, int(model.geom_bodyid[best_g]))
+    return best, n @ jp
+
+
 def ground_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
     """Grounding rows of frame ``t`` for the current ``problem.data`` (kinematics [+ comPos] done).
@@ -242,40 +265,44 @@ def ground_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
         floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
         scratch["ground_groups"] = groups = _ground_groups(problem) if floor >= 0 else []
         scratch["floor"] = floor
-        scratch["gft"] = np.zeros(6)
-        scratch["gjp"] = np.zeros((3, m.nv))
     wt = 1.0 if problem.ground_weight is None else float(problem.ground_weight[t])
     lam = problem.weights.get("ground", 0.0) * wt
     if not groups or lam <= 0.0:
         return np.zeros(0), (np.zeros((0, m.nv)) if jac else None), 0.0
-    floor, ft = scratch["floor"], scratch["gft"]
     sig = problem.weights.get("ground_sigma", 0.05)
     s = np.sqrt(lam)
     rs, Js, lowest = [], [], np.inf
     for k, geoms in enumerate(groups):
         if k and problem.foot_ground[t, k - 1] <= 0:
             continue
-        best, best_g, best_ft = np.inf, -1, None
-        for g in geoms:
-            dist = mujoco.mj_geomDistance(m, d, floor, g, GROUND_DISTMAX, ft)
-            if dist < best:
-                best, best_g, best_ft = dist, g, ft.copy()
+        best, grad = lowest_geom(m, d, scratch["floor"], geoms, jac, scratch)
         lowest = min(lowest, best)
         sk = s if k == 0 else s * np.sqrt(problem.foot_ground[t, k - 1])
         den = np.sqrt(sig * sig + best * best)
         rs.append(sk * sig * best / den)
-        if not jac:
-            continue
-        if best >= GROUND_DISTMAX:          # capped: no gradient information
-            Js.append(np.zeros(m.nv))
-            continue
-        # d(dist) = n . (dp_geom - dp_floor), floor static; n = unit normal from floor point to geom point
-        p1, p2 = best_ft[:3], best_ft[3:]
-        n = (p2 - p1) / best if abs(best) > 1e-9 else np.array([0.0, 0.0, 1.0])
-        jp = scratch["gjp"]
-        mujoco.mj_jac(m, d, jp, None, p2, int(m.geom_bodyid[best_g]))
-        Js.append(sk * sig ** 3 / den ** 3 * (n @ jp))
+        if jac:
+            Js.append(sk * sig ** 3 / den ** 3 * grad)
     return np.array(rs), (np.array(Js).reshape(len(rs), m.nv) if jac else None), lowest
+
+
+def object_support_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Row ``sqrt(lambda_os w_t) d`` of frame ``t``: ``d`` = signed distance (m) of the object's lowest
+    collision hull to the floor, on frames where nothing can lift the object
+    (``problem.object_support[t] > 0``: one hand drags or pushes it along its support; lifting takes
+    two). Returns ``(r (0|1,), J (0|1, nv))``."""
+    m, d = problem.model, problem.data
+    w = 0.0 if problem.object_support is None else float(problem.object_support[t])
+    lam = problem.weights.get("object_support", 0.0) * w
+    hulls = scratch.get("support_hulls")
+    if hulls is None:
+        scratch["support_floor"] = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        scratch["support_hulls"] = hulls = [g for g in range(m.ngeom) if m.geom(g).name.startswith("object_hull_")]
+    if lam <= 0.0 or not hulls or scratch["support_floor"] < 0:
+        return np.zeros(0), (np.zeros((0, m.nv)) if jac else None)
+    dist, grad = lowest_geom(m, d, scratch["support_floor"], hulls, jac, scratch)
+    s = np.sqrt(lam)
+    return np.array([s * dist]), ((s * grad)[None, :] if jac else None)
 
 
 # --------------------------------------------------------------------------- stance (planted feet)
@@ -549,7 +576,8 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     residual vector has a fixed length (finite-difference baselines).
     """
     want = set(blocks) if blocks is not None else {"keypoints", "contact", "penetration", "accel",
-                                                      "velocity", "prior", "static", "ground", "stance"}
+                                                      "velocity", "prior", "static", "ground", "stance",
+                                                      "object_support"}
     m, d, lay, w = problem.model, problem.data, problem.layout, problem.weights
     T, nv, K = len(qpos), m.nv, len(problem.site_ids)
     P = len(problem.contacts)
@@ -559,7 +587,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     frame_J: list[NDArray] = [] if jac else None
     contact_dist = np.zeros((T, P))
     pen_depth = np.zeros(T)
-    costs = {"contact": 0.0, "penetration": 0.0, "static": 0.0, "ground": 0.0}
+    costs = {"contact": 0.0, "penetration": 0.0, "static": 0.0, "ground": 0.0, "object_support": 0.0}
     scratch: dict = {}
     jp = np.zeros((3, nv))
     jp2 = np.zeros((3, nv))
@@ -618,6 +646,13 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                 rows_r.append(r_g)
                 if jac:
                     rows_J.append(J_g)
+        if "object_support" in want:
+            r_o, J_o = object_support_rows(problem, t, jac, scratch)
+            if len(r_o):
+                costs["object_support"] += 0.5 * float(r_o @ r_o)
+                rows_r.append(r_o)
+                if jac:
+                    rows_J.append(J_o)
         if use_stance:
             stance_pos[t] = d.xpos[stance_ids]
             if jac:

@@ -129,7 +129,8 @@ class TrackResult:
     """Tracked motion and what the solver did.
 
     ``stages``: seconds per stage (warm start, hypothesis solve, labels, final solve);
-    ``final_start``: ``(T, nq)`` the start of the final solve (baselines start there too).
+    ``final_start``: ``(T, nq)`` the start of the final solve (baselines start there too);
+    ``problem``: the problem with the labels, fixed dofs, stance and support weights of the final solve.
     """
 
     qpos: NDArray[np.float64]                     # (T, nq)
@@ -140,7 +141,7 @@ class TrackResult:
     seconds: float = 0.0
     stages: dict[str, float] = field(default_factory=dict)
     final_start: NDArray[np.float64] | None = None
-    stance: NDArray[np.float64] | None = None     # (T-1, 2) planted-foot weights of the final solve
+    problem: TrackProblem | None = None           # the problem as configured for the final solve
 
 
 def _pair_weights(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[np.float64]:
@@ -162,6 +163,14 @@ def object_held(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[n
     if not labels.size or not mask.any():
         return np.zeros(len(labels), bool)
     return labels[:, mask].astype(bool).any(axis=1)
+
+
+def object_support(labels: NDArray[np.uint8], groups: tuple[str, ...], object_on_floor: bool) -> NDArray[np.float64]:
+    """``(T,)`` 1 on frames where fewer than two grasping groups are engaged (one hand pushes or drags;
+    lifting takes two hands or forearms), if the object starts on the floor (``object_on_floor``)."""
+    mask = grasp_mask(groups)
+    n = labels[:, mask].astype(int).sum(axis=1) if labels.size and mask.any() else np.zeros(len(labels), int)
+    return ((n < 2) & object_on_floor).astype(float)
 
 
 def object_rest(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.float64]:
@@ -229,6 +238,10 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     problem.stance = stance_weights(problem.model, q, still)
     passes = []
     labels = np.ones((T, len(groups)), np.uint8)
+    from anchorhoi_sim.track.labels import object_clearance
+
+    on_floor = bool(object_clearance(problem, problem.static_qpos[None])[0] <= 0.01)
+    problem.object_support = object_support(labels, groups, on_floor)
     if problem.contacts:
         problem.contact_weight = _pair_weights(problem, labels)
         problem.object_rest = object_rest(labels, groups)
@@ -249,13 +262,13 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
         problem.contact_weight = _pair_weights(problem, labels)
         problem.object_rest = object_rest(labels, groups)
     problem.fixed = fixed_object(problem, labels)
+    problem.object_support = object_support(labels, groups, on_floor)
     problem.stance = stance_weights(problem.model, q, still)
     t1 = time.perf_counter()
     res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
     passes.append(res)
     stages["final solve"] = time.perf_counter() - t1
-    return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q,
-                       problem.stance)
+    return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q, problem)
 
 
 def solver_log(result: TrackResult) -> dict:
