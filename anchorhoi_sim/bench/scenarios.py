@@ -141,7 +141,9 @@ def _arm_dofs(model: mujoco.MjModel) -> NDArray[np.int_]:
 
 
 #: m, contact points on the box sides sit this far out from the faces (hand half thickness + slack)
-HAND_OFFSET = 0.06
+HAND_OFFSET = 0.045
+#: m, depth of the palm skin below the hand contact site of a palm-down hand (push)
+PALM_DEPTH = 0.025
 
 
 def _shoulder_mid(model: mujoco.MjModel, d: mujoco.MjData) -> NDArray[np.float64]:
@@ -233,8 +235,8 @@ class LegIK:
     def __call__(self, qt: NDArray[np.float64], targets: NDArray[np.float64]) -> NDArray[np.float64]:
         """``qt`` (nq,) with both legs solved so the ankle joints reach ``targets`` ``(2, 2)`` (left,
         right; x, z in m) with the feet level."""
+        qt = np.array(qt, float)
         for side, target in zip(SIDES, np.asarray(targets, float)):
-            qt = qt.copy()
             qt[self.adr[side]] = self.guess[side]
             qt = _leg_ik(self.model, self.data, qt, side, target)
             self.guess[side] = qt[self.adr[side]]
@@ -271,17 +273,18 @@ KNEE_SLACK = 0.03
 @dataclass(frozen=True)
 class Walk:
     """Walking ``distance`` m forward (+x) in ``steps`` (>= 2) alternating steps over the sequence
-    fractions ``span``; the first step is taken by the ``lead`` foot (0 left, 1 right). The first and
-    last steps are half strides: the feet start and end side by side."""
+    fractions ``span``; the first step is taken by the ``lead`` foot (one of :data:`SIDES`). The first
+    and last steps are half strides: the feet start and end side by side."""
 
     distance: float
     span: tuple[float, float]
     steps: int
-    lead: int = 1
+    lead: str = "right"
 
     def __post_init__(self) -> None:
-        if self.steps < 2 or not 0.0 <= self.span[0] < self.span[1] <= 1.0:
-            raise ValueError(f"a walk needs >= 2 steps over an increasing span in [0, 1], got {self}")
+        if self.steps < 2 or not 0.0 <= self.span[0] < self.span[1] <= 1.0 or self.lead not in SIDES:
+            raise ValueError(f"a walk needs >= 2 steps over an increasing span in [0, 1] and a lead foot "
+                             f"in {SIDES}, got {self}")
 
     def progress(self, s: NDArray[np.float64]) -> NDArray[np.float64]:
         """``(T,)`` pelvis progress 0 -> 1 (smooth) at sequence fractions ``s``."""
@@ -323,7 +326,7 @@ def walk_feet(s: NDArray[np.float64], start: NDArray[np.float64], walk: Walk) ->
     planted = np.ones(x.shape, dtype=bool)
     slot = (walk.span[1] - walk.span[0]) / walk.steps
     for k in range(walk.steps):
-        side = (walk.lead + k) % 2
+        side = (SIDES.index(walk.lead) + k) % 2
         t0 = walk.span[0] + slot * (k + 0.5 * (1.0 - SWING_SHARE))
         u = (s - t0) / (slot * SWING_SHARE)
         travel, up = swing_profile(u)
@@ -514,7 +517,8 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
         engaged_t = (s < 0.74).astype(float)
         bodies = ["left_wrist", "right_wrist"]
         hpts = [_site_in_body(model, "contact_left_hand"), _site_in_body(model, "contact_right_hand")]
-        obj_pts = [np.array([-0.20, 0.15, 0.93]), np.array([-0.20, -0.15, 0.93])]
+        # on the backrest top (0.92 m), raised by the palm's depth below the hand contact site (no penetration)
+        obj_pts = [np.array([-0.20, 0.15, 0.92 + PALM_DEPTH]), np.array([-0.20, -0.15, 0.92 + PALM_DEPTH])]
     else:  # sit
         # seated on the chair (static HOI), stand up, stand, sit down again; the feet stay planted and
         # flat on the floor throughout (legs by inverse kinematics), the trunk leans forward to rise
