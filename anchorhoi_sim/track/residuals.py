@@ -682,7 +682,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
         kp_r = res.reshape(T, 2 * K)
         costs["keypoints"] = 0.5 * float((kp_r ** 2).sum())
         if jac:
-            kp_J = np.einsum("tkij,tkjv->tkiv", dres.reshape(T, K, 2, 3), site_J).reshape(T, 2 * K, nv)
+            kp_J = np.matmul(dres.reshape(T * K, 2, 3), site_J.reshape(T * K, 3, nv)).reshape(T, 2 * K, nv)
 
     prior_r = np.zeros((T, nv))
     prior_rot: list = []

@@ -69,8 +69,8 @@ def _blend_targets(problem: TrackProblem, prev: NDArray | None, pred: NDArray | 
 
 def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float = 1e-3, momentum: float = 0.8,
                           temporal_scale: float = 0.3, sigma_scale: float = 10.0,
-                          static_object: bool = False, still: NDArray[np.bool_] | None = None
-                          ) -> NDArray[np.float64]:
+                          static_object: bool = False, still: NDArray[np.bool_] | None = None,
+                          ftol: float = 1e-4) -> NDArray[np.float64]:
     """``(T, nq)`` per-frame solution (see module docstring); the object stays at the static pose.
 
     ``static_object``: the object never moves (nothing grasps it, e.g. a chair being sat on), so the
@@ -80,6 +80,9 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     ``still``: ``(T, 2)`` image evidence that the left / right foot is still on each frame (see
     :func:`~anchorhoi_sim.track.residuals.still_in_image`); a foot is pulled to its previous position
     only when it was planted on the previous frame and is still on this one (default: always still).
+
+    Each frame takes up to ``iterations`` damped Gauss-Newton steps and stops once a step lowers its
+    cost by less than ``ftol`` (relative).
 
     ``sigma_scale``: graduated non-convexity, the keypoint Geman-McClure scale of the sweep is
     ``sigma_scale * weights['gmof_sigma']`` (a frame that starts far off is still pulled back; the
@@ -208,8 +211,11 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             qn[lay.hinge_qpos] = np.clip(qn[lay.hinge_qpos], lay.hinge_lo, lay.hinge_hi)
             cn, HG = frame_terms(qn, t, target, sW, True)
             if cn < cost:
+                converged = cost - cn < ftol * cost
                 q, cost, (H, g) = qn, cn, HG
                 lam = max(lam / 3, 1e-8)
+                if converged:
+                    break
             else:
                 lam *= 8
         out[t] = q
