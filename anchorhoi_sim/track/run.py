@@ -187,6 +187,21 @@ def fixed_object(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[np
     return fixed
 
 
+def without_object_penetration(problem: TrackProblem) -> TrackProblem:
+    """``problem`` without its human-object penetration pairs (same data otherwise).
+
+    The "engaged" hypothesis forces every contact on every frame; where a hand has in fact let go,
+    the object it drags along ends up in the body, and resolving that penetration would dominate the
+    hypothesis solve. Its evidence is the arm chains' keypoint fit and the contact stretch, so the
+    hypothesis is solved without those pairs (floor and self pairs stay)."""
+    import dataclasses
+
+    kind = problem.pen_kind if problem.pen_kind is not None else np.zeros(len(problem.pen_pairs), int)
+    keep = kind != 0
+    return dataclasses.replace(problem, pen_pairs=problem.pen_pairs[keep], pen_margin=problem.pen_margin[keep],
+                               pen_kind=kind[keep])
+
+
 def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free: NDArray[np.float64],
                    labels: NDArray[np.uint8]) -> NDArray[np.float64]:
     """Start of the final solve ``(T, nq)``: the all-engaged solution on frames where every group is
@@ -212,8 +227,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     1. per-frame warm start (:func:`~anchorhoi_sim.track.warmstart.sequential_warm_start`): keypoints
        only, object at rest (hypothesis "released");
     2. with contacts: whole-sequence LM (``hypothesis_iterations``) with every contact engaged and the
-       object free (hypothesis "engaged"); labels by the hypothesis test with change points
-       (:mod:`~anchorhoi_sim.track.labels`);
+       object free (hypothesis "engaged", without human-object penetration pairs unless the object is
+       static); labels by the
+       hypothesis test with change points (:mod:`~anchorhoi_sim.track.labels`);
     3. final whole-sequence LM (up to ``iterations``, stops on relative cost decrease < 1e-3) with the
        labels: engaged contacts pull, the released object is held still.
     """
@@ -249,8 +265,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
         q_e = object_path(problem, q, labels)
         if estimate_labels:
             t1 = time.perf_counter()
-            hyp = levenberg_marquardt(problem, q_e, max_iterations=hypothesis_iterations, progress=progress,
-                                      desc="track (hypothesis: engaged)")
+            hyp_problem = problem if static_object else without_object_penetration(problem)
+            hyp = levenberg_marquardt(hyp_problem, q_e, max_iterations=hypothesis_iterations,
+                                      progress=progress, desc="track (hypothesis: engaged)")
             passes.append(hyp)
             stages["hypothesis solve"] = time.perf_counter() - t1
             t1 = time.perf_counter()
