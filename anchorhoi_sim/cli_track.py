@@ -56,6 +56,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
+    from anchorhoi_sim.model.bodyfit import COLLISION_KINDS, DEFAULT_COLLISION
+
     t = subparsers.add_parser("track", help="track anchor keypoints into a physically checked motion",
                               description="Whole-sequence constrained least squares: writes RUN/motion.npz, "
                               "RUN/scene/ and RUN/solver_log.json (complete or absent).")
@@ -77,6 +79,6 @@ def register(subparsers) -> None:
     b.add_argument("--real", metavar="DIR", nargs="?", const="",
                    help="also score a real capture (default ../shared/real/plasticbox_000; skipped if absent)")
     b.add_argument("--no-baselines", action="store_true", help="skip Adam / scipy baselines")
-    b.add_argument("--collision", choices=("primitive", "hull"), default="primitive",
-                   help="human collision shapes of the scenario scenes (see 'build --collision')")
+    b.add_argument("--collision", choices=COLLISION_KINDS, default=DEFAULT_COLLISION,
+                   help=f"human collision shapes of the scenario scenes (see 'build --collision'; default {DEFAULT_COLLISION})")
     b.set_defaults(func=_cmd_bench)

@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 
 from anchorhoi_sim.bench.report import body_positions, f1, macro_f1, pose_errors, rotation_error_deg
+from anchorhoi_sim.model.bodyfit import DEFAULT_COLLISION
 from anchorhoi_sim.track.residuals import evaluate
 
 
@@ -36,7 +37,7 @@ def score(problem, model, qpos, gt_qpos, labels=None, gt_labels=None) -> dict:
 
 def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None = None, baselines: bool = True,
                    adam_iterations: int = 1000, scipy_frames: int = 6, iterations: int = 25,
-                   progress: bool = True, cache_dir=None, collision: str = "primitive") -> tuple[dict, list[dict]]:
+                   progress: bool = True, cache_dir=None, collision: str = DEFAULT_COLLISION) -> tuple[dict, list[dict]]:
     """Track scenario ``name`` through real files; returns (metrics row, baseline rows)."""
     from anchorhoi_sim.bench.baselines import adam, scipy_least_squares
     from anchorhoi_sim.bench.render import render_keypoints, write_keypoints

@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from anchorhoi_sim.model.bodyfit import DEFAULT_COLLISION
 from anchorhoi_sim.keypoints.camera import look_at_camera
 from anchorhoi_sim.track.problem import ContactPair
 
@@ -438,7 +439,7 @@ def _script_sit(model: mujoco.MjModel, q: NDArray[np.float64], up: NDArray[np.fl
 
 
 def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: float = 30.0,
-                  cache_dir: str | Path | None = None, collision: str = "primitive") -> Scenario:
+                  cache_dir: str | Path | None = None, collision: str = DEFAULT_COLLISION) -> Scenario:
     """Script and solve scenario ``name`` (one of :data:`SCENARIOS`); writes the scene to ``out_dir``."""
     from anchorhoi_sim.avatar.mannequin import mannequin
     from anchorhoi_sim.demo import bundled_object

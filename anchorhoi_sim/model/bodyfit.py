@@ -79,7 +79,7 @@ class Hull:
 CollisionShape = Capsule | Box | Hull
 #: Collision shape families ``build`` can fit: primitives (capsules, boxes for flat parts) or hulls.
 COLLISION_KINDS = ("primitive", "hull")
-DEFAULT_COLLISION = "primitive"
+DEFAULT_COLLISION = "hull"
 #: Cap on vertices of a human collision hull (MJX / MuJoCo Warp want small hulls).
 MAX_HULL_VERTICES = 48
 

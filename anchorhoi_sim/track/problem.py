@@ -30,7 +30,7 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "accel_object": 1.0e5,   # same, object
     "velocity": 10.0,        # 1 / (rad or m per frame)^2, human
     "velocity_object": 1.0e6,  # object velocity on frames where it is released (stays where it was put)
-    "velocity_object_engaged": 10.0,  # object velocity while a contact group holds it
+    "velocity_object_engaged": 1.0e5,  # object velocity while a contact group holds it (smooth, no jitter)
     "prior": 1.0,            # 1 / rad^2, human hinges toward the static pose, every frame
     "static": 1.0e6,         # 1 / (rad or m)^2, frame 0 toward the static HOI
     "ground": 1.0e6,         # 1 / m^2: lowest foot (and each still foot) on the floor (robust, ``ground_sigma``)
