@@ -193,7 +193,7 @@ def fit_switches(engaged_cost: NDArray[np.float64], released_cost: NDArray[np.fl
 
 
 def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64],
-                            q_released: NDArray[np.float64], *, switch_penalty: float = 200.0,
+                            q_released: NDArray[np.float64], *, switch_penalty: float = 3000.0,
                             margin: float = 300.0, lift_tol: float = 0.04, start_tol: float = 0.03
                             ) -> tuple[NDArray[np.uint8], LabelEvidence]:
     """Labels ``(T, C)`` (1 = engaged) per contact group and the evidence (see module docstring).
@@ -201,6 +201,9 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
     The per-frame cost of staying engaged is ``clip(E - R - margin, -margin, inf)`` (released: 0):
     forcing a contact must cost clearly more than the keypoint noise (``margin``, cost units) before
     it counts against the contact, so an unconverged hypothesis solve does not release it.
+    ``switch_penalty`` (cost units) is about 20-40 frames of keypoint noise: a grip is not let go and
+    retaken for a few frames on noisy evidence, while a real release (a contact stretched by 5 cm costs
+    ~1250 per frame) pays it within a few frames.
     """
     ev = hypothesis_evidence(problem, q_engaged, q_released, lift_tol=lift_tol)
     resting = ev.clearance <= lift_tol

@@ -272,10 +272,16 @@ def ground_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
     sig = problem.weights.get("ground_sigma", 0.05)
     s = np.sqrt(lam)
     rs, Js, lowest = [], [], np.inf
+    per_foot = [lowest_geom(m, d, scratch["floor"], geoms, jac, scratch) for geoms in groups[1:]]
     for k, geoms in enumerate(groups):
         if k and problem.foot_ground[t, k - 1] <= 0:
             continue
-        best, grad = lowest_geom(m, d, scratch["floor"], geoms, jac, scratch)
+        if k:
+            best, grad = per_foot[k - 1]
+        elif per_foot and problem.ground_geoms is None:      # the lowest foot is the lower of the two
+            best, grad = min(per_foot, key=lambda bg: bg[0])
+        else:
+            best, grad = lowest_geom(m, d, scratch["floor"], geoms, jac, scratch)
         lowest = min(lowest, best)
         sk = s if k == 0 else s * np.sqrt(problem.foot_ground[t, k - 1])
         den = np.sqrt(sig * sig + best * best)
