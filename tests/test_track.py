@@ -269,3 +269,30 @@ def test_warm_start_graduated_sigma_recovers_a_frame_beyond_sigma(scene):
     narrow = sequential_warm_start(prob, sigma_scale=1.0)
     err_wide, err_narrow = abs(wide[-1, 1] - gt[-1, 1]), abs(narrow[-1, 1] - gt[-1, 1])
     assert err_wide < 0.1 and err_wide < 0.5 * err_narrow
+
+
+def test_object_rest_frames_end_when_the_gripping_wrist_moves_in_the_image(scene):
+    from anchorhoi_sim.track.labels import object_rest_frames
+
+    _, model, cam = scene
+    T = 40
+    q0 = static_qpos(model)
+    d = mujoco.MjData(model)
+    d.qpos[:] = q0
+    mujoco.mj_kinematics(model, d)
+    wrist, obj = model.body("left_wrist").id, model.body("object").id
+    x = d.xpos[wrist].copy()                                  # a grip point where hand and box meet
+    pair = ContactPair("left_wrist", np.zeros(3), d.xmat[obj].reshape(3, 3).T @ (x - d.xpos[obj]))
+    xy = np.zeros((T, 18, 2))
+    conf = np.ones((T, 18))
+    xc = cam.R @ x + cam.t
+    u = cam.K[:2, :2] @ (xc[:2] / xc[2]) + cam.K[:2, 2]
+    rng = np.random.default_rng(3)
+    xy[:, 7] = u + rng.normal(0, 3.0, (T, 2))                 # lwrist: still, 3 px noise ...
+    xy[25:, 7, 0] += 4.0 * np.arange(1, T - 24)               # ... then moving 4 px per frame
+    prob = build_problem(model, cam, "COCO18", xy, conf, [pair])
+    rest = object_rest_frames(prob)
+    assert 25 <= rest <= 29
+    prob_far = build_problem(model, cam, "COCO18", xy, conf,
+                             [ContactPair("left_wrist", np.zeros(3), pair.object_point + [0.2, 0, 0])])
+    assert object_rest_frames(prob_far) == 0                  # the static HOI's grip does not meet: unknown

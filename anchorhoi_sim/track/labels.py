@@ -227,3 +227,55 @@ def static_contact_held(problem: TrackProblem, tol: float) -> NDArray[np.bool_]:
     groups = problem.contact_groups
     return np.array([bool((ev.contact_dist[0, [p for p, pc in enumerate(problem.contacts) if pc.body == g]]
                            <= tol).all()) for g in groups], dtype=bool)
+
+
+#: OpenPose keypoint that follows each grasping body (the joint the contact point hangs from).
+GRASP_KEYPOINT = {"left_wrist": "lwrist", "right_wrist": "rwrist", "left_elbow": "lelbow", "right_elbow": "relbow"}
+
+
+def object_rest_frames(problem: TrackProblem, tol_px: float = 7.0, window: int = 5) -> int:
+    """Number of frames from frame 0 during which the image shows the grasped object still at its
+    static pose (0 when no grasping group holds it in the static HOI).
+
+    For every grasping contact pair engaged in the static HOI, the wrist (or elbow) keypoint keeps a
+    fixed image offset from the projection of the pair's object point at the static pose while the
+    object rests (hands settle on a box before lifting it); the rest ends at the first frame where that
+    offset has moved by more than ``tol_px`` (median over ``window`` frames, so keypoint noise and
+    dropped frames do not end it). A resting object cannot slide with the hands' depth uncertainty.
+    """
+    groups = problem.contact_groups
+    held0 = static_contact_held(problem, 0.03)
+    names = [problem.model.site(int(s)).name.removeprefix("kp_") for s in problem.site_ids]
+    d = mujoco.MjData(problem.model)
+    d.qpos[:] = problem.static_qpos
+    mujoco.mj_kinematics(problem.model, d)
+    ob = problem.layout.object_body
+    Ro, po = d.xmat[ob].reshape(3, 3), d.xpos[ob]
+    T = problem.T
+    moved = np.full(T, False)
+    used = False
+    for c, g in enumerate(groups):
+        kp = GRASP_KEYPOINT.get(g)
+        if not held0[c] or kp not in names:
+            continue
+        k = names.index(kp)
+        for pair in (p for p in problem.contacts if p.body == g):
+            xc = problem.R @ (po + Ro @ pair.object_point) + problem.t
+            if xc[2] <= 1e-3:
+                continue
+            u = problem.K[:2, :2] @ (xc[:2] / xc[2]) + problem.K[:2, 2]
+            rel = problem.kp_xy[:, k] - u                              # (T, 2) px
+            seen = problem.kp_conf[:, k] > 0.1
+            first = np.flatnonzero(seen)[:window]
+            if not len(first):
+                continue
+            off0 = np.median(rel[first], axis=0)
+            dev = np.where(seen, np.linalg.norm(rel - off0, axis=1), np.nan)
+            for t in range(T):
+                seg = dev[max(0, t - window // 2):t + window // 2 + 1]
+                if np.isfinite(seg).any() and np.nanmedian(seg) > tol_px:
+                    moved[t] = True
+            used = True
+    if not used:
+        return 0
+    return int(np.argmax(moved)) if moved.any() else T

@@ -73,6 +73,7 @@ class Layout:
     hinge_hi: NDArray[np.float64]           # rad
     rot_dofs: list[NDArray[np.int_]]        # 3 dofs of each free-joint rotation
     linear_dofs: NDArray[np.int_]           # every other dof (differences are plain subtraction)
+    object_qpos: NDArray[np.int_] = field(default_factory=lambda: np.zeros(0, int))  # object pos + quat (7)
 
 
 def make_layout(model: mujoco.MjModel) -> Layout:
@@ -99,9 +100,10 @@ def make_layout(model: mujoco.MjModel) -> Layout:
     obj_dofs = np.flatnonzero(model.dof_bodyid == obj)
     rot_all = np.concatenate(rot) if rot else np.zeros(0, int)
     linear = np.setdiff1d(np.arange(model.nv), rot_all)
+    obj_q = int(model.jnt_qposadr[int(model.body_jntadr[obj])])
     return Layout(model.nq, model.nv, obj, np.array([b for b in range(1, model.nbody) if b != obj]),
                   np.flatnonzero(model.dof_bodyid != obj), obj_dofs, np.array(hinge_dofs), np.array(hinge_qpos),
-                  np.array(lo, float), np.array(hi, float), rot, linear)
+                  np.array(lo, float), np.array(hi, float), rot, linear, np.arange(obj_q, obj_q + 7))
 
 
 @dataclass

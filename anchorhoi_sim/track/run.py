@@ -21,9 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.errors import InputError
-from anchorhoi_sim.track.labels import estimate_contact_labels
+from anchorhoi_sim.track.labels import estimate_contact_labels, object_rest_frames
 from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
-from anchorhoi_sim.track.residuals import penetration_pairs, stance_weights, still_in_image
+from anchorhoi_sim.track.residuals import penetration_pairs, root_linear_dofs, stance_weights, still_in_image
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
 
 STATIC_KEY = "static"
@@ -179,10 +179,13 @@ def object_rest(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[n
     return (~(held[:-1] | held[1:])).astype(float)
 
 
-def fixed_object(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[np.bool_]:
-    """``(T, nv)`` mask of the object dofs on frames where no grasping group holds the object."""
+def fixed_object(problem: TrackProblem, labels: NDArray[np.uint8], rest_frames: int = 0) -> NDArray[np.bool_]:
+    """``(T, nv)`` mask of the object dofs on frames where no grasping group holds the object, and on
+    the first ``rest_frames`` frames (the object still rests at its static pose,
+    :func:`~anchorhoi_sim.track.labels.object_rest_frames`)."""
     fixed = np.zeros((problem.T, problem.nv), dtype=bool)
     free = ~object_held(labels, problem.contact_groups)
+    free[:rest_frames] = True
     fixed[np.ix_(free, problem.layout.object_dofs)] = True
     return fixed
 
@@ -200,6 +203,23 @@ def without_object_penetration(problem: TrackProblem) -> TrackProblem:
     keep = kind != 0
     return dataclasses.replace(problem, pen_pairs=problem.pen_pairs[keep], pen_margin=problem.pen_margin[keep],
                                pen_kind=kind[keep])
+
+
+def rest_at_static_pose(problem: TrackProblem, qpos: NDArray[np.float64], rest: int) -> NDArray[np.float64]:
+    """``qpos`` with the object back at its static pose on the first ``rest`` frames, the human root
+    shifted by the same translation (the hands that dragged it keep holding it; the shift is mostly
+    along the camera rays, where single-view depth is uncertain)."""
+    out = np.array(qpos, copy=True)
+    oq = problem.layout.object_qpos
+    root = root_linear_dofs(problem.model, problem.layout)
+    if rest <= 0 or not len(oq):
+        return out
+    shift = problem.static_qpos[oq[:3]] - out[:rest, oq[:3]]
+    if len(root):
+        radr = int(problem.model.jnt_qposadr[int(problem.model.dof_jntid[root[0]])])
+        out[:rest, radr:radr + 3] += shift
+    out[:rest, oq] = problem.static_qpos[oq]
+    return out
 
 
 def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free: NDArray[np.float64],
@@ -254,6 +274,7 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     problem.stance = stance_weights(problem.model, q, still)
     passes = []
     labels = np.ones((T, len(groups)), np.uint8)
+    rest = 0
     from anchorhoi_sim.track.labels import object_clearance
 
     on_floor = bool(object_clearance(problem, problem.static_qpos[None])[0] <= 0.01)
@@ -273,12 +294,14 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
             t1 = time.perf_counter()
             labels, _ = estimate_contact_labels(problem, hyp.qpos, q)
             q = labelled_start(problem, hyp.qpos, q, labels)
+            rest = object_rest_frames(problem)     # the final solve holds a resting object still
+            q = rest_at_static_pose(problem, q, rest)
             stages["labels"] = time.perf_counter() - t1
         else:
             q = q_e
         problem.contact_weight = _pair_weights(problem, labels)
         problem.object_rest = object_rest(labels, groups)
-    problem.fixed = fixed_object(problem, labels)
+    problem.fixed = fixed_object(problem, labels, rest)
     problem.object_support = object_support(labels, groups, on_floor)
     problem.stance = stance_weights(problem.model, q, still)
     t1 = time.perf_counter()
