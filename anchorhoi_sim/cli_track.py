@@ -28,7 +28,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         names = ()
     rows, base = [], []
     for n in names:
-        r, b = bench_scenario(n, args.frames, baselines=not args.no_baselines, collision=args.collision)
+        r, b = bench_scenario(n, args.frames, baselines=not args.no_baselines, collision=args.collision,
+                              repeat=args.repeat)
         rows.append(r)
         base.extend(b)
         print(format_table([r], TRACK_COLUMNS), flush=True)
@@ -56,6 +57,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
+    from anchorhoi_sim.cli import bounded
     from anchorhoi_sim.model.bodyfit import COLLISION_KINDS, DEFAULT_COLLISION
 
     t = subparsers.add_parser("track", help="track anchor keypoints into a physically checked motion",
@@ -75,10 +77,12 @@ def register(subparsers) -> None:
     b = subparsers.add_parser("bench", help="tracking benchmark with ground truth and baselines")
     b.add_argument("--scenario", choices=("sit", "carry", "push", "all", "none"), default="all",
                    help="synthetic scenario(s) to run ('none' with --real: only the capture)")
-    b.add_argument("--frames", type=int, default=150)
+    b.add_argument("--frames", type=bounded(int, 10, 3000), default=150, help="frames per scenario at 30 fps (default 150)")
     b.add_argument("--real", metavar="DIR", nargs="?", const="",
                    help="also score a real capture (default ../shared/real/plasticbox_000; skipped if absent)")
     b.add_argument("--no-baselines", action="store_true", help="skip Adam / scipy baselines")
+    b.add_argument("--repeat", type=bounded(int, 1, 100), default=3,
+                   help="track each scenario this many times; the table shows the median and the best wall time")
     b.add_argument("--collision", choices=COLLISION_KINDS, default=DEFAULT_COLLISION,
                    help=f"human collision shapes of the scenario scenes (see 'build --collision'; default {DEFAULT_COLLISION})")
     b.set_defaults(func=_cmd_bench)

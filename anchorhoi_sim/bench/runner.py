@@ -37,8 +37,13 @@ def score(problem, model, qpos, gt_qpos, labels=None, gt_labels=None) -> dict:
 
 def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None = None, baselines: bool = True,
                    adam_iterations: int = 1000, scipy_frames: int = 6, iterations: int = 25,
-                   progress: bool = True, cache_dir=None, collision: str = DEFAULT_COLLISION) -> tuple[dict, list[dict]]:
-    """Track scenario ``name`` through real files; returns (metrics row, baseline rows)."""
+                   progress: bool = True, cache_dir=None, collision: str = DEFAULT_COLLISION,
+                   repeat: int = 3) -> tuple[dict, list[dict]]:
+    """Track scenario ``name`` through real files; returns (metrics row, baseline rows).
+
+    The tracking runs ``repeat`` times (identical results: it is deterministic); the row's wall time
+    is the median and ``seconds_min`` the fastest, since wall clocks on shared machines jitter.
+    """
     from anchorhoi_sim.bench.baselines import adam, scipy_least_squares
     from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
     from anchorhoi_sim.bench.scenarios import make_scenario
@@ -58,13 +63,16 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     from anchorhoi_sim.track.kernels import reproject
     reproject(np.zeros((1, 3)) + [0, 0, 1], np.zeros((1, 2)), np.ones(1), np.array([1.0, 1, 0, 0, 0, 0, 0, 0, 0, 0]),
               np.eye(3), np.zeros(3), 1.0)
-    t0 = time.perf_counter()
-    result = run_track(tmp / "scene", tmp / "keypoints", tmp / "camera.json", tmp / "run",
-                       contacts=tmp / "contacts.json", iterations=iterations, overwrite=True, progress=progress)
-    wall = time.perf_counter() - t0
+    walls = []
+    for _ in range(max(1, int(repeat))):
+        t0 = time.perf_counter()
+        result = run_track(tmp / "scene", tmp / "keypoints", tmp / "camera.json", tmp / "run",
+                           contacts=tmp / "contacts.json", iterations=iterations, overwrite=True, progress=progress)
+        walls.append(time.perf_counter() - t0)
+    wall = float(np.median(walls))
     motion = load_motion(tmp / "run" / "motion.npz")
     problem = result.problem                    # the final solve's objective (labels, stance, ...)
-    row = {"scenario": name, "frames": frames, "seconds": wall, "fps": frames / wall,
+    row = {"scenario": name, "frames": frames, "seconds": wall, "seconds_min": min(walls), "fps": frames / wall,
            "solve_seconds": result.seconds, "occluded": rinfo["occluded_fraction"],
            **{f"t_{k.replace(' ', '_')}": v for k, v in result.stages.items()},
            **score(problem, sc.model, motion.qpos, sc.qpos, result.labels, sc.labels)}
