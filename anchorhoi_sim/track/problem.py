@@ -32,6 +32,7 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "velocity_object": 1.0e6,  # object velocity on frames where it is released (stays where it was put)
     "velocity_object_engaged": 1.0e5,  # object velocity while a contact group holds it (smooth, no jitter)
     "prior": 1.0,            # 1 / rad^2, human hinges toward the static pose, every frame
+    "prior_ends": 10.0,      # 1 / rad^2, the same for the wrist hinges (unseen by body keypoints)
     "static": 1.0e6,         # 1 / (rad or m)^2, frame 0 toward the static HOI
     "ground": 1.0e6,         # 1 / m^2: lowest foot (and each still foot) on the floor (robust, ``ground_sigma``)
     "ground_sigma": 0.05,    # m, Geman-McClure scale of the grounding residual
@@ -40,6 +41,10 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "stance": 1.0e6,         # 1 / (m per frame)^2: a planted foot's ankle and toe joints stay put
     "stance_sigma": 0.01,    # m per frame, Geman-McClure scale of the stance residual (0.3 m/s at 30 fps)
 }
+
+
+#: Joints whose rotation body keypoints do not observe (the wrist keypoint sits at the joint itself).
+END_JOINTS = frozenset({"left_wrist", "right_wrist"})
 
 
 @dataclass(frozen=True)
@@ -181,11 +186,16 @@ class TrackProblem:
         return np.broadcast_to(self.static_qpos, (self.T, len(self.static_qpos)))
 
     def prior_weights(self) -> NDArray[np.float64]:
-        """``(nv,)`` prior weight per dof (``weights['prior']`` on hinges, 0 elsewhere, unless set)."""
+        """``(nv,)`` prior weight per dof, unless set: ``weights['prior']`` on hinges,
+        ``weights['prior_ends']`` on the wrist hinges (body keypoints do not see a hand turn about its
+        joint: only contacts and penetration would move it), 0 elsewhere."""
         if self.prior_weight is not None:
             return self.prior_weight
         w = np.zeros(self.model.nv)
         w[self.layout.hinge_dofs] = self.weights["prior"]
+        ends = [d for d in self.layout.hinge_dofs
+                if self.model.joint(int(self.model.dof_jntid[d])).name.rsplit("_", 1)[0] in END_JOINTS]
+        w[ends] = self.weights.get("prior_ends", self.weights["prior"])
         return w
 
     @property
