@@ -32,7 +32,7 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "velocity_object": 1.0e6,  # object velocity on frames where it is released (stays where it was put)
     "velocity_object_engaged": 1.0e5,  # object velocity while a contact group holds it (smooth, no jitter)
     "prior": 1.0,            # 1 / rad^2, human hinges toward the static pose, every frame
-    "prior_ends": 10.0,      # 1 / rad^2, the same for the wrist hinges (unseen by body keypoints)
+    "prior_ends": 3.0,       # 1 / rad^2, the same for the wrist hinges (unseen by body keypoints)
     "static": 1.0e6,         # 1 / (rad or m)^2, frame 0 toward the static HOI
     "ground": 1.0e6,         # 1 / m^2: lowest foot (and each still foot) on the floor (robust, ``ground_sigma``)
     "ground_sigma": 0.05,    # m, Geman-McClure scale of the grounding residual
