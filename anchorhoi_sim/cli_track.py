@@ -61,14 +61,18 @@ def register(subparsers) -> None:
     from anchorhoi_sim.model.bodyfit import COLLISION_KINDS, DEFAULT_COLLISION
 
     t = subparsers.add_parser("track", help="track anchor keypoints into a physically checked motion",
-                              description="Whole-sequence constrained least squares: writes RUN/motion.npz, "
+                              description="Whole-sequence constrained least squares (Levenberg-Marquardt): "
+                              "robust keypoint reprojection, anchor contacts with per-frame engaged/released "
+                              "labels, MuJoCo penetration (object, floor, self), planted feet, a resting or "
+                              "supported object, smoothness, hinge limits as bounds. Writes RUN/motion.npz, "
                               "RUN/scene/ and RUN/solver_log.json (complete or absent).")
     t.add_argument("--scene", required=True, metavar="DIR", help="scene bundle from 'anchorhoi-sim build'")
     t.add_argument("--keypoints", required=True, metavar="DIR", help="OpenPose JSON directory (COCO-18 or BODY_25)")
     t.add_argument("--camera", required=True, metavar="CAM.json", help="OpenCV camera file")
     t.add_argument("--out", required=True, metavar="RUN", help="run directory to write")
     t.add_argument("--contacts", metavar="contacts.json", help="anchor contact pairs")
-    t.add_argument("--weights", metavar="k=v,...", help="objective weights, e.g. keypoints=1,contact=1e5")
+    t.add_argument("--weights", metavar="k=v,...", help="objective weights over the defaults, e.g. keypoints=1,contact=1e5 (names and units: "
+                   "DEFAULT_WEIGHTS in anchorhoi_sim/track/problem.py)")
     t.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     t.add_argument("--iterations", type=int, default=25, help="maximum whole-sequence LM iterations of the final solve (default 25; "
                    "stops earlier on relative cost decrease < 1e-3)")
