@@ -296,3 +296,26 @@ def test_object_rest_frames_end_when_the_gripping_wrist_moves_in_the_image(scene
     prob_far = build_problem(model, cam, "COCO18", xy, conf,
                              [ContactPair("left_wrist", np.zeros(3), pair.object_point + [0.2, 0, 0])])
     assert object_rest_frames(prob_far) == 0                  # the static HOI's grip does not meet: unknown
+
+
+def test_banded_normal_equations_equal_the_dense_product(scene):
+    from anchorhoi_sim.track.residuals import dense_jacobian, dense_residual
+    from anchorhoi_sim.track.solver import normal_equations
+
+    _, model, cam = scene
+    T = 4
+    prob, q = _problem(model, cam, T=T)
+    prob.stance = np.array([[1.0, 0.5], [0.0, 1.0], [1.0, 1.0]])
+    prob.foot_ground = np.ones((T, 2))
+    ev = evaluate(prob, q, jac=True)
+    J, r = dense_jacobian(prob, ev), dense_residual(ev)
+    H, g = J.T @ J, J.T @ r
+    ne = normal_equations(prob, ev)
+    nv = prob.nv
+    for t in range(T):
+        np.testing.assert_allclose(ne.D[t], H[t * nv:(t + 1) * nv, t * nv:(t + 1) * nv], rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(ne.g[t], g[t * nv:(t + 1) * nv], rtol=1e-9, atol=1e-6)
+        if t + 1 < T:
+            np.testing.assert_allclose(ne.B1[t], H[t * nv:(t + 1) * nv, (t + 1) * nv:(t + 2) * nv], rtol=1e-9, atol=1e-6)
+        if t + 2 < T:
+            np.testing.assert_allclose(ne.B2[t], H[t * nv:(t + 1) * nv, (t + 2) * nv:(t + 3) * nv], rtol=1e-9, atol=1e-6)

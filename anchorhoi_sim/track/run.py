@@ -240,13 +240,13 @@ def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free
     return out
 
 
-def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations: int = 5,
+def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations: int = 3,
           estimate_labels: bool = True, progress: bool = True) -> TrackResult:
     """Track the whole sequence.
 
     1. per-frame warm start (:func:`~anchorhoi_sim.track.warmstart.sequential_warm_start`): keypoints
        only, object at rest (hypothesis "released");
-    2. with contacts: whole-sequence LM (``hypothesis_iterations``) with every contact engaged and the
+    2. with contacts: whole-sequence LM (``hypothesis_iterations``, default 3) with every contact engaged and the
        object free (hypothesis "engaged", without human-object penetration pairs unless the object is
        static); labels by the
        hypothesis test with change points (:mod:`~anchorhoi_sim.track.labels`);

@@ -98,10 +98,14 @@ def normal_equations(problem: TrackProblem, ev: Evaluation) -> NormalEquations:
             target[ti[sel], i[sel] % nv, j[sel] % nv] += v[sel]
     if ev.pair is not None and len(ev.pair[0]):
         t, r, Ja, Jb = ev.pair
+        # only the dofs that move the feet (root and legs) have nonzero columns
+        cols = np.flatnonzero(np.abs(Ja).sum(axis=(0, 1)) + np.abs(Jb).sum(axis=(0, 1)))
+        Ja, Jb = Ja[:, :, cols], Jb[:, :, cols]
         JaT, JbT = Ja.transpose(0, 2, 1), Jb.transpose(0, 2, 1)
-        D[t] += np.matmul(JaT, Ja)              # one block per interval: t is unique
-        D[t + 1] += np.matmul(JbT, Jb)
-        B1[t] += np.matmul(JaT, Jb)
+        ti, ci, cj = t[:, None, None], cols[None, :, None], cols[None, None, :]
+        D[ti, ci, cj] += np.matmul(JaT, Ja)     # one block per interval: t is unique
+        D[ti + 1, ci, cj] += np.matmul(JbT, Jb)
+        B1[ti, ci, cj] += np.matmul(JaT, Jb)
         g += ev.pair_gradient(nv)
     return NormalEquations(D, B1, B2, g)
 
