@@ -83,7 +83,8 @@ TRACK_COLUMNS = [("scenario", "scenario", "{}"), ("frames", "T", "{:d}"), ("mpjp
                  ("obj_rot", "obj rot deg", "{:.2f}"), ("pen", "max pen mm", "{:.2f}"),
                  ("contact_ok", "contact<=10mm %", "{:.1f}"), ("label_f1", "label F1", "{:.3f}"),
                  ("label_macro_f1", "macro F1", "{:.3f}"),
-                 ("seconds", "wall s", "{:.2f}"), ("seconds_min", "best s", "{:.2f}"), ("fps", "frames/s", "{:.1f}")]
+                 ("solve_seconds", "solve s", "{:.2f}"), ("seconds", "wall s", "{:.2f}"),
+                 ("seconds_min", "best s", "{:.2f}"), ("fps", "frames/s", "{:.1f}")]
 BASELINE_COLUMNS = [("scenario", "scenario", "{}"), ("frames", "T", "{:d}"), ("method", "method", "{}"),
                     ("cost", "final cost", "{:.1f}"), ("seconds", "wall s", "{:.2f}"),
                     ("speedup", "LM speed-up", "{:.1f}x"), ("loss_ratio", "loss / LM loss", "{:.3f}")]

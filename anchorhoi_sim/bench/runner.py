@@ -42,7 +42,9 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     """Track scenario ``name`` through real files; returns (metrics row, baseline rows).
 
     The tracking runs ``repeat`` times (identical results: it is deterministic); the row's wall time
-    is the median and ``seconds_min`` the fastest, since wall clocks on shared machines jitter.
+    (``run_track``: read the inputs, solve, write the run directory) is the median and ``seconds_min``
+    the fastest, since wall clocks on shared machines jitter; ``solve_seconds`` is the median time of
+    the solve alone (:func:`~anchorhoi_sim.track.run.track`).
     """
     from anchorhoi_sim.bench.baselines import adam, scipy_least_squares
     from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
@@ -63,17 +65,18 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     from anchorhoi_sim.track.kernels import reproject
     reproject(np.zeros((1, 3)) + [0, 0, 1], np.zeros((1, 2)), np.ones(1), np.array([1.0, 1, 0, 0, 0, 0, 0, 0, 0, 0]),
               np.eye(3), np.zeros(3), 1.0)
-    walls = []
+    walls, solves = [], []
     for _ in range(max(1, int(repeat))):
         t0 = time.perf_counter()
         result = run_track(tmp / "scene", tmp / "keypoints", tmp / "camera.json", tmp / "run",
                            contacts=tmp / "contacts.json", iterations=iterations, overwrite=True, progress=progress)
         walls.append(time.perf_counter() - t0)
+        solves.append(result.seconds)
     wall = float(np.median(walls))
     motion = load_motion(tmp / "run" / "motion.npz")
     problem = result.problem                    # the final solve's objective (labels, stance, ...)
     row = {"scenario": name, "frames": frames, "seconds": wall, "seconds_min": min(walls), "fps": frames / wall,
-           "solve_seconds": result.seconds, "occluded": rinfo["occluded_fraction"],
+           "solve_seconds": float(np.median(solves)), "occluded": rinfo["occluded_fraction"],
            **{f"t_{k.replace(' ', '_')}": v for k, v in result.stages.items()},
            **score(problem, sc.model, motion.qpos, sc.qpos, result.labels, sc.labels)}
     base_rows = []
