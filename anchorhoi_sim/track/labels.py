@@ -12,8 +12,8 @@ Evidence (cost units of the objective, ``1/2 |r|^2``):
 * ``engaged_cost[t, g]``: robust keypoint cost of g's kinematic chain (e.g. shoulder, elbow, wrist)
   under E + g's contact cost under E (forcing a contact that is not there distorts the chain or
   stretches the contact) + for a grasping group, the object-support cost under E where one hand
-  alone holds the object (it would have to float off the floor). Penetration under E is not used: it is shared by all groups and, with a
-  few iterations, mostly reflects the unconverged solve;
+  alone holds the object (it would have to float off the floor). Penetration under E is not used: it
+  is shared by all groups and, with a few iterations, mostly reflects the unconverged solve;
 * ``released_cost[t, g]``: the same chain's keypoint cost under R.
 
 Physics, from the object's clearance above the floor under E (lowest hull vertex, m):
@@ -41,6 +41,14 @@ from anchorhoi_sim.track.problem import TrackProblem
 
 #: Bodies that can grasp (hold an object off its support).
 GRASP_BODIES = frozenset({"left_wrist", "right_wrist", "left_elbow", "right_elbow"})
+#: m: a contact group whose pairs meet this closely in the static HOI holds the object at frame 0.
+STATIC_CONTACT_TOL = 0.03
+
+
+def grasp_mask(groups: tuple[str, ...]) -> NDArray[np.bool_]:
+    """``(C,)`` whether each contact group can move the object (hands and forearms grasp; thighs,
+    buttocks, back and feet only rest on it: a chair being sat on stays where it stands)."""
+    return np.array([g in GRASP_BODIES for g in groups], dtype=bool)
 
 #: OpenPose keypoints of each contact body's kinematic chain (fallback: every keypoint).
 CHAIN_KEYPOINTS: dict[str, tuple[str, ...]] = {
@@ -101,7 +109,7 @@ def object_clearance(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArra
     m, d = problem.model, problem.data
     obj = problem.layout.object_body
     verts = _hull_vertices(m, obj)
-    a = int(m.jnt_qposadr[int(m.body_jntadr[obj])])
+    a = int(problem.layout.object_qpos[0])
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
     fz = 0.0
     if floor >= 0:
@@ -117,7 +125,7 @@ def object_clearance(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArra
 
 def _chain_columns(problem: TrackProblem, group: str) -> NDArray[np.int_]:
     """Residual columns (``2K`` layout) of the keypoints of ``group``'s chain."""
-    names = [problem.model.site(int(s)).name.removeprefix("kp_") for s in problem.site_ids]
+    names = problem.keypoint_names
     chain = CHAIN_KEYPOINTS.get(group)
     ks = [k for k, n in enumerate(names) if chain is None or n in chain] or list(range(len(names)))
     return np.array([c for k in ks for c in (2 * k, 2 * k + 1)], dtype=int)
@@ -142,7 +150,7 @@ def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
     C = len(groups)
     E = np.zeros((problem.T, C))
     Rc = np.zeros((problem.T, C))
-    grasp = np.array([g in GRASP_BODIES for g in groups], bool)
+    grasp = grasp_mask(groups)
     for c, g in enumerate(groups):
         cols = _chain_columns(problem, g)
         members = [p for p, pc in enumerate(problem.contacts) if pc.body == g]
@@ -194,7 +202,7 @@ def fit_switches(engaged_cost: NDArray[np.float64], released_cost: NDArray[np.fl
 
 def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64],
                             q_released: NDArray[np.float64], *, switch_penalty: float = 3000.0,
-                            margin: float = 300.0, lift_tol: float = 0.04, start_tol: float = 0.03
+                            margin: float = 300.0, lift_tol: float = 0.04, start_tol: float = STATIC_CONTACT_TOL
                             ) -> tuple[NDArray[np.uint8], LabelEvidence]:
     """Labels ``(T, C)`` (1 = engaged) per contact group and the evidence (see module docstring).
 
@@ -244,8 +252,8 @@ def object_rest_frames(problem: TrackProblem, tol_px: float = 7.0, window: int =
     dropped frames do not end it). A resting object cannot slide with the hands' depth uncertainty.
     """
     groups = problem.contact_groups
-    held0 = static_contact_held(problem, 0.03)
-    names = [problem.model.site(int(s)).name.removeprefix("kp_") for s in problem.site_ids]
+    held0 = static_contact_held(problem, STATIC_CONTACT_TOL)
+    names = problem.keypoint_names
     d = mujoco.MjData(problem.model)
     d.qpos[:] = problem.static_qpos
     mujoco.mj_kinematics(problem.model, d)

@@ -199,6 +199,11 @@ class TrackProblem:
         return w
 
     @property
+    def keypoint_names(self) -> list[str]:
+        """OpenPose keypoint names of ``site_ids`` (their ``kp_`` site names without the prefix)."""
+        return [self.model.site(int(s)).name.removeprefix("kp_") for s in self.site_ids]
+
+    @property
     def T(self) -> int:
         return int(self.kp_xy.shape[0])
 

@@ -376,7 +376,7 @@ def still_in_image(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[
     """
     T = problem.T
     out = np.ones((T, 2), dtype=bool)
-    names = [problem.model.site(int(s)).name.removeprefix("kp_") for s in problem.site_ids]
+    names = problem.keypoint_names
     ids = stance_body_ids(problem.model)
     if (ids < 0).any():
         return out

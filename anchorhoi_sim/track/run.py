@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.errors import InputError
-from anchorhoi_sim.track.labels import estimate_contact_labels, object_rest_frames
+from anchorhoi_sim.track.labels import estimate_contact_labels, grasp_mask, object_clearance, object_rest_frames
 from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
 from anchorhoi_sim.track.residuals import penetration_pairs, root_linear_dofs, stance_weights, still_in_image
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
@@ -149,14 +149,6 @@ def _pair_weights(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[n
     return np.stack([labels[:, col[c.body]] for c in problem.contacts], axis=1).astype(float)
 
 
-def grasp_mask(groups: tuple[str, ...]) -> NDArray[np.bool_]:
-    """``(C,)`` whether each contact group can move the object (hands and forearms grasp; thighs,
-    buttocks, back and feet only rest on it: a chair being sat on stays where it stands)."""
-    from anchorhoi_sim.track.labels import GRASP_BODIES
-
-    return np.array([g in GRASP_BODIES for g in groups], dtype=bool)
-
-
 def object_held(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.bool_]:
     """``(T,)`` frames where a grasping contact group is engaged (the object may move)."""
     mask = grasp_mask(groups)
@@ -225,18 +217,16 @@ def rest_at_static_pose(problem: TrackProblem, qpos: NDArray[np.float64], rest: 
 def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free: NDArray[np.float64],
                    labels: NDArray[np.uint8]) -> NDArray[np.float64]:
     """Start of the final solve ``(T, nq)``: the all-engaged solution on frames where every group is
-    engaged, the contact-free one elsewhere; the object follows the engaged solution while a grasping group
-    holds it and stays where it was last held (at rest) otherwise."""
+    engaged, the contact-free one elsewhere; the object follows the engaged solution while a grasping
+    group holds it and stays where it was last held (at rest) otherwise."""
     out = np.where(labels.all(axis=1)[:, None], q_engaged, q_free)
-    a = problem.layout.object_dofs[0]
-    jnt = int(problem.model.dof_jntid[a])
-    qa = int(problem.model.jnt_qposadr[jnt])
+    oq = problem.layout.object_qpos
     held = object_held(labels, problem.contact_groups)
-    pose = problem.static_qpos[qa:qa + 7]
+    pose = problem.static_qpos[oq]
     for t in range(len(out)):
         if held[t]:
-            pose = q_engaged[t, qa:qa + 7]
-        out[t, qa:qa + 7] = pose
+            pose = q_engaged[t, oq]
+        out[t, oq] = pose
     return out
 
 
@@ -246,10 +236,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
 
     1. per-frame warm start (:func:`~anchorhoi_sim.track.warmstart.sequential_warm_start`): keypoints
        only, object at rest (hypothesis "released");
-    2. with contacts: whole-sequence LM (``hypothesis_iterations``, default 3) with every contact engaged and the
+    2. with contacts: whole-sequence LM (``hypothesis_iterations``) with every contact engaged and the
        object free (hypothesis "engaged", without human-object penetration pairs unless the object is
-       static); labels by the
-       hypothesis test with change points (:mod:`~anchorhoi_sim.track.labels`);
+       static); labels by the hypothesis test with change points (:mod:`~anchorhoi_sim.track.labels`);
     3. final whole-sequence LM (up to ``iterations``, stops on relative cost decrease < 1e-3) with the
        labels: engaged contacts pull, the released object is held still.
     """
@@ -275,8 +264,6 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     passes = []
     labels = np.ones((T, len(groups)), np.uint8)
     rest = 0
-    from anchorhoi_sim.track.labels import object_clearance
-
     on_floor = bool(object_clearance(problem, problem.static_qpos[None])[0] <= 0.01)
     problem.object_support = object_support(labels, groups, on_floor)
     if problem.contacts:

@@ -1,7 +1,7 @@
 """Whole-sequence Levenberg-Marquardt with box bounds, exploiting the banded structure.
 
-Frames couple only through the temporal block (velocity and stance: t, t+1; acceleration: t-1, t, t+1), so the
-Gauss-Newton matrix ``J^T J`` over the stacked ``T * nv`` increments is block-pentadiagonal with
+Frames couple only through the temporal block (velocity and stance: t, t+1; acceleration: t-1, t,
+t+1), so the Gauss-Newton matrix ``J^T J`` over the stacked ``T * nv`` increments is block-pentadiagonal with
 ``(nv x nv)`` blocks. :func:`block_cholesky_solve` factors it in ``O(T nv^3)`` (never a dense
 ``(T nv)^2`` system). Hinge limits are box bounds: hinges sitting on a bound whose gradient points
 outward are frozen for the step (active set), and trial points are clipped into the box.
@@ -196,7 +196,8 @@ def _active_bounds(problem: TrackProblem, qpos: NDArray[np.float64], g: NDArray[
 
 
 def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_iterations: int = 30,
-                        ftol: float = 1e-3, xtol: float = 1e-6, mu0: float = 1e-3, mu_max: float = 1e8, max_step: float = 0.5,
+                        ftol: float = 1e-3, xtol: float = 1e-6, mu0: float = 1e-3, mu_max: float = 1e8,
+                        max_step: float = 0.5,
                         progress: bool = True, desc: str = "track") -> SolveResult:
     """Minimise the tracking cost from ``qpos0`` ``(T, nq)``; deterministic for a given input."""
     from tqdm import tqdm

@@ -5,10 +5,10 @@ from a prediction of the previous frames (constant velocity for the root transla
 ``momentum`` elsewhere): keypoints (warp kernel) + one quadratic
 pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
 prediction ``q_{t-1} + (q_{t-1} - q_{t-2})``) and the velocity term (toward ``q_{t-1}``) into a single
-target, + human-floor penetration + grounding (each foot's lowest geom on the floor) + stance (a
-foot planted on the previous frame is pulled to where it was, robustly). The object does not move in this sweep and human-object terms are
-off (the object is not observed; contacts are labelled afterwards) unless the object is static.
-Frame 0 is the static HOI.
+target, + human-floor penetration + grounding (the lowest foot, and each foot the image shows still,
+on the floor) + stance (a foot planted on the previous frame is pulled to where it was, robustly).
+The object does not move in this sweep and human-object terms are off (the object is not observed;
+contacts are labelled afterwards) unless the object is static. Frame 0 is the static HOI.
 The sweep uses a 10x wider keypoint Geman-McClure scale than the final solves (graduated
 non-convexity: with the final scale a frame that starts > sigma off is no longer pulled back and
 the track runs away), and hinges on a bound are handled by an active set, not by clipping alone.
@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
+from anchorhoi_sim.track.labels import GRASP_BODIES
 from anchorhoi_sim.track.problem import TrackProblem
 from anchorhoi_sim.track.residuals import (foot_planted, ground_rows, penetration_rows, rest_foot_heights,
                                            root_linear_dofs, stance_body_ids)
@@ -270,15 +271,12 @@ def object_path(problem: TrackProblem, qpos: NDArray[np.float64], labels: NDArra
     out = np.array(qpos, copy=True)
     if not groups:
         return out
-    ob = lay.object_body
-    a = int(m.jnt_qposadr[int(m.body_jntadr[ob])])
+    a = int(lay.object_qpos[0])
     col = {g: i for i, g in enumerate(groups)}
     cb = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, c.body) for c in problem.contacts]
     pose = problem.static_qpos[a:a + 7].copy()
     R = np.zeros(9)
     moving = False
-    from anchorhoi_sim.track.labels import GRASP_BODIES
-
     for t in range(len(out)):
         eng = [p for p, c in enumerate(problem.contacts) if labels[t, col[c.body]] and c.body in GRASP_BODIES]
         if not eng:
