@@ -110,11 +110,6 @@ def normal_equations(problem: TrackProblem, ev: Evaluation) -> NormalEquations:
     return NormalEquations(D, B1, B2, g)
 
 
-#: Marquardt damping scales each dof by its curvature ``H_ii``, floored at this fraction of the frame's
-#: largest ``H_ii``: a dof nothing observes (a wrist twist) is damped like the others instead of leaping.
-SCALE_FLOOR = 1e-4
-
-
 class NotPositiveDefinite(ArithmeticError):
     pass
 
@@ -220,7 +215,7 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
             if problem.fixed is not None:
                 frozen |= problem.fixed
             diag = np.einsum("tii->ti", ne.D).copy()
-            scale = np.maximum(diag, SCALE_FLOOR * diag.max(axis=1, keepdims=True) + 1e-6)
+            scale = np.maximum(diag, 1e-6)
             accepted = False
             # frozen dofs: rows and columns of H cleared, unit pivot, zero gradient (once per iteration)
             D0, B1, B2 = ne.D, ne.B1, ne.B2
