@@ -124,17 +124,22 @@ def test_zero_confidence_sequence_is_smooth_and_warns(scene):
     assert evaluate(prob, res.qpos, jac=False).pen_depth.max() < ev0.pen_depth.max()
 
 
-def test_cli_track_writes_a_complete_run(scene, tmp_path, monkeypatch):
-    from anchorhoi_sim import cli
+def _write_static_inputs(model, cam, out, frames: int) -> None:
+    """``out/kp`` (OpenPose files of the static pose held for ``frames`` frames) and ``out/cam.json``."""
     from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
     from anchorhoi_sim.keypoints.camera import write_camera
+
+    seq, _ = render_keypoints(model, np.tile(static_qpos(model), (frames, 1)), cam, drop_rate=0.0)
+    write_keypoints(seq, out / "kp")
+    write_camera(cam, out / "cam.json")
+
+
+def test_cli_track_writes_a_complete_run(scene, tmp_path, monkeypatch):
+    from anchorhoi_sim import cli
     from anchorhoi_sim.motion import load_motion
 
     scene_dir, model, cam = scene
-    q = np.tile(static_qpos(model), (6, 1))
-    seq, _ = render_keypoints(model, q, cam, drop_rate=0.0)
-    write_keypoints(seq, tmp_path / "kp")
-    write_camera(cam, tmp_path / "cam.json")
+    _write_static_inputs(model, cam, tmp_path, 6)
     rc = cli.main(["track", "--scene", str(scene_dir), "--keypoints", str(tmp_path / "kp"), "--camera",
                    str(tmp_path / "cam.json"), "--out", str(tmp_path / "run"), "--iterations", "3"])
     assert rc == 0
@@ -235,15 +240,10 @@ def test_cli_track_copies_contacts_into_the_run(scene, tmp_path, monkeypatch):
     import json
 
     from anchorhoi_sim import cli
-    from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
-    from anchorhoi_sim.keypoints.camera import write_camera
     from anchorhoi_sim.track.run import contact_pairs_to_json
 
     scene_dir, model, cam = scene
-    q = np.tile(static_qpos(model), (4, 1))
-    seq, _ = render_keypoints(model, q, cam, drop_rate=0.0)
-    write_keypoints(seq, tmp_path / "kp")
-    write_camera(cam, tmp_path / "cam.json")
+    _write_static_inputs(model, cam, tmp_path, 4)
     pairs = [ContactPair("left_wrist", np.array([0.0, 0.09, 0.0]), np.array([0.0, -0.16, 0.05]))]
     (tmp_path / "c.json").write_text(json.dumps(contact_pairs_to_json(pairs)))
     rc = cli.main(["track", "--scene", str(scene_dir), "--keypoints", str(tmp_path / "kp"), "--camera",
