@@ -73,3 +73,19 @@ def staged_directory(out: str | os.PathLike[str], kind: str, overwrite: bool = F
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
+
+
+def check_output_file(path: str | os.PathLike[str], overwrite: bool, suffixes: tuple[str, ...]) -> Path:
+    """``path`` made absolute after checking it can be written as one output file (before any work is
+    done): a name ending in one of ``suffixes``, not a directory, in an existing directory, and new
+    unless ``overwrite``. Raises :class:`~anchorhoi_sim.errors.InputError` naming the file."""
+    out = Path(path).absolute()
+    if suffixes and out.suffix.lower() not in suffixes:
+        raise InputError(out, f"expected a file name ending in {' or '.join(suffixes)}")
+    if out.is_dir():
+        raise InputError(out, "is a directory; give a file name")
+    if not out.parent.is_dir():
+        raise InputError(out, f"parent directory {out.parent} does not exist")
+    if out.exists() and not overwrite:
+        raise InputError(out, "already exists; pass --overwrite to replace it")
+    return out

@@ -21,7 +21,8 @@ from pathlib import Path
 
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.export import beyondmimic, gltf, intermimic, meshes, mjcf, npz, phc
-from anchorhoi_sim.export.common import ExportData, check_output_file, export_data
+from anchorhoi_sim.export.common import ExportData, export_data
+from anchorhoi_sim.outputs import check_output_file
 
 
 @dataclass(frozen=True)

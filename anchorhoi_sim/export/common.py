@@ -118,20 +118,6 @@ def smplx_parameters(data: ExportData) -> dict[str, NDArray[np.float64]]:
             "body_pose": mat_to_axis_angle(local[:, 1:]).reshape(T, -1)}
 
 
-def check_output_file(path: str | os.PathLike[str], overwrite: bool, suffixes: tuple[str, ...]) -> Path:
-    """Validate an export target file name (before any work is done)."""
-    out = Path(path).absolute()
-    if suffixes and out.suffix.lower() not in suffixes:
-        raise InputError(out, f"expected a file name ending in {' or '.join(suffixes)}")
-    if out.is_dir():
-        raise InputError(out, "is a directory; give a file name")
-    if not out.parent.is_dir():
-        raise InputError(out, f"parent directory {out.parent} does not exist")
-    if out.exists() and not overwrite:
-        raise InputError(out, "already exists; pass --overwrite to replace it")
-    return out
-
-
 def write_file_atomic(path: Path, write) -> Path:
     """Call ``write(tmp_path)`` on a temporary file beside ``path`` (same suffix), then rename it."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.partial-", suffix=path.suffix, dir=path.parent)

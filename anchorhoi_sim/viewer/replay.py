@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.progress import progress_bar
 
 from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.outputs import check_output_file
 from anchorhoi_sim.run_dir import file_mode
 
 if "mujoco" not in sys.modules and not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
@@ -172,15 +173,7 @@ def render_video(run, out: str | os.PathLike[str], *, width: int | None = None, 
     """
     import cv2
 
-    out = Path(out).absolute()
-    if out.suffix.lower() != ".mp4":
-        raise InputError(out, "video file name must end in .mp4")
-    if out.is_dir():
-        raise InputError(out, "is a directory; give a file name such as replay.mp4")
-    if not out.parent.is_dir():
-        raise InputError(out, f"parent directory {out.parent} does not exist")
-    if out.exists() and not overwrite:
-        raise InputError(out, "already exists; pass --overwrite to replace it")
+    out = check_output_file(out, overwrite, (".mp4",))
     model, motion = run.model, run.motion
     cam = camera_id(model, camera)
     w, h = video_size(model, cam, width, height)
