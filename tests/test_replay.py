@@ -3,7 +3,6 @@ no-display error, viewer key handling, ``check --video`` linking the replay, and
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
 

@@ -7,7 +7,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from anchorhoi_sim.bench.report import body_positions, f1, macro_f1, pose_errors, rotation_error_deg
