@@ -70,10 +70,6 @@ def _qadr(model: mujoco.MjModel, joint: str) -> int:
     return int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint)])
 
 
-def _yaw_quat(yaw: float) -> NDArray[np.float64]:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-
-
 def _scene(avatar, asset, out_dir: Path, qpos0: NDArray[np.float64], camera, collision: str) -> mujoco.MjModel:
     from anchorhoi_sim.model.scene import write_scene
 
