@@ -9,12 +9,19 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from anchorhoi_sim.errors import InputError, read_json_file
-from anchorhoi_sim.model.bodyfit import COLLISION_KINDS, DEFAULT_COLLISION
+# Before numpy loads its BLAS: the tracker's dense work is many small blocks (75 x 75 Cholesky steps,
+# 3 x 3 solves), where a multi-threaded BLAS spends more time waking threads than computing (150-frame
+# tracking: 2.2-2.7 s with the 2-thread default on a 2-core machine, 1.6-1.9 s single-threaded, measured
+# by ``examples/bench.py``). A value the user sets is kept.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from anchorhoi_sim.errors import InputError, read_json_file  # noqa: E402
+from anchorhoi_sim.model.bodyfit import COLLISION_KINDS, DEFAULT_COLLISION  # noqa: E402
 
 PROG = "anchorhoi-sim"
 

@@ -1,6 +1,6 @@
 """Run the tracking benchmark and print its tables.
 
-    OMP_NUM_THREADS=1 python examples/bench.py [--scenario sit|carry|push|all] [--frames 150] [--no-baselines]
+    python examples/bench.py [--scenario sit|carry|push|all] [--frames 150] [--no-baselines]
 """
 
 from __future__ import annotations

@@ -58,3 +58,13 @@ def test_tetrahedralize_leaves_no_scratch_files(tmp_path, monkeypatch):
     verts, tets = tetrahedralize(sphere.vertices, sphere.faces, edge_length_fac=0.3)
     assert len(verts) > 0 and tets.shape[1] == 4
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_runs_single_threaded_blas_unless_the_user_chose():
+    code = "import os, anchorhoi_sim.cli, numpy; print(os.environ['OMP_NUM_THREADS'])"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "1"
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_NUM_THREADS": "2"}, capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.strip() == "2"
