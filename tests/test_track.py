@@ -319,3 +319,22 @@ def test_banded_normal_equations_equal_the_dense_product(scene):
             np.testing.assert_allclose(ne.B1[t], H[t * nv:(t + 1) * nv, (t + 1) * nv:(t + 2) * nv], rtol=1e-9, atol=1e-6)
         if t + 2 < T:
             np.testing.assert_allclose(ne.B2[t], H[t * nv:(t + 1) * nv, (t + 2) * nv:(t + 3) * nv], rtol=1e-9, atol=1e-6)
+
+
+def test_contacts_that_meet_in_the_static_hoi_are_anchored_to_it(scene):
+    from anchorhoi_sim.track.run import anchor_to_static_pose
+
+    _, model, _ = scene
+    q0 = static_qpos(model)
+    d = mujoco.MjData(model)
+    d.qpos[:] = q0
+    mujoco.mj_kinematics(model, d)
+    wrist, obj = model.body("left_wrist").id, model.body("object").id
+    Ro, po = d.xmat[obj].reshape(3, 3), d.xpos[obj]
+    x = d.xpos[wrist] + d.xmat[wrist].reshape(3, 3) @ [0.0, 0.09, 0.0]   # a skin point of the palm
+    near = ContactPair("left_wrist", np.array([0.0, 0.09, 0.0]), Ro.T @ (x + [0.012, -0.01, 0.004] - po))
+    far = ContactPair("left_wrist", np.array([0.0, 0.09, 0.0]), Ro.T @ (x + [0.2, 0.0, 0.0] - po))
+    anchored_near, kept_far = anchor_to_static_pose([near, far], model, q0)
+    assert np.linalg.norm(po + Ro @ anchored_near.object_point - x) < 1e-9    # meets exactly at frame 0
+    np.testing.assert_array_equal(anchored_near.human_point, near.human_point)
+    np.testing.assert_array_equal(kept_far.object_point, far.object_point)  # taken from another frame

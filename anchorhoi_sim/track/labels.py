@@ -10,7 +10,8 @@ anchor contacts):
 Evidence (cost units of the objective, ``1/2 |r|^2``):
 
 * ``engaged_cost[t, g]``: robust keypoint cost of g's kinematic chain (e.g. shoulder, elbow, wrist)
-  under E + g's contact cost under E (forcing a contact that is not there distorts the chain or
+  under E + g's contact cost under E, averaged over g's pairs so that a region sampled by many contact
+  keypoints weighs as one contact (forcing a contact that is not there distorts the chain or
   stretches the contact) + for a grasping group, the object-support cost under E where one hand
   alone holds the object (it would have to float off the floor). Penetration under E is not used: it
   is shared by all groups and, with a few iterations, mostly reflects the unconverged solve;
@@ -155,7 +156,7 @@ def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
         cols = _chain_columns(problem, g)
         members = [p for p, pc in enumerate(problem.contacts) if pc.body == g]
         E[:, c] = 0.5 * (ev_e.kp_r[:, cols] ** 2).sum(axis=1) \
-            + 0.5 * w["contact"] * (ev_e.contact_dist[:, members] ** 2).sum(axis=1)
+            + 0.5 * w["contact"] * (ev_e.contact_dist[:, members] ** 2).mean(axis=1)
         Rc[:, c] = 0.5 * (ev_r.kp_r[:, cols] ** 2).sum(axis=1)
     clear = object_clearance(problem, q_engaged)
     lifted = clear > lift_tol

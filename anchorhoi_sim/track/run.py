@@ -21,7 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.errors import InputError
-from anchorhoi_sim.track.labels import estimate_contact_labels, grasp_mask, object_clearance, object_rest_frames
+from anchorhoi_sim.model.object import OBJECT_BODY
+from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, estimate_contact_labels, grasp_mask, object_clearance,
+                                        object_rest_frames)
 from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
 from anchorhoi_sim.track.residuals import penetration_pairs, root_linear_dofs, stance_weights, still_in_image
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
@@ -54,7 +56,9 @@ def contact_pairs_to_json(pairs: list[ContactPair], object_pose=None) -> dict:
 
 
 def read_contact_pairs(path: str | Path, model: mujoco.MjModel) -> list[ContactPair]:
-    """Contact pairs from ``contacts.json`` (``anchorhoi_sim.contacts.read_contacts``); bodies must exist."""
+    """Contact pairs from ``contacts.json`` (``anchorhoi_sim.contacts.read_contacts``); bodies must exist.
+
+    Pairs that meet in the scene's static HOI are anchored to it (:func:`anchor_to_static_pose`)."""
     from anchorhoi_sim.contacts import read_contacts
 
     pairs = [ContactPair(str(c.body), np.asarray(c.human_point, float).reshape(3),
@@ -64,7 +68,34 @@ def read_contact_pairs(path: str | Path, model: mujoco.MjModel) -> list[ContactP
             raise InputError(path, f"contact body {p.body!r} is not a body of the scene")
         if not (np.isfinite(p.human_point).all() and np.isfinite(p.object_point).all()):
             raise InputError(path, f"contact on {p.body!r} has non-finite coordinates")
-    return pairs
+    return anchor_to_static_pose(pairs, model, static_qpos(model))
+
+
+def anchor_to_static_pose(pairs: list[ContactPair], model: mujoco.MjModel, qpos: NDArray[np.float64],
+                          tol: float = STATIC_CONTACT_TOL) -> list[ContactPair]:
+    """Pairs whose points lie within ``tol`` (m) of each other at ``qpos`` (``(nq,)``, the static HOI)
+    get, as their object point, the human point's place in the object frame at that pose.
+
+    Extracted contact keypoints pair a skin vertex with the nearest of a few hundred object surface
+    samples, so they are up to ~2.5 cm apart in the static HOI itself. Pulling them together would drag
+    the body into the object; anchored, the static HOI meets every contact exactly and tracking keeps
+    that relation while the contact is engaged. Pairs that do not meet at ``qpos`` (taken from another
+    frame) are kept as they are.
+    """
+    d = mujoco.MjData(model)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(model, d)
+    ob = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    if ob < 0:
+        return pairs
+    Ro, po = d.xmat[ob].reshape(3, 3), d.xpos[ob]
+    out = []
+    for p in pairs:
+        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p.body)
+        xh = d.xpos[b] + d.xmat[b].reshape(3, 3) @ p.human_point
+        meets = np.linalg.norm(xh - (po + Ro @ p.object_point)) <= tol
+        out.append(ContactPair(p.body, p.human_point, Ro.T @ (xh - po)) if meets else p)
+    return out
 
 
 # --------------------------------------------------------------------------- problem
