@@ -304,6 +304,20 @@ def test_static_hoi_object_pose_validation(truth, tmp_path):
         C.read_static_hoi(path)
 
 
+def test_static_hoi_written_reads_back_exactly(truth, tmp_path):
+    avatar, model, q = truth
+    joints = _joints_of(model, q, avatar.joint_names)
+    quat = np.array([0.9, 0.1, -0.3, 0.2]) / np.linalg.norm([0.9, 0.1, -0.3, 0.2])
+    path = tmp_path / "static_hoi.json"
+    path.write_text(json.dumps(C.static_hoi_to_dict(joints, ([0.5, -0.2, 0.3], quat))))
+    hoi = C.read_static_hoi(path)
+    assert set(hoi.joints3d) == set(joints)
+    for name, x in joints.items():
+        np.testing.assert_array_equal(hoi.joints3d[name], np.asarray(x, float))
+    np.testing.assert_allclose(hoi.object_quat, quat, atol=1e-15)
+    assert C.static_hoi_from_dict(C.static_hoi_to_dict(joints, None)).object_pose is None
+
+
 def test_smplx_params_file(tmp_path):
     path = tmp_path / "params.npz"
     np.savez(path, global_orient=np.zeros((1, 3)), body_pose=np.zeros((1, 63)), transl=[0, 0.1, 0], betas=np.ones(10))

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES, SMPLX_JOINT_NAMES
 from anchorhoi_sim.conventions import quat_normalize
@@ -79,6 +79,19 @@ def static_hoi_from_dict(data: object, src: str = "static_hoi.json") -> StaticHO
 def read_static_hoi(path: str | os.PathLike[str]) -> StaticHOI:
     """Read and validate ``static_hoi.json``."""
     return static_hoi_from_dict(read_json_file(path, "static HOI"), str(path))
+
+
+def static_hoi_to_dict(joints3d: dict[str, ArrayLike], object_pose: tuple[ArrayLike, ArrayLike] | None) -> dict:
+    """The ``static_hoi.json`` dict of 3D joints (m, Z-up world, by SMPL-X name) and the object pose
+    (position (3,) m, w,x,y,z quaternion (4,)) or None; :func:`static_hoi_from_dict` reads it back."""
+    out: dict = {"world_up": "z", "units": "m",
+                 "human": {"joints3d": {n: [float(x) for x in np.asarray(v, float).reshape(3)]
+                                        for n, v in joints3d.items()}}}
+    if object_pose is not None:
+        pos, quat = object_pose
+        out["object"] = {"position": [float(x) for x in np.asarray(pos, float).reshape(3)],
+                         "quaternion_wxyz": [float(x) for x in quat_normalize(np.asarray(quat, float))]}
+    return out
 
 
 @dataclass(frozen=True)

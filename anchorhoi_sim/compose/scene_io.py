@@ -16,11 +16,12 @@ from anchorhoi_sim.compose.pipelines import ComposeResult
 from anchorhoi_sim.errors import InputError
 
 
-def _jsonable(v):
+def jsonable(v):
+    """``v`` with numpy scalars turned into Python numbers (recursively through dicts, lists, tuples)."""
     if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
+        return {k: jsonable(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
+        return [jsonable(x) for x in v]
     if isinstance(v, (np.floating, float)):
         return float(v)
     if isinstance(v, (np.integer, int)) and not isinstance(v, bool):
@@ -36,7 +37,7 @@ def write_composed_scene(result: ComposeResult, asset, out: str | os.PathLike[st
     commands can rebuild the same avatar."""
     from anchorhoi_sim.model.scene import write_scene
 
-    prov = {"compose": _jsonable(result.metrics)}
+    prov = {"compose": jsonable(result.metrics)}
     bones = result.avatar.source.get("bone_lengths") if result.avatar.name == "mannequin" else None
     if bones:
         prov["avatar_bone_lengths"] = {k: float(v) for k, v in bones.items()}
