@@ -1,11 +1,15 @@
 """``anchorhoi-sim demo``: the embedded default, end to end, on the built-in mannequin and the bundled
 chair (no licensed assets, no downloads).
 
-Stages: build the scripted ``sit`` benchmark scenario (the mannequin seated on the bundled chair
-stands up and sits down again, feet planted; scene with convex-hull collision per body and the static
-HOI as keyframe), render its anchor keypoints through a camera (3 px noise, occlusion, dropped
-frames) and its anchor contacts, track them, check the physics, export every format and render the
-replay video. Everything lands in one run directory that is complete or absent.
+Stages: script the ``sit`` benchmark scenario (the mannequin seated on the bundled chair stands up
+and sits down again, feet planted) as the hidden ground truth; hand its frame 0 over as a static HOI
+(``static_hoi.json``: 3D joints and the object pose, what a static-HOI generator produces) and render
+its anchor keypoints through a camera (3 px noise, occlusion, dropped frames); compose frame 0 from
+the static HOI into a scene with convex-hull collision per body and extract the contact keypoints
+from it; track the keypoints, check the physics, export every format and render the replay video.
+Everything lands in one run directory that is complete or absent; ``inputs/`` holds what the
+pipeline read, so the same run can be redone with the ``compose``, ``contacts`` and ``track``
+commands.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ DEMO_FRAMES = 150
 #: Human collision shapes of the demo scene: convex hulls follow the skin the check measures to
 #: within millimetres (capsules sit inside tapered limbs by centimetres).
 DEMO_COLLISION = "hull"
+#: Contact regions of the demo's interaction (``contacts --interaction``).
+DEMO_INTERACTION = "sit"
 EXPORT_NAMES = {"npz": "motion_smplx.npz", "mjcf-keyframes": "keyframes.xml", "csv": "motion.csv",
                 "phc": "motion_phc.pkl", "intermimic": "hoi_intermimic.npz", "obj": "meshes",
                 "gltf": "motion.glb"}
@@ -48,60 +54,85 @@ def run_demo(out: str | Path, overwrite: bool = False, frames: int = DEMO_FRAMES
 
     Returns 0 when the physics report passes, 1 when it fails (the run is written either way).
     """
+    import mujoco
+
     from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
     from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.compose import compose_from_joints, jsonable, read_static_hoi, write_composed_scene
+    from anchorhoi_sim.contacts import extract_contacts, write_contacts
     from anchorhoi_sim.export import export_run
     from anchorhoi_sim.keypoints.camera import write_camera
     from anchorhoi_sim.outputs import MANIFEST_NAME, check_writable_target
     from anchorhoi_sim.physics import check_run, write_report
     from anchorhoi_sim.run_dir import open_run
-    from anchorhoi_sim.track.run import contact_pairs_to_json, run_track
+    from anchorhoi_sim.track.run import run_track
     from anchorhoi_sim.viewer import render_video
 
     out = Path(out).absolute()
     check_writable_target(out, overwrite)
     t_start = time.perf_counter()
-    n = 6
+    n = 7
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    inputs = work / "inputs"
     try:
-        t = _stage(1, n, f"building the '{DEMO_SCENARIO}' scenario: 1.75 m mannequin + bundled chair, "
-                         f"{frames} frames at 30 fps (scripted ground truth, {DEMO_COLLISION} collision)")
-        (work / "inputs").mkdir()
-        sc = make_scenario(DEMO_SCENARIO, work / "inputs" / "scene", frames=frames, collision=DEMO_COLLISION)
+        t = _stage(1, n, f"scripting the '{DEMO_SCENARIO}' scenario: 1.75 m mannequin + bundled chair, "
+                         f"{frames} frames at 30 fps (the hidden ground truth)")
+        inputs.mkdir()
+        sc = make_scenario(DEMO_SCENARIO, work / "ground_truth", frames=frames, collision=DEMO_COLLISION)
         print(f"      {time.perf_counter() - t:.1f} s")
-        t = _stage(2, n, "rendering anchor keypoints (OpenPose COCO-18, 3 px noise, occlusion) and contacts")
+
+        t = _stage(2, n, "handing over the anchors: static HOI (frame 0), OpenPose COCO-18 keypoints "
+                         "(3 px noise, occlusion, dropped frames), camera")
+        (inputs / "static_hoi.json").write_text(json.dumps(sc.static_hoi(), indent=1) + "\n")
+        sc.asset.mesh.export(inputs / "object.obj")
         seq, info = render_keypoints(sc.model, sc.qpos, sc.camera)
-        write_keypoints(seq, work / "inputs" / "keypoints")
-        write_camera(sc.camera, work / "inputs" / "camera.json")
-        (work / "inputs" / "contacts.json").write_text(json.dumps(contact_pairs_to_json(sc.contacts), indent=1))
+        write_keypoints(seq, inputs / "keypoints")
+        write_camera(sc.camera, inputs / "camera.json")
         print(f"      {time.perf_counter() - t:.1f} s, {100 * info['occluded_fraction']:.0f}% keypoints occluded")
 
-        t = _stage(3, n, "tracking (whole-sequence Levenberg-Marquardt)")
+        t = _stage(3, n, f"composing frame 0 from the static HOI ({DEMO_COLLISION} collision) and "
+                         "extracting its contact keypoints")
+        hoi = read_static_hoi(inputs / "static_hoi.json")
+        comp = compose_from_joints(hoi.joints3d, sc.asset, object_pose=hoi.object_pose)
+        write_composed_scene(comp, sc.asset, work / "scene", camera=sc.camera)
+        scene_model = mujoco.MjModel.from_xml_path(str(work / "scene" / "scene.xml"))
+        contacts = extract_contacts(scene_model, comp.qpos, comp.avatar, sc.asset.mesh, interaction=DEMO_INTERACTION)
+        write_contacts(contacts, inputs / "contacts.json")
+        regions = sorted({p.region for p in contacts.pairs})
+        print(f"      {time.perf_counter() - t:.1f} s, joint error {comp.metrics['joint_error_mm_mean']:.2f} mm, "
+              f"{len(contacts.pairs)} contact pairs ({', '.join(regions) or 'none'})")
+
+        t = _stage(4, n, "tracking (whole-sequence Levenberg-Marquardt)")
         run = work / "run"
-        result = run_track(work / "inputs" / "scene", work / "inputs" / "keypoints", work / "inputs" / "camera.json",
-                           run, contacts=work / "inputs" / "contacts.json", progress=True)
-        shutil.copy(work / "inputs" / "contacts.json", run / "contacts.json")
+        result = run_track(work / "scene", inputs / "keypoints", inputs / "camera.json", run,
+                           contacts=inputs / "contacts.json", progress=True)
+        shutil.copy(inputs / "contacts.json", run / "contacts.json")
         print(f"      {result.seconds:.2f} s ({frames / max(result.seconds, 1e-9):.0f} frames/s)")
 
-        t = _stage(4, n, "rendering the replay video (offscreen, CPU)")
+        t = _stage(5, n, "rendering the replay video (offscreen, CPU)")
         opened = open_run(run)
         render_video(opened, run / "replay.mp4", width=640, height=360, overlay=True, progress=True, fast=True)
         print(f"      {time.perf_counter() - t:.1f} s")
 
-        t = _stage(5, n, "checking the physics")
+        t = _stage(6, n, "checking the physics")
         report = check_run(opened, progress=True)
         write_report(run, report)
         print(f"      {time.perf_counter() - t:.1f} s")
 
-        t = _stage(6, n, "exporting robotics and graphics formats")
+        t = _stage(7, n, "exporting robotics and graphics formats")
         (run / "exports").mkdir()
         for fmt, name in EXPORT_NAMES.items():
             export_run(opened, fmt, run / "exports" / name)
         print(f"      {time.perf_counter() - t:.1f} s")
 
-        shutil.move(str(work / "inputs"), str(run / "inputs"))
+        shutil.move(str(inputs), str(run / "inputs"))
         manifest = json.loads((run / MANIFEST_NAME).read_text())
-        manifest.update(demo={"scenario": DEMO_SCENARIO, "frames": frames, "collision": DEMO_COLLISION})
+        manifest.update(scene="scene/scene.xml", keypoints="inputs/keypoints", camera="inputs/camera.json",
+                        contacts="inputs/contacts.json",      # where the inputs now are, inside the run
+                        demo={"scenario": DEMO_SCENARIO, "frames": frames, "collision": DEMO_COLLISION,
+                              "interaction": DEMO_INTERACTION, "static_hoi": "inputs/static_hoi.json",
+                              "object": "inputs/object.obj", "compose": jsonable(comp.metrics),
+                              "contact_pairs": len(contacts.pairs)})
         (run / MANIFEST_NAME).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
         if out.exists():
             shutil.rmtree(out)
@@ -112,7 +143,8 @@ def run_demo(out: str | Path, overwrite: bool = False, frames: int = DEMO_FRAMES
     print(f"\nrun directory: {out}")
     for rel, what in (("scene/scene.xml", "MuJoCo scene (keyframe 'static')"), ("motion.npz", "tracked motion"),
                       ("report.html", "physics report (report.json beside it)"), ("replay.mp4", "replay video"),
-                      ("exports/", "exports: " + ", ".join(EXPORT_NAMES)), ("inputs/", "the demo's inputs")):
+                      ("exports/", "exports: " + ", ".join(EXPORT_NAMES)),
+                      ("inputs/", "what the pipeline read: static HOI, object mesh, keypoints, camera, contacts")):
         print(f"  {rel:<18} {what}")
     print("\nphysics report:")
     for name, c in report["checks"].items():

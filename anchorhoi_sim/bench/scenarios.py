@@ -36,6 +36,7 @@ class Scenario:
         qpos: ``(T, nq)`` ground-truth qpos; fps: frames per second.
         contacts: anchor contact pairs (from frame 0); labels: ``(T, C)`` ground-truth engaged flags
             per contact group (``groups``).
+        asset: the object (``ObjectAsset``, scaled as in the scene).
     """
 
     name: str
@@ -48,6 +49,20 @@ class Scenario:
     labels: NDArray[np.uint8]
     camera: object = None
     info: dict = field(default_factory=dict)
+    asset: object = None
+
+    def static_hoi(self) -> dict:
+        """Frame 0 as a static-HOI stage hands it over (``static_hoi.json`` dict): the ground-truth
+        joint positions by SMPL-X name (m, Z-up world) and the object pose."""
+        from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES
+        from anchorhoi_sim.compose.inputs import static_hoi_to_dict
+
+        d = mujoco.MjData(self.model)
+        d.qpos[:] = self.qpos[0]
+        mujoco.mj_kinematics(self.model, d)
+        ids = {n: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, n) for n in BODY_JOINT_NAMES}
+        ob = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "object")
+        return static_hoi_to_dict({n: d.xpos[i] for n, i in ids.items() if i >= 0}, (d.xpos[ob], d.xquat[ob]))
 
 
 def smoothstep(x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -549,4 +564,4 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
     groups = tuple(dict.fromkeys(bodies))
     labels = np.stack([engaged[:, bodies.index(g)] for g in groups], axis=1).astype(np.uint8)
     return Scenario(name, out_dir, model, gt, fps, pairs, groups, labels, camera,
-                    {"object": obj_name, "frames": T, "nq": nq})
+                    {"object": obj_name, "frames": T, "nq": nq}, asset)
