@@ -1,12 +1,12 @@
 """Print the numbers of the physics check, the exports and the replay (issue: physics check, robotics
 export, replay viewer).
 
-    python examples/check_numbers.py [--frames 45] [--keep DIR]
+    python examples/check_numbers.py [--run RUN | --frames 150] [--keep DIR]
 
-Builds the scripted carry run (tests/runs.py: mannequin + bundled box, arms lifting the box), checks
-it and its three deliberately broken variants (object 5 cm into the arms, feet 3 cm into the floor,
-object teleported 20 cm at one frame), exports every format and measures its round-trip error, and
-renders the replay video offscreen. Timings are wall-clock on this machine.
+Takes a tracked run (``--run``, e.g. one written by ``anchorhoi-sim demo``; by default the demo is run
+first), checks it and its three deliberately broken variants (object 5 cm vertically into the body,
+feet 3 cm into the floor, object teleported 20 cm at one frame), exports every format and measures its
+round-trip error, and renders the replay video offscreen. Timings are wall-clock on this machine.
 """
 
 from __future__ import annotations
@@ -29,10 +29,11 @@ import cv2  # noqa: E402
 
 from anchorhoi_sim.export import FORMATS, export_run  # noqa: E402
 from anchorhoi_sim.export.verify import round_trip_error  # noqa: E402
-from anchorhoi_sim.physics import check_run, write_report  # noqa: E402
+from anchorhoi_sim.physics import check_run  # noqa: E402
 from anchorhoi_sim.run_dir import open_run  # noqa: E402
 from anchorhoi_sim.viewer.replay import render_video  # noqa: E402
-from runs import BREAKS, break_run, make_scripted_run  # noqa: E402
+from anchorhoi_sim.demo import run_demo  # noqa: E402
+from runs import BREAKS, break_run  # noqa: E402
 
 EXPECTED = {"object_into_body": "human_object_penetration", "feet_into_floor": "human_floor_penetration",
             "object_teleport": "object_jitter"}
@@ -46,16 +47,22 @@ def _size(path: Path) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=45)
+    ap.add_argument("--run", metavar="RUN", help="an existing tracked run directory (left unchanged; the broken "
+                                                 "variants and exports go to the work directory)")
+    ap.add_argument("--frames", type=int, default=150, help="frames of the demo run made without --run")
     ap.add_argument("--keep", metavar="DIR", help="write everything here instead of a temporary directory")
     args = ap.parse_args()
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="check_numbers-"))
     work.mkdir(parents=True, exist_ok=True)
-    cache = work / "hull_cache"
 
-    t0 = time.perf_counter()
-    run_dir = make_scripted_run(work / "run", hull_cache=cache, frames=args.frames)
-    print(f"scripted run: {run_dir} ({args.frames} frames at 30 fps) built in {time.perf_counter() - t0:.1f} s\n")
+    if args.run:
+        run_dir = Path(args.run)
+        print(f"tracked run: {run_dir}\n")
+    else:
+        t0 = time.perf_counter()
+        run_dir = work / "demo"
+        run_demo(run_dir, overwrite=True, frames=args.frames)
+        print(f"\ntracked run: {run_dir} (anchorhoi-sim demo, {args.frames} frames) in {time.perf_counter() - t0:.1f} s\n")
 
     print("== physics check")
     t0 = time.perf_counter()
@@ -103,7 +110,7 @@ def main() -> None:
 
     print("\n== replay video (offscreen)")
     t0 = time.perf_counter()
-    info = render_video(run, run_dir / "replay.mp4", overlay=True, overwrite=True)
+    info = render_video(run, work / "replay.mp4", overlay=True, overwrite=True)
     dt = time.perf_counter() - t0
     cap = cv2.VideoCapture(str(info.path))
     frames = []
@@ -117,8 +124,6 @@ def main() -> None:
           f"{info.fps:g} fps, backend {info.backend}, {dt:.1f} s ({info.frames / dt:.1f} frames/s)")
     print(f"  pixel std min {min(float(f.std()) for f in frames):.1f}; skin pixels min {min(skin)} "
           f"({100 * min(skin) / (info.width * info.height):.1f} % of the frame)")
-    write_report(run_dir, report)
-    print(f"\nreport: {run_dir / 'report.html'} (links replay.mp4)")
     print(f"everything under {work}")
 
 

@@ -139,9 +139,10 @@ BREAKS = ("object_into_body", "feet_into_floor", "object_teleport")
 
 
 def break_run(src: str | Path, dst: str | Path, kind: str) -> Path:
-    """Copy run ``src`` to ``dst`` with one deliberate error:
+    """Copy run ``src`` (scripted or tracked) to ``dst`` with one deliberate error:
 
-    * ``object_into_body``: the object shifted 5 cm down into the arms carrying it, every frame;
+    * ``object_into_body``: the object shifted 5 cm vertically toward the human's pelvis, every frame
+      (down into the arms carrying a box, up into the thighs sitting on a chair);
     * ``feet_into_floor``: the whole interaction (human and object) lowered 3 cm, so the feet are 3 cm
       in the floor and nothing else changes;
     * ``object_teleport``: the object jumps 20 cm up at the middle frame only.
@@ -154,7 +155,8 @@ def break_run(src: str | Path, dst: str | Path, kind: str) -> Path:
     obj = model.joint("object_root").qposadr[0]
     root = model.joint("root").qposadr[0]
     if kind == "object_into_body":
-        q[:, obj + 2] -= 0.05
+        pelvis_z = motion.body_pos[:, motion.body_names.index("pelvis"), 2]
+        q[:, obj + 2] += 0.05 * np.sign(pelvis_z - motion.object_pos[:, 2])
     elif kind == "feet_into_floor":
         q[:, root + 2] -= 0.03
         q[:, obj + 2] -= 0.03
