@@ -68,3 +68,40 @@ def write_keypoints(seq, path: str | Path) -> Path:
 
     write_openpose_dir(seq, path)
     return Path(path)
+
+
+def write_object_masks(model: mujoco.MjModel, qpos: NDArray[np.float64], camera, path: str | Path, *,
+                       drop_rate: float = 0.05, seed: int = 1) -> dict:
+    """Render the object's mask of every frame of ``qpos`` ``(T, nq)`` through the scene camera
+    ``anchor_cam`` (``camera``'s size; MuJoCo segmentation rendering, so the human occludes it) and write
+    ``path/frame_%012d_mask.png`` (255 = object); dropped frames (probability ``drop_rate``, never
+    frame 0) get no file, like a segmenter that missed them. Returns counts."""
+    from anchorhoi_sim.viewer.replay import camera_id, make_renderer
+    import cv2
+
+    out = Path(path)
+    out.mkdir(parents=True, exist_ok=False)
+    renderer, _ = make_renderer(model, camera.width, camera.height)
+    renderer.enable_segmentation_rendering()
+    cam = camera_id(model, None)
+    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
+    obj_geoms = np.flatnonzero(model.geom_bodyid == obj)
+    drops = np.random.default_rng(seed).random(len(qpos)) < drop_rate
+    drops[0] = False
+    d = mujoco.MjData(model)
+    pixels = []
+    try:
+        for t, q in enumerate(qpos):
+            if drops[t]:
+                continue
+            d.qpos[:] = q
+            mujoco.mj_forward(model, d)
+            renderer.update_scene(d, camera=cam)
+            seg = renderer.render()
+            mask = (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], obj_geoms)
+            pixels.append(int(mask.sum()))
+            cv2.imwrite(str(out / f"frame_{t:012d}_mask.png"), mask.astype(np.uint8) * 255)
+    finally:
+        renderer.close()
+    return {"mask_frames": len(pixels), "mask_dropped": int(drops.sum()),
+            "mask_pixels_median": float(np.median(pixels)) if pixels else 0.0}
