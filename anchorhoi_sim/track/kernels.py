@@ -117,6 +117,45 @@ def camera_intrinsics(K: NDArray[np.float64], dist: NDArray[np.float64]) -> NDAr
     return np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], *d], dtype=np.float64)
 
 
+class Reprojector:
+    """Robust reprojection of ``n`` points, launched repeatedly with a fixed camera and GMoF scale.
+
+    The warp arrays alias persistent numpy buffers and the launch is recorded once, so a call only
+    copies its inputs and re-runs the kernel (a plain launch spends ~0.1 ms wrapping arrays, which
+    dominates for the ~20 keypoints of one frame).
+    """
+
+    def __init__(self, n: int, intr: NDArray[np.float64], R: NDArray[np.float64], t: NDArray[np.float64],
+                 sigma: float) -> None:
+        init_warp()
+        self.n = n
+        self._points = np.zeros((n, 3))
+        self._obs = np.zeros((n, 2))
+        self._weight = np.zeros(n)
+        self._intr = np.array(intr, dtype=np.float64)
+        self._rot = np.array(np.ravel(R), dtype=np.float64)
+        self._res = np.empty((n, 2))        # the kernel writes every output
+        self._jac = np.empty((n, 6))
+
+        def view(a: NDArray, dtype) -> wp.array:
+            return wp.array(a, dtype=dtype, device=DEVICE, copy=False)
+
+        self._launch = wp.launch(robust_reprojection, dim=n, device=DEVICE, record_cmd=True, inputs=[
+            view(self._points, wp.vec3d), view(self._obs, wp.vec2d), view(self._weight, wp.float64),
+            view(self._intr, wp.float64), view(self._rot, wp.float64), wp.vec3d(*np.asarray(t, np.float64)),
+            wp.float64(sigma), view(self._res, wp.vec2d), view(self._jac, wp.float64)])
+
+    def __call__(self, points: NDArray[np.float64], obs: NDArray[np.float64], weight: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Residuals ``(n, 2)`` and Jacobians ``(n, 2, 3)`` for world points ``(n, 3)`` (m), observations
+        ``(n, 2)`` px and weights ``(n,)`` (new arrays, not views of the buffers)."""
+        self._points[:] = points
+        self._obs[:] = obs
+        self._weight[:] = weight
+        self._launch.launch()
+        return self._res.copy(), self._jac.reshape(self.n, 2, 3).copy()
+
+
 def reproject(points: NDArray[np.float64], obs: NDArray[np.float64], weight: NDArray[np.float64],
               intr: NDArray[np.float64], R: NDArray[np.float64], t: NDArray[np.float64],
               sigma: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -124,21 +163,4 @@ def reproject(points: NDArray[np.float64], obs: NDArray[np.float64], weight: NDA
 
     ``obs`` ``(N, 2)`` px, ``weight`` ``(N,)`` (lambda_J x confidence), ``sigma`` px (GMoF scale).
     """
-    init_warp()
-    n = len(points)
-    # CPU device: warp arrays alias the numpy buffers (no copies); the kernel writes every output
-    res = np.empty((n, 2))
-    jac = np.empty((n, 6))
-
-    keep = []                       # the contiguous buffers stay alive until the launch returns
-
-    def view(a: NDArray, dtype) -> wp.array:
-        keep.append(np.ascontiguousarray(a, np.float64))
-        return wp.array(keep[-1], dtype=dtype, device=DEVICE, copy=False)
-
-    wp.launch(robust_reprojection, dim=n, device=DEVICE, inputs=[
-        view(points, wp.vec3d), view(obs, wp.vec2d), view(weight, wp.float64), view(intr, wp.float64),
-        view(np.ravel(R), wp.float64), wp.vec3d(*np.asarray(t, np.float64)), wp.float64(sigma),
-        wp.array(res, dtype=wp.vec2d, device=DEVICE, copy=False),
-        wp.array(jac, dtype=wp.float64, device=DEVICE, copy=False)])
-    return res, jac.reshape(n, 2, 3)
+    return Reprojector(len(points), intr, R, t, sigma)(points, obs, weight)

@@ -19,24 +19,25 @@ stance         sqrt(lambda_st s_t) GMoF-sqrt(x_f(t+1) - x_f(t)), m       couples
 =============  ========================================================  =========================
 
 ``diff`` is ``mj_differentiatePos``; its Jacobians are -I / +I on linear dofs and ``mjd_subQuat``
-blocks on free-joint rotations. Per-frame blocks are dense ``(m_t, nv)``; temporal blocks are sparse
-over the stacked ``T * nv`` increments.
+blocks on free-joint rotations. Per-frame blocks are dense ``(m_t, nv)``; temporal blocks are kept
+in compact form (:class:`TemporalTerms`; sparse over the stacked ``T * nv`` increments on demand).
+Penetration pairs go through a conservative broad phase (:mod:`~anchorhoi_sim.track.broadphase`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import mujoco
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from anchorhoi_sim.track.broadphase import BROADPHASE_SLACK, near_pairs
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
 from anchorhoi_sim.track.problem import Layout, TrackProblem
 
-#: Extra broad-phase slack (m) beyond bounding spheres; any pair farther apart contributes exactly 0.
-BROADPHASE_SLACK = 0.01
 #: Distance cap passed to ``mj_geomDistance`` (m).
 DISTMAX = 0.05
 
@@ -52,7 +53,9 @@ class Evaluation:
             ``(m_t,)`` / ``(m_t, nv)``.
         prior_r: ``(T, nv)`` prior residuals ``sqrt(w) diff(target_t, q_t)``; Jacobian ``sqrt(w)`` on
             linear dofs and ``sqrt(w) mjd_subQuat`` blocks (``prior_rot``) on rotations.
-        temporal_r: ``(M,)`` accel + velocity residuals; temporal_J sparse ``(M, T * nv)``.
+        temporal_r: ``(M,)`` accel + velocity residuals; temporal: their Jacobian in compact form
+            (:class:`TemporalTerms`, ``None`` without Jacobians); temporal_J the same as a sparse
+            ``(M, T * nv)`` matrix.
         pair: stance rows, each block coupling frames t and t+1 only: ``(t (n,), r (n, k),
             d r / d dq_t (n, k, nv), d r / d dq_{t+1} (n, k, nv))`` (accumulated into the banded
             normal equations directly, never as a sparse matrix).
@@ -67,7 +70,7 @@ class Evaluation:
     frame_J: list[NDArray[np.float64]] | None
     prior_r: NDArray[np.float64]
     temporal_r: NDArray[np.float64]
-    temporal_J: sp.csr_matrix | None
+    temporal: TemporalTerms | None
     contact_dist: NDArray[np.float64]
     pen_depth: NDArray[np.float64]
     prior_rot: list = None            # per frame: [(dofs, d diff / d dq)] of rotation dofs (if weighted)
@@ -77,6 +80,10 @@ class Evaluation:
     @property
     def cost(self) -> float:
         return float(sum(self.costs.values()))
+
+    @property
+    def temporal_J(self) -> sp.csr_matrix | None:
+        return self.temporal.jacobian if self.temporal is not None else None
 
     def pair_gradient(self, nv: int) -> NDArray[np.float64]:
         """``J^T r`` ``(T, nv)`` of the pair rows (zeros without them)."""
@@ -101,13 +108,18 @@ def diff_jacobians(model: mujoco.MjModel, layout: Layout, qa: NDArray[np.float64
     mujoco.mj_differentiatePos(model, v, 1.0, qa, qb)
     blocks = []
     for dofs in layout.rot_dofs:
-        jnt = int(model.dof_jntid[dofs[0]])
-        adr = int(model.jnt_qposadr[jnt]) + (3 if model.jnt_type[jnt] == mujoco.mjtJoint.mjJNT_FREE else 0)
+        adr = _quat_address(model, dofs)
         Db_, Da_ = np.zeros((3, 3)), np.zeros((3, 3))
         # diff uses mju_subQuat(v, qb, qa): derivative w.r.t. its first argument is d/d qb.
         mujoco.mjd_subQuat(qb[adr:adr + 4], qa[adr:adr + 4], Db_, Da_)
         blocks.append((dofs, Da_, Db_))
     return v, blocks
+
+
+def _quat_address(model: mujoco.MjModel, dofs: NDArray[np.int_]) -> int:
+    """qpos address of the quaternion of the ball or free joint whose 3 rotation ``dofs`` are given."""
+    jnt = int(model.dof_jntid[dofs[0]])
+    return int(model.jnt_qposadr[jnt]) + (3 if model.jnt_type[jnt] == mujoco.mjtJoint.mjJNT_FREE else 0)
 
 
 def _diff_matrices(layout: Layout, blocks) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -121,9 +133,94 @@ def _diff_matrices(layout: Layout, blocks) -> tuple[NDArray[np.float64], NDArray
 
 # --------------------------------------------------------------------------- temporal block
 
+@dataclass
+class TemporalTerms:
+    """Jacobian of the accel + velocity rows in compact form (``T`` frames, ``nv`` dofs).
+
+    Rows: accel ``(t - 1, dof)`` for t = 1 .. T-2, ``sa (v_t - v_{t-1})``, then velocity ``(t, dof)``
+    for t = 0 .. T-2, ``sv_t v_t``, with ``v_t = diff(q_t, q_{t+1})``. Attributes: sa ``(nv,)`` and
+    sv ``(T-1, nv)`` the square-root weights (``None``: no rows); linear ``(n,)`` the dofs whose
+    differences are plain (``dv_t / dq_t = -1``, ``dv_t / dq_{t+1} = +1``); rot_dofs the 3 dofs of each
+    free-joint rotation; A / B ``(T-1, R, 3, 3)`` ``dv_t / dq_t`` and ``dv_t / dq_{t+1}`` of rotation R
+    (``mjd_subQuat``).
+    """
+
+    T: int
+    nv: int
+    sa: NDArray[np.float64] | None = None
+    sv: NDArray[np.float64] | None = None
+    linear: NDArray[np.int_] | None = None
+    rot_dofs: list[NDArray[np.int_]] = field(default_factory=list)
+    A: NDArray[np.float64] | None = None
+    B: NDArray[np.float64] | None = None
+
+    @cached_property
+    def jacobian(self) -> sp.csr_matrix:
+        """The sparse ``(M, T * nv)`` Jacobian (rows as in the class docstring)."""
+        T, nv, sa, SV, lin = self.T, self.nv, self.sa, self.sv, self.linear
+        if sa is None or T < 2:
+            return sp.csr_matrix((0, T * nv))
+        n_acc = (T - 2) * nv
+        rows, cols, vals = [], [], []
+        ta = np.arange(1, T - 1)
+        # linear dofs: a_t = q_{t+1} - 2 q_t + q_{t-1};  v_t = q_{t+1} - q_t
+        if len(ta):
+            R0 = ((ta - 1)[:, None] * nv + lin[None, :]).ravel()
+            for off, c in ((-1, 1.0), (0, -2.0), (1, 1.0)):
+                rows.append(R0)
+                cols.append(((ta + off)[:, None] * nv + lin[None, :]).ravel())
+                vals.append(np.broadcast_to(c * sa[lin], (len(ta), len(lin))).ravel())
+        tv = np.arange(T - 1)
+        R1 = n_acc + (tv[:, None] * nv + lin[None, :]).ravel()
+        for off, c in ((0, -1.0), (1, 1.0)):
+            rows.append(R1)
+            cols.append(((tv + off)[:, None] * nv + lin[None, :]).ravel())
+            vals.append((c * SV[:, lin]).ravel())
+        # rotation dofs: 3x3 blocks from mjd_subQuat
+        ii, jj = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+        for k, dofs in enumerate(self.rot_dofs):
+            A, B = self.A[:, k], self.B[:, k]
+
+            def put(row_t, col_t, M, scale, base):
+                rows.append((base + row_t[:, None, None] * nv + dofs[ii][None]).ravel())
+                cols.append((col_t[:, None, None] * nv + dofs[jj][None]).ravel())
+                sc = scale[dofs][None, :, None] if scale.ndim == 1 else scale[:, dofs][:, :, None]
+                vals.append((M * sc).ravel())
+            if len(ta):
+                put(ta - 1, ta - 1, -A[ta - 1], sa, 0)
+                put(ta - 1, ta, A[ta] - B[ta - 1], sa, 0)
+                put(ta - 1, ta + 1, B[ta], sa, 0)
+            put(tv, tv, A, SV, n_acc)
+            put(tv, tv + 1, B, SV, n_acc)
+        return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                             shape=(n_acc + (T - 1) * nv, T * nv))
+
+    def add_normal_equations(self, r: NDArray[np.float64], D: NDArray[np.float64], B1: NDArray[np.float64],
+                             B2: NDArray[np.float64], g: NDArray[np.float64]) -> None:
+        """Add ``J^T J`` into the banded blocks ``D`` ``(T, nv, nv)``, ``B1`` = H[t, t+1], ``B2`` =
+        H[t, t+2] and ``J^T r`` into ``g`` ``(T, nv)``, for the residuals ``r`` of these rows.
+
+        Each entry sums its products from +0 row by row in row order, as the sparse product
+        ``J^T J`` does, so the sums are the same to the last bit.
+        """
+        T, nv = self.T, self.nv
+        if self.sa is None or T < 2:
+            return
+        res = (r[:(T - 2) * nv].reshape(T - 2, nv), r[(T - 2) * nv:].reshape(T - 1, nv))
+        lin, sa, SV = self.linear, self.sa[self.linear], self.sv[:, self.linear]
+        acc = [np.broadcast_to(c * sa, (T - 2, len(lin))) for c in (1.0, -2.0, 1.0)]
+        _add_band(D, B1, B2, g, lin, acc, [-1.0 * SV, 1.0 * SV], [x[:, lin] for x in res], diagonal=True)
+        for k, dofs in enumerate(self.rot_dofs):
+            A, B = self.A[:, k], self.B[:, k]
+            sc, sv = self.sa[dofs][None, :, None], self.sv[:, dofs][:, :, None]
+            acc = [-A[:T - 2] * sc, (A[1:] - B[:T - 2]) * sc, B[1:] * sc]
+            _add_band(D, B1, B2, g, dofs, acc, [A * sv, B * sv], [x[:, dofs] for x in res], diagonal=False)
+
+
 def temporal_block(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True
-                   ) -> tuple[NDArray[np.float64], sp.csr_matrix | None, float, float]:
-    """Acceleration and velocity residuals over the sequence; returns ``(r, J, cost_acc, cost_vel)``."""
+                   ) -> tuple[NDArray[np.float64], TemporalTerms | None, float, float]:
+    """Acceleration and velocity residuals over the sequence; returns ``(r, Jacobian terms, cost_acc,
+    cost_vel)`` (rows as in :class:`TemporalTerms`)."""
     m, lay, w = problem.model, problem.layout, problem.weights
     T, nv = len(qpos), m.nv
     sa = np.full(nv, np.sqrt(w["accel"]))
@@ -134,57 +231,90 @@ def temporal_block(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool =
     w_obj = w["velocity_object_engaged"] + (w["velocity_object"] - w["velocity_object_engaged"]) * rest[:T - 1]
     SV[:, lay.object_dofs] = np.sqrt(w_obj)[:, None]
     if T < 2:
-        return np.zeros(0), (sp.csr_matrix((0, T * nv)) if jac else None), 0.0, 0.0
-    vs, rotA, rotB = [], [], []
-    for t in range(T - 1):
-        v, blocks = diff_jacobians(m, lay, qpos[t], qpos[t + 1])
-        vs.append(v)
-        rotA.append([b[1] for b in blocks])
-        rotB.append([b[2] for b in blocks])
-    V = np.array(vs)                                       # (T-1, nv)
+        return np.zeros(0), (TemporalTerms(T, nv) if jac else None), 0.0, 0.0
+    V, A, B = interval_differences(m, lay, qpos)
     r_vel = (V * SV).ravel()
     r_acc = ((V[1:] - V[:-1]) * sa).ravel() if T >= 3 else np.zeros(0)
     r = np.concatenate([r_acc, r_vel])
     cost_acc, cost_vel = 0.5 * float(r_acc @ r_acc), 0.5 * float(r_vel @ r_vel)
-    if not jac:
-        return r, None, cost_acc, cost_vel
-    # Jacobian, assembled in COO form: per row, the frame and dof of each entry
-    n_acc = len(r_acc)
-    lin = lay.linear_dofs
-    rows, cols, vals = [], [], []
-    ta = np.arange(1, T - 1)
-    # linear dofs: a_t = q_{t+1} - 2 q_t + q_{t-1};  v_t = q_{t+1} - q_t
-    if len(ta):
-        R0 = ((ta - 1)[:, None] * nv + lin[None, :]).ravel()
-        for off, c in ((-1, 1.0), (0, -2.0), (1, 1.0)):
-            rows.append(R0)
-            cols.append(((ta + off)[:, None] * nv + lin[None, :]).ravel())
-            vals.append(np.broadcast_to(c * sa[lin], (len(ta), len(lin))).ravel())
-    tv = np.arange(T - 1)
-    R1 = n_acc + (tv[:, None] * nv + lin[None, :]).ravel()
-    for off, c in ((0, -1.0), (1, 1.0)):
-        rows.append(R1)
-        cols.append(((tv + off)[:, None] * nv + lin[None, :]).ravel())
-        vals.append((c * SV[:, lin]).ravel())
-    # rotation dofs: 3x3 blocks from mjd_subQuat
-    for k, dofs in enumerate(lay.rot_dofs):
-        A = np.array([a[k] for a in rotA])               # (T-1, 3, 3) d v_t / d q_t
-        B = np.array([b[k] for b in rotB])               # d v_t / d q_{t+1}
-        ii, jj = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
-        def put(row_t, col_t, M, scale, base):
-            rows.append((base + row_t[:, None, None] * nv + dofs[ii][None]).ravel())
-            cols.append((col_t[:, None, None] * nv + dofs[jj][None]).ravel())
-            sc = scale[dofs][None, :, None] if scale.ndim == 1 else scale[:, dofs][:, :, None]
-            vals.append((M * sc).ravel())
-        if len(ta):
-            put(ta - 1, ta - 1, -A[ta - 1], sa, 0)
-            put(ta - 1, ta, A[ta] - B[ta - 1], sa, 0)
-            put(ta - 1, ta + 1, B[ta], sa, 0)
-        put(tv, tv, A, SV, n_acc)
-        put(tv, tv + 1, B, SV, n_acc)
-    J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(len(r), T * nv))
-    return r, J, cost_acc, cost_vel
+    terms = TemporalTerms(T, nv, sa, SV, lay.linear_dofs, lay.rot_dofs, A, B) if jac else None
+    return r, terms, cost_acc, cost_vel
+
+
+def interval_differences(model: mujoco.MjModel, layout: Layout, qpos: NDArray[np.float64]
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``v_t = diff(q_t, q_{t+1})`` ``(T-1, nv)`` and, per free-joint rotation R, ``dv_t / dq_t`` and
+    ``dv_t / dq_{t+1}`` ``(T-1, R, 3, 3)`` (as :func:`diff_jacobians`, for every interval)."""
+    T = len(qpos)
+    adrs = [_quat_address(model, dofs) for dofs in layout.rot_dofs]
+    V = np.empty((T - 1, model.nv))
+    A = np.zeros((T - 1, len(adrs), 3, 3))
+    B = np.zeros((T - 1, len(adrs), 3, 3))
+    for t in range(T - 1):
+        qa, qb = qpos[t], qpos[t + 1]
+        mujoco.mj_differentiatePos(model, V[t], 1.0, qa, qb)
+        for k, adr in enumerate(adrs):
+            mujoco.mjd_subQuat(qb[adr:adr + 4], qa[adr:adr + 4], B[t, k], A[t, k])
+    return V, A, B
+
+
+def _shift(X: NDArray[np.float64], first: int, shift: int, n: int) -> NDArray[np.float64]:
+    """``Y`` ``(n, ...)`` with ``Y[t]`` = the entry of row group ``t + shift`` in ``X`` (whose ``X[0]``
+    is group ``first``), 0 where ``X`` has no such group."""
+    Y = np.zeros((n,) + X.shape[1:])
+    lo, hi = max(0, first - shift), min(n, first - shift + len(X))
+    if hi > lo:
+        Y[lo:hi] = X[lo + shift - first:hi + shift - first]
+    return Y
+
+
+def _add_band(D, B1, B2, g, dofs: NDArray[np.int_], acc: list[NDArray[np.float64]], vel: list[NDArray[np.float64]],
+              res: tuple[NDArray[np.float64], NDArray[np.float64]], diagonal: bool) -> None:
+    """Add the normal equations of one dof group's accel and velocity rows (see
+    :meth:`TemporalTerms.add_normal_equations`; ``D``, ``B1``, ``B2`` C-contiguous).
+
+    ``acc``: coefficients of columns ta-1, ta, ta+1 in the rows of accel group ta = 1 .. T-2 (``(T-2,
+    n)`` per dof if ``diagonal``, else ``(T-2, 3, 3)`` row x column blocks); ``vel``: of columns tv,
+    tv+1 in velocity group tv = 0 .. T-2; ``res``: the groups' residuals ``(T-2, n)``, ``(T-1, n)``.
+    """
+    T = len(D)
+
+    def shifted(groups: list[tuple[NDArray[np.float64], int, int]], n: int) -> list[NDArray[np.float64]]:
+        return [_shift(X, first, s, n) for X, first, s in groups]
+
+    # the row groups holding column t, in row order: accel t-1, t, t+1 (first group 1), velocity t-1, t
+    column = shifted([(acc[2], 1, -1), (acc[1], 1, 0), (acc[0], 1, 1), (vel[1], 0, -1), (vel[0], 0, 0)], T)
+    residual = shifted([(res[0], 1, -1), (res[0], 1, 0), (res[0], 1, 1), (res[1], 0, -1), (res[1], 0, 0)], T)
+    blocks = [(D, column, column),
+              # columns t, t+1: accel group t (its columns ta, ta+1), t+1 (ta-1, ta), velocity group t
+              (B1, shifted([(acc[1], 1, 0), (acc[0], 1, 1), (vel[0], 0, 0)], T - 1),
+               shifted([(acc[2], 1, 0), (acc[1], 1, 1), (vel[1], 0, 0)], T - 1)),
+              # columns t, t+2: accel group t+1 (its columns ta-1, ta+1)
+              (B2, shifted([(acc[0], 1, 1)], T - 2), shifted([(acc[2], 1, 1)], T - 2))]
+    for target, left, right in blocks:
+        if len(target):
+            n = target.shape[1]
+            flat = dofs * (n + 1) if diagonal else (dofs[:, None] * n + dofs[None, :]).ravel()
+            target.reshape(len(target), n * n)[:, flat] += _sum_products(left, right, diagonal, outer=True)
+    g[:, dofs] += _sum_products(column, residual, diagonal, outer=False)
+
+
+def _sum_products(left: list[NDArray[np.float64]], right: list[NDArray[np.float64]], diagonal: bool,
+                  outer: bool) -> NDArray[np.float64]:
+    """``sum_groups sum_rows left[row, a] * right[row, b]`` (``outer``) or ``left[row, a] * right[row]``
+    per frame, accumulated from +0 group by group and, in 3x3 blocks, row by row; flattened per frame."""
+    n = len(left[0])
+    total = np.zeros((n, left[0].shape[-1] ** 2 if outer and not diagonal else left[0].shape[-1]))
+    for L, R in zip(left, right, strict=True):
+        if diagonal:
+            total = total + L * R
+        elif outer:
+            for ii in range(3):
+                total = total + (L[:, ii, :, None] * R[:, ii, None, :]).reshape(n, 9)
+        else:
+            for ii in range(3):
+                total = total + L[:, ii, :] * R[:, ii, None]
+    return total
 
 
 def root_linear_dofs(model: mujoco.MjModel, layout: Layout) -> NDArray[np.int_]:
@@ -467,42 +597,56 @@ def stance_block(problem: TrackProblem, pos: NDArray[np.float64], jacs: NDArray[
 
 # --------------------------------------------------------------------------- penetration pairs
 
-def penetration_rows(problem: TrackProblem, jac: bool, scratch: dict, dense: bool = False
-                     ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
-    """Rows ``sqrt(lambda_pen) max(0, margin - d)`` for the current ``problem.data`` (kinematics done).
-
-    Returns ``(r (m,), J (m, nv), deepest human-object penetration >= 0)``. A conservative bounding-
-    sphere broad phase skips pairs whose residual is exactly zero.
-    """
+def _sphere_near(problem: TrackProblem, scratch: dict) -> list[int]:
+    """Ascending indices of the penetration pairs whose bounding spheres (a plane against a geom: its
+    height minus its radius) are closer than ``margin + BROADPHASE_SLACK`` (current ``problem.data``)."""
     m, d = problem.model, problem.data
-    pairs, margin = problem.pen_pairs, problem.pen_margin
-    if len(pairs) == 0:
-        return np.zeros(0), (np.zeros((0, m.nv)) if jac else None), 0.0
     static = scratch.get("broad")
     if static is None:              # per-problem constants of the broad phase (int compare: no enum loop)
+        pairs = problem.pen_pairs
         g1, g2 = pairs[:, 0], pairs[:, 1]
         plane1 = m.geom_type[g1] == int(mujoco.mjtGeom.mjGEOM_PLANE)
         static = scratch["broad"] = (g1, g2, m.geom_rbound[g1] + m.geom_rbound[g2], m.geom_rbound[g2],
-                                     plane1, ~plane1, margin + BROADPHASE_SLACK)
-    g1, g2, rsum, rb2, plane1, sphere, limit = static
+                                     plane1, problem.pen_margin + BROADPHASE_SLACK)
+    g1, g2, rsum, rb2, plane1, limit = static
     xpos = d.geom_xpos
     x1, x2 = xpos[g1], xpos[g2]
     # plane vs geom: height of the geom above the plane (world floor is z = 0, normal +z)
     dx = x2 - x1
     gap = np.where(plane1, dx[:, 2] - rb2, np.sqrt(np.einsum("ij,ij->i", dx, dx)) - rsum)
-    near = np.flatnonzero(gap < limit).tolist()
-    s = np.sqrt(problem.weights["penetration"])
-    fromto = scratch.setdefault("fromto", np.zeros(6))
-    if "jp" not in scratch:
-        scratch["jp"] = np.zeros((3, m.nv))
-        scratch["ho"] = set(np.flatnonzero(problem.pen_kind == 0).tolist()) if problem.pen_kind is not None else set()
-    jp, human_object = scratch["jp"], scratch["ho"]
-    bodyid = m.geom_bodyid
-    if "lists" not in scratch:
-        scratch["lists"] = (g1.tolist(), g2.tolist(), margin.tolist())
-    g1l, g2l, ml = scratch["lists"]
+    return np.flatnonzero(gap < limit).tolist()
+
+
+def _penetration_context(problem: TrackProblem, scratch: dict) -> tuple:
+    """Per-problem constants of :func:`penetration_rows`, cached in ``scratch``: the residual scale,
+    ``fromto`` and Jacobian buffers, the human-object pair indices, the pairs' geoms and margins and
+    the body of every geom (as lists: scalar access in the pair loop)."""
+    m, pairs = problem.model, problem.pen_pairs
+    ho = set(np.flatnonzero(problem.pen_kind == 0).tolist()) if problem.pen_kind is not None else set()
+    ctx = (np.sqrt(problem.weights["penetration"]), np.zeros(6), np.zeros((3, m.nv)), ho, pairs[:, 0].tolist(),
+           pairs[:, 1].tolist(), problem.pen_margin.tolist(), m.geom_bodyid.tolist())
+    scratch["penetration"] = ctx
+    return ctx
+
+
+def penetration_rows(problem: TrackProblem, jac: bool, scratch: dict, dense: bool = False,
+                     near: list[int] | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
+    """Rows ``sqrt(lambda_pen) max(0, margin - d)`` for the current ``problem.data`` (kinematics done).
+
+    Returns ``(r (m,), J (m, nv), deepest human-object penetration >= 0)``. Only the pairs in ``near``
+    (ascending indices, from :func:`~anchorhoi_sim.track.broadphase.near_pairs`) are measured; by
+    default a conservative bounding-sphere broad phase picks them. Skipped pairs have residual 0.
+    """
+    m, d = problem.model, problem.data
+    pairs = problem.pen_pairs
+    if len(pairs) == 0:
+        return np.zeros(0), (np.zeros((0, m.nv)) if jac else None), 0.0
+    if near is None:
+        near = _sphere_near(problem, scratch)
+    ctx = scratch.get("penetration") or _penetration_context(problem, scratch)
+    s, fromto, jp, human_object, g1l, g2l, ml, geom_body = ctx
     rs, Js = [], []
-    dense_r = np.zeros(len(pairs))
+    dense_r = np.zeros(len(pairs)) if dense else None
     deepest = 0.0
     geomdist = mujoco.mj_geomDistance
     for k in near:
@@ -512,17 +656,15 @@ def penetration_rows(problem: TrackProblem, jac: bool, scratch: dict, dense: boo
             deepest = -dist
         mk = ml[k]
         if dist >= mk:
-            if dense:
-                dense_r[k] = 0.0
             continue
         rs.append(s * (mk - dist))
         if dense:
             dense_r[k] = rs[-1]
         if jac:
-            p1, p2 = fromto[:3].copy(), fromto[3:].copy()
+            p1, p2 = fromto[:3], fromto[3:]
             n = np.zeros(3) if abs(dist) < 1e-9 else (p2 - p1) / dist   # d(dist) = n . (dp2 - dp1)
             row = np.zeros(m.nv)
-            for body, p, sign in ((int(bodyid[b]), p2, 1.0), (int(bodyid[a]), p1, -1.0)):
+            for body, p, sign in ((geom_body[b], p2, 1.0), (geom_body[a], p1, -1.0)):
                 if body == 0:
                     continue
                 mujoco.mj_jac(m, d, jp, None, p, body)
@@ -573,6 +715,125 @@ def penetration_pairs(model: mujoco.MjModel) -> tuple[NDArray[np.int_], NDArray[
 
 # --------------------------------------------------------------------------- per-frame sweep
 
+@dataclass
+class FramePoses:
+    """World poses of every frame from ``mj_kinematics`` (``None``: not requested).
+
+    Attributes: xpos ``(T, nbody, 3)`` m, xmat ``(T, nbody, 9)``; site_xpos ``(T, nsite, 3)`` m;
+    geom_xpos ``(T, ngeom, 3)`` m, geom_xmat ``(T, ngeom, 9)``.
+    """
+
+    xpos: NDArray[np.float64] | None
+    xmat: NDArray[np.float64] | None
+    site_xpos: NDArray[np.float64] | None
+    geom_xpos: NDArray[np.float64] | None
+    geom_xmat: NDArray[np.float64] | None
+
+
+def frame_poses(model: mujoco.MjModel, data: mujoco.MjData, qpos: NDArray[np.float64], *, bodies: bool,
+                sites: bool, geoms: bool) -> FramePoses:
+    """Body, site and geom poses of every frame of ``qpos`` ``(T, nq)`` (``data`` is overwritten)."""
+    T = len(qpos)
+
+    def buf(flag: bool, n: int, k: int) -> NDArray[np.float64] | None:
+        return np.empty((T, n, k)) if flag else None
+
+    out = FramePoses(buf(bodies, model.nbody, 3), buf(bodies, model.nbody, 9), buf(sites, model.nsite, 3),
+                     buf(geoms, model.ngeom, 3), buf(geoms, model.ngeom, 9))
+    if bodies or sites or geoms:
+        for t in range(T):
+            data.qpos[:] = qpos[t]
+            mujoco.mj_kinematics(model, data)
+            if bodies:
+                out.xpos[t] = data.xpos
+                out.xmat[t] = data.xmat
+            if sites:
+                out.site_xpos[t] = data.site_xpos
+            if geoms:
+                out.geom_xpos[t] = data.geom_xpos
+                out.geom_xmat[t] = data.geom_xmat
+    return out
+
+
+@dataclass
+class ContactTerms:
+    """Contact rows of every frame and pair (``P`` pairs), vectorised over frames.
+
+    Attributes: bodies ``(P,)`` human body ids; object_body; human / object ``(T, P, 3)`` the contact
+    points (m, world); dist ``(T, P)`` m, their distance; scale ``(T, P)`` ``sqrt(lambda_C w_t)``;
+    rows ``(T, P, 3)`` ``scale (x_human - x_object)``; sq ``(T, P)`` ``|row|^2``; engaged: per frame,
+    the pairs with nonzero scale; J_human / J_object ``(T, P, 3, nv)`` the points' translational
+    Jacobians (filled per frame by :meth:`jacobians`; ``None`` without Jacobians).
+    """
+
+    bodies: list[int]
+    object_body: int
+    human: NDArray[np.float64]
+    object: NDArray[np.float64]
+    dist: NDArray[np.float64]
+    scale: NDArray[np.float64]
+    rows: NDArray[np.float64]
+    sq: NDArray[np.float64]
+    engaged: list[list[int]]
+    J_human: NDArray[np.float64] | None
+    J_object: NDArray[np.float64] | None
+
+    def jacobians(self, model: mujoco.MjModel, data: mujoco.MjData, t: int) -> None:
+        """``mj_jac`` of frame ``t``'s engaged pairs (``data`` holds frame t: kinematics and comPos done)."""
+        for p in self.engaged[t]:
+            mujoco.mj_jac(model, data, self.J_human[t, p], None, self.human[t, p], self.bodies[p])
+            mujoco.mj_jac(model, data, self.J_object[t, p], None, self.object[t, p], self.object_body)
+
+    def row_jacobians(self) -> NDArray[np.float64]:
+        """``(T, P, 3, nv)`` Jacobians of :attr:`rows` (after :meth:`jacobians` on every frame)."""
+        return self.scale[:, :, None, None] * (self.J_human - self.J_object)
+
+
+def contact_terms(problem: TrackProblem, xpos: NDArray[np.float64], xmat: NDArray[np.float64], jac: bool
+                  ) -> ContactTerms:
+    """:class:`ContactTerms` from body poses ``(T, nbody, 3)`` / ``(T, nbody, 9)`` of every frame."""
+    m, ob = problem.model, problem.layout.object_body
+    T, P = len(xpos), len(problem.contacts)
+    bodies = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, c.body) for c in problem.contacts]
+    hp = np.array([c.human_point for c in problem.contacts], dtype=float)[None, :, :, None]     # (1, P, 3, 1)
+    op = np.array([c.object_point for c in problem.contacts], dtype=float)[None, :, :, None]
+    human = xpos[:, bodies] + np.matmul(xmat[:, bodies].reshape(T, P, 3, 3), hp)[..., 0]
+    obj = xpos[:, ob, None] + np.matmul(xmat[:, ob].reshape(T, 1, 3, 3), op)[..., 0]
+    diff = human - obj
+    sq_dist = np.matmul(diff[..., None, :], diff[..., :, None])[..., 0, 0]
+    scale = np.sqrt(problem.weights["contact"]) * np.sqrt(problem.contact_weight[:T])
+    rows = scale[:, :, None] * diff
+    sq = np.matmul(rows[..., None, :], rows[..., :, None])[..., 0, 0]
+    engaged = [np.flatnonzero(scale[t] != 0.0).tolist() for t in range(T)]
+    J_human = np.zeros((T, P, 3, m.nv)) if jac else None
+    J_object = np.zeros((T, P, 3, m.nv)) if jac else None
+    return ContactTerms(bodies, ob, human, obj, np.sqrt(sq_dist), scale, rows, sq, engaged, J_human, J_object)
+
+
+def _frame_rows(contact: ContactTerms | None, extra: list[list[tuple[NDArray, NDArray | None]]], nv: int,
+                jac: bool) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]] | None]:
+    """Per frame, the stacked rows ``(m_t,)`` and Jacobians ``(m_t, nv)``: engaged contacts, then the
+    ``extra`` ``(r, J)`` blocks of that frame in order (penetration, ground, object support, static)."""
+    contact_J = contact.row_jacobians() if contact is not None and jac else None
+    frame_r: list[NDArray[np.float64]] = []
+    frame_J: list[NDArray[np.float64]] | None = [] if jac else None
+    for t, blocks in enumerate(extra):
+        rs, Js = [], []
+        if contact is not None and contact.engaged[t]:
+            e = contact.engaged[t]
+            rs.append(contact.rows[t, e].ravel())
+            if jac:
+                Js.append(contact_J[t, e].reshape(-1, nv))
+        for r, J in blocks:
+            rs.append(np.ravel(r))
+            if jac:
+                Js.append(J.reshape(-1, nv))
+        frame_r.append(np.concatenate(rs) if rs else np.zeros(0))
+        if jac:
+            frame_J.append(np.concatenate(Js) if Js else np.zeros((0, nv)))
+    return frame_r, frame_J
+
+
 def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
              blocks: tuple[str, ...] | None = None, dense_penetration: bool = False) -> Evaluation:
     """All residual blocks at ``qpos`` ``(T, nq)`` (Jacobians if ``jac``).
@@ -580,6 +841,10 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     ``blocks`` restricts the evaluation (used by the derivative checks); default all.
     ``dense_penetration`` gives one penetration row per candidate pair (zeros included) so the
     residual vector has a fixed length (finite-difference baselines).
+
+    Two sweeps over the frames: the poses of every frame first (contacts, stance positions and the
+    penetration broad phase are then vectorised over frames), then the MuJoCo queries that need each
+    frame's state (Jacobians, ``mj_geomDistance``).
     """
     want = set(blocks) if blocks is not None else {"keypoints", "contact", "penetration", "accel",
                                                       "velocity", "prior", "static", "ground", "stance",
@@ -587,95 +852,69 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     m, d, lay, w = problem.model, problem.data, problem.layout, problem.weights
     T, nv, K = len(qpos), m.nv, len(problem.site_ids)
     P = len(problem.contacts)
-    site_pos = np.zeros((T, K, 3))
     site_J = np.zeros((T, K, 3, nv)) if jac else None
-    frame_r: list[NDArray] = []
-    frame_J: list[NDArray] = [] if jac else None
-    contact_dist = np.zeros((T, P))
-    pen_depth = np.zeros(T)
     costs = {"contact": 0.0, "penetration": 0.0, "static": 0.0, "ground": 0.0, "object_support": 0.0}
-    scratch: dict = {}
-    jp = np.zeros((3, nv))
-    jp2 = np.zeros((3, nv))
-    cbody = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, c.body) for c in problem.contacts]
-    sC = np.sqrt(w["contact"])
+    use_contact = bool(P) and "contact" in want
+    use_pen = "penetration" in want
     use_stance = "stance" in want and problem.stance is not None
     stance_ids = stance_body_ids(m) if use_stance else None
     if use_stance and (stance_ids < 0).any():
         use_stance = False
-    stance_pos = np.zeros((T, 2, 2, 3)) if use_stance else None
+    # pass 1: positions of every frame; the position-only parts of the blocks, vectorised over frames
+    poses = frame_poses(m, d, qpos, bodies=use_contact or use_stance, sites="keypoints" in want and K > 0,
+                        geoms=use_pen and len(problem.pen_pairs) > 0)
+    site_pos = poses.site_xpos[:, problem.site_ids] if poses.site_xpos is not None else np.zeros((T, K, 3))
+    stance_pos = poses.xpos[:, stance_ids] if use_stance else None
+    contact = contact_terms(problem, poses.xpos, poses.xmat, jac) if use_contact else None
+    contact_dist = contact.dist if use_contact else np.zeros((T, P))
+    if use_contact:
+        for t in range(T):
+            if contact.engaged[t]:
+                costs["contact"] += 0.5 * float(sum(contact.sq[t, p] for p in contact.engaged[t]))
+    near = (near_pairs(m, problem.pen_pairs, problem.pen_margin, poses.geom_xpos, poses.geom_xmat)
+            if poses.geom_xpos is not None else [[] for _ in range(T)])
+    # pass 2: what needs the frame's MuJoCo state (Jacobians, distance queries)
+    pen_depth = np.zeros(T)
+    scratch: dict = {}
+    sites = [int(sid) for sid in problem.site_ids]
     stance_J = np.zeros((T, 2, 2, 3, nv)) if use_stance and jac else None
-    for t in range(T):
-        d.qpos[:] = qpos[t]
-        mujoco.mj_kinematics(m, d)
-        if jac:
-            mujoco.mj_comPos(m, d)
-        rows_r, rows_J = [], []
-        if "keypoints" in want:
-            site_pos[t] = d.site_xpos[problem.site_ids]
+    stance_bodies = [(i, j, int(stance_ids[i, j])) for i in range(2) for j in range(2)] if use_stance else []
+    extra: list[list[tuple[NDArray, NDArray | None]]] = [[] for _ in range(T)]   # penetration .. static rows
+    if jac or use_pen or want & {"ground", "object_support", "static"}:
+        for t in range(T):
+            d.qpos[:] = qpos[t]
+            mujoco.mj_kinematics(m, d)
             if jac:
-                for k, sid in enumerate(problem.site_ids):
-                    mujoco.mj_jacSite(m, d, site_J[t, k], None, int(sid))
-        if P and ("contact" in want or blocks is None):
-            ob = lay.object_body
-            xo_R, xo_p = d.xmat[ob].reshape(3, 3), d.xpos[ob]
-            for p, c in enumerate(problem.contacts):
-                b = cbody[p]
-                xh = d.xpos[b] + d.xmat[b].reshape(3, 3) @ c.human_point
-                xo = xo_p + xo_R @ c.object_point
-                contact_dist[t, p] = float(np.linalg.norm(xh - xo))
-                if "contact" not in want:
-                    continue
-                s = sC * np.sqrt(problem.contact_weight[t, p])
-                if s == 0.0:
-                    continue
-                rows_r.append(s * (xh - xo))
-                if jac:
-                    mujoco.mj_jac(m, d, jp, None, xh, b)
-                    mujoco.mj_jac(m, d, jp2, None, xo, ob)
-                    rows_J.append(s * (jp - jp2))
-            if "contact" in want and rows_r:
-                costs["contact"] += 0.5 * float(sum((x @ x) for x in rows_r))
-        if "penetration" in want or blocks is None:
-            r_pen, J_pen, deepest = penetration_rows(problem, jac and "penetration" in want, scratch,
-                                                     dense_penetration)
-            pen_depth[t] = deepest
-            if "penetration" in want and len(r_pen):
-                costs["penetration"] += 0.5 * float(r_pen @ r_pen)
-                rows_r.append(r_pen)
-                if jac:
-                    rows_J.append(J_pen)
-        if "ground" in want:
-            r_g, J_g, _ = ground_rows(problem, t, jac, scratch)
-            if len(r_g):
-                costs["ground"] += 0.5 * float(r_g @ r_g)
-                rows_r.append(r_g)
-                if jac:
-                    rows_J.append(J_g)
-        if "object_support" in want:
-            r_o, J_o = object_support_rows(problem, t, jac, scratch)
-            if len(r_o):
-                costs["object_support"] += 0.5 * float(r_o @ r_o)
-                rows_r.append(r_o)
-                if jac:
-                    rows_J.append(J_o)
-        if use_stance:
-            stance_pos[t] = d.xpos[stance_ids]
-            if jac:
-                for i in range(2):
-                    for j in range(2):
-                        mujoco.mj_jacBody(m, d, stance_J[t, i, j], None, int(stance_ids[i, j]))
-        if t == 0 and "static" in want:
-            v, rot = diff_jacobians(m, lay, problem.static_qpos, qpos[0])
-            s = np.sqrt(w["static"])
-            rows_r.append(s * v)
-            costs["static"] += 0.5 * float(s * s * (v @ v))
-            if jac:
-                _, B = _diff_matrices(lay, rot)
-                rows_J.append(s * B)
-        frame_r.append(np.concatenate([np.ravel(x) for x in rows_r]) if rows_r else np.zeros(0))
-        if jac:
-            frame_J.append(np.concatenate([x.reshape(-1, nv) for x in rows_J]) if rows_J else np.zeros((0, nv)))
+                mujoco.mj_comPos(m, d)
+                if "keypoints" in want:
+                    for k, sid in enumerate(sites):
+                        mujoco.mj_jacSite(m, d, site_J[t, k], None, sid)
+                if use_contact:
+                    contact.jacobians(m, d, t)
+                for i, j, b in stance_bodies:
+                    mujoco.mj_jacBody(m, d, stance_J[t, i, j], None, b)
+            rows = extra[t]
+            if use_pen:
+                r_pen, J_pen, pen_depth[t] = penetration_rows(problem, jac, scratch, dense_penetration, near[t])
+                if len(r_pen):
+                    costs["penetration"] += 0.5 * float(r_pen @ r_pen)
+                    rows.append((r_pen, J_pen))
+            if "ground" in want:
+                r_g, J_g, _ = ground_rows(problem, t, jac, scratch)
+                if len(r_g):
+                    costs["ground"] += 0.5 * float(r_g @ r_g)
+                    rows.append((r_g, J_g))
+            if "object_support" in want:
+                r_o, J_o = object_support_rows(problem, t, jac, scratch)
+                if len(r_o):
+                    costs["object_support"] += 0.5 * float(r_o @ r_o)
+                    rows.append((r_o, J_o))
+            if t == 0 and "static" in want:
+                v, rot = diff_jacobians(m, lay, problem.static_qpos, qpos[0])
+                s = np.sqrt(w["static"])
+                costs["static"] += 0.5 * float(s * s * (v @ v))
+                rows.append((s * v, s * _diff_matrices(lay, rot)[1] if jac else None))
+    frame_r, frame_J = _frame_rows(contact, extra, nv, jac)
 
     # keypoints: all frames x keypoints in one warp launch, then chain with the site Jacobians
     kp_r = np.zeros((T, 2 * K))
@@ -709,7 +948,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                 prior_rot.append(rot)
         costs["prior"] = 0.5 * float((prior_r ** 2).sum())
 
-    temporal_r, temporal_J = np.zeros(0), (sp.csr_matrix((0, T * nv)) if jac else None)
+    temporal_r, temporal = np.zeros(0), (TemporalTerms(T, nv) if jac else None)
     costs["accel"] = costs["velocity"] = 0.0
     if "accel" in want or "velocity" in want:
         saved = dict(w)
@@ -718,7 +957,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
         if "velocity" not in want:
             w["velocity"] = w["velocity_object"] = w["velocity_object_engaged"] = 0.0
         try:
-            temporal_r, temporal_J, costs["accel"], costs["velocity"] = temporal_block(problem, qpos, jac)
+            temporal_r, temporal, costs["accel"], costs["velocity"] = temporal_block(problem, qpos, jac)
         finally:
             w.clear()
             w.update(saved)
@@ -727,7 +966,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     if use_stance:
         pair = stance_block(problem, stance_pos, stance_J)
         costs["stance"] = 0.5 * float((pair[1] ** 2).sum())
-    return Evaluation(costs, kp_r, kp_J, frame_r, frame_J, prior_r, temporal_r, temporal_J,
+    return Evaluation(costs, kp_r, kp_J, frame_r, frame_J, prior_r, temporal_r, temporal,
                       contact_dist, pen_depth, prior_rot,
                       np.sqrt(problem.prior_weights()) if "prior" in want else np.zeros(nv), pair)
 

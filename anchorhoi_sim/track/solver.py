@@ -2,7 +2,7 @@
 
 Frames couple only through the temporal block (velocity and stance: t, t+1; acceleration: t-1, t,
 t+1), so the Gauss-Newton matrix ``J^T J`` over the stacked ``T * nv`` increments is block-pentadiagonal with
-``(nv x nv)`` blocks. :func:`block_cholesky_solve` factors it in ``O(T nv^3)`` (never a dense
+``(nv x nv)`` blocks. :class:`BlockCholesky` factors it in ``O(T nv^3)`` (never a dense
 ``(T nv)^2`` system). Hinge limits are box bounds: hinges sitting on a bound whose gradient points
 outward are frozen for the step (active set), and trial points are clipped into the box.
 
@@ -20,7 +20,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.linalg import blas, lapack
 
@@ -86,26 +85,20 @@ def normal_equations(problem: TrackProblem, ev: Evaluation) -> NormalEquations:
             g[:, dofs] += np.einsum("tki,tk->ti", Jb, ev.prior_r[:, dofs])
     B1 = np.zeros((max(T - 1, 0), nv, nv))
     B2 = np.zeros((max(T - 2, 0), nv, nv))
-    if ev.temporal_J is not None and ev.temporal_J.shape[0]:
-        Js = ev.temporal_J
-        g += (Js.T @ ev.temporal_r).reshape(T, nv)
-        Hs = sp.coo_matrix(Js.T @ Js)
-        i, j, v = Hs.row, Hs.col, Hs.data
-        ti, tj = i // nv, j // nv
-        off = tj - ti
-        for k, target in ((0, D), (1, B1), (2, B2)):
-            sel = off == k      # a CSR product has no duplicate entries: a plain scatter-add is exact
-            target[ti[sel], i[sel] % nv, j[sel] % nv] += v[sel]
+    if ev.temporal is not None:
+        ev.temporal.add_normal_equations(ev.temporal_r, D, B1, B2, g)
     if ev.pair is not None and len(ev.pair[0]):
         t, r, Ja, Jb = ev.pair
         # only the dofs that move the feet (root and legs) have nonzero columns
         cols = np.flatnonzero(np.abs(Ja).sum(axis=(0, 1)) + np.abs(Jb).sum(axis=(0, 1)))
         Ja, Jb = Ja[:, :, cols], Jb[:, :, cols]
         JaT, JbT = Ja.transpose(0, 2, 1), Jb.transpose(0, 2, 1)
-        ti, ci, cj = t[:, None, None], cols[None, :, None], cols[None, None, :]
-        D[ti, ci, cj] += np.matmul(JaT, Ja)     # one block per interval: t is unique
-        D[ti + 1, ci, cj] += np.matmul(JbT, Jb)
-        B1[ti, ci, cj] += np.matmul(JaT, Jb)
+        # flat indices of the (cols x cols) sub-blocks of blocks t; one block per interval: t is unique
+        idx = t[:, None] * (nv * nv) + (cols[:, None] * nv + cols[None, :]).ravel()[None, :]
+        n = len(t)
+        D.reshape(-1)[idx] += np.matmul(JaT, Ja).reshape(n, -1)
+        D.reshape(-1)[idx + nv * nv] += np.matmul(JbT, Jb).reshape(n, -1)
+        B1.reshape(-1)[idx] += np.matmul(JaT, Jb).reshape(n, -1)
         g += ev.pair_gradient(nv)
     return NormalEquations(D, B1, B2, g)
 
@@ -114,54 +107,114 @@ class NotPositiveDefinite(ArithmeticError):
     pass
 
 
-def block_cholesky_solve(D: NDArray[np.float64], B1: NDArray[np.float64], B2: NDArray[np.float64],
-                         b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Solve the symmetric block-pentadiagonal system ``H x = b`` (``b``, ``x``: ``(T, n)``).
+class BlockCholesky:
+    """Solver of symmetric block-pentadiagonal systems ``H x = b`` of one shape (``T`` blocks of ``n``).
 
     Block Cholesky ``H = L L^T`` with ``L[t, t] = C_t`` (lower), ``L[t, t-1]``, ``L[t, t-2]``, in
     BLAS-3 steps per block: two triangular solves (``dtrsm``), two symmetric rank-k updates
     (``dsyrk``), one ``dgemm`` and one ``dpotrf`` (about ``6 n^3`` flops; no explicit inverses).
-    Raises :class:`NotPositiveDefinite` if a pivot block is not positive definite.
+    The factor blocks are written in place into arrays allocated once (Fortran-order views of
+    ``(T, n, n)`` buffers), so repeated solves (one per damping trial) allocate nothing per block.
+    The inputs ``D``, ``B1``, ``B2`` are never written (one factorisation per damping trial).
     """
-    T, n, _ = D.shape
-    C: list[NDArray[np.float64]] = []           # lower Cholesky factors of the pivot blocks
-    L1: list[NDArray[np.float64] | None] = []   # L[t, t-1]
-    L2: list[NDArray[np.float64] | None] = []   # L[t, t-2]
-    for t in range(T):
-        S = np.array(D[t], order="F")
-        l2 = l1 = None
-        if t >= 2:                              # L2 C_{t-2}^T = H[t, t-2] = B2[t-2]^T
-            l2 = blas.dtrsm(1.0, C[t - 2], np.asfortranarray(B2[t - 2].T), side=1, lower=1, trans_a=1)
-            S = blas.dsyrk(-1.0, l2, beta=1.0, c=S, lower=1, overwrite_c=1)
-        if t >= 1:                              # L1 C_{t-1}^T = B1[t-1]^T - L2 L1[t-1]^T
-            M = np.asfortranarray(B1[t - 1].T)
-            if l2 is not None:
-                M = blas.dgemm(-1.0, l2, L1[t - 1], beta=1.0, c=M, trans_b=1, overwrite_c=1)
-            l1 = blas.dtrsm(1.0, C[t - 1], M, side=1, lower=1, trans_a=1)
-            S = blas.dsyrk(-1.0, l1, beta=1.0, c=S, lower=1, overwrite_c=1)
-        c, info = lapack.dpotrf(S, lower=1, clean=1, overwrite_a=1)
-        if info != 0:
-            raise NotPositiveDefinite(f"block {t} is not positive definite")
-        C.append(c)
-        L1.append(l1)
-        L2.append(l2)
-    y = np.empty_like(b)
-    for t in range(T):
-        r = np.array(b[t], dtype=float)
-        if t >= 1:
-            r -= L1[t] @ y[t - 1]
-        if t >= 2:
-            r -= L2[t] @ y[t - 2]
-        y[t] = blas.dtrsv(C[t], r, lower=1)
-    x = np.empty_like(b)
-    for t in range(T - 1, -1, -1):
-        r = np.array(y[t], dtype=float)
-        if t + 1 < T:
-            r -= L1[t + 1].T @ x[t + 1]
-        if t + 2 < T:
-            r -= L2[t + 2].T @ x[t + 2]
-        x[t] = blas.dtrsv(C[t], r, lower=1, trans=1)
-    return x
+
+    def __init__(self, T: int, n: int) -> None:
+        self.shape = (T, n)
+
+        def blocks() -> list[NDArray[np.float64]]:
+            return list(np.empty((T, n, n)).transpose(0, 2, 1))
+
+        self._C = blocks()                 # lower Cholesky factors of the pivots
+        self._L1 = blocks()                # L[t, t-1]
+        self._L2 = blocks()                # L[t, t-2]
+        self._L1T = [b.T for b in self._L1]
+        self._L2T = [b.T for b in self._L2]
+
+    def solve(self, D: NDArray[np.float64], B1: NDArray[np.float64], B2: NDArray[np.float64],
+              b: NDArray[np.float64], damping: NDArray[np.float64] | None = None,
+              frozen: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
+        """``x`` ``(T, n)`` for the blocks ``D`` ``(T, n, n)``, ``B1`` = H[t, t+1], ``B2`` = H[t, t+2]
+        and ``b`` ``(T, n)``; ``damping`` ``(T, n)`` is added to the diagonal of ``D``; on ``frozen``
+        ``(T, n)`` dofs the rows and columns of H count as 0 with a unit pivot (``D`` and ``B2`` are
+        not modified). Raises :class:`NotPositiveDefinite` if a pivot block is not positive definite."""
+        if D.shape[:2] != self.shape:
+            raise ValueError(f"system of shape {D.shape[:2]}, solver built for {self.shape}")
+        self._factor(D, B1, B2, damping, frozen)
+        return self._substitute(b)
+
+    def _factor(self, D: NDArray[np.float64], B1: NDArray[np.float64], B2: NDArray[np.float64],
+                damping: NDArray[np.float64] | None, frozen: NDArray[np.bool_] | None) -> None:
+        """Block by block, the factor of H (+ damping, frozen dofs cleared) into the buffers."""
+        T, n = self.shape
+        C, L1, L2 = self._C, self._L1, self._L2
+        B1T, B2T = B1.transpose(0, 2, 1), B2.transpose(0, 2, 1)   # Fortran-order views: H[t+1, t], H[t+2, t]
+        diag = np.arange(n)
+        fz = [None] * T if frozen is None else [np.flatnonzero(f) if f.any() else None for f in frozen]
+        dtrsm, dsyrk, dgemm = blas.dtrsm, blas.dsyrk, blas.dgemm
+        for t in range(T):
+            S = C[t]
+            _copy_cleared(S, D[t], fz[t], fz[t])
+            if fz[t] is not None:
+                S[fz[t], fz[t]] = 1.0
+            if damping is not None:
+                S[diag, diag] += damping[t]
+            if t >= 1:
+                l1 = L1[t]
+                _copy_cleared(l1, B1T[t - 1], fz[t], fz[t - 1])
+            if t >= 2:                          # L2 C_{t-2}^T = H[t, t-2]
+                l2 = L2[t]
+                _copy_cleared(l2, B2T[t - 2], fz[t], fz[t - 2])
+                dtrsm(1.0, C[t - 2], l2, side=1, lower=1, trans_a=1, overwrite_b=1)
+                dsyrk(-1.0, l2, beta=1.0, c=S, lower=1, overwrite_c=1)
+                dgemm(-1.0, l2, L1[t - 1], beta=1.0, c=l1, trans_b=1, overwrite_c=1)
+            if t >= 1:                          # L1 C_{t-1}^T = H[t, t-1] - L2 L1[t-1]^T
+                dtrsm(1.0, C[t - 1], l1, side=1, lower=1, trans_a=1, overwrite_b=1)
+                dsyrk(-1.0, l1, beta=1.0, c=S, lower=1, overwrite_c=1)
+            _, info = lapack.dpotrf(S, lower=1, clean=1, overwrite_a=1)
+            if info != 0:
+                raise NotPositiveDefinite(f"block {t} is not positive definite")
+
+    def _substitute(self, b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Forward then backward substitution with the factor of the last :meth:`_factor`."""
+        T, _ = self.shape
+        C, L1, L2 = self._C, self._L1, self._L2
+        dtrsv, matmul = blas.dtrsv, np.matmul
+        tmp = np.empty(b.shape[1])
+        y = np.array(b, dtype=float)            # each row becomes its solution in place
+        for t in range(T):
+            r = y[t]
+            if t >= 1:
+                r -= matmul(L1[t], y[t - 1], out=tmp)
+            if t >= 2:
+                r -= matmul(L2[t], y[t - 2], out=tmp)
+            dtrsv(C[t], r, lower=1, overwrite_x=1)
+        L1T, L2T = self._L1T, self._L2T
+        x = y
+        for t in range(T - 1, -1, -1):
+            r = x[t]
+            if t + 1 < T:
+                r -= matmul(L1T[t + 1], x[t + 1], out=tmp)
+            if t + 2 < T:
+                r -= matmul(L2T[t + 2], x[t + 2], out=tmp)
+            dtrsv(C[t], r, lower=1, trans=1, overwrite_x=1)
+        return x
+
+
+def _copy_cleared(dst: NDArray[np.float64], src: NDArray[np.float64], rows: NDArray[np.int_] | None,
+                  cols: NDArray[np.int_] | None) -> None:
+    """``dst[...] = src`` with the given rows and columns set to 0 (``None``: none)."""
+    dst[...] = src
+    if rows is not None:
+        dst[rows, :] = 0.0
+    if cols is not None:
+        dst[:, cols] = 0.0
+
+
+def block_cholesky_solve(D: NDArray[np.float64], B1: NDArray[np.float64], B2: NDArray[np.float64],
+                         b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Solve the symmetric block-pentadiagonal system ``H x = b`` (``b``, ``x``: ``(T, n)``) once
+    (see :class:`BlockCholesky`)."""
+    return BlockCholesky(*D.shape[:2]).solve(D, B1, B2, b)
 
 
 @dataclass
@@ -204,6 +257,7 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
     log = [{"iteration": 0, "cost": cost, "step": 0.0, "mu": mu0, "seconds": time.perf_counter() - t_start,
             "accepted": True, **{f"cost_{k}": v for k, v in ev.costs.items()}}]
     mu, nu = mu0, 2.0
+    cholesky = BlockCholesky(len(q), problem.nv)
     reason = "max_iterations"
     it = 0
     bar = tqdm(total=max_iterations, desc=desc, unit="it", disable=not progress, leave=False)
@@ -217,26 +271,14 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
             diag = np.einsum("tii->ti", ne.D).copy()
             scale = np.maximum(diag, 1e-6)
             accepted = False
-            # frozen dofs: rows and columns of H cleared, unit pivot, zero gradient (once per iteration)
-            D0, B1, B2 = ne.D, ne.B1, ne.B2
+            # frozen dofs: rows and columns of H cleared (in the factorisation), unit pivot, zero
+            # gradient
             g = np.where(frozen, 0.0, ne.g)
-            if frozen.any():
-                t_f, i_f = np.nonzero(frozen)
-                D0, B1, B2 = D0.copy(), B1.copy(), B2.copy()
-                D0[t_f, i_f, :] = 0.0
-                D0[t_f, :, i_f] = 0.0
-                D0[t_f, i_f, i_f] = 1.0
-                for off, B in ((1, B1), (2, B2)):
-                    sel = t_f < len(B)
-                    B[t_f[sel], i_f[sel], :] = 0.0
-                    sel2 = t_f >= off
-                    B[t_f[sel2] - off, :, i_f[sel2]] = 0.0
-            idx = np.arange(problem.nv)
+            any_frozen = bool(frozen.any())
             while mu <= mu_max:
-                D = D0.copy()
-                D[:, idx, idx] += np.where(frozen, 0.0, mu * scale)
                 try:
-                    step = block_cholesky_solve(D, B1, B2, -g)
+                    step = cholesky.solve(ne.D, ne.B1, ne.B2, -g, np.where(frozen, 0.0, mu * scale),
+                                          frozen if any_frozen else None)
                 except NotPositiveDefinite:
                     mu *= 10.0
                     continue

@@ -21,12 +21,13 @@ body, averaged); elsewhere the object stays where it was last (at rest).
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
+from anchorhoi_sim.track.kernels import Reprojector, camera_intrinsics
 from anchorhoi_sim.track.labels import GRASP_BODIES
 from anchorhoi_sim.track.problem import TrackProblem
 from anchorhoi_sim.track.residuals import (foot_planted, ground_rows, penetration_rows, rest_foot_heights,
@@ -39,33 +40,54 @@ from anchorhoi_sim.track.residuals import (foot_planted, ground_rows, penetratio
 ROOT_SCALE = 0.1
 
 
-def _blend_targets(problem: TrackProblem, prev: NDArray | None, pred: NDArray | None, scale: float = 1.0,
-                   root_scale: float = ROOT_SCALE) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Combined per-dof target qpos ``(nq,)`` and weight ``(nv,)`` of prior + accel + velocity terms."""
+@dataclass(frozen=True)
+class _Blend:
+    """Per-problem constants of :meth:`targets` (the folded prior + accel + velocity pulls).
+
+    Attributes: static ``(nq,)`` the static HOI; prior / accel ``(nv,)`` and velocity weights; weight
+    ``(nv,)`` their sum, first ``(nv,)`` frame 0's (static + prior); linear ``(n,)`` dofs and their
+    qpos ``(n,)``; quats: per free-joint rotation, its first dof and the qpos address of its quaternion.
+    """
+
+    static: NDArray[np.float64]
+    prior: NDArray[np.float64]
+    accel: NDArray[np.float64]
+    velocity: float
+    weight: NDArray[np.float64]
+    first: NDArray[np.float64]
+    linear: NDArray[np.int_]
+    linear_qpos: NDArray[np.int_]
+    quats: tuple[tuple[int, int], ...]
+
+    def targets(self, prev: NDArray | None, pred: NDArray | None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Combined per-dof target qpos ``(nq,)`` and weight ``(nv,)`` of prior + accel + velocity terms."""
+        if prev is None:                                    # frame 0: the static HOI
+            return self.static.copy(), self.first
+        wp_, wa, wv, W, lin, qa = self.prior, self.accel, self.velocity, self.weight, self.linear, self.linear_qpos
+        target = pred.copy()
+        target[qa] = (wp_[lin] * self.static[qa] + wa[lin] * pred[qa] + wv * prev[qa]) / W[lin]
+        for dof, a in self.quats:                           # quaternions: weighted blend of pred and prev
+            qp, qv = pred[a:a + 4], prev[a:a + 4]
+            if qp @ qv < 0:
+                qv = -qv
+            qb = wa[dof] * qp + wv * qv
+            target[a:a + 4] = qb / np.linalg.norm(qb)
+        return target, W
+
+
+def _blend(problem: TrackProblem, scale: float = 1.0, root_scale: float = ROOT_SCALE) -> _Blend:
+    """The :class:`_Blend` of ``problem``: accel and velocity weights scaled by ``scale``, the root
+    translation's accel weight by ``root_scale``."""
+    from anchorhoi_sim.track.residuals import _linear_qpos_index, _quat_address
+
     m, lay, w = problem.model, problem.layout, problem.weights
     wp_ = problem.prior_weights()
-    static = problem.static_qpos
-    if prev is None:                                    # frame 0: the static HOI
-        return static.copy(), np.full(m.nv, w["static"]) + wp_
-    from anchorhoi_sim.track.residuals import _linear_qpos_index
-
     wa = np.full(m.nv, scale * w["accel"])
     wa[root_linear_dofs(m, lay)] = root_scale * w.get("accel_root", w["accel"])
     wv = scale * w["velocity"]
-    target = pred.copy()
-    W = wp_ + wa + wv
-    lin = lay.linear_dofs
-    qa = _linear_qpos_index(m, lin)
-    target[qa] = (wp_[lin] * static[qa] + wa[lin] * pred[qa] + wv * prev[qa]) / W[lin]
-    for dofs in lay.rot_dofs:                          # quaternions: weighted blend of pred and prev
-        j = int(m.dof_jntid[dofs[0]])
-        a = int(m.jnt_qposadr[j]) + (3 if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE else 0)
-        qp, qv = pred[a:a + 4], prev[a:a + 4]
-        if qp @ qv < 0:
-            qv = -qv
-        qb = wa[dofs[0]] * qp + wv * qv
-        target[a:a + 4] = qb / np.linalg.norm(qb)
-    return target, W
+    quats = tuple((int(dofs[0]), _quat_address(m, dofs)) for dofs in lay.rot_dofs)
+    return _Blend(problem.static_qpos, wp_, wa, wv, wp_ + wa + wv, np.full(m.nv, w["static"]) + wp_,
+                  lay.linear_dofs, _linear_qpos_index(m, lay.linear_dofs), quats)
 
 
 def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float = 1e-3, momentum: float = 0.8,
@@ -100,7 +122,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     sel = ((kind == 1) & human_geom) | ((kind == 0) & static_object)   # (floor, human) | (human, object)
     floor = dataclasses.replace(problem, pen_pairs=problem.pen_pairs[sel], pen_margin=problem.pen_margin[sel],
                                 pen_kind=kind[sel])
-    intr = camera_intrinsics(problem.K, problem.dist)
+    reproject = Reprojector(K, camera_intrinsics(problem.K, problem.dist), problem.R, problem.t, w["gmof_sigma"])
     site_J = np.zeros((K, 3, nv))
     out = np.tile(problem.static_qpos, (T, 1))
     scratch: dict = {}
@@ -111,22 +133,27 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     s_st, sig_st = np.sqrt(w.get("stance", 0.0)), w.get("stance_sigma", 0.01)
     anchor = np.zeros((2, 2, 3))                 # previous frame's stance joint positions
     planted = np.zeros(2, bool)                  # left / right foot planted on the previous frame
-    jb = np.zeros((3, nv))
+    jb = np.zeros((4, 3, nv))                    # Jacobians of the planted stance joints
+    eye3 = np.eye(3)
+    diag_hum = np.diag_indices(len(hum))
 
     def stance_terms(jac: bool):
         """Rows pulling each planted foot's ankle and toe joints to the previous frame's positions."""
-        rows, J = [], []
-        for side in np.flatnonzero(planted):
-            for j in range(2):
-                v = d.xpos[feet[side, j]] - anchor[side, j]
-                den = np.sqrt(sig_st * sig_st + v @ v)
-                rows.append(s_st * sig_st * v / den)
-                if jac:
-                    mujoco.mj_jacBody(m, d, jb, None, int(feet[side, j]))
-                    J.append(s_st * sig_st * (np.eye(3) / den - np.outer(v, v) / den ** 3) @ jb)
-        if not rows:
+        sides = np.flatnonzero(planted)
+        if not len(sides):
             return np.zeros(0), np.zeros((0, nv))
-        return np.concatenate(rows), (np.concatenate(J) if jac else None)
+        bodies = feet[sides].ravel()                          # (side, joint) order
+        v = d.xpos[bodies] - anchor[sides].reshape(-1, 3)
+        den = np.sqrt(sig_st * sig_st + np.matmul(v[:, None, :], v[:, :, None])[:, 0, 0])[:, None, None]
+        rows = (s_st * sig_st * v / den[:, :, 0]).ravel()
+        if not jac:
+            return rows, None
+        for k, b in enumerate(bodies):
+            mujoco.mj_jacBody(m, d, jb[k], None, int(b))
+        # den^3 by scalar pow per joint: numpy's vectorised power rounds differently
+        den3 = np.array([float(x) ** 3 for x in den.ravel()])[:, None, None]
+        M = s_st * sig_st * (eye3 / den - v[:, :, None] * v[:, None, :] / den3)
+        return rows, np.matmul(M, jb[:len(bodies)]).reshape(-1, nv)
 
     def frame_terms(q: NDArray, t: int, target: NDArray, sW: NDArray, jac: bool):
         d.qpos[:] = q
@@ -134,8 +161,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
         if jac:
             mujoco.mj_comPos(m, d)
         pts = d.site_xpos[problem.site_ids]
-        r_kp, J_kp = reproject(pts, problem.kp_xy[t], w["keypoints"] * problem.kp_conf[t], intr,
-                               problem.R, problem.t, w["gmof_sigma"])
+        r_kp, J_kp = reproject(pts, problem.kp_xy[t], w["keypoints"] * problem.kp_conf[t])
         mujoco.mj_differentiatePos(m, tmp, 1.0, target, q)
         r_pr = sW * tmp
         r_pen, J_pen, _ = penetration_rows(floor, jac, scratch)
@@ -158,7 +184,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
         H = Jk.T @ Jk
         g = Jk.T @ r_kp.ravel()
         sh = sW[hum]
-        H[np.diag_indices_from(H)] += sh ** 2
+        H[diag_hum] += sh ** 2
         g += sh * r_pr[hum]
         if len(r_pen):
             Jp = J_pen[:, hum]
@@ -168,6 +194,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
 
     step = np.zeros(nv)
     hinge_in_hum = np.searchsorted(hum, lay.hinge_dofs)      # position of each hinge dof within ``hum``
+    blend = _blend(problem, temporal_scale)
     root_lin = root_linear_dofs(m, lay)
     for t in range(T):
         prev = out[t - 1] if t >= 1 else None
@@ -185,7 +212,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             mujoco.mj_integratePos(m, pred, v, 1.0)
         else:
             pred = out[t - 1].copy() if t >= 1 else problem.static_qpos.copy()
-        target, W = _blend_targets(problem, prev, pred, temporal_scale)
+        target, W = blend.targets(prev, pred)
         target[-7:] = problem.static_qpos[-7:] if prev is None else out[t - 1, -7:]
         sW = np.sqrt(W)
         q = pred.copy()
@@ -198,10 +225,10 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             frozen = ((qh <= lay.hinge_lo + 1e-9) & (gh > 0)) | ((qh >= lay.hinge_hi - 1e-9) & (gh < 0))
             free = np.ones(len(hum), bool)
             free[hinge_in_hum[frozen]] = False
-            Hf = H[np.ix_(free, free)]
+            Hf, gf = (H, g) if free.all() else (H[np.ix_(free, free)], g[free])
             A = Hf + lam * np.diag(np.maximum(np.diag(Hf), 1e-6))
             try:
-                dx = -np.linalg.solve(A, g[free])
+                dx = -np.linalg.solve(A, gf)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
