@@ -9,7 +9,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
     from anchorhoi_sim.track.run import run_track
 
     res = run_track(args.scene, args.keypoints, args.camera, args.out, contacts=args.contacts,
-                    weights=args.weights, fps=args.fps, iterations=args.iterations, overwrite=args.overwrite)
+                    weights=args.weights, fps=args.fps, iterations=args.iterations, overwrite=args.overwrite,
+                    object_masks=args.object_masks)
     for w in res.warnings:
         print(f"warning: {w}")
     last = res.passes[-1]
@@ -29,7 +30,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     rows, base = [], []
     for n in names:
         r, b = bench_scenario(n, args.frames, baselines=not args.no_baselines, collision=args.collision,
-                              repeat=args.repeat)
+                              repeat=args.repeat, masks=args.masks)
         rows.append(r)
         base.extend(b)
         print(format_table([r], TRACK_COLUMNS), flush=True)
@@ -71,6 +72,10 @@ def register(subparsers) -> None:
     t.add_argument("--camera", required=True, metavar="CAM.json", help="OpenCV camera file")
     t.add_argument("--out", required=True, metavar="RUN", help="run directory to write")
     t.add_argument("--contacts", metavar="contacts.json", help="anchor contact pairs")
+    t.add_argument("--object-masks", metavar="DIR",
+                   help="per-frame object masks (8-bit PNG, nonzero = object, frame index = the last number in "
+                        "the file name, e.g. frame_000000000012_mask.png; frames without a file are unobserved): "
+                        "adds the silhouette term, the object's projected outline on the mask's")
     t.add_argument("--weights", metavar="k=v,...", help="objective weights over the defaults, e.g. keypoints=1,contact=1e5 (names and units: "
                    "DEFAULT_WEIGHTS in anchorhoi_sim/track/problem.py)")
     t.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
@@ -85,6 +90,9 @@ def register(subparsers) -> None:
     b.add_argument("--real", metavar="DIR", nargs="?", const="",
                    help="also score a real capture (default ../shared/real/plasticbox_000; skipped if absent)")
     b.add_argument("--no-baselines", action="store_true", help="skip Adam / scipy baselines")
+    b.add_argument("--masks", action="store_true",
+                   help="also render the object's masks (MuJoCo segmentation, 5%% of frames missing) and track "
+                        "with the silhouette term (track --object-masks)")
     b.add_argument("--repeat", type=bounded(int, 1, 100), default=3,
                    help="track each scenario this many times; the table shows the median and the best wall time")
     b.add_argument("--collision", choices=COLLISION_KINDS, default=DEFAULT_COLLISION,

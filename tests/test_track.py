@@ -3,6 +3,8 @@ banded solver, CLI run directory."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -338,3 +340,62 @@ def test_contacts_that_meet_in_the_static_hoi_are_anchored_to_it(scene):
     assert np.linalg.norm(po + Ro @ anchored_near.object_point - x) < 1e-9    # meets exactly at frame 0
     np.testing.assert_array_equal(anchored_near.human_point, near.human_point)
     np.testing.assert_array_equal(kept_far.object_point, far.object_point)  # taken from another frame
+
+
+def _masks_of(model, cam, q, shift):
+    """Object mask outlines of ``q`` with the object shifted by ``shift`` (m), one per frame."""
+    import cv2
+
+    from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points
+
+    body = model.body("object").id
+    pts = convex_points(model, body)
+    d = mujoco.MjData(model)
+    polys = []
+    for qt in q:
+        d.qpos[:] = qt
+        mujoco.mj_kinematics(model, d)
+        u = cam.project(d.xpos[body] + shift + pts @ d.xmat[body].reshape(3, 3).T)
+        p = cv2.convexHull(u.astype(np.float32)).reshape(-1, 2).astype(float)
+        area = (p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]).sum()
+        polys.append(p if area > 0 else p[::-1].copy())
+    return ObjectMasks(tuple(polys), "test")
+
+
+def test_mask_block_jacobian_and_pull_toward_the_mask(scene):
+    from anchorhoi_sim.track.silhouette import convex_points
+
+    _, model, cam = scene
+    prob, q = _problem(model, cam, T=3)
+    prob.object_masks = _masks_of(model, cam, q, np.array([0.02, -0.03, 0.01]))
+    prob.object_outline = convex_points(model, model.body("object").id)
+    assert evaluate(prob, q, jac=False, blocks=("mask",)).costs["mask"] > 0
+    assert jacobian_fd_error(prob, q, ("mask",)) < 1e-4
+    masked = dataclasses.replace(prob, object_masks=_masks_of(model, cam, q, np.zeros(3)))
+    assert evaluate(masked, q, jac=False, blocks=("mask",)).costs["mask"] < 1e-6   # on its own outline
+
+
+def test_cli_track_with_object_masks_and_a_bad_mask_directory(scene, tmp_path):
+    import cv2
+
+    from anchorhoi_sim import cli
+    from anchorhoi_sim.keypoints.camera import read_camera
+
+    scene_dir, model, cam = scene
+    _write_static_inputs(model, cam, tmp_path, 4)
+    cam = read_camera(tmp_path / "cam.json")
+    q = np.tile(static_qpos(model), (4, 1))
+    masks = _masks_of(model, cam, q, np.zeros(3))
+    (tmp_path / "masks").mkdir()
+    for t, poly in enumerate(masks.polygons):
+        img = np.zeros((cam.height, cam.width), np.uint8)
+        cv2.fillConvexPoly(img, np.round(poly).astype(np.int32), 255)
+        cv2.imwrite(str(tmp_path / "masks" / f"frame_{t:012d}_mask.png"), img)
+    args = ["track", "--scene", str(scene_dir), "--keypoints", str(tmp_path / "kp"), "--camera",
+            str(tmp_path / "cam.json"), "--iterations", "2", "--object-masks"]
+    assert cli.main(args + [str(tmp_path / "masks"), "--out", str(tmp_path / "run")]) == 0
+    log = (tmp_path / "run" / "solver_log.json").read_text()
+    assert '"cost_mask"' in log
+    (tmp_path / "nomasks").mkdir()
+    assert cli.main(args + [str(tmp_path / "nomasks"), "--out", str(tmp_path / "run2")]) == 2
+    assert not (tmp_path / "run2").exists()

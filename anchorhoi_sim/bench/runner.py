@@ -37,8 +37,10 @@ def score(problem, model, qpos, gt_qpos, labels=None, gt_labels=None) -> dict:
 def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None = None, baselines: bool = True,
                    adam_iterations: int = 1000, scipy_frames: int = 6, iterations: int = 25,
                    progress: bool = True, cache_dir=None, collision: str = DEFAULT_COLLISION,
-                   repeat: int = 3) -> tuple[dict, list[dict]]:
+                   repeat: int = 3, masks: bool = False) -> tuple[dict, list[dict]]:
     """Track scenario ``name`` through real files; returns (metrics row, baseline rows).
+
+    ``masks``: also render the object masks and track with the silhouette term.
 
     The tracking runs ``repeat`` times (identical results: it is deterministic); the row's wall time
     (``run_track``: read the inputs, solve, write the run directory) is the median and ``seconds_min``
@@ -46,7 +48,7 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     the solve alone (:func:`~anchorhoi_sim.track.run.track`).
     """
     from anchorhoi_sim.bench.baselines import adam, scipy_least_squares
-    from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
+    from anchorhoi_sim.bench.render import render_keypoints, write_keypoints, write_object_masks
     from anchorhoi_sim.bench.scenarios import make_scenario
     from anchorhoi_sim.keypoints.camera import write_camera
     from anchorhoi_sim.track.run import contact_pairs_to_json, run_track
@@ -60,6 +62,8 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     write_keypoints(seq, tmp / "keypoints")
     write_camera(sc.camera, tmp / "camera.json")
     (tmp / "contacts.json").write_text(json.dumps(contact_pairs_to_json(sc.contacts)))
+    if masks:
+        write_object_masks(sc.model, sc.qpos, sc.camera, tmp / "masks")
     # one-time warp compilation outside the timing
     from anchorhoi_sim.track.kernels import reproject
     reproject(np.zeros((1, 3)) + [0, 0, 1], np.zeros((1, 2)), np.ones(1), np.array([1.0, 1, 0, 0, 0, 0, 0, 0, 0, 0]),
@@ -68,13 +72,14 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     for _ in range(max(1, int(repeat))):
         t0 = time.perf_counter()
         result = run_track(tmp / "scene", tmp / "keypoints", tmp / "camera.json", tmp / "run",
-                           contacts=tmp / "contacts.json", iterations=iterations, overwrite=True, progress=progress)
+                           contacts=tmp / "contacts.json", iterations=iterations, overwrite=True, progress=progress,
+                           object_masks=tmp / "masks" if masks else None)
         walls.append(time.perf_counter() - t0)
         solves.append(result.seconds)
     wall = float(np.median(walls))
     motion = load_motion(tmp / "run" / "motion.npz")
     problem = result.problem                    # the final solve's objective (labels, stance, ...)
-    row = {"scenario": name, "frames": frames, "seconds": wall, "seconds_min": min(walls), "fps": frames / wall,
+    row = {"scenario": name + (" +masks" if masks else ""), "frames": frames, "seconds": wall, "seconds_min": min(walls), "fps": frames / wall,
            "solve_seconds": float(np.median(solves)), "occluded": rinfo["occluded_fraction"],
            **{f"t_{k.replace(' ', '_')}": v for k, v in result.stages.items()},
            **score(problem, sc.model, motion.qpos, sc.qpos, result.labels, sc.labels)}

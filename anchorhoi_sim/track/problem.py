@@ -11,12 +11,16 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.model.object import OBJECT_BODY
+
+if TYPE_CHECKING:
+    from anchorhoi_sim.track.silhouette import ObjectMasks
 
 #: Default weights of the objective (see :mod:`anchorhoi_sim.track.residuals` for units).
 DEFAULT_WEIGHTS: dict[str, float] = {
@@ -40,6 +44,8 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "object_support": 1.0e6,  # 1 / m^2: an object one hand drags stays on the floor
     "stance": 1.0e6,         # 1 / (m per frame)^2: a planted foot's ankle and toe joints stay put
     "stance_sigma": 0.01,    # m per frame, Geman-McClure scale of the stance residual (0.3 m/s at 30 fps)
+    "mask": 20.0,            # 1 / px^2: object outline on the object mask's (frames with a mask)
+    "mask_sigma": 5.0,       # px, Geman-McClure scale of the outline residual (occluding hands)
 }
 
 
@@ -136,6 +142,8 @@ class TrackProblem:
             velocity weight is then ``velocity_object``, else ``velocity_object_engaged``); default all 1.
         stance: ``(T-1, 2)`` in [0, 1]: the left / right foot is planted over [t, t+1] (its ankle and
             toe joints are pulled still); ``None`` = no stance rows.
+        object_masks / object_outline: per-frame object mask outlines and the object's convex hull
+            vertices for the silhouette term (:mod:`~anchorhoi_sim.track.silhouette`); ``None`` = no term.
         fixed: ``(T, nv)`` dofs the solver never moves (a resting object's pose on frames where nothing
             grasps it: the human cannot push it by penetration or drag it by a support contact).
     """
@@ -166,6 +174,8 @@ class TrackProblem:
     foot_ground: NDArray[np.float64] | None = None     # (T, 2) weight of each foot's own grounding row
     object_support: NDArray[np.float64] | None = None  # (T,) 1 where the object must rest on the floor
     stance: NDArray[np.float64] | None = None          # (T-1, 2) planted left/right foot per interval
+    object_masks: ObjectMasks | None = None            # per-frame object mask outlines (silhouette term)
+    object_outline: NDArray[np.float64] | None = None  # (N, 3) m object-frame convex hull vertices
 
     def first_frames(self, n: int) -> "TrackProblem":
         """The same problem restricted to frames ``0 .. n-1`` (own ``MjData``; per-frame arrays cut)."""
@@ -177,7 +187,9 @@ class TrackProblem:
             contact_weight=self.contact_weight[:n], prior_qpos=cut(self.prior_qpos, n),
             object_rest=cut(self.object_rest, n - 1), ground_weight=cut(self.ground_weight, n),
             fixed=cut(self.fixed, n), stance=cut(self.stance, n - 1), foot_ground=cut(self.foot_ground, n),
-            object_support=cut(self.object_support, n), weights=dict(self.weights))
+            object_support=cut(self.object_support, n), weights=dict(self.weights),
+            object_masks=None if self.object_masks is None else dataclasses.replace(
+                self.object_masks, polygons=self.object_masks.polygons[:n]))
 
     def prior_targets(self) -> NDArray[np.float64]:
         """``(T, nq)`` per-frame prior targets (the static pose unless set)."""

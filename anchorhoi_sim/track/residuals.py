@@ -16,6 +16,7 @@ static         sqrt(lambda_s) diff(q_static, q_0), frame 0 only          identit
 ground         sqrt(lambda_g w_t) GMoF-sqrt(d(floor, feet)), m (+ still feet) psi'(d) n . J(foot point)
 object_support sqrt(lambda_os w_t) d(floor, object hulls), m             n . J(hull point)
 stance         sqrt(lambda_st s_t) GMoF-sqrt(x_f(t+1) - x_f(t)), m       couples t, t+1 (mj_jacBody)
+mask           sqrt(lambda_m) GMoF-sqrt(sdf(outline vertex)), px         grad sdf . du/dx . mj_jac(object)
 =============  ========================================================  =========================
 
 ``diff`` is ``mj_differentiatePos``; its Jacobians are -I / +I on linear dofs and ``mjd_subQuat``
@@ -37,6 +38,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.track.broadphase import BROADPHASE_SLACK, near_pairs
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
 from anchorhoi_sim.track.problem import Layout, TrackProblem
+from anchorhoi_sim.track.silhouette import outline_rows
 
 #: Distance cap passed to ``mj_geomDistance`` (m).
 DISTMAX = 0.05
@@ -848,12 +850,14 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     """
     want = set(blocks) if blocks is not None else {"keypoints", "contact", "penetration", "accel",
                                                       "velocity", "prior", "static", "ground", "stance",
-                                                      "object_support"}
+                                                      "object_support", "mask"}
     m, d, lay, w = problem.model, problem.data, problem.layout, problem.weights
     T, nv, K = len(qpos), m.nv, len(problem.site_ids)
     P = len(problem.contacts)
     site_J = np.zeros((T, K, 3, nv)) if jac else None
-    costs = {"contact": 0.0, "penetration": 0.0, "static": 0.0, "ground": 0.0, "object_support": 0.0}
+    costs = {"contact": 0.0, "penetration": 0.0, "static": 0.0, "ground": 0.0, "object_support": 0.0,
+             "mask": 0.0}
+    use_mask = "mask" in want and problem.object_masks is not None and problem.object_outline is not None
     use_contact = bool(P) and "contact" in want
     use_pen = "penetration" in want
     use_stance = "stance" in want and problem.stance is not None
@@ -880,7 +884,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     stance_J = np.zeros((T, 2, 2, 3, nv)) if use_stance and jac else None
     stance_bodies = [(i, j, int(stance_ids[i, j])) for i in range(2) for j in range(2)] if use_stance else []
     extra: list[list[tuple[NDArray, NDArray | None]]] = [[] for _ in range(T)]   # penetration .. static rows
-    if jac or use_pen or want & {"ground", "object_support", "static"}:
+    if jac or use_pen or use_mask or want & {"ground", "object_support", "static"}:
         for t in range(T):
             d.qpos[:] = qpos[t]
             mujoco.mj_kinematics(m, d)
@@ -909,6 +913,12 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                 if len(r_o):
                     costs["object_support"] += 0.5 * float(r_o @ r_o)
                     rows.append((r_o, J_o))
+            if use_mask and problem.object_masks.polygons[t] is not None:
+                r_m, J_m = outline_rows(m, d, lay.object_body, problem.object_outline,
+                                        problem.object_masks.polygons[t], problem.K, problem.R, problem.t,
+                                        float(np.sqrt(w["mask"])), w["mask_sigma"], jac)
+                costs["mask"] += 0.5 * float(r_m @ r_m)
+                rows.append((r_m, J_m))
             if t == 0 and "static" in want:
                 v, rot = diff_jacobians(m, lay, problem.static_qpos, qpos[0])
                 s = np.sqrt(w["static"])

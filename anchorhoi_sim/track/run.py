@@ -26,6 +26,7 @@ from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, estimate_contact_lab
                                         object_rest_frames)
 from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
 from anchorhoi_sim.track.residuals import penetration_pairs, root_linear_dofs, stance_weights, still_in_image
+from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
 
 STATIC_KEY = "static"
@@ -126,9 +127,10 @@ def static_qpos(model: mujoco.MjModel) -> NDArray[np.float64]:
 
 def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[np.float64],
                   kp_conf: NDArray[np.float64], contacts: list[ContactPair] | None = None,
-                  weights: dict[str, float] | None = None, static: NDArray[np.float64] | None = None
-                  ) -> TrackProblem:
-    """A :class:`TrackProblem` for a scene model, an OpenCV camera and keypoints ``(T, K, 2)`` px."""
+                  weights: dict[str, float] | None = None, static: NDArray[np.float64] | None = None,
+                  object_masks: ObjectMasks | None = None) -> TrackProblem:
+    """A :class:`TrackProblem` for a scene model, an OpenCV camera and keypoints ``(T, K, 2)`` px
+    (``object_masks``: per-frame object mask outlines for the silhouette term)."""
     from anchorhoi_sim.keypoints.mapping import site_names
 
     dist = np.asarray(camera.dist, float)
@@ -146,11 +148,21 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
     margin = np.where(kind == 2, w["self_margin"], w["pen_margin"])
     contacts = list(contacts or [])
     T = len(kp_xy)
-    return TrackProblem(model, mujoco.MjData(model), make_layout(model),
+    layout = make_layout(model)
+    outline = None
+    if object_masks is not None:
+        if len(object_masks.polygons) != T:
+            raise InputError(object_masks.source or "masks", f"has {len(object_masks.polygons)} frames, the "
+                                                             f"keypoints {T}")
+        if layout.object_body < 0 or len(outline := convex_points(model, layout.object_body)) < 4:
+            raise InputError(object_masks.source or "masks", "the scene has no object collision mesh to match "
+                                                             "the masks with")
+    return TrackProblem(model, mujoco.MjData(model), layout,
                         static_qpos(model) if static is None else np.asarray(static, float),
                         np.asarray(camera.K, float), dist[:5], np.asarray(camera.R, float), np.asarray(camera.t, float),
                         np.array(ids), np.asarray(kp_xy, float), np.asarray(kp_conf, float), contacts,
-                        np.ones((T, len(contacts))), pairs, margin, w, pen_kind=kind)
+                        np.ones((T, len(contacts))), pairs, margin, w, pen_kind=kind,
+                        object_masks=object_masks, object_outline=outline)
 
 
 # --------------------------------------------------------------------------- tracking
@@ -338,9 +350,11 @@ def solver_log(result: TrackResult) -> dict:
 
 def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path, out: str | Path, *,
               contacts: str | Path | None = None, weights: str | dict | None = None, fps: float = 30.0,
-              iterations: int = 25, overwrite: bool = False, progress: bool = True) -> TrackResult:
+              iterations: int = 25, overwrite: bool = False, progress: bool = True,
+              object_masks: str | Path | None = None) -> TrackResult:
     """Read the inputs, track, and write ``out`` (complete or absent); ``contacts`` is copied to
-    ``out/contacts.json``."""
+    ``out/contacts.json``; ``object_masks``: a directory of per-frame object masks
+    (:func:`~anchorhoi_sim.track.silhouette.read_object_masks`)."""
     from anchorhoi_sim.keypoints.camera import read_camera
     from anchorhoi_sim.keypoints.openpose import read_openpose_dir
     from anchorhoi_sim.motion import motion_from_qpos, save_motion
@@ -363,13 +377,15 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
     seq = read_openpose_dir(keypoints, width=cam.width, height=cam.height)
     w = parse_weights(weights) if isinstance(weights, (str, type(None))) else {**DEFAULT_WEIGHTS, **weights}
     pairs = read_contact_pairs(contacts, model) if contacts else []
-    problem = build_problem(model, cam, seq.format, seq.xy, seq.conf, pairs, w)
+    masks = read_object_masks(object_masks, len(seq.xy), cam) if object_masks else None
+    problem = build_problem(model, cam, seq.format, seq.xy, seq.conf, pairs, w, object_masks=masks)
     result = track(problem, iterations=iterations, progress=progress)
     result.warnings[:0] = list(seq.warnings)
     motion = motion_from_qpos(model, result.qpos, fps, result.groups, result.labels)
     with staged_directory(out, kind="run", overwrite=overwrite,
                           manifest={"scene": str(scene_xml), "keypoints": str(keypoints),
                                     "camera": str(camera_path), "contacts": str(contacts) if contacts else None,
+                                    "object_masks": str(object_masks) if object_masks else None,
                                     "weights": w, "fps": fps}) as stage:
         save_motion(motion, stage / "motion.npz")
         shutil.copytree(scene_xml.parent, stage / "scene", ignore=shutil.ignore_patterns("anchorhoi_sim.json"))
