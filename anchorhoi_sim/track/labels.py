@@ -162,7 +162,7 @@ def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
     lifted = clear > lift_tol
     if problem.object_support is not None and grasp.any():   # one hand cannot hold the object up
         lam = w.get("object_support", 0.0) * problem.object_support[:problem.T]
-        E[:, grasp] += (0.5 * lam * clear ** 2)[:, None]
+        E[:, grasp] += (0.5 * lam * np.maximum(clear - lift_tol, 0.0) ** 2)[:, None]
     if (~grasp).any():                         # support contacts cannot hold a lifted object
         E[:, ~grasp] = np.where(lifted[:, None], np.inf, E[:, ~grasp])
     return LabelEvidence(E, Rc, clear, grasp)
