@@ -56,10 +56,11 @@ def mask_outline(mask: NDArray, camera=None) -> NDArray[np.float64] | None:
     """Convex outline ``(K, 2)`` px (positive signed area) of the nonzero pixels of
     ``mask`` ``(H, W)``, undistorted with ``camera`` (OpenCV pinhole with ``K``, ``dist``) when given;
     ``None`` below :data:`MIN_MASK_PIXELS` pixels."""
-    pts = cv2.findNonZero((np.asarray(mask) > 0).astype(np.uint8))
-    if pts is None or len(pts) < MIN_MASK_PIXELS:
+    binary = (np.asarray(mask) > 0).astype(np.uint8)
+    if cv2.countNonZero(binary) < MIN_MASK_PIXELS:
         return None
-    hull = cv2.convexHull(pts).reshape(-1, 2).astype(np.float64)
+    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull = cv2.convexHull(np.concatenate(contours)).reshape(-1, 2).astype(np.float64)
     # the outline runs through pixel centres, half a pixel inside the mask's edge: move it out
     hull = hull + 0.5 * np.sign(hull - hull.mean(axis=0))
     if camera is not None and np.any(np.asarray(camera.dist) != 0):
