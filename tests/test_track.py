@@ -72,15 +72,22 @@ def test_rotation_prior_jacobian(scene):
     assert jacobian_fd_error(prob, q, ("prior",)) < 1e-5
 
 
-def test_block_cholesky_matches_dense():
-    rng = np.random.default_rng(1)
-    T, n = 6, 5
+def banded_system(rng, T: int, n: int):
+    """A random symmetric positive definite block-pentadiagonal ``H`` ``(T n, T n)`` and its blocks
+    ``D`` ``(T, n, n)``, ``B1`` = H[t, t+1], ``B2`` = H[t, t+2]."""
     A = rng.normal(size=(T * n + 3, T * n))
     band = np.abs(np.subtract.outer(np.arange(T * n) // n, np.arange(T * n) // n)) <= 2
     H = A.T @ A * band + np.eye(T * n) * 5
     D = np.stack([H[t * n:(t + 1) * n, t * n:(t + 1) * n] for t in range(T)])
     B1 = np.stack([H[t * n:(t + 1) * n, (t + 1) * n:(t + 2) * n] for t in range(T - 1)])
     B2 = np.stack([H[t * n:(t + 1) * n, (t + 2) * n:(t + 3) * n] for t in range(T - 2)])
+    return H, D, B1, B2
+
+
+def test_block_cholesky_matches_dense():
+    rng = np.random.default_rng(1)
+    T, n = 6, 5
+    H, D, B1, B2 = banded_system(rng, T, n)
     b = rng.normal(size=(T, n))
     x = block_cholesky_solve(D, B1, B2, b)
     np.testing.assert_allclose(x.ravel(), np.linalg.solve(H, b.ravel()), rtol=1e-9, atol=1e-10)

@@ -20,16 +20,6 @@ scene = test_track.scene                     # the same module-scoped scene fixt
 _problem = test_track._problem
 
 
-def _banded_system(rng, T: int, n: int):
-    A = rng.normal(size=(T * n + 3, T * n))
-    band = np.abs(np.subtract.outer(np.arange(T * n) // n, np.arange(T * n) // n)) <= 2
-    H = A.T @ A * band + np.eye(T * n) * 5
-    D = np.stack([H[t * n:(t + 1) * n, t * n:(t + 1) * n] for t in range(T)])
-    B1 = np.stack([H[t * n:(t + 1) * n, (t + 1) * n:(t + 2) * n] for t in range(T - 1)])
-    B2 = np.stack([H[t * n:(t + 1) * n, (t + 2) * n:(t + 3) * n] for t in range(T - 2)])
-    return D, B1, B2
-
-
 def _cleared(D, B1, B2, frozen):
     """The blocks with the rows and columns of frozen dofs cleared and a unit pivot (explicitly)."""
     D, B1, B2 = D.copy(), B1.copy(), B2.copy()
@@ -48,7 +38,7 @@ def _cleared(D, B1, B2, frozen):
 def test_frozen_dofs_in_the_factorisation_equal_cleared_blocks_bit_for_bit():
     rng = np.random.default_rng(3)
     T, n = 7, 6
-    D, B1, B2 = _banded_system(rng, T, n)
+    _, D, B1, B2 = test_track.banded_system(rng, T, n)
     frozen = rng.random((T, n)) < 0.25
     b = np.where(frozen, 0.0, rng.normal(size=(T, n)))
     Dc, B1c, B2c = _cleared(D, B1, B2, frozen)
@@ -67,7 +57,7 @@ def test_frozen_dofs_in_the_factorisation_equal_cleared_blocks_bit_for_bit():
 def test_block_cholesky_with_frozen_dofs_solves_the_reduced_system():
     rng = np.random.default_rng(4)
     T, n = 5, 4
-    D, B1, B2 = _banded_system(rng, T, n)
+    _, D, B1, B2 = test_track.banded_system(rng, T, n)
     frozen = np.zeros((T, n), bool)
     frozen[[0, 2, 4], [1, 3, 0]] = True
     b = np.where(frozen, 0.0, rng.normal(size=(T, n)))
