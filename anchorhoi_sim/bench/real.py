@@ -45,7 +45,8 @@ def _first_touch_pairs(model, qpos, avatar, mesh, touch_tol: float):
 
 def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | None = None, cache_dir=None,
                iterations: int = 25, touch_tol: float = 0.03, progress: bool = True) -> dict:
-    """Track the capture and score it; returns a metrics row (mm) with notes."""
+    """Track the capture and score it; returns a metrics row (mm) with notes (``wrist_abs``: mean world
+    position error of the wrists, not root-aligned: what carries an object that is never observed)."""
     from anchorhoi_sim.bench.report import pose_errors
     from anchorhoi_sim.compose import compose_from_joints, read_static_hoi, write_composed_scene
     from anchorhoi_sim.contacts import extract_contacts, write_contacts
@@ -108,7 +109,10 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
     order = [pel] + [i for i in range(len(names)) if i != pel]   # pose_errors aligns on column 0
     mp, pa = pose_errors(P[:, order], G[:, order])
     obj_err = 1000 * float(np.linalg.norm(O - np.asarray(gt["obj_pos"][:T], float), axis=1).mean())
+    wrists = [names.index(n) for n in ("left_wrist", "right_wrist") if n in names]
+    wrist_abs = 1000 * float(np.linalg.norm(P[:, wrists] - G[:, wrists], axis=2).mean()) if wrists else float("nan")
     (tmp / "notes.json").write_text(json.dumps(notes))
     return {"scenario": f"real:{real.name}", "frames": T, "mpjpe": mp, "pa_mpjpe": pa, "obj_pos": obj_err,
+            "wrist_abs": wrist_abs,
             "seconds": wall, "fps": T / wall, "notes": "; ".join(notes),
             "labels_engaged": float(result.labels.mean()) if result.labels.size else float("nan")}
