@@ -88,8 +88,8 @@ class LabelEvidence:
     grasp: NDArray[np.bool_]
 
 
-def _hull_vertices(model: mujoco.MjModel, obj: int) -> NDArray[np.float64]:
-    """Collision-hull vertices of the object in its body frame, ``(N, 3)`` m."""
+def hull_vertices(model: mujoco.MjModel, obj: int) -> NDArray[np.float64]:
+    """Collision-hull vertices of the object in its body frame, ``(N, 3)`` m (a zero row when it has none)."""
     pts = []
     for g in range(model.ngeom):
         if model.geom_bodyid[g] != obj or model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
@@ -109,7 +109,7 @@ def object_clearance(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArra
     """``(T,)`` m: lowest object hull vertex above the floor (z of the ``floor`` geom, else 0)."""
     m, d = problem.model, problem.data
     obj = problem.layout.object_body
-    verts = _hull_vertices(m, obj)
+    verts = hull_vertices(m, obj)
     a = int(problem.layout.object_qpos[0])
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
     fz = 0.0

@@ -127,24 +127,13 @@ def convex_sdf(poly: NDArray[np.float64], pts: NDArray[np.float64]
 
 
 def convex_points(model: mujoco.MjModel, body: int) -> NDArray[np.float64]:
-    """Vertices ``(N, 3)`` m (body frame) of the convex hull of ``body``'s mesh collision geoms."""
+    """Vertices ``(N, 3)`` m (body frame) of the convex hull of the object's collision hulls."""
     from scipy.spatial import ConvexHull
 
-    pts = []
-    for g in range(model.ngeom):
-        if model.geom_bodyid[g] != body or model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
-            continue
-        if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0:
-            continue                                                   # visual-only meshes
-        mid = int(model.geom_dataid[g])
-        a, k = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
-        R = np.zeros(9)
-        mujoco.mju_quat2Mat(R, model.geom_quat[g])
-        pts.append(model.mesh_vert[a:a + k] @ R.reshape(3, 3).T + model.geom_pos[g])
-    if not pts:
-        return np.zeros((0, 3))
-    allp = np.concatenate(pts).astype(np.float64)
-    return allp[ConvexHull(allp).vertices] if len(allp) >= 4 else allp
+    from anchorhoi_sim.track.labels import hull_vertices
+
+    pts = hull_vertices(model, body).astype(np.float64)
+    return pts[ConvexHull(pts).vertices] if len(pts) >= 4 else pts
 
 
 def outline_rows(model: mujoco.MjModel, data: mujoco.MjData, body: int, points: NDArray[np.float64],
