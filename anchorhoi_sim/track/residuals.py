@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.track.broadphase import BROADPHASE_SLACK, near_pairs
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
 from anchorhoi_sim.track.problem import Layout, TrackProblem
-from anchorhoi_sim.track.silhouette import outline_rows
+from anchorhoi_sim.track.silhouette import outline_terms
 
 #: Distance cap passed to ``mj_geomDistance`` (m).
 DISTMAX = 0.05
@@ -865,8 +865,8 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     if use_stance and (stance_ids < 0).any():
         use_stance = False
     # pass 1: positions of every frame; the position-only parts of the blocks, vectorised over frames
-    poses = frame_poses(m, d, qpos, bodies=use_contact or use_stance, sites="keypoints" in want and K > 0,
-                        geoms=use_pen and len(problem.pen_pairs) > 0)
+    poses = frame_poses(m, d, qpos, bodies=use_contact or use_stance or use_mask,
+                        sites="keypoints" in want and K > 0, geoms=use_pen and len(problem.pen_pairs) > 0)
     site_pos = poses.site_xpos[:, problem.site_ids] if poses.site_xpos is not None else np.zeros((T, K, 3))
     stance_pos = poses.xpos[:, stance_ids] if use_stance else None
     contact = contact_terms(problem, poses.xpos, poses.xmat, jac) if use_contact else None
@@ -875,6 +875,9 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
         for t in range(T):
             if contact.engaged[t]:
                 costs["contact"] += 0.5 * float(sum(contact.sq[t, p] for p in contact.engaged[t]))
+    outline = (outline_terms(problem.object_outline, problem.object_masks, poses.xpos[:, lay.object_body],
+                             poses.xmat[:, lay.object_body], problem.K, problem.R, problem.t,
+                             float(np.sqrt(w["mask"])), w["mask_sigma"], jac) if use_mask else None)
     near = (near_pairs(m, problem.pen_pairs, problem.pen_margin, poses.geom_xpos, poses.geom_xmat)
             if poses.geom_xpos is not None else [[] for _ in range(T)])
     # pass 2: what needs the frame's MuJoCo state (Jacobians, distance queries)
@@ -913,10 +916,8 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                 if len(r_o):
                     costs["object_support"] += 0.5 * float(r_o @ r_o)
                     rows.append((r_o, J_o))
-            if use_mask and problem.object_masks.polygons[t] is not None:
-                r_m, J_m = outline_rows(m, d, lay.object_body, problem.object_outline,
-                                        problem.object_masks.polygons[t], problem.K, problem.R, problem.t,
-                                        float(np.sqrt(w["mask"])), w["mask_sigma"], jac)
+            if use_mask and len(outline.idx[t]):
+                r_m, J_m = outline.rows(m, d, lay.object_body, t, jac)
                 costs["mask"] += 0.5 * float(r_m @ r_m)
                 rows.append((r_m, J_m))
             if t == 0 and "static" in want:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import cv2
@@ -50,6 +51,44 @@ class ObjectMasks:
     def observed(self) -> NDArray[np.bool_]:
         """``(T,)`` frames with a mask outline."""
         return np.array([p is not None for p in self.polygons], dtype=bool)
+
+    @cached_property
+    def edges(self) -> PolygonEdges:
+        """The outlines' edges, all frames at once (:func:`polygon_edges`)."""
+        return polygon_edges(self.polygons)
+
+
+@dataclass(frozen=True)
+class PolygonEdges:
+    """Edges of ``T`` convex polygons, padded to ``K`` edges by repeating each polygon's first edge
+    (a repeated edge changes neither the largest edge distance nor the nearest edge).
+
+    Attributes: start ``(T, K, 2)`` px; vec ``(T, K, 2)`` edge vectors; normal ``(T, K, 2)`` unit
+    outward normals; length2 ``(T, K)`` squared lengths (1 on frames without a polygon).
+    """
+
+    start: NDArray[np.float64]
+    vec: NDArray[np.float64]
+    normal: NDArray[np.float64]
+    length2: NDArray[np.float64]
+
+
+def polygon_edges(polygons) -> PolygonEdges:
+    """:class:`PolygonEdges` of convex polygons (positive signed area) or ``None`` entries."""
+    T = len(polygons)
+    K = max((len(p) for p in polygons if p is not None), default=3)
+    start, vec = np.zeros((T, K, 2)), np.zeros((T, K, 2))
+    vec[:, :, 0] = 1.0
+    for t, poly in enumerate(polygons):
+        if poly is None:
+            continue
+        e = np.roll(poly, -1, axis=0) - poly
+        pad = K - len(poly)
+        start[t] = np.concatenate([poly, np.repeat(poly[:1], pad, axis=0)])
+        vec[t] = np.concatenate([e, np.repeat(e[:1], pad, axis=0)])
+    normal = np.stack([vec[..., 1], -vec[..., 0]], axis=-1)
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    return PolygonEdges(start, vec, normal, (vec * vec).sum(axis=-1))
 
 
 def mask_outline(mask: NDArray, camera=None) -> NDArray[np.float64] | None:
@@ -102,27 +141,26 @@ def convex_sdf(poly: NDArray[np.float64], pts: NDArray[np.float64]
                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Signed distance (px, negative inside) of ``pts`` ``(N, 2)`` to the convex polygon
     (positive signed area) ``poly`` ``(K, 2)`` and its gradient ``(N, 2)`` (exact; unit length)."""
-    a = poly
-    e = np.roll(poly, -1, axis=0) - a                                  # (K, 2) edges
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1)                          # outward (positive area)
-    n = n / np.linalg.norm(n, axis=1, keepdims=True)
-    rel = pts[:, None, :] - a[None]                                    # (N, K, 2)
-    side = (rel * n[None]).sum(axis=2)                                 # (N, K) signed edge distances
-    inside = (side <= 0).all(axis=1)
-    k_in = side.argmax(axis=1)
-    d = side[np.arange(len(pts)), k_in]
-    grad = n[k_in].copy()
-    s = np.clip((rel * e[None]).sum(axis=2) / (e * e).sum(axis=1)[None], 0.0, 1.0)
-    closest = a[None] + s[..., None] * e[None]                         # (N, K, 2)
-    gap = pts[:, None, :] - closest
-    dist = np.linalg.norm(gap, axis=2)
-    k_out = dist.argmin(axis=1)
-    out = ~inside
-    if out.any():
-        rows = np.flatnonzero(out)
-        d[rows] = dist[rows, k_out[rows]]
-        g = gap[rows, k_out[rows]]
-        grad[rows] = g / np.maximum(d[rows], 1e-12)[:, None]
+    d, grad = batched_sdf(polygon_edges([poly]), pts[None])
+    return d[0], grad[0]
+
+
+def batched_sdf(edges: PolygonEdges, pts: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Signed distance ``(T, N)`` px of points ``(T, N, 2)`` to frame t's polygon, and its gradient
+    ``(T, N, 2)``: inside, the largest edge-line distance (its edge's normal); outside, the distance to
+    the nearest point of the boundary."""
+    rel = pts[:, :, None, :] - edges.start[:, None]                              # (T, N, K, 2)
+    side = np.einsum("tnkc,tkc->tnk", rel, edges.normal)
+    inside = (side <= 0).all(axis=2)
+    k_in = side.argmax(axis=2)
+    s = np.clip(np.einsum("tnkc,tkc->tnk", rel, edges.vec) / edges.length2[:, None], 0.0, 1.0)
+    gap = rel - s[..., None] * edges.vec[:, None]                                 # point - nearest
+    dist = np.linalg.norm(gap, axis=3)
+    k_out = dist.argmin(axis=2)
+    tt, nn = np.indices(k_in.shape)
+    d = np.where(inside, side[tt, nn, k_in], dist[tt, nn, k_out])
+    g_out = gap[tt, nn, k_out] / np.maximum(dist[tt, nn, k_out], 1e-12)[..., None]
+    grad = np.where(inside[..., None], edges.normal[tt, k_in], g_out)
     return d, grad
 
 
@@ -136,41 +174,79 @@ def convex_points(model: mujoco.MjModel, body: int) -> NDArray[np.float64]:
     return pts[ConvexHull(pts).vertices] if len(pts) >= 4 else pts
 
 
+@dataclass
+class OutlineTerms:
+    """Silhouette rows of every frame (module docstring), vectorised over frames.
+
+    Attributes: idx per frame the outline vertices (indices into the object points; empty where the
+    frame has no mask); r ``(T, N)`` the residual of every object point; g_world ``(T, N, 3)``
+    ``d r / d x`` (world; ``None`` without Jacobians); xw ``(T, N, 3)`` the points (m, world);
+    origin ``(T, 3)`` the object body's position.
+    """
+
+    idx: list[NDArray[np.int_]]
+    r: NDArray[np.float64]
+    g_world: NDArray[np.float64] | None
+    xw: NDArray[np.float64]
+    origin: NDArray[np.float64]
+
+    def rows(self, model: mujoco.MjModel, data: mujoco.MjData, body: int, t: int, jac: bool
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """Frame ``t``'s residuals ``(n,)`` and Jacobian ``(n, nv)`` (``data``: that frame's kinematics
+        and ``mj_comPos``). A point's Jacobian is ``jacp - [x - x_body]_x jacr`` of the body."""
+        i = self.idx[t]
+        if not jac:
+            return self.r[t, i], None
+        jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+        mujoco.mj_jacBody(model, data, jacp, jacr, body)
+        g = self.g_world[t, i]
+        return self.r[t, i], g @ jacp + np.cross(self.xw[t, i] - self.origin[t], g) @ jacr
+
+
+def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDArray[np.float64],
+                  body_mat: NDArray[np.float64], K: NDArray[np.float64], R: NDArray[np.float64],
+                  t: NDArray[np.float64], scale: float, sigma: float, jac: bool) -> OutlineTerms:
+    """:class:`OutlineTerms` of the object ``points`` ``(N, 3)`` (body frame) at body poses ``(T, 3)``,
+    ``(T, 9)``, against ``masks``; ``K, R, t``: pinhole camera (world -> camera);
+    ``scale = sqrt(lambda_mask)``; ``sigma`` px."""
+    T = len(body_pos)
+    xw = body_pos[:, None] + np.einsum("tij,nj->tni", body_mat.reshape(T, 3, 3), points)
+    xc = xw @ R.T + t
+    front = xc[..., 2] > 1e-3
+    z = np.where(front, xc[..., 2], 1.0)
+    u = (xc[..., :2] / z[..., None]) @ K[:2, :2].T + K[:2, 2]
+    idx: list[NDArray[np.int_]] = []
+    for f in range(T):
+        keep = np.flatnonzero(front[f])
+        if masks.polygons[f] is None or len(keep) < 3:
+            idx.append(np.zeros(0, dtype=int))
+            continue
+        hull = cv2.convexHull(u[f, keep].astype(np.float32), returnPoints=False).reshape(-1)
+        idx.append(keep[hull])
+    d, grad = batched_sdf(masks.edges if len(masks.polygons) == T else polygon_edges(masks.polygons[:T]), u)
+    s2 = sigma * sigma
+    denom = d * d + s2
+    r = scale * sigma * d / np.sqrt(denom)                             # GMoF-sqrt: r^2 = s^2 rho_GM(d)
+    g_world = None
+    if jac:
+        dr_dd = scale * sigma * s2 / denom ** 1.5
+        x, y = xc[..., 0], xc[..., 1]
+        gx, gy = grad[..., 0], grad[..., 1]
+        g_cam = np.stack([gx * K[0, 0] / z, (gx * K[0, 1] + gy * K[1, 1]) / z,
+                          -(gx * (K[0, 0] * x + K[0, 1] * y) + gy * K[1, 1] * y) / (z * z)], axis=-1)
+        g_world = (dr_dd[..., None] * g_cam) @ R
+    return OutlineTerms(idx, r, g_world, xw, body_pos)
+
+
 def outline_rows(model: mujoco.MjModel, data: mujoco.MjData, body: int, points: NDArray[np.float64],
                  poly: NDArray[np.float64], K: NDArray[np.float64], R: NDArray[np.float64],
                  t: NDArray[np.float64], scale: float, sigma: float, jac: bool
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """Silhouette residuals of one frame (module docstring): ``(n,)`` and ``(n, nv)`` (or None).
-
-    ``points``: :func:`convex_points` of ``body``; ``data`` holds kinematics and ``mj_comPos`` of the
-    frame; ``K, R, t``: pinhole camera (world -> camera); ``scale = sqrt(lambda_mask)``; ``sigma`` px.
-    """
-    Rb, pb = data.xmat[body].reshape(3, 3), data.xpos[body]
-    xw = pb + points @ Rb.T                                            # (N, 3) world
-    xc = xw @ R.T + t
-    front = xc[:, 2] > 1e-3
-    if front.sum() < 3:
-        return np.zeros(0), (np.zeros((0, model.nv)) if jac else None)
-    idx = np.flatnonzero(front)
-    u = (xc[idx, :2] / xc[idx, 2:3]) @ K[:2, :2].T + K[:2, 2]
-    hull = cv2.convexHull(u.astype(np.float32), returnPoints=False).reshape(-1)
-    idx, u = idx[hull], u[hull]
-    d, grad = convex_sdf(poly, u)
-    s2 = sigma * sigma
-    denom = d * d + s2
-    r = scale * sigma * d / np.sqrt(denom)                             # GMoF-sqrt: r^2 = s^2 rho_GM(d)
-    if not jac:
-        return r, None
-    dr_dd = scale * sigma * s2 / denom ** 1.5
-    J = np.zeros((len(idx), model.nv))
-    jp = np.zeros((3, model.nv))
-    for row, i in enumerate(idx):
-        x, y, z = xc[i]
-        du_dxc = np.array([[K[0, 0] / z, K[0, 1] / z, -(K[0, 0] * x + K[0, 1] * y) / (z * z)],
-                           [0.0, K[1, 1] / z, -K[1, 1] * y / (z * z)]])
-        mujoco.mj_jac(model, data, jp, None, xw[i], body)
-        J[row] = dr_dd[row] * (grad[row] @ du_dxc @ R @ jp)
-    return r, J
+    """Silhouette residuals of one frame: ``(n,)`` and ``(n, nv)`` (or None); ``data`` holds the
+    frame's kinematics and ``mj_comPos`` (see :func:`outline_terms`)."""
+    terms = outline_terms(points, ObjectMasks((poly,)), data.xpos[body][None].copy(),
+                          data.xmat[body][None].copy(), K, R, t, scale, sigma, jac)
+    return terms.rows(model, data, body, 0, jac)
 
 
 def _positive_area(poly: NDArray[np.float64]) -> NDArray[np.float64]:
