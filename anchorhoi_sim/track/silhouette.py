@@ -17,7 +17,9 @@ occluding part of the object move the mask outline only where the hand crosses i
 
 from __future__ import annotations
 
+import os
 import re
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -119,21 +121,28 @@ def read_object_masks(directory: str | Path, frames: int, camera) -> ObjectMasks
     files = sorted(p for p in root.iterdir() if p.suffix.lower() == ".png")
     if not files:
         raise InputError(root, "holds no .png object masks")
-    polygons: list[NDArray[np.float64] | None] = [None] * frames
+    frame_of = {}
     for path in files:
         m = _FRAME_NUMBER.search(path.stem)
         if m is None:
             raise InputError(path, "mask file name has no frame number")
-        t = int(m.group(1))
-        if t >= frames:
-            continue
+        if int(m.group(1)) < frames:
+            frame_of[path] = int(m.group(1))
+
+    def outline_of(path: Path) -> NDArray[np.float64] | None:
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if image is None:
             raise InputError(path, "is not a readable image")
         if image.shape != (camera.height, camera.width):
             raise InputError(path, f"mask is {image.shape[1]}x{image.shape[0]}, the camera is "
                                    f"{camera.width}x{camera.height}")
-        polygons[t] = mask_outline(image, camera)
+        return mask_outline(image, camera)
+
+    polygons: list[NDArray[np.float64] | None] = [None] * frames
+    # PNG decoding dominates and OpenCV releases the GIL: one thread per core (errors in file order)
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        for path, poly in zip(frame_of, pool.map(outline_of, frame_of)):
+            polygons[frame_of[path]] = poly
     return ObjectMasks(tuple(polygons), str(root))
 
 
