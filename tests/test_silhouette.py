@@ -9,8 +9,21 @@ import pytest
 
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.keypoints.camera import PinholeCamera, look_at_camera
-from anchorhoi_sim.track.silhouette import (convex_points, convex_sdf, mask_outline, outline_rows,
-                                            read_object_masks)
+from anchorhoi_sim.track.silhouette import (ObjectMasks, batched_sdf, convex_points, mask_outline, outline_terms,
+                                            polygon_edges, positive_area, read_object_masks)
+
+
+def convex_sdf(poly, pts):
+    """Signed distance and gradient of points ``(N, 2)`` to one polygon (the batched form, T = 1)."""
+    d, grad = batched_sdf(polygon_edges([poly]), pts[None])
+    return d[0], grad[0]
+
+
+def outline_rows(model, data, body, points, poly, K, R, t, scale, sigma, jac):
+    """One frame's silhouette rows through the tracker's path (:func:`outline_terms` + ``rows``)."""
+    terms = outline_terms(points, ObjectMasks((poly,)), data.xpos[body][None].copy(), data.xmat[body][None].copy(),
+                          K, R, t, scale, sigma, jac)
+    return terms.rows(model, data, body, 0, jac)
 
 
 def _square_mask(x0=100, x1=200, y0=80, y1=160, shape=(240, 320)):
@@ -74,9 +87,7 @@ def test_outline_rows_vanish_on_the_true_pose_and_match_finite_differences(box_s
     d = _outline(model, cam, q)
     xw = d.xpos[body] + pts @ d.xmat[body].reshape(3, 3).T
     u = cam.project(xw)
-    poly = cv2.convexHull(u.astype(np.float32)).reshape(-1, 2).astype(float)
-    poly = poly if (poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1]).sum() > 0 \
-        else poly[::-1]
+    poly = positive_area(cv2.convexHull(u.astype(np.float32)).reshape(-1, 2).astype(float))
     r, _ = outline_rows(model, d, body, pts, poly, cam.K, cam.R, cam.t, 1.0, 5.0, False)
     assert np.abs(r).max() < 1e-3                       # the true pose's outline is the mask outline
     q_off = q.copy()

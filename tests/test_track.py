@@ -353,7 +353,7 @@ def _masks_of(model, cam, q, shift):
     """Object mask outlines of ``q`` with the object shifted by ``shift`` (m), one per frame."""
     import cv2
 
-    from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points
+    from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, positive_area
 
     body = model.body("object").id
     pts = convex_points(model, body)
@@ -363,9 +363,7 @@ def _masks_of(model, cam, q, shift):
         d.qpos[:] = qt
         mujoco.mj_kinematics(model, d)
         u = cam.project(d.xpos[body] + shift + pts @ d.xmat[body].reshape(3, 3).T)
-        p = cv2.convexHull(u.astype(np.float32)).reshape(-1, 2).astype(float)
-        area = (p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]).sum()
-        polys.append(p if area > 0 else p[::-1].copy())
+        polys.append(positive_area(cv2.convexHull(u.astype(np.float32)).reshape(-1, 2).astype(float)))
     return ObjectMasks(tuple(polys), "test")
 
 

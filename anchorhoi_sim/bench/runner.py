@@ -79,7 +79,8 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     wall = float(np.median(walls))
     motion = load_motion(tmp / "run" / "motion.npz")
     problem = result.problem                    # the final solve's objective (labels, stance, ...)
-    row = {"scenario": name + (" +masks" if masks else ""), "frames": frames, "seconds": wall, "seconds_min": min(walls), "fps": frames / wall,
+    row = {"scenario": name + (" +masks" if masks else ""), "frames": frames, "seconds": wall,
+           "seconds_min": min(walls), "fps": frames / wall,
            "solve_seconds": float(np.median(solves)), "occluded": rinfo["occluded_fraction"],
            **{f"t_{k.replace(' ', '_')}": v for k, v in result.stages.items()},
            **score(problem, sc.model, motion.qpos, sc.qpos, result.labels, sc.labels)}

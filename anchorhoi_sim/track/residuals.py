@@ -16,7 +16,7 @@ static         sqrt(lambda_s) diff(q_static, q_0), frame 0 only          identit
 ground         sqrt(lambda_g w_t) GMoF-sqrt(d(floor, feet)), m (+ still feet) psi'(d) n . J(foot point)
 object_support sqrt(lambda_os w_t) d(floor, object hulls), m             n . J(hull point)
 stance         sqrt(lambda_st s_t) GMoF-sqrt(x_f(t+1) - x_f(t)), m       couples t, t+1 (mj_jacBody)
-mask           sqrt(lambda_m) GMoF-sqrt(sdf(outline vertex)), px         grad sdf . du/dx . mj_jac(object)
+mask           sqrt(lambda_m) GMoF-sqrt(sdf(outline vertex)), px         grad sdf . du/dx . J(vertex) (silhouette)
 =============  ========================================================  =========================
 
 ``diff`` is ``mj_differentiatePos``; its Jacobians are -I / +I on linear dofs and ``mjd_subQuat``

@@ -8,7 +8,7 @@ residual, its signed distance to the mask polygon (negative inside), robust Gema
 
     r_i = sqrt(lambda_mask) * GMoF-sqrt(sdf(u_i), sigma),   d r_i / d dq = psi'(sdf) grad sdf . du/dx . J_i
 
-with ``J_i`` = ``mj_jac`` of the object body at the vertex. The outline on the mask boundary fixes
+with ``J_i = jacp - [x_i - x_body]_x jacr`` from ``mj_jacBody`` of the object. The outline on the mask boundary fixes
 the object's image position and its apparent size, hence its depth; both directions are constrained
 (a too-small object has outline vertices inside the mask, pushed out; a too-large one, outside).
 Convex hulls on both sides keep the comparison consistent for non-convex objects and make a hand
@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.track.labels import hull_vertices
 
 #: Minimum mask area (px) for a frame to count as observed.
 MIN_MASK_PIXELS = 30
@@ -108,7 +109,7 @@ def mask_outline(mask: NDArray, camera=None) -> NDArray[np.float64] | None:
         hull = cv2.undistortPoints(hull.reshape(-1, 1, 2), camera.K, np.asarray(camera.dist, float),
                                    P=camera.K).reshape(-1, 2)
         hull = cv2.convexHull(hull.astype(np.float32)).reshape(-1, 2).astype(np.float64)
-    return _positive_area(hull)
+    return positive_area(hull)
 
 
 def read_object_masks(directory: str | Path, frames: int, camera) -> ObjectMasks:
@@ -146,14 +147,6 @@ def read_object_masks(directory: str | Path, frames: int, camera) -> ObjectMasks
     return ObjectMasks(tuple(polygons), str(root))
 
 
-def convex_sdf(poly: NDArray[np.float64], pts: NDArray[np.float64]
-               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Signed distance (px, negative inside) of ``pts`` ``(N, 2)`` to the convex polygon
-    (positive signed area) ``poly`` ``(K, 2)`` and its gradient ``(N, 2)`` (exact; unit length)."""
-    d, grad = batched_sdf(polygon_edges([poly]), pts[None])
-    return d[0], grad[0]
-
-
 def batched_sdf(edges: PolygonEdges, pts: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Signed distance ``(T, N)`` px of points ``(T, N, 2)`` to frame t's polygon, and its gradient
     ``(T, N, 2)``: inside, the largest edge-line distance (its edge's normal); outside, the distance to
@@ -176,8 +169,6 @@ def batched_sdf(edges: PolygonEdges, pts: NDArray[np.float64]) -> tuple[NDArray[
 def convex_points(model: mujoco.MjModel, body: int) -> NDArray[np.float64]:
     """Vertices ``(N, 3)`` m (body frame) of the convex hull of the object's collision hulls."""
     from scipy.spatial import ConvexHull
-
-    from anchorhoi_sim.track.labels import hull_vertices
 
     pts = hull_vertices(model, body).astype(np.float64)
     return pts[ConvexHull(pts).vertices] if len(pts) >= 4 else pts
@@ -247,18 +238,7 @@ def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDA
     return OutlineTerms(idx, r, g_world, xw, body_pos)
 
 
-def outline_rows(model: mujoco.MjModel, data: mujoco.MjData, body: int, points: NDArray[np.float64],
-                 poly: NDArray[np.float64], K: NDArray[np.float64], R: NDArray[np.float64],
-                 t: NDArray[np.float64], scale: float, sigma: float, jac: bool
-                 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """Silhouette residuals of one frame: ``(n,)`` and ``(n, nv)`` (or None); ``data`` holds the
-    frame's kinematics and ``mj_comPos`` (see :func:`outline_terms`)."""
-    terms = outline_terms(points, ObjectMasks((poly,)), data.xpos[body][None].copy(),
-                          data.xmat[body][None].copy(), K, R, t, scale, sigma, jac)
-    return terms.rows(model, data, body, 0, jac)
-
-
-def _positive_area(poly: NDArray[np.float64]) -> NDArray[np.float64]:
+def positive_area(poly: NDArray[np.float64]) -> NDArray[np.float64]:
     """``poly`` ordered with positive signed (shoelace) area in its raw ``(x, y)`` coordinates, so that
     ``(e_y, -e_x)`` is the outward normal of every edge ``e``."""
     x, y = poly[:, 0], poly[:, 1]
