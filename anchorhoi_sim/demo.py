@@ -54,12 +54,10 @@ def run_demo(out: str | Path, overwrite: bool = False, frames: int = DEMO_FRAMES
 
     Returns 0 when the physics report passes, 1 when it fails (the run is written either way).
     """
-    import mujoco
-
     from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
     from anchorhoi_sim.bench.scenarios import make_scenario
-    from anchorhoi_sim.compose import compose_from_joints, jsonable, read_static_hoi, write_composed_scene
-    from anchorhoi_sim.contacts import extract_contacts, write_contacts
+    from anchorhoi_sim.compose import compose_static_hoi, jsonable, read_static_hoi
+    from anchorhoi_sim.contacts import write_contacts
     from anchorhoi_sim.export import export_run
     from anchorhoi_sim.keypoints.camera import write_camera
     from anchorhoi_sim.outputs import MANIFEST_NAME, check_writable_target
@@ -92,11 +90,8 @@ def run_demo(out: str | Path, overwrite: bool = False, frames: int = DEMO_FRAMES
 
         t = _stage(3, n, f"composing frame 0 from the static HOI ({DEMO_COLLISION} collision) and "
                          "extracting its contact keypoints")
-        hoi = read_static_hoi(inputs / "static_hoi.json")
-        comp = compose_from_joints(hoi.joints3d, sc.asset, object_pose=hoi.object_pose)
-        write_composed_scene(comp, sc.asset, work / "scene", camera=sc.camera)
-        scene_model = mujoco.MjModel.from_xml_path(str(work / "scene" / "scene.xml"))
-        contacts = extract_contacts(scene_model, comp.qpos, comp.avatar, sc.asset.mesh, interaction=DEMO_INTERACTION)
+        comp, contacts = compose_static_hoi(read_static_hoi(inputs / "static_hoi.json"), sc.asset, work / "scene",
+                                            interaction=DEMO_INTERACTION, camera=sc.camera)
         write_contacts(contacts, inputs / "contacts.json")
         regions = sorted({p.region for p in contacts.pairs})
         print(f"      {time.perf_counter() - t:.1f} s, joint error {comp.metrics['joint_error_mm_mean']:.2f} mm, "

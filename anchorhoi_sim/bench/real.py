@@ -48,8 +48,8 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
     """Track the capture and score it; returns a metrics row (mm) with notes (``wrist_abs``: mean world
     position error of the wrists, not root-aligned: what carries an object that is never observed)."""
     from anchorhoi_sim.bench.report import pose_errors
-    from anchorhoi_sim.compose import compose_from_joints, read_static_hoi, write_composed_scene
-    from anchorhoi_sim.contacts import extract_contacts, write_contacts
+    from anchorhoi_sim.compose import compose_static_hoi, read_static_hoi
+    from anchorhoi_sim.contacts import write_contacts
     from anchorhoi_sim.keypoints.camera import read_camera
     from anchorhoi_sim.objects import load_object
     from anchorhoi_sim.track.run import run_track
@@ -63,12 +63,9 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
     cam = read_camera(real / "camera.json")
     hoi = read_static_hoi(real / "static_hoi.json")
     asset = load_object(real / "object.obj", cache_dir=cache_dir)
-    pose = (hoi.object_position, hoi.object_quat) if hoi.object_position is not None else None
-    comp = compose_from_joints(hoi.joints3d, asset, object_pose=pose)
     scene = tmp / "scene"
-    write_composed_scene(comp, asset, scene, camera=cam, overwrite=True)
+    comp, cs = compose_static_hoi(hoi, asset, scene, interaction="carry", camera=cam, overwrite=True)
     model = mujoco.MjModel.from_xml_path(str(scene / "scene.xml"))
-    cs = extract_contacts(model, comp.qpos, comp.avatar, asset.mesh, interaction="carry")
     gt = np.load(real / "gt.npz")
     t0 = time.perf_counter()
     contacts, free = None, None

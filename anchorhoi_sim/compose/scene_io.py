@@ -48,6 +48,21 @@ def write_composed_scene(result: ComposeResult, asset, out: str | os.PathLike[st
                        provenance=prov)
 
 
+def compose_static_hoi(hoi, asset, out: str | os.PathLike[str], *, interaction: str, camera=None,
+                       overwrite: bool = False):
+    """Frame 0 from a static HOI (``StaticHOI``: 3D joints, object at its given pose), written as the
+    scene ``out`` (:func:`write_composed_scene`), and the contact keypoints of the composed static HOI
+    for ``interaction`` (``anchorhoi_sim.contacts.extract_contacts``). Returns
+    ``(ComposeResult, ContactSet)``."""
+    from anchorhoi_sim.compose.pipelines import compose_from_joints
+    from anchorhoi_sim.contacts import extract_contacts
+
+    comp = compose_from_joints(hoi.joints3d, asset, object_pose=hoi.object_pose)
+    write_composed_scene(comp, asset, out, camera=camera, overwrite=overwrite)
+    model = mujoco.MjModel.from_xml_path(str(Path(out) / "scene.xml"))
+    return comp, extract_contacts(model, comp.qpos, comp.avatar, asset.mesh, interaction=interaction)
+
+
 def set_static_keyframe(scene_dir: str | os.PathLike[str], qpos: ArrayLike) -> Path:
     """Rewrite ``<key name="static" qpos=...>`` of an existing ``scene_dir/scene.xml`` in place
     (validated by loading the edited scene; written to a temporary file and renamed)."""

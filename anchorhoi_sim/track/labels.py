@@ -12,8 +12,8 @@ Evidence (cost units of the objective, ``1/2 |r|^2``):
 * ``engaged_cost[t, g]``: robust keypoint cost of g's kinematic chain (e.g. shoulder, elbow, wrist)
   under E + g's contact cost under E, averaged over g's pairs so that a region sampled by many contact
   keypoints weighs as one contact (forcing a contact that is not there distorts the chain or
-  stretches the contact) + for a grasping group, the object-support cost under E where one hand
-  alone holds the object (it would have to float off the floor). Penetration under E is not used: it
+  stretches the contact) + for a grasping group, the object-support cost under E of the clearance
+  beyond ``lift_tol`` where one hand alone holds the object (it would have to float off the floor). Penetration under E is not used: it
   is shared by all groups and, with a few iterations, mostly reflects the unconverged solve;
 * ``released_cost[t, g]``: the same chain's keypoint cost under R.
 
