@@ -179,28 +179,27 @@ class OutlineTerms:
     """Silhouette rows of every frame (module docstring), vectorised over frames.
 
     Attributes: idx per frame the outline vertices (indices into the object points; empty where the
-    frame has no mask); r ``(T, N)`` the residual of every object point; g_world ``(T, N, 3)``
-    ``d r / d x`` (world; ``None`` without Jacobians); xw ``(T, N, 3)`` the points (m, world);
-    origin ``(T, 3)`` the object body's position.
+    frame has no mask); r ``(T, M)`` the residuals of frame t's outline vertices in its first
+    ``len(idx[t])`` columns (``M`` the longest outline; the rest is padding); g_world ``(T, M, 3)``
+    ``d r / d x`` (world) and g_rot ``(T, M, 3)`` ``(x - x_body) x g_world``, the factor of the
+    body's rotational Jacobian (both ``None`` without Jacobians).
     """
 
     idx: list[NDArray[np.int_]]
     r: NDArray[np.float64]
     g_world: NDArray[np.float64] | None
-    xw: NDArray[np.float64]
-    origin: NDArray[np.float64]
+    g_rot: NDArray[np.float64] | None
 
     def rows(self, model: mujoco.MjModel, data: mujoco.MjData, body: int, t: int, jac: bool
              ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
         """Frame ``t``'s residuals ``(n,)`` and Jacobian ``(n, nv)`` (``data``: that frame's kinematics
         and ``mj_comPos``). A point's Jacobian is ``jacp - [x - x_body]_x jacr`` of the body."""
-        i = self.idx[t]
+        n = len(self.idx[t])
         if not jac:
-            return self.r[t, i], None
+            return self.r[t, :n], None
         jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
         mujoco.mj_jacBody(model, data, jacp, jacr, body)
-        g = self.g_world[t, i]
-        return self.r[t, i], g @ jacp + np.cross(self.xw[t, i] - self.origin[t], g) @ jacr
+        return self.r[t, :n], self.g_world[t, :n] @ jacp + self.g_rot[t, :n] @ jacr
 
 
 def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDArray[np.float64],
@@ -208,7 +207,7 @@ def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDA
                   t: NDArray[np.float64], scale: float, sigma: float, jac: bool) -> OutlineTerms:
     """:class:`OutlineTerms` of the object ``points`` ``(N, 3)`` (body frame) at body poses ``(T, 3)``,
     ``(T, 9)``, against ``masks``; ``K, R, t``: pinhole camera (world -> camera);
-    ``scale = sqrt(lambda_mask)``; ``sigma`` px."""
+    ``scale = sqrt(lambda_mask)``; ``sigma`` px. Only the outline vertices are measured."""
     T = len(body_pos)
     xw = body_pos[:, None] + np.einsum("tij,nj->tni", body_mat.reshape(T, 3, 3), points)
     xc = xw @ R.T + t
@@ -223,11 +222,17 @@ def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDA
             continue
         hull = cv2.convexHull(u[f, keep].astype(np.float32), returnPoints=False).reshape(-1)
         idx.append(keep[hull])
+    M = max((len(i) for i in idx), default=0)
+    sel = np.zeros((T, max(M, 1)), dtype=int)              # padding repeats point 0, never read
+    for f, i in enumerate(idx):
+        sel[f, :len(i)] = i
+    rows_t = np.arange(T)[:, None]
+    xw, xc, z, u = xw[rows_t, sel], xc[rows_t, sel], z[rows_t, sel], u[rows_t, sel]
     d, grad = batched_sdf(masks.edges if len(masks.polygons) == T else polygon_edges(masks.polygons[:T]), u)
     s2 = sigma * sigma
     denom = d * d + s2
     r = scale * sigma * d / np.sqrt(denom)                             # GMoF-sqrt: r^2 = s^2 rho_GM(d)
-    g_world = None
+    g_world = g_rot = None
     if jac:
         dr_dd = scale * sigma * s2 / denom ** 1.5
         x, y = xc[..., 0], xc[..., 1]
@@ -235,7 +240,8 @@ def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDA
         g_cam = np.stack([gx * K[0, 0] / z, (gx * K[0, 1] + gy * K[1, 1]) / z,
                           -(gx * (K[0, 0] * x + K[0, 1] * y) + gy * K[1, 1] * y) / (z * z)], axis=-1)
         g_world = (dr_dd[..., None] * g_cam) @ R
-    return OutlineTerms(idx, r, g_world, xw, body_pos)
+        g_rot = np.cross(xw - body_pos[:, None], g_world)
+    return OutlineTerms(idx, r, g_world, g_rot)
 
 
 def positive_area(poly: NDArray[np.float64]) -> NDArray[np.float64]:
