@@ -173,6 +173,33 @@ def test_object_velocity_weight_follows_rest_flags(scene):
     assert rest > held                                           # released frames hold the object still
 
 
+def test_a_put_down_object_is_free_and_starts_on_the_floor(scene):
+    from anchorhoi_sim.track.labels import object_clearance
+    from anchorhoi_sim.track.run import fixed_object, labelled_start
+
+    _, model, cam = scene
+    T = 8
+    prob, q = _problem(model, cam, T=T)
+    labels = np.zeros((T, 2), np.uint8)
+    labels[2:5] = 1                                   # picked up at frame 2, let go after frame 4
+    fixed = fixed_object(prob, labels, rest_frames=1)
+    obj = prob.layout.object_dofs
+    assert fixed[:2, obj].all() and not fixed[2:, obj].any()   # known rest pose before the grasp only
+    assert not np.delete(fixed, obj, axis=1).any()              # never a human dof
+    assert fixed_object(prob, labels, rest_frames=3)[:3, obj].all()
+    q_held = q.copy()
+    q_held[:, prob.layout.object_qpos[2]] += 0.3                 # carried 30 cm up
+    start = labelled_start(prob, q_held, q, labels, object_on_floor=True)
+    lift = object_clearance(prob, start)
+    assert np.allclose(lift[5:], 0.0, atol=1e-9)                 # let go: lowered onto the floor,
+    assert np.allclose(start[5:, prob.layout.object_qpos[:2]], q_held[4, prob.layout.object_qpos[:2]])
+    assert lift[4] > 0.2                                         # still in the air where last held
+    assert np.allclose(start[2:5, prob.layout.object_qpos], q_held[2:5, prob.layout.object_qpos])
+    assert np.allclose(start[:2, prob.layout.object_qpos], prob.static_qpos[prob.layout.object_qpos])
+    kept = labelled_start(prob, q_held, q, labels)               # an object that did not start on the floor
+    assert np.allclose(kept[5:, prob.layout.object_qpos], q_held[4, prob.layout.object_qpos])
+
+
 def test_warm_start_follows_noiseless_keypoints(scene):
     from anchorhoi_sim.bench.render import render_keypoints
     from anchorhoi_sim.track.warmstart import sequential_warm_start

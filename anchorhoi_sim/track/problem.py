@@ -144,8 +144,8 @@ class TrackProblem:
             toe joints are pulled still); ``None`` = no stance rows.
         object_masks / object_outline: per-frame object mask outlines and the object's convex hull
             vertices for the silhouette term (:mod:`~anchorhoi_sim.track.silhouette`); ``None`` = no term.
-        fixed: ``(T, nv)`` dofs the solver never moves (a resting object's pose on frames where nothing
-            grasps it: the human cannot push it by penetration or drag it by a support contact).
+        fixed: ``(T, nv)`` dofs the solver never moves (the object's static pose on the frames before it
+            is first grasped: the human cannot push it by penetration or drag it by a support contact).
     """
 
     model: mujoco.MjModel

@@ -215,13 +215,18 @@ def object_rest(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[n
 
 
 def fixed_object(problem: TrackProblem, labels: NDArray[np.uint8], rest_frames: int = 0) -> NDArray[np.bool_]:
-    """``(T, nv)`` mask of the object dofs on frames where no grasping group holds the object, and on
-    the first ``rest_frames`` frames (the object still rests at its static pose,
-    :func:`~anchorhoi_sim.track.labels.object_rest_frames`)."""
+    """``(T, nv)`` mask of the object dofs on the frames before a grasping group first holds the object,
+    and on the first ``rest_frames`` frames: the object still rests at its static pose there
+    (:func:`~anchorhoi_sim.track.labels.object_rest_frames`). An object that nothing ever grasps is
+    fixed on every frame.
+
+    Once put down, the object stays free: where it rests is unknown (the start holds it where it was
+    last held, possibly in the air), so the object-support rows settle it on the floor and the
+    released velocity weight keeps it still."""
     fixed = np.zeros((problem.T, problem.nv), dtype=bool)
-    free = ~object_held(labels, problem.contact_groups)
-    free[:rest_frames] = True
-    fixed[np.ix_(free, problem.layout.object_dofs)] = True
+    held = object_held(labels, problem.contact_groups)
+    first = int(np.argmax(held)) if held.any() else problem.T
+    fixed[:max(first, rest_frames), problem.layout.object_dofs] = True
     return fixed
 
 
@@ -258,10 +263,11 @@ def rest_at_static_pose(problem: TrackProblem, qpos: NDArray[np.float64], rest: 
 
 
 def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free: NDArray[np.float64],
-                   labels: NDArray[np.uint8]) -> NDArray[np.float64]:
+                   labels: NDArray[np.uint8], object_on_floor: bool = False) -> NDArray[np.float64]:
     """Start of the final solve ``(T, nq)``: the all-engaged solution on frames where every group is
     engaged, the contact-free one elsewhere; the object follows the engaged solution while a grasping
-    group holds it and stays where it was last held (at rest) otherwise."""
+    group holds it and stays where it was last held (at rest) otherwise. An object that started on the
+    floor (``object_on_floor``) is lowered onto it where it was let go."""
     out = np.where(labels.all(axis=1)[:, None], q_engaged, q_free)
     oq = problem.layout.object_qpos
     held = object_held(labels, problem.contact_groups)
@@ -270,6 +276,10 @@ def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free
         if held[t]:
             pose = q_engaged[t, oq]
         out[t, oq] = pose
+    if object_on_floor and held.any():
+        let_go = ~held & (np.arange(len(out)) > int(np.argmax(held)))
+        if let_go.any():
+            out[let_go, oq[2]] -= object_clearance(problem, out[let_go])
     return out
 
 
@@ -283,7 +293,8 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
        object free (hypothesis "engaged", without human-object penetration pairs unless the object is
        static); labels by the hypothesis test with change points (:mod:`~anchorhoi_sim.track.labels`);
     3. final whole-sequence LM (up to ``iterations``, stops on relative cost decrease < 1e-3) with the
-       labels: engaged contacts pull, the released object is held still.
+       labels: engaged contacts pull; the object is fixed at its static pose until first grasped and,
+       once put down, rests (free, kept still and on its support).
     """
     from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
 
@@ -323,7 +334,7 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
             stages["hypothesis solve"] = time.perf_counter() - t1
             t1 = time.perf_counter()
             labels, _ = estimate_contact_labels(problem, hyp.qpos, q)
-            q = labelled_start(problem, hyp.qpos, q, labels)
+            q = labelled_start(problem, hyp.qpos, q, labels, on_floor)
             rest = object_rest_frames(problem)     # the final solve holds a resting object still
             q = rest_at_static_pose(problem, q, rest)
             stages["labels"] = time.perf_counter() - t1
