@@ -50,7 +50,7 @@ def _problem(model, cam, T=3, seed=0, conf=None):
 
 
 @pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
-                                   "ground", "stance", "object_support"])
+                                   "ground", "stance", "object_support", "foot_flat"])
 def test_block_jacobian_matches_finite_differences(scene, block):
     _, model, cam = scene
     prob, q = _problem(model, cam)
@@ -62,6 +62,23 @@ def test_block_jacobian_matches_finite_differences(scene, block):
     ev = evaluate(prob, q, jac=False, blocks=(block,))
     assert ev.costs[block] > 0, f"{block} rows must be active in the test configuration"
     assert jacobian_fd_error(prob, q, (block,)) < 1e-5
+
+
+def test_a_still_foot_is_pulled_flat_and_a_swinging_one_is_left_alone(scene):
+    _, model, cam = scene
+    prob, _ = _problem(model, cam, T=2)
+    q = np.tile(static_qpos(model), (2, 1))
+    q[:, model.joint("left_ankle_x").qposadr[0]] += 0.4          # left sole tilted ~23 degrees
+    prob.foot_ground = np.array([[1.0, 1.0], [0.0, 1.0]])        # frame 1: the left foot swings
+    ev = evaluate(prob, q, jac=False, blocks=("foot_flat",))
+    flat = evaluate(prob, np.tile(static_qpos(model), (2, 1)), jac=False, blocks=("foot_flat",))
+    assert flat.costs["foot_flat"] < 1e-12 < ev.costs["foot_flat"]   # the rest stance is flat
+    swing = dataclasses.replace(prob, foot_ground=np.array([[0.0, 1.0], [0.0, 1.0]]))
+    assert evaluate(swing, q, jac=False, blocks=("foot_flat",)).costs["foot_flat"] < 1e-12
+    only_flat = {**prob.weights, "keypoints": 0.0, "contact": 0.0, "prior": 0.0, "prior_ends": 0.0, "static": 0.0}
+    sol = levenberg_marquardt(dataclasses.replace(prob, weights=only_flat), q, max_iterations=10, progress=False)
+    tilt = evaluate(prob, sol.qpos, jac=False, blocks=("foot_flat",)).costs["foot_flat"]
+    assert tilt < 0.05 * ev.costs["foot_flat"]
 
 
 def test_rotation_prior_jacobian(scene):

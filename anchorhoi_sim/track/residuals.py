@@ -17,6 +17,8 @@ ground         sqrt(lambda_g w_t) GMoF-sqrt(d(floor, feet)), m (+ still feet) ps
 object_support sqrt(lambda_os w_t) d(floor, object hulls), m             n . J(hull point)
 stance         sqrt(lambda_st s_t) GMoF-sqrt(x_f(t+1) - x_f(t)), m       couples t, t+1 (mj_jacBody)
 mask           sqrt(lambda_m) GMoF-sqrt(sdf(outline vertex)), px         grad sdf . du/dx . J(vertex) (silhouette)
+foot_flat      sqrt(lambda_ff w_t) GMoF-sqrt((R_ankle u_rest)_xy), still  -[v]x jacr (mj_jacBody)
+               feet: the sole's tilt from the flat rest stance
 =============  ========================================================  =========================
 
 ``diff`` is ``mj_differentiatePos``; its Jacobians are -I / +I on linear dofs and ``mjd_subQuat``
@@ -597,6 +599,63 @@ def stance_block(problem: TrackProblem, pos: NDArray[np.float64], jacs: NDArray[
     return ts, r, Ja, Jb
 
 
+def rest_up_vectors(model: mujoco.MjModel) -> NDArray[np.float64]:
+    """``(2, 3)`` the directions, in the left / right ankle body's frame, that point up (world +z) in
+    the avatar's flat-footed rest stance (hinges at 0)."""
+    ids = stance_body_ids(model)[:, 0]
+    d = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, d)
+    return np.stack([d.xmat[b].reshape(3, 3)[2] for b in ids])          # R^T e_z = third row of R
+
+
+@dataclass
+class FootFlatTerms:
+    """Flat-foot rows of every frame: a planted foot's sole lies flat on the floor.
+
+    ``v = R u`` is the ankle body's rest "up" direction ``u`` in the world and ``e`` its horizontal
+    (x, y) part (``|e|`` = sine of the sole's tilt), robust ``r = sqrt(lambda_ff w) sigma e / sqrt(sigma^2 +
+    |e|^2)`` (a foot the flags wrongly call planted, e.g. on tiptoe, costs at most
+    ``lambda_ff sigma^2 / 2``). Attributes: w ``(T, 2)`` per foot weight (0: no rows); r ``(T, 2, 2)``;
+    v ``(T, 2, 3)``; dr ``(T, 2, 2, 2)`` ``d r / d e``.
+    """
+
+    w: NDArray[np.float64]
+    r: NDArray[np.float64]
+    v: NDArray[np.float64]
+    dr: NDArray[np.float64]
+
+    def rows(self, jacr: NDArray[np.float64] | None, t: int, side: int
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """Frame ``t``'s two rows for foot ``side`` and their Jacobian from the ankle body's rotational
+        Jacobian ``jacr`` ``(3, nv)``: ``d v = omega x v``, so ``d e = [[0, v_z, -v_y], [-v_z, 0, v_x]]
+        jacr dq``."""
+        if jacr is None:
+            return self.r[t, side], None
+        vx, vy, vz = self.v[t, side]
+        de = np.array([[0.0, vz, -vy], [-vz, 0.0, vx]]) @ jacr
+        return self.r[t, side], self.dr[t, side] @ de
+
+
+def foot_flat_terms(problem: TrackProblem, xmat: NDArray[np.float64], up: NDArray[np.float64]
+                    ) -> FootFlatTerms:
+    """:class:`FootFlatTerms` from the body orientations ``xmat`` ``(T, nbody, 9)`` and the rest up
+    directions ``up`` ``(2, 3)`` (:func:`rest_up_vectors`), on frames where ``problem.foot_ground``
+    grounds the foot (the image shows it still: it stands on the floor, so its sole is flat; the toe
+    height is no test, a foot wrongly tilted toes-up is what the rows correct)."""
+    T = len(xmat)
+    lam, sig = problem.weights.get("foot_flat", 0.0), problem.weights.get("foot_flat_sigma", 0.3)
+    w = lam * np.asarray(problem.foot_ground[:T], float)
+    ids = stance_body_ids(problem.model)[:, 0]
+    v = np.einsum("tsij,sj->tsi", xmat[:, ids].reshape(T, 2, 3, 3), up)
+    e = v[..., :2]
+    den = np.sqrt(sig * sig + (e * e).sum(axis=-1))[..., None]           # (T, 2, 1)
+    scale = np.sqrt(w)[..., None]
+    r = scale * sig * e / den
+    dr = scale[..., None] * sig * (np.eye(2) / den[..., None] - e[..., :, None] * e[..., None, :]
+                                   / den[..., None] ** 3)
+    return FootFlatTerms(w, r, v, dr)
+
+
 # --------------------------------------------------------------------------- penetration pairs
 
 def _sphere_near(problem: TrackProblem, scratch: dict) -> list[int]:
@@ -815,7 +874,8 @@ def contact_terms(problem: TrackProblem, xpos: NDArray[np.float64], xmat: NDArra
 def _frame_rows(contact: ContactTerms | None, extra: list[list[tuple[NDArray, NDArray | None]]], nv: int,
                 jac: bool) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]] | None]:
     """Per frame, the stacked rows ``(m_t,)`` and Jacobians ``(m_t, nv)``: engaged contacts, then the
-    ``extra`` ``(r, J)`` blocks of that frame in order (penetration, ground, object support, static)."""
+    ``extra`` ``(r, J)`` blocks of that frame in order (penetration, ground, object support, foot flat,
+    mask, static)."""
     contact_J = contact.row_jacobians() if contact is not None and jac else None
     frame_r: list[NDArray[np.float64]] = []
     frame_J: list[NDArray[np.float64]] | None = [] if jac else None
@@ -850,13 +910,13 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     """
     want = set(blocks) if blocks is not None else {"keypoints", "contact", "penetration", "accel",
                                                       "velocity", "prior", "static", "ground", "stance",
-                                                      "object_support", "mask"}
+                                                      "object_support", "mask", "foot_flat"}
     m, d, lay, w = problem.model, problem.data, problem.layout, problem.weights
     T, nv, K = len(qpos), m.nv, len(problem.site_ids)
     P = len(problem.contacts)
     site_J = np.zeros((T, K, 3, nv)) if jac else None
     costs = {"contact": 0.0, "penetration": 0.0, "static": 0.0, "ground": 0.0, "object_support": 0.0,
-             "mask": 0.0}
+             "mask": 0.0, "foot_flat": 0.0}
     use_mask = "mask" in want and problem.object_masks is not None and problem.object_outline is not None
     use_contact = bool(P) and "contact" in want
     use_pen = "penetration" in want
@@ -864,8 +924,10 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     stance_ids = stance_body_ids(m) if use_stance else None
     if use_stance and (stance_ids < 0).any():
         use_stance = False
+    use_flat = ("foot_flat" in want and problem.foot_ground is not None and problem.weights.get("foot_flat", 0.0) > 0
+                and bool((stance_body_ids(m) >= 0).all()))
     # pass 1: positions of every frame; the position-only parts of the blocks, vectorised over frames
-    poses = frame_poses(m, d, qpos, bodies=use_contact or use_stance or use_mask,
+    poses = frame_poses(m, d, qpos, bodies=use_contact or use_stance or use_mask or use_flat,
                         sites="keypoints" in want and K > 0, geoms=use_pen and len(problem.pen_pairs) > 0)
     site_pos = poses.site_xpos[:, problem.site_ids] if poses.site_xpos is not None else np.zeros((T, K, 3))
     stance_pos = poses.xpos[:, stance_ids] if use_stance else None
@@ -878,6 +940,8 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     outline = (outline_terms(problem.object_outline, problem.object_masks, poses.xpos[:, lay.object_body],
                              poses.xmat[:, lay.object_body], problem.K, problem.R, problem.t,
                              float(np.sqrt(w["mask"])), w["mask_sigma"], jac) if use_mask else None)
+    flat = foot_flat_terms(problem, poses.xmat, rest_up_vectors(m)) if use_flat else None
+    flat_ids = stance_body_ids(m)[:, 0] if use_flat else None
     near = (near_pairs(m, problem.pen_pairs, problem.pen_margin, poses.geom_xpos, poses.geom_xmat)
             if poses.geom_xpos is not None else [[] for _ in range(T)])
     # pass 2: what needs the frame's MuJoCo state (Jacobians, distance queries)
@@ -887,7 +951,8 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     stance_J = np.zeros((T, 2, 2, 3, nv)) if use_stance and jac else None
     stance_bodies = [(i, j, int(stance_ids[i, j])) for i in range(2) for j in range(2)] if use_stance else []
     extra: list[list[tuple[NDArray, NDArray | None]]] = [[] for _ in range(T)]   # penetration .. static rows
-    if jac or use_pen or use_mask or want & {"ground", "object_support", "static"}:
+    jacr = np.zeros((3, nv)) if use_flat and jac else None
+    if jac or use_pen or use_mask or use_flat or want & {"ground", "object_support", "static"}:
         for t in range(T):
             d.qpos[:] = qpos[t]
             mujoco.mj_kinematics(m, d)
@@ -916,6 +981,13 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                 if len(r_o):
                     costs["object_support"] += 0.5 * float(r_o @ r_o)
                     rows.append((r_o, J_o))
+            if use_flat:
+                for side in np.flatnonzero(flat.w[t] > 0):
+                    if jacr is not None:
+                        mujoco.mj_jacBody(m, d, None, jacr, int(flat_ids[side]))
+                    r_f, J_f = flat.rows(jacr, t, int(side))
+                    costs["foot_flat"] += 0.5 * float(r_f @ r_f)
+                    rows.append((r_f, J_f))
             if use_mask and len(outline.idx[t]):
                 r_m, J_m = outline.rows(m, d, lay.object_body, t, jac)
                 costs["mask"] += 0.5 * float(r_m @ r_m)
