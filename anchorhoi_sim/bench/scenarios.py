@@ -122,8 +122,8 @@ def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs
     if np.any(stance):
         prob.stance = np.asarray(stance, float)
         prob.weights.update(stance=1e8, stance_sigma=1.0)
-    return levenberg_marquardt(prob, script, max_iterations=iterations, ftol=1e-6, mu0=1e-4, max_step=1.0,
-                               progress=False).qpos
+    return levenberg_marquardt(prob, script, max_iterations=iterations, ftol=1e-6, good_fit=0.0, mu0=1e-4,
+                               max_step=1.0, progress=False).qpos
 
 
 def _pairs_from_frame(model: mujoco.MjModel, qpos: NDArray[np.float64], bodies: list[str],

@@ -10,8 +10,10 @@ Dofs in ``problem.fixed`` are frozen the same way on every iteration (held at th
 
 Each step is scaled down so that no dof moves more than ``max_step`` (rad or m) per iteration.
 
-Stopping: relative cost decrease below ``ftol``, step norm below ``xtol`` (tangent units), damping
-above ``mu_max`` (no descent possible), or ``max_iterations``; the reason is reported.
+Stopping: relative cost decrease below ``ftol`` on a step the quadratic model predicted well (gain
+ratio above ``good_fit``; a small decrease after a poorly predicted step says the model is off, not
+that the minimum is near), step norm below ``xtol`` (tangent units), damping above ``mu_max`` (no
+descent possible), or ``max_iterations``; the reason is reported.
 """
 
 from __future__ import annotations
@@ -244,8 +246,8 @@ def _active_bounds(problem: TrackProblem, qpos: NDArray[np.float64], g: NDArray[
 
 
 def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_iterations: int = 30,
-                        ftol: float = 1e-3, xtol: float = 1e-6, mu0: float = 1e-3, mu_max: float = 1e8,
-                        max_step: float = 0.5,
+                        ftol: float = 3e-3, good_fit: float = 0.25, xtol: float = 1e-6, mu0: float = 1e-3,
+                        mu_max: float = 1e8, max_step: float = 0.5,
                         progress: bool = True, desc: str = "track") -> SolveResult:
     """Minimise the tracking cost from ``qpos0`` ``(T, nq)``; deterministic for a given input."""
     from tqdm import tqdm
@@ -313,7 +315,7 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
             if not accepted:
                 reason = "step_norm" if log[-1]["step"] < xtol else "no_descent"
                 break
-            if rel < ftol:
+            if rel < ftol and rho > good_fit:
                 reason = "relative_cost_decrease"
                 break
             if snorm < xtol:
