@@ -599,13 +599,13 @@ def stance_block(problem: TrackProblem, pos: NDArray[np.float64], jacs: NDArray[
     return ts, r, Ja, Jb
 
 
-def rest_up_vectors(model: mujoco.MjModel) -> NDArray[np.float64]:
+def rest_up_vectors(model: mujoco.MjModel, data: mujoco.MjData) -> NDArray[np.float64]:
     """``(2, 3)`` the directions, in the left / right ankle body's frame, that point up (world +z) in
-    the avatar's flat-footed rest stance (hinges at 0)."""
+    the avatar's flat-footed rest stance (hinges at 0, ``qpos0``; ``data`` is overwritten)."""
     ids = stance_body_ids(model)[:, 0]
-    d = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, d)
-    return np.stack([d.xmat[b].reshape(3, 3)[2] for b in ids])          # R^T e_z = third row of R
+    data.qpos[:] = model.qpos0
+    mujoco.mj_kinematics(model, data)
+    return np.stack([data.xmat[b].reshape(3, 3)[2] for b in ids])       # R^T e_z = third row of R
 
 
 @dataclass
@@ -940,8 +940,9 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     outline = (outline_terms(problem.object_outline, problem.object_masks, poses.xpos[:, lay.object_body],
                              poses.xmat[:, lay.object_body], problem.K, problem.R, problem.t,
                              float(np.sqrt(w["mask"])), w["mask_sigma"], jac) if use_mask else None)
-    flat = foot_flat_terms(problem, poses.xmat, rest_up_vectors(m)) if use_flat else None
-    flat_ids = stance_body_ids(m)[:, 0] if use_flat else None
+    flat = foot_flat_terms(problem, poses.xmat, rest_up_vectors(m, d)) if use_flat else None
+    flat_ids = stance_body_ids(m)[:, 0].tolist() if use_flat else None
+    flat_sides = [[k for k in (0, 1) if wk[k] > 0] for wk in flat.w.tolist()] if use_flat else None
     near = (near_pairs(m, problem.pen_pairs, problem.pen_margin, poses.geom_xpos, poses.geom_xmat)
             if poses.geom_xpos is not None else [[] for _ in range(T)])
     # pass 2: what needs the frame's MuJoCo state (Jacobians, distance queries)
@@ -982,10 +983,10 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                     costs["object_support"] += 0.5 * float(r_o @ r_o)
                     rows.append((r_o, J_o))
             if use_flat:
-                for side in np.flatnonzero(flat.w[t] > 0):
+                for side in flat_sides[t]:
                     if jacr is not None:
-                        mujoco.mj_jacBody(m, d, None, jacr, int(flat_ids[side]))
-                    r_f, J_f = flat.rows(jacr, t, int(side))
+                        mujoco.mj_jacBody(m, d, None, jacr, flat_ids[side])
+                    r_f, J_f = flat.rows(jacr, t, side)
                     costs["foot_flat"] += 0.5 * float(r_f @ r_f)
                     rows.append((r_f, J_f))
             if use_mask and len(outline.idx[t]):
