@@ -98,10 +98,13 @@ def mask_outline(mask: NDArray, camera=None) -> NDArray[np.float64] | None:
     """Convex outline ``(K, 2)`` px (positive signed area) of the nonzero pixels of
     ``mask`` ``(H, W)``, undistorted with ``camera`` (OpenCV pinhole with ``K``, ``dist``) when given;
     ``None`` below :data:`MIN_MASK_PIXELS` pixels."""
-    binary = (np.asarray(mask) > 0).astype(np.uint8)
+    mask = np.asarray(mask)
+    binary = mask if mask.dtype == np.uint8 else (mask > 0).astype(np.uint8)   # OpenCV: nonzero = 1
     if cv2.countNonZero(binary) < MIN_MASK_PIXELS:
         return None
-    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    x, y, w, h = cv2.boundingRect(binary)                # trace the contours in the mask's box only
+    contours, _ = cv2.findContours(np.ascontiguousarray(binary[y:y + h, x:x + w]), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE, offset=(x, y))
     hull = cv2.convexHull(np.concatenate(contours)).reshape(-1, 2).astype(np.float64)
     # the outline runs through pixel centres, half a pixel inside the mask's edge: move it out
     hull = hull + 0.5 * np.sign(hull - hull.mean(axis=0))
