@@ -91,7 +91,10 @@ def register(subparsers) -> None:
     b.add_argument("--frames", type=bounded(int, 10, 3000), default=150, help="frames per scenario at 30 fps (default 150)")
     b.add_argument("--real", metavar="DIR", nargs="?", const="",
                    help="also score a real capture (default ../shared/real/plasticbox_000; skipped if absent)")
-    b.add_argument("--no-baselines", action="store_true", help="skip Adam / scipy baselines")
+    b.add_argument("--no-baselines", action="store_true",
+                   help="skip the baselines on the final objective: Adam, scipy least_squares, and our LM started "
+                        "at the ground truth (its loss ratio above 1: the objective, not the optimiser, prefers "
+                        "what the tracker found)")
     b.add_argument("--masks", action="store_true",
                    help="also render the object's masks (MuJoCo segmentation, 5%% of frames missing) and track "
                         "with the silhouette term (track --object-masks)")

@@ -95,6 +95,12 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
         lm_cost, lm_time = lm.cost, lm.seconds
         base_rows.append({"scenario": name, "frames": frames, "method": "LM (ours)", "cost": lm_cost,
                           "seconds": lm_time, "speedup": 1.0, "loss_ratio": 1.0})
+        # the same objective started at the ground truth: a lower cost there would blame the optimiser
+        # (a better minimum it missed), a higher one the objective (it prefers what we found)
+        truth = levenberg_marquardt(problem, sc.qpos, max_iterations=iterations, progress=False)
+        base_rows.append({"scenario": name, "frames": frames, "method": "LM from ground truth",
+                          "cost": truth.cost, "seconds": truth.seconds, "speedup": truth.seconds / lm_time,
+                          "loss_ratio": truth.cost / lm_cost})
         if adam_iterations:
             _, c, s = adam(problem, q0, iterations=adam_iterations)
             base_rows.append({"scenario": name, "frames": frames, "method": f"Adam-{adam_iterations}", "cost": c,
