@@ -130,6 +130,19 @@ def test_lm_decreases_cost_and_respects_limits(scene):
     assert res.reason in ("max_iterations", "relative_cost_decrease", "step_norm", "no_descent")
 
 
+def test_lm_stops_on_a_small_decrease_only_after_a_well_predicted_step(scene):
+    _, model, cam = scene
+    prob, q = _problem(model, cam, T=8)
+    loose = levenberg_marquardt(prob, q, max_iterations=40, ftol=0.5, good_fit=0.0, progress=False)
+    assert loose.reason == "relative_cost_decrease"          # any accepted step below 50 % stops it
+    strict = levenberg_marquardt(prob, q, max_iterations=40, ftol=0.5, good_fit=1e9, progress=False)
+    assert strict.reason != "relative_cost_decrease"         # no step is predicted that well
+    assert strict.cost <= loose.cost
+    for res in (loose, strict):
+        accepted = [e for e in res.log[1:] if e["accepted"]]
+        assert all(b["cost"] < a["cost"] for a, b in zip([res.log[0]] + accepted, accepted))
+
+
 def test_zero_confidence_sequence_is_smooth_and_warns(scene):
     from anchorhoi_sim.track.run import track
 
