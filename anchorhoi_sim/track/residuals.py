@@ -562,6 +562,18 @@ def stance_weights(model: mujoco.MjModel, qpos: NDArray[np.float64],
     return (low[:-1] & low[1:]).astype(float)
 
 
+def gmof_vector(v: NDArray[np.float64], sigma: float, scale: NDArray[np.float64]
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Geman-McClure square root of vectors ``v`` ``(..., k)``: ``r = scale sigma v / sqrt(sigma^2 +
+    |v|^2)`` (``|r|^2 = scale^2 rho_GM(|v|)``) and ``d r / d v`` ``(..., k, k)``; ``scale``
+    broadcasts against ``v``."""
+    den = np.sqrt(sigma * sigma + np.einsum("...i,...i->...", v, v))[..., None]
+    r = scale * sigma * v / den
+    dr = scale[..., None] * sigma * (np.eye(v.shape[-1]) / den[..., None] - v[..., :, None] * v[..., None, :]
+                                     / den[..., None] ** 3)
+    return r, dr
+
+
 def stance_block(problem: TrackProblem, pos: NDArray[np.float64], jacs: NDArray[np.float64] | None
                  ) -> tuple[NDArray[np.int_], NDArray[np.float64], NDArray[np.float64] | None,
                             NDArray[np.float64] | None]:
@@ -587,25 +599,22 @@ def stance_block(problem: TrackProblem, pos: NDArray[np.float64], jacs: NDArray[
     # both feet of an interval in one block of 12 rows (side, joint, xyz); an unplanted side has weight 0
     scale = np.sqrt(lam * W[ts])[:, :, None, None]                       # (n, 2, 1, 1)
     v = pos[ts + 1] - pos[ts]                                            # (n, 2 sides, 2 joints, 3)
-    den = np.sqrt(sig * sig + np.einsum("nsji,nsji->nsj", v, v))[..., None]
-    r = (scale * sig * v / den).reshape(n, 12)
+    r, dr = gmof_vector(v, sig, scale)                                   # dr: (n, 2, 2, 3, 3)
+    r = r.reshape(n, 12)
     if jacs is None:
         return ts, r, None, None
-    # d r / d v per joint: scale sigma (I / den - v v^T / den^3), (n, 2, 2, 3, 3)
-    dr = scale[..., None] * sig * (np.eye(3) / den[..., None] - v[..., :, None] * v[..., None, :]
-                                   / den[..., None] ** 3)
     Jb = np.einsum("nsjab,nsjbv->nsjav", dr, jacs[ts + 1]).reshape(n, 12, nv)
     Ja = -np.einsum("nsjab,nsjbv->nsjav", dr, jacs[ts]).reshape(n, 12, nv)
     return ts, r, Ja, Jb
 
 
-def rest_up_vectors(model: mujoco.MjModel, data: mujoco.MjData) -> NDArray[np.float64]:
-    """``(2, 3)`` the directions, in the left / right ankle body's frame, that point up (world +z) in
-    the avatar's flat-footed rest stance (hinges at 0, ``qpos0``; ``data`` is overwritten)."""
-    ids = stance_body_ids(model)[:, 0]
+def rest_up_vectors(model: mujoco.MjModel, data: mujoco.MjData, bodies: NDArray[np.int_]
+                    ) -> NDArray[np.float64]:
+    """``(len(bodies), 3)`` the directions, in each body's frame, that point up (world +z) in the
+    avatar's flat-footed rest stance (hinges at 0, ``qpos0``; ``data`` is overwritten)."""
     data.qpos[:] = model.qpos0
     mujoco.mj_kinematics(model, data)
-    return np.stack([data.xmat[b].reshape(3, 3)[2] for b in ids])       # R^T e_z = third row of R
+    return np.stack([data.xmat[b].reshape(3, 3)[2] for b in bodies])    # R^T e_z = third row of R
 
 
 @dataclass
@@ -636,23 +645,18 @@ class FootFlatTerms:
         return self.r[t, side], self.dr[t, side] @ de
 
 
-def foot_flat_terms(problem: TrackProblem, xmat: NDArray[np.float64], up: NDArray[np.float64]
-                    ) -> FootFlatTerms:
-    """:class:`FootFlatTerms` from the body orientations ``xmat`` ``(T, nbody, 9)`` and the rest up
-    directions ``up`` ``(2, 3)`` (:func:`rest_up_vectors`), on frames where ``problem.foot_ground``
-    grounds the foot (the image shows it still: it stands on the floor, so its sole is flat; the toe
-    height is no test, a foot wrongly tilted toes-up is what the rows correct)."""
+def foot_flat_terms(problem: TrackProblem, xmat: NDArray[np.float64], ankles: NDArray[np.int_],
+                    up: NDArray[np.float64]) -> FootFlatTerms:
+    """:class:`FootFlatTerms` from the body orientations ``xmat`` ``(T, nbody, 9)``, the left / right
+    ankle body ids ``ankles`` ``(2,)`` and their rest up directions ``up`` ``(2, 3)``
+    (:func:`rest_up_vectors`), on frames where ``problem.foot_ground`` grounds the foot (the image
+    shows it still: it stands on the floor, so its sole is flat; the toe height is no test, a foot
+    wrongly tilted toes-up is what the rows correct)."""
     T = len(xmat)
     lam, sig = problem.weights.get("foot_flat", 0.0), problem.weights.get("foot_flat_sigma", 0.3)
     w = lam * np.asarray(problem.foot_ground[:T], float)
-    ids = stance_body_ids(problem.model)[:, 0]
-    v = np.einsum("tsij,sj->tsi", xmat[:, ids].reshape(T, 2, 3, 3), up)
-    e = v[..., :2]
-    den = np.sqrt(sig * sig + (e * e).sum(axis=-1))[..., None]           # (T, 2, 1)
-    scale = np.sqrt(w)[..., None]
-    r = scale * sig * e / den
-    dr = scale[..., None] * sig * (np.eye(2) / den[..., None] - e[..., :, None] * e[..., None, :]
-                                   / den[..., None] ** 3)
+    v = np.einsum("tsij,sj->tsi", xmat[:, ankles].reshape(T, 2, 3, 3), up)
+    r, dr = gmof_vector(v[..., :2], sig, np.sqrt(w)[..., None])
     return FootFlatTerms(w, r, v, dr)
 
 
@@ -920,12 +924,11 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     use_mask = "mask" in want and problem.object_masks is not None and problem.object_outline is not None
     use_contact = bool(P) and "contact" in want
     use_pen = "penetration" in want
-    use_stance = "stance" in want and problem.stance is not None
-    stance_ids = stance_body_ids(m) if use_stance else None
-    if use_stance and (stance_ids < 0).any():
-        use_stance = False
+    stance_ids = stance_body_ids(m)                  # (side, ankle | toe); -1 where the model lacks one
+    has_feet = bool((stance_ids >= 0).all())
+    use_stance = "stance" in want and problem.stance is not None and has_feet
     use_flat = ("foot_flat" in want and problem.foot_ground is not None and problem.weights.get("foot_flat", 0.0) > 0
-                and bool((stance_body_ids(m) >= 0).all()))
+                and has_feet)
     # pass 1: positions of every frame; the position-only parts of the blocks, vectorised over frames
     poses = frame_poses(m, d, qpos, bodies=use_contact or use_stance or use_mask or use_flat,
                         sites="keypoints" in want and K > 0, geoms=use_pen and len(problem.pen_pairs) > 0)
@@ -940,8 +943,9 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     outline = (outline_terms(problem.object_outline, problem.object_masks, poses.xpos[:, lay.object_body],
                              poses.xmat[:, lay.object_body], problem.K, problem.R, problem.t,
                              float(np.sqrt(w["mask"])), w["mask_sigma"], jac) if use_mask else None)
-    flat = foot_flat_terms(problem, poses.xmat, rest_up_vectors(m, d)) if use_flat else None
-    flat_ids = stance_body_ids(m)[:, 0].tolist() if use_flat else None
+    ankles = stance_ids[:, 0]
+    flat = foot_flat_terms(problem, poses.xmat, ankles, rest_up_vectors(m, d, ankles)) if use_flat else None
+    flat_ids = ankles.tolist()
     flat_sides = [[k for k in (0, 1) if wk[k] > 0] for wk in flat.w.tolist()] if use_flat else None
     near = (near_pairs(m, problem.pen_pairs, problem.pen_margin, poses.geom_xpos, poses.geom_xmat)
             if poses.geom_xpos is not None else [[] for _ in range(T)])
