@@ -65,7 +65,7 @@ def register(subparsers) -> None:
     t = subparsers.add_parser("track", help="track anchor keypoints into a physically checked motion",
                               description="Whole-sequence constrained least squares (Levenberg-Marquardt): "
                               "robust keypoint reprojection, anchor contacts with per-frame engaged/released "
-                              "labels, MuJoCo penetration (object, floor, self), planted feet, a resting or "
+                              "labels, MuJoCo penetration (object, floor, self), planted feet flat on the floor, a resting or "
                               "supported object, smoothness, hinge limits as bounds; with --object-masks the object's outline on "
                               "its masks. Writes RUN/motion.npz, "
                               "RUN/scene/ and RUN/solver_log.json (complete or absent).")

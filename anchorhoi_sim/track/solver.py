@@ -137,8 +137,8 @@ class BlockCholesky:
               frozen: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
         """``x`` ``(T, n)`` for the blocks ``D`` ``(T, n, n)``, ``B1`` = H[t, t+1], ``B2`` = H[t, t+2]
         and ``b`` ``(T, n)``; ``damping`` ``(T, n)`` is added to the diagonal of ``D``; on ``frozen``
-        ``(T, n)`` dofs the rows and columns of H count as 0 with a unit pivot (``D`` and ``B2`` are
-        not modified). Raises :class:`NotPositiveDefinite` if a pivot block is not positive definite."""
+        ``(T, n)`` dofs the rows and columns of H count as 0 with a unit pivot (``D``, ``B1`` and ``B2``
+        are not modified). Raises :class:`NotPositiveDefinite` if a pivot block is not positive definite."""
         if D.shape[:2] != self.shape:
             raise ValueError(f"system of shape {D.shape[:2]}, solver built for {self.shape}")
         self._factor(D, B1, B2, damping, frozen)
