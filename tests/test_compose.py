@@ -162,6 +162,26 @@ def test_joints3d_fit_is_near_exact_and_removes_penetration(truth, box):
     assert hit.metrics["joint_error_mm_mean"] < 25.0
 
 
+def test_joints3d_mannequin_keeps_the_skeleton_hip_width_and_collars(box):
+    """A person whose hips sit closer together (and whose collars sit lower) than the nominal
+    skeleton: the mannequin built from the posed joints takes those offsets, so the fit is exact
+    (with nominal directions and only the bone lengths the hips were ~20 mm off)."""
+    narrow = mannequin(bone_offsets={"left_hip": [0.01, 0.062, -0.104], "right_hip": [0.01, -0.068, -0.110],
+                                     "left_collar": [-0.02, 0.08, 0.11], "right_collar": [-0.02, -0.08, 0.11]})
+    far = (np.array([2.0, 1.5, 0.14]), np.array([1.0, 0, 0, 0]))
+    model = C.build_scene_model(narrow, box, far)
+    joints = _joints_of(model, posed(model, POSE, yaw=1.1), narrow.joint_names)
+    res = C.compose_from_joints(joints, box, object_pose=far)
+    assert res.metrics["joint_error_mm_max"] < 2.0
+    hips = [res.avatar.joint_index(n) for n in ("left_hip", "right_hip")]
+    truth_hips = [narrow.joint_index(n) for n in ("left_hip", "right_hip")]
+    width = np.linalg.norm(np.subtract(*res.avatar.joints[hips]))
+    assert width == pytest.approx(np.linalg.norm(np.subtract(*narrow.joints[truth_hips])), abs=1e-6)
+    # the offsets travel with the avatar: a rescaled rebuild is exactly similar
+    twice = C.rescale_avatar(res.avatar, 2.0)
+    assert np.allclose(twice.joints - twice.joints[0], 2.0 * (res.avatar.joints - res.avatar.joints[0]), atol=1e-9)
+
+
 def test_real_static_hoi(real_dir, hull_cache):
     hoi = C.read_static_hoi(real_dir / "static_hoi.json")
     asset = load_object(real_dir / "object.obj", cache_dir=hull_cache)
@@ -169,7 +189,7 @@ def test_real_static_hoi(real_dir, hull_cache):
     model = C.build_scene_model(res.avatar, asset, res.object_pose)
     names = [n for n in res.avatar.joint_names if n in hoi.joints3d]
     err = np.linalg.norm(C.body_positions(model, res.qpos, names) - np.array([hoi.joints3d[n] for n in names]), axis=1)
-    assert 1000 * err.mean() < 15.0
+    assert 1000 * err.mean() < 2.0 and 1000 * err.max() < 5.0     # the mannequin takes the capture's hip width
     pen_obj, _ = C.penetration_depths(model, res.qpos, res.avatar.joint_names)
     assert pen_obj <= 0.005
     assert np.allclose(res.object_pose[0], hoi.object_position)

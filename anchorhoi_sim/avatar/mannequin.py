@@ -6,7 +6,10 @@ distance to the primitives: a vertex belongs to the primitive it lies on and ble
 of other joints within a few centimetres.
 
 It is parameterised by height (uniform scaling of the nominal 1.75 m skeleton), by bone lengths, or
-by a posed skeleton (world joint positions keyed by SMPL-X name, from which bone lengths are taken).
+by a posed skeleton (world joint positions keyed by SMPL-X name): bone lengths are taken from it, and
+the joints that ride rigidly on one parent body (:data:`RIGID_GROUPS`: the hips and the lower spine on
+the pelvis, the neck and the collars on the upper spine) keep the skeleton's offsets too (its hip
+width, not the nominal one), rotated into the rest frame.
 """
 
 from __future__ import annotations
@@ -33,6 +36,11 @@ SKIN_BLEND = 0.012
 CIRCULAR_SEGMENTS = 28
 #: Longest surface edge after refinement, metres (at 1.75 m), so the skin bends smoothly.
 EDGE_LENGTH = 0.03
+#: Joints rigidly attached to one parent body (their offsets from it move together in every pose).
+RIGID_GROUPS: dict[str, tuple[str, ...]] = {
+    "pelvis": ("left_hip", "right_hip", "spine1"),
+    "spine3": ("neck", "left_collar", "right_collar"),
+}
 
 
 @dataclass(frozen=True)
@@ -121,9 +129,11 @@ def _skin_weights(vertices: NDArray[np.float64], prims: list, joint_names: tuple
     return w / w.sum(axis=1, keepdims=True)
 
 
-def _joints_from_bone_lengths(bone_lengths: Mapping[str, float], height: float) -> NDArray[np.float64]:
+def _joints_from_bone_lengths(bone_lengths: Mapping[str, float], height: float,
+                              bone_offsets: Mapping[str, object] | None = None) -> NDArray[np.float64]:
     """Rest joints with the nominal bone directions and the given lengths (metres, keyed by the
-    child joint's SMPL-X name); bones not given keep the nominal length scaled to ``height``."""
+    child joint's SMPL-X name); bones not given keep the nominal length scaled to ``height``.
+    ``bone_offsets`` (rest-frame vectors from the parent joint, m) replace direction and length."""
     nominal = nominal_rest_joints(height)
     joints = nominal.copy()
     for j, name in enumerate(BODY_JOINT_NAMES):
@@ -131,7 +141,12 @@ def _joints_from_bone_lengths(bone_lengths: Mapping[str, float], height: float) 
         if p < 0:
             continue
         offset = nominal[j] - nominal[p]
-        if name in bone_lengths:
+        if bone_offsets and name in bone_offsets:
+            offset = np.asarray(bone_offsets[name], dtype=float)
+            length = float(np.linalg.norm(offset)) if offset.shape == (3,) else float("nan")
+            if not np.isfinite(length) or not 0.005 <= length <= 1.5:
+                raise InputError("bone offsets", f"bone '{name}' has implausible offset {bone_offsets[name]!r}")
+        elif name in bone_lengths:
             length = float(bone_lengths[name])
             if not np.isfinite(length) or not 0.005 <= length <= 1.5:
                 raise InputError("bone lengths", f"bone '{name}' has implausible length {length!r} m")
@@ -159,6 +174,29 @@ def bone_lengths_from_skeleton(positions: Mapping[str, object], source: str = "s
     return lengths
 
 
+def rigid_offsets_from_skeleton(positions: Mapping[str, NDArray[np.float64]]) -> dict[str, NDArray[np.float64]]:
+    """Rest-frame offsets (m, keyed by child joint) of the :data:`RIGID_GROUPS` joints from their
+    parent: the skeleton's offsets rotated back by the rotation that best aligns the nominal rest
+    offsets with them (Kabsch), so the parent body posed by that rotation reproduces them exactly.
+    Groups with a missing joint, or whose offsets are collinear, are left out (nominal directions)."""
+    nominal = nominal_rest_joints(NOMINAL_HEIGHT)
+    index = {n: i for i, n in enumerate(BODY_JOINT_NAMES)}
+    out: dict[str, NDArray[np.float64]] = {}
+    for parent, kids in RIGID_GROUPS.items():
+        if parent not in positions or any(k not in positions for k in kids):
+            continue
+        seen = np.array([positions[k] - positions[parent] for k in kids], dtype=float)      # (3, 3)
+        rest = np.array([nominal[index[k]] - nominal[index[parent]] for k in kids])
+        if np.linalg.matrix_rank(seen, tol=1e-3 * max(np.abs(seen).max(), 1e-12)) < 2:
+            continue
+        U, _, Vt = np.linalg.svd(rest.T @ seen)
+        d = np.sign(np.linalg.det(Vt.T @ U.T))
+        R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T        # argmin sum |R rest_k - seen_k|^2
+        for k, v in zip(kids, seen):
+            out[k] = R.T @ v
+    return out
+
+
 def _height_scale(lengths: Mapping[str, float]) -> float:
     """Overall size factor implied by bone lengths (median ratio to the nominal skeleton)."""
     nominal = nominal_rest_joints(NOMINAL_HEIGHT)
@@ -171,7 +209,8 @@ def _height_scale(lengths: Mapping[str, float]) -> float:
 
 
 def mannequin(height: float = NOMINAL_HEIGHT, bone_lengths: Mapping[str, float] | None = None,
-              skeleton: Mapping[str, object] | None = None) -> RiggedAvatar:
+              skeleton: Mapping[str, object] | None = None,
+              bone_offsets: Mapping[str, object] | None = None) -> RiggedAvatar:
     """Build the mannequin.
 
     Args:
@@ -179,7 +218,11 @@ def mannequin(height: float = NOMINAL_HEIGHT, bone_lengths: Mapping[str, float] 
             given for only some bones).
         bone_lengths: metres per bone, keyed by the child joint's SMPL-X name (e.g. ``left_knee`` is
             the thigh).
-        skeleton: world joint positions ``{name: (x, y, z)}``; bone lengths are taken from it.
+        skeleton: world joint positions ``{name: (x, y, z)}`` in any pose; bone lengths are taken
+            from it, and the offsets of the joints in :data:`RIGID_GROUPS`
+            (:func:`rigid_offsets_from_skeleton`).
+        bone_offsets: rest-frame offsets from the parent joint (m, keyed by child joint name) that
+            replace the nominal direction and the length of those bones (as recorded in ``source``).
 
     Returns:
         A :class:`RiggedAvatar` in T-pose, Z-up, facing +X, feet on z = 0.
@@ -188,9 +231,11 @@ def mannequin(height: float = NOMINAL_HEIGHT, bone_lengths: Mapping[str, float] 
         raise InputError("mannequin", f"height {height!r} m is outside 0.5-2.5 m")
     if skeleton is not None:
         bone_lengths = bone_lengths_from_skeleton(skeleton)
-    if bone_lengths:
+        bone_offsets = rigid_offsets_from_skeleton({n: np.asarray(v, dtype=float) for n, v in skeleton.items()})
+    if bone_lengths or bone_offsets:
+        bone_lengths = dict(bone_lengths or {})
         size = _height_scale(bone_lengths)
-        joints = _joints_from_bone_lengths(bone_lengths, NOMINAL_HEIGHT * size)
+        joints = _joints_from_bone_lengths(bone_lengths, NOMINAL_HEIGHT * size, bone_offsets)
     else:
         size = height / NOMINAL_HEIGHT
         joints = nominal_rest_joints(height)
@@ -221,5 +266,7 @@ def mannequin(height: float = NOMINAL_HEIGHT, bone_lengths: Mapping[str, float] 
         faces=faces,
         weights=weights,
         source={"kind": "mannequin", "size_factor": size,
-                "bone_lengths": dict(bone_lengths) if bone_lengths else None},
+                "bone_lengths": dict(bone_lengths) if bone_lengths else None,
+                "bone_offsets": ({k: [float(x) for x in np.asarray(v, dtype=float)] for k, v in bone_offsets.items()}
+                                 if bone_offsets else None)},
     )

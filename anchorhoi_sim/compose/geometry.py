@@ -30,8 +30,10 @@ def rescale_avatar(avatar: RiggedAvatar, s: float) -> RiggedAvatar:
         from anchorhoi_sim.avatar.mannequin import mannequin
 
         bones = avatar.source.get("bone_lengths")
-        if bones:
-            return mannequin(bone_lengths={k: v * s for k, v in bones.items()})
+        offsets = avatar.source.get("bone_offsets") or {}
+        if bones or offsets:
+            return mannequin(bone_lengths={k: v * s for k, v in (bones or {}).items()},
+                             bone_offsets={k: [x * s for x in v] for k, v in offsets.items()})
         return mannequin(height=NOMINAL_HEIGHT * float(avatar.source.get("size_factor", 1.0)) * s)
     return replace(avatar, joints=avatar.joints * s, vertices=avatar.vertices * s,
                    rest_offset=avatar.rest_offset * s, source={**avatar.source, "uniform_scale": float(s)})
