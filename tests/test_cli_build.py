@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -51,6 +52,34 @@ def test_skeleton_option_sets_bone_lengths(tmp_path):
     expect = np.linalg.norm(np.subtract(long_legs["left_knee"], long_legs["left_hip"]))
     assert thigh == pytest.approx(expect, abs=1e-6)
     assert thigh > np.linalg.norm(mannequin().joints[4] - mannequin().joints[1]) + 0.04
+
+
+def test_a_posed_skeleton_keeps_its_hip_width_and_later_commands_rebuild_it(tmp_path):
+    """A skeleton in any pose (here turned 90 degrees, hips 40 mm closer than nominal): the scene's
+    hips are as far apart as the skeleton's, and ``contacts`` rebuilds that avatar from the manifest."""
+    from anchorhoi_sim.avatar.mannequin import mannequin
+    from anchorhoi_sim.cli_anchors import _DEFAULT_AVATAR, _scene_avatar
+
+    base = mannequin()
+    names = list(base.joint_names)
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    joints = base.joints.copy()
+    for side in ("left_hip", "right_hip"):
+        i = names.index(side)
+        joints[i, 1] -= np.sign(joints[i, 1]) * 0.02
+    skel = tmp_path / "skel.json"
+    skel.write_text(json.dumps({"human": {"joints3d": {n: list(turn @ p) for n, p in zip(names, joints)}}}))
+    out = tmp_path / "scene"
+    assert _build(tmp_path, "--skeleton", str(skel), "--out", str(out)) == 0
+    model = mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
+    width = np.linalg.norm(model.body("left_hip").pos - model.body("right_hip").pos)
+    expect = np.linalg.norm(joints[names.index("left_hip")] - joints[names.index("right_hip")])
+    assert width == pytest.approx(expect, abs=1e-6)
+    assert width < np.linalg.norm(base.joints[names.index("left_hip")] - base.joints[names.index("right_hip")]) - 0.03
+    no_options = argparse.Namespace(avatar=_DEFAULT_AVATAR, skeleton=None, bone_lengths=None, smplx_model=None,
+                                    betas=None)
+    rebuilt = _scene_avatar(out, no_options)
+    assert np.allclose(rebuilt.joints, mannequin(skeleton={n: list(turn @ p) for n, p in zip(names, joints)}).joints)
 
 
 @pytest.mark.parametrize("case", ["missing_mesh", "mm_mesh", "bad_camera", "bad_avatar", "user_dir"])

@@ -147,7 +147,10 @@ def write_scene(avatar: RiggedAvatar, asset, out_dir: str | Path, *, camera=None
     manifest = {
         "avatar": {"name": avatar.name, "rest_offset_m": [float(v) for v in avatar.rest_offset],
                    "rest_pelvis_m": [float(v) for v in avatar.joints[0]],
-                   **{k: v for k, v in avatar.source.items() if isinstance(v, (str, int, float, bool, list))}},
+                   **{k: v for k, v in avatar.source.items() if isinstance(v, (str, int, float, bool, list))},
+                   # a mannequin's bone lengths and offsets: later commands rebuild the same avatar
+                   **{k: avatar.source[k] for k in ("bone_lengths", "bone_offsets")
+                      if avatar.name == "mannequin" and avatar.source.get(k)}},
         "object": {k: v for k, v in asset.source.items() if isinstance(v, (str, int, float, bool, list))},
         "human_density": density, "human_total_mass": total_mass, "human_collision": collision,
         "joint_convention": "3 hinges per joint, intrinsic Euler order per joint (see human.xml joint order); "
