@@ -72,8 +72,8 @@ def _scene_avatar(scene_dir: Path, args: argparse.Namespace):
         from anchorhoi_sim.avatar.mannequin import mannequin
         from anchorhoi_sim.avatar.skeleton import NOMINAL_HEIGHT
 
-        lengths = info.get("bone_lengths") or manifest.get("avatar_bone_lengths")
-        offsets = info.get("bone_offsets") or manifest.get("avatar_bone_offsets")
+        lengths = info.get("bone_lengths") or manifest.get("avatar_bone_lengths")   # (older composed scenes)
+        offsets = info.get("bone_offsets")
         if lengths or offsets:
             return mannequin(bone_lengths=lengths, bone_offsets=offsets)
         return mannequin(height=NOMINAL_HEIGHT * float(info.get("size_factor", 1.0)))

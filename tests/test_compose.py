@@ -378,7 +378,8 @@ def test_cli_compose_static_hoi(truth, tmp_path, capsys):
     assert 1000 * err.mean() < 3.0
     assert np.allclose(qk[-7:], [2.0, 1.5, 0.14, 1, 0, 0, 0])
     manifest = json.loads((out / "anchorhoi_sim.json").read_text())
-    assert manifest["compose"]["mode"] == "joints3d" and "avatar_bone_lengths" in manifest
+    assert manifest["compose"]["mode"] == "joints3d" and manifest["avatar"]["bone_lengths"]
+    assert manifest["avatar"]["bone_offsets"]["left_hip"]
     # The contacts command rebuilds the same avatar from the manifest (bone lengths) without options.
     assert _cli(["contacts", "--scene", str(out), "--interaction", "hold",
                               "--out", str(tmp_path / "c.json")]) == 0

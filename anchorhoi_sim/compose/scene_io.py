@@ -33,17 +33,11 @@ def write_composed_scene(result: ComposeResult, asset, out: str | os.PathLike[st
                          density: float | None = 1000.0, total_mass: float | None = None,
                          overwrite: bool = False, provenance: dict | None = None):
     """Write a new scene directory whose ``static`` keyframe is the composed frame 0 (complete or
-    absent). The manifest records the fit metrics and, for a mannequin, its bone lengths and offsets
-    so later commands can rebuild the same avatar."""
+    absent). The manifest records the fit metrics (and, in ``avatar``, a mannequin's bone lengths and
+    offsets, so later commands can rebuild the same avatar)."""
     from anchorhoi_sim.model.scene import write_scene
 
     prov = {"compose": jsonable(result.metrics)}
-    bones = result.avatar.source.get("bone_lengths") if result.avatar.name == "mannequin" else None
-    if bones:
-        prov["avatar_bone_lengths"] = {k: float(v) for k, v in bones.items()}
-    offsets = result.avatar.source.get("bone_offsets") if result.avatar.name == "mannequin" else None
-    if offsets:
-        prov["avatar_bone_offsets"] = {k: [float(x) for x in v] for k, v in offsets.items()}
     if provenance:
         prov.update(provenance)
     return write_scene(result.avatar, asset, out, camera=camera, density=density, total_mass=total_mass,
