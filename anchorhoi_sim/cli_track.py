@@ -54,6 +54,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             cols = [c for c in TRACK_COLUMNS if c[0] in ("scenario", "frames", "mpjpe", "pa_mpjpe", "obj_pos",
                                                             "seconds", "fps")]
             cols.insert(5, ("wrist_abs", "wrist (world) mm", "{:.1f}"))
+            cols.insert(2, ("compose_mm", "frame-0 fit mm", "{:.2f}"))
             print("\nreal capture\n" + format_table([r], cols) + f"\nnotes: {r['notes']}")
     return 0
 

@@ -46,7 +46,8 @@ def _first_touch_pairs(model, qpos, avatar, mesh, touch_tol: float):
 def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | None = None, cache_dir=None,
                iterations: int = 25, touch_tol: float = 0.03, progress: bool = True) -> dict:
     """Track the capture and score it; returns a metrics row (mm) with notes (``wrist_abs``: mean world
-    position error of the wrists, not root-aligned: what carries an object that is never observed)."""
+    position error of the wrists, not root-aligned: what carries an object that is never observed;
+    ``compose_mm``: mean joint error of the avatar composed to the static HOI's joints)."""
     from anchorhoi_sim.bench.report import pose_errors
     from anchorhoi_sim.compose import compose_static_hoi, read_static_hoi
     from anchorhoi_sim.contacts import write_contacts
@@ -110,6 +111,6 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
     wrist_abs = 1000 * float(np.linalg.norm(P[:, wrists] - G[:, wrists], axis=2).mean()) if wrists else float("nan")
     (tmp / "notes.json").write_text(json.dumps(notes))
     return {"scenario": f"real:{real.name}", "frames": T, "mpjpe": mp, "pa_mpjpe": pa, "obj_pos": obj_err,
-            "wrist_abs": wrist_abs,
+            "wrist_abs": wrist_abs, "compose_mm": float(comp.metrics.get("joint_error_mm_mean", float("nan"))),
             "seconds": wall, "fps": T / wall, "notes": "; ".join(notes),
             "labels_engaged": float(result.labels.mean()) if result.labels.size else float("nan")}
