@@ -83,7 +83,8 @@ def register(subparsers) -> None:
                    "DEFAULT_WEIGHTS in anchorhoi_sim/track/problem.py)")
     t.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     t.add_argument("--iterations", type=int, default=25, help="maximum whole-sequence LM iterations of the final solve (default 25; "
-                   "stops earlier on a relative cost decrease < 5e-3 by a well-predicted step)")
+                   "stops earlier on a relative cost decrease < 5e-3 by a well-predicted step or one the "
+                   "model itself said would gain < 5e-3)")
     t.add_argument("--overwrite", action="store_true", help="replace RUN if it is an earlier anchorhoi-sim run")
     t.set_defaults(func=_cmd_track)
     b = subparsers.add_parser("bench", help="tracking benchmark with ground truth and baselines")

@@ -131,14 +131,23 @@ def test_lm_decreases_cost_and_respects_limits(scene):
 
 
 def test_lm_stops_on_a_small_decrease_only_after_a_well_predicted_step(scene):
+    """A small decrease stops the solve only after a step the model predicted well (gain ratio above
+    ``good_fit``) or that the model itself said would gain little (below ``ptol``): a small decrease
+    after a step that promised much more is not convergence."""
     _, model, cam = scene
     prob, q = _problem(model, cam, T=8)
-    loose = levenberg_marquardt(prob, q, max_iterations=40, ftol=0.5, good_fit=0.0, progress=False)
+    loose = levenberg_marquardt(prob, q, max_iterations=40, ftol=0.5, good_fit=0.0, ptol=0.0, progress=False)
     assert loose.reason == "relative_cost_decrease"          # any accepted step below 50 % stops it
-    strict = levenberg_marquardt(prob, q, max_iterations=40, ftol=0.5, good_fit=1e9, progress=False)
+    strict = levenberg_marquardt(prob, q, max_iterations=40, ftol=0.5, good_fit=1e9, ptol=0.0, progress=False)
     assert strict.reason != "relative_cost_decrease"         # no step is predicted that well
     assert strict.cost <= loose.cost
-    for res in (loose, strict):
+    near = levenberg_marquardt(prob, q, max_iterations=40, ftol=0.5, good_fit=1e9, ptol=0.5, progress=False)
+    assert near.reason == "relative_cost_decrease"           # the model promised less than 50 %
+    steps = [e for e in near.log[1:] if e["accepted"]]
+    rel = [(a["cost"] - b["cost"]) / a["cost"] for a, b in zip([near.log[0]] + steps, steps)]
+    stops = [r < 0.5 and e["predicted_decrease"] < 0.5 for r, e in zip(rel, steps)]
+    assert stops[-1] and not any(stops[:-1])                 # it stopped at the first such step
+    for res in (loose, strict, near):
         accepted = [e for e in res.log[1:] if e["accepted"]]
         assert all(b["cost"] < a["cost"] for a, b in zip([res.log[0]] + accepted, accepted))
 

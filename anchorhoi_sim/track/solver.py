@@ -11,9 +11,10 @@ Dofs in ``problem.fixed`` are frozen the same way on every iteration (held at th
 Each step is scaled down so that no dof moves more than ``max_step`` (rad or m) per iteration.
 
 Stopping: relative cost decrease below ``ftol`` on a step the quadratic model predicted well (gain
-ratio above ``good_fit``; a small decrease after a poorly predicted step says the model is off, not
-that the minimum is near), step norm below ``xtol`` (tangent units), damping above ``mu_max`` (no
-descent possible), or ``max_iterations``; the reason is reported.
+ratio above ``good_fit``) or for which the model itself predicted a relative decrease below ``ptol``
+(its minimum is near; a small decrease after a poorly predicted step that promised much more says the
+model is off, not that the minimum is near), step norm below ``xtol`` (tangent units), damping above
+``mu_max`` (no descent possible), or ``max_iterations``; the reason is reported.
 """
 
 from __future__ import annotations
@@ -246,7 +247,8 @@ def _active_bounds(problem: TrackProblem, qpos: NDArray[np.float64], g: NDArray[
 
 
 def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_iterations: int = 30,
-                        ftol: float = 5e-3, good_fit: float = 0.25, xtol: float = 1e-6, mu0: float = 1e-3,
+                        ftol: float = 5e-3, good_fit: float = 0.25, ptol: float = 5e-3, xtol: float = 1e-6,
+                        mu0: float = 1e-3,
                         mu_max: float = 1e8, max_step: float = 0.5,
                         progress: bool = True, desc: str = "track") -> SolveResult:
     """Minimise the tracking cost from ``qpos0`` ``(T, nq)``; deterministic for a given input."""
@@ -298,9 +300,11 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
                     mu = max(mu * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-10)
                     nu = 2.0
                     rel = actual / max(cost, 1e-300)
+                    promised = predicted / max(cost, 1e-300)
                     q, ev, cost = q_new, ev_new, ev_new.cost
                     accepted = True
-                    log.append({"iteration": it, "cost": cost, "step": snorm, "mu": mu,
+                    log.append({"iteration": it, "cost": cost, "step": snorm, "mu": mu, "gain_ratio": float(rho),
+                                "predicted_decrease": float(promised),
                                 "seconds": time.perf_counter() - t_start, "accepted": True,
                                 **{f"cost_{k}": v for k, v in ev.costs.items()}})
                     break
@@ -315,7 +319,7 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
             if not accepted:
                 reason = "step_norm" if log[-1]["step"] < xtol else "no_descent"
                 break
-            if rel < ftol and rho > good_fit:
+            if rel < ftol and (rho > good_fit or promised < ptol):
                 reason = "relative_cost_decrease"
                 break
             if snorm < xtol:
