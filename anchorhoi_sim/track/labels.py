@@ -13,8 +13,9 @@ Evidence (cost units of the objective, ``1/2 |r|^2``):
   under E + g's contact cost under E, averaged over g's pairs so that a region sampled by many contact
   keypoints weighs as one contact (forcing a contact that is not there distorts the chain or
   stretches the contact) + for a grasping group, the object-support cost under E of the clearance
-  beyond ``lift_tol`` where one hand alone holds the object (it would have to float off the floor). Penetration under E is not used: it
-  is shared by all groups and, with a few iterations, mostly reflects the unconverged solve;
+  beyond ``lift_tol`` where one hand alone holds the object (it would have to float off the floor).
+  Penetration under E is not used: it is shared by all groups and, with a few iterations, mostly
+  reflects the unconverged solve;
 * ``released_cost[t, g]``: the same chain's keypoint cost under R.
 
 Physics, from the object's clearance above the floor under E (lowest hull vertex, m):

@@ -46,7 +46,7 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "stance_sigma": 0.01,    # m per frame, Geman-McClure scale of the stance residual (0.3 m/s at 30 fps)
     "foot_flat": 1.0e3,      # 1 / rad^2: a planted foot's sole flat on the floor (as in the rest stance)
     "foot_flat_sigma": 0.3,  # rad, Geman-McClure scale of the sole tilt (tiptoe costs a bounded amount)
-    "mask": 10.0,            # 1 / px^2: object outline on the object mask's (frames with a mask)
+    "mask": 10.0,            # 1 / px^2: the object's outline on its mask (frames with a mask)
     "mask_sigma": 5.0,       # px, Geman-McClure scale of the outline residual (occluding hands)
 }
 

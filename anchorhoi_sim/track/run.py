@@ -293,9 +293,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
        object free (hypothesis "engaged", without human-object penetration pairs unless the object is
        static); labels by the hypothesis test with change points (:mod:`~anchorhoi_sim.track.labels`);
     3. final whole-sequence LM (up to ``iterations``; stops on a relative cost decrease < 5e-3 by a step
-       the quadratic model predicted well or promised < 5e-3 for) with the labels: engaged contacts pull; the object is fixed
-       at its static pose until first grasped and, once put down, rests (free, kept still and on its
-       support); planted feet stand flat.
+       the quadratic model predicted well or promised < 5e-3 for) with the labels: engaged contacts
+       pull; the object is fixed at its static pose until first grasped and, once put down, rests (free,
+       kept still and on its support); planted feet stand flat.
     """
     from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
 

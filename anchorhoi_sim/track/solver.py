@@ -248,8 +248,7 @@ def _active_bounds(problem: TrackProblem, qpos: NDArray[np.float64], g: NDArray[
 
 def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_iterations: int = 30,
                         ftol: float = 5e-3, good_fit: float = 0.25, ptol: float = 5e-3, xtol: float = 1e-6,
-                        mu0: float = 1e-3,
-                        mu_max: float = 1e8, max_step: float = 0.5,
+                        mu0: float = 1e-3, mu_max: float = 1e8, max_step: float = 0.5,
                         progress: bool = True, desc: str = "track") -> SolveResult:
     """Minimise the tracking cost from ``qpos0`` ``(T, nq)``; deterministic for a given input."""
     from tqdm import tqdm
