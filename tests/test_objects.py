@@ -273,6 +273,19 @@ def test_overlapping_and_nested_pieces_do_not_double_count() -> None:
         assert hollow.mesh.is_watertight
 
 
+def test_to_manifold_refuses_open_and_non_manifold_meshes() -> None:
+    """manifold3d < 4 returns an empty Manifold with a status, 4.x raises: either way the answer is None."""
+    from anchorhoi_sim.objects.meshops import to_manifold
+
+    cube = trimesh.creation.box((0.2, 0.2, 0.2))
+    man = to_manifold(cube.vertices, cube.faces)
+    assert man is not None and man.volume() == pytest.approx(0.008, rel=1e-9)
+    fin_v = np.vstack([cube.vertices, [[0.5, 0.5, 0.5]]])   # a third face on one of the cube's edges
+    fin_f = np.vstack([cube.faces, [[cube.faces[0][0], cube.faces[0][1], len(fin_v) - 1]]])
+    assert to_manifold(fin_v, fin_f) is None
+    assert to_manifold(cube.vertices, cube.faces[1:]) is None   # one face missing: open
+
+
 def test_small_open_debris_is_dropped() -> None:
     body = trimesh.creation.box((0.2, 0.2, 0.2))
     speck = trimesh.Trimesh([[1.0, 1.0, 1.0], [1.01, 1.0, 1.0], [1.0, 1.01, 1.0]], [[0, 1, 2]])

@@ -178,3 +178,23 @@ def test_hull_collision_follows_the_skin(tmp_path, hull_cache):
         outside = (pts @ hull.face_normals.T - plane).max(axis=1)
         worst = max(worst, float(outside.max()))
     assert worst <= 0.015
+
+
+def test_flat_body_inertia_survives_mjcf_rounding():
+    """A flat plate's moments sit on the triangle inequality (A + B = C); written to MJCF (6 significant
+    digits) and read back, the model must still compile with the plate's mass and moments (< 0.1 %),
+    also when its COM is exactly at the body origin (which MuJoCo's writer would leave out)."""
+    from anchorhoi_sim.model.bodyfit import set_explicit_inertial
+
+    a, b, m = 0.31, 0.0731, 3.48661
+    plate = m / 12.0 * np.diag([b * b, a * a, a * a + b * b])   # thin in z: I_zz = I_xx + I_yy
+    rot = np.linalg.qr(np.random.default_rng(3).normal(size=(3, 3)))[0]
+    for com in ([0.02, -0.01, 0.0], [0.0, 0.0, 0.0]):
+        spec = mujoco.MjSpec()
+        body = spec.worldbody.add_body(name="plate")
+        body.add_freejoint()
+        body.add_geom(size=[0.05, 0, 0])
+        set_explicit_inertial(body, m, np.array(com), rot @ plate @ rot.T)
+        model = mujoco.MjModel.from_xml_string(spec.to_xml())
+        assert model.body_mass[1] == pytest.approx(m)
+        assert np.allclose(np.sort(model.body_inertia[1]), np.sort(np.diag(plate)), rtol=1e-3)

@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar
+from anchorhoi_sim.conventions import mat_to_quat
 
 #: Radial percentile of a body's surface vertices used as its capsule radius. The median keeps the
 #: capsule inside the surface where the partition bulges at joints.
@@ -219,6 +220,34 @@ def shape_inertia(shape: CollisionShape, mass: float) -> NDArray[np.float64]:
     a, b, c = 2 * shape.half_sizes
     local = mass / 12.0 * np.diag([b * b + c * c, a * a + c * c, a * a + b * b])
     return shape.axes @ local @ shape.axes.T
+
+
+def principal_inertia(inertia: NDArray[np.float64], floor: float = 1e-9) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Principal moments ``(3,)`` (kg m^2, ascending) and the w,x,y,z quaternion of the principal axes
+    of a ``(3, 3)`` inertia, made acceptable to MuJoCo: every moment at least ``floor`` and the largest
+    no more than the sum of the other two, with a margin (1e-4 relative) that survives MJCF's 6
+    significant digits. A nearly flat convex hull gives moments on that limit, where rounding breaks it
+    and MuJoCo then refuses the model ("inertia must satisfy A + B >= C")."""
+    evals, evecs = np.linalg.eigh(np.asarray(inertia, dtype=float))
+    if np.linalg.det(evecs) < 0:
+        evecs[:, 0] *= -1
+    evals = np.maximum(evals, floor)
+    evals[2] = min(evals[2], (evals[0] + evals[1]) * (1.0 - 1e-4))
+    return evals, mat_to_quat(evecs)
+
+
+def set_explicit_inertial(body, mass: float, com: NDArray[np.float64], inertia: NDArray[np.float64]) -> None:
+    """Give an ``mujoco.MjsBody`` an explicit inertial: ``mass`` (kg), ``com`` ``(3,)`` (m, body frame)
+    and ``inertia`` ``(3, 3)`` about the COM (kg m^2, body axes), as principal moments and axes.
+
+    MuJoCo's MJCF writer leaves out an ``<inertial>`` whose position is exactly zero, and the model read
+    back then takes its mass from the geoms; a COM exactly at the body origin is moved by 1e-12 m so the
+    written file keeps it."""
+    com = np.asarray(com, dtype=float)
+    body.explicitinertial = True
+    body.mass = float(mass)
+    body.ipos = com if np.any(com != 0.0) else np.array([1e-12, 0.0, 0.0])
+    body.inertia, body.iquat = principal_inertia(inertia)
 
 
 def capsule_inertia(cap: Capsule, mass: float) -> NDArray[np.float64]:

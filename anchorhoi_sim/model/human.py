@@ -28,6 +28,7 @@ from anchorhoi_sim.model.bodyfit import (
     Hull,
     body_inertials,
     fit_capsules,
+    set_explicit_inertial,
 )
 from anchorhoi_sim.model.joints import JOINT_SPECS, ROOT_JOINT
 
@@ -177,14 +178,7 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
         if f"human_{name}.obj" in visuals:
             body.add_geom(name=f"{name}_vis", default=visual_cls, type=mujoco.mjtGeom.mjGEOM_MESH,
                           meshname=f"human_{name}")
-        evals, evecs = np.linalg.eigh(inert.inertia)
-        if np.linalg.det(evecs) < 0:
-            evecs[:, 0] *= -1
-        body.explicitinertial = True
-        body.mass = inert.mass
-        body.ipos = inert.com - avatar.joints[j]
-        body.iquat = mat_to_quat(evecs)
-        body.inertia = evals
+        set_explicit_inertial(body, inert.mass, inert.com - avatar.joints[j], inert.inertia)
 
     for site, (body, pos) in keypoint_site_positions(avatar).items():
         bodies[body].add_site(name=site, default=keypoint_cls, pos=pos - avatar.joints[avatar.joint_index(body)])

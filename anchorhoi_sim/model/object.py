@@ -6,10 +6,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import mujoco
-import numpy as np
 import trimesh
 
-from anchorhoi_sim.conventions import mat_to_quat
+from anchorhoi_sim.model.bodyfit import set_explicit_inertial
 from anchorhoi_sim.model.human import template_path
 
 OBJECT_BODY = "object"
@@ -41,12 +40,5 @@ def build_object_spec(asset) -> ObjectBuild:
     for i in range(len(asset.hulls)):
         body.add_geom(name=f"object_hull_{i:02d}", default=spec.find_default("object_collision"),
                       type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"object_hull_{i:02d}")
-    evals, evecs = np.linalg.eigh(np.asarray(asset.inertia, dtype=float))
-    if np.linalg.det(evecs) < 0:
-        evecs[:, 0] *= -1
-    body.explicitinertial = True
-    body.mass = float(asset.mass)
-    body.ipos = np.asarray(asset.com, dtype=float)
-    body.iquat = mat_to_quat(evecs)
-    body.inertia = np.maximum(evals, 1e-9)
+    set_explicit_inertial(body, asset.mass, asset.com, asset.inertia)
     return ObjectBuild(spec, meshes)

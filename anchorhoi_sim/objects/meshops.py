@@ -15,6 +15,11 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components
 try:  # manifold3d >= 3.1 has a float64 mesh; fall back to the float32 one
     from manifold3d import Manifold, Mesh, OpType
 
+    try:  # manifold3d >= 4 raises on a bad mesh; older versions return an empty Manifold with a status
+        from manifold3d import ManifoldError as _ManifoldError
+    except ImportError:  # pragma: no cover - older manifold3d
+        _ManifoldError = ()
+
     try:
         from manifold3d import Mesh64 as _Mesh64
     except ImportError:  # pragma: no cover - older manifold3d
@@ -30,8 +35,8 @@ IntArray = NDArray[np.int64]
 def to_manifold(vertices: FloatArray, faces: IntArray) -> Manifold | None:
     """A :class:`manifold3d.Manifold` from a triangle mesh, or ``None`` if manifold3d rejects it.
 
-    A Manifold built from a bad mesh is silently empty, so the status is always checked, and the
-    result must enclose a positive volume.
+    Older manifold3d builds a silently empty Manifold from a bad mesh and 4.x raises, so both the
+    exception and the status are checked, and the result must enclose a positive volume.
     """
     if len(faces) == 0:
         return None
@@ -41,7 +46,10 @@ def to_manifold(vertices: FloatArray, faces: IntArray) -> Manifold | None:
         mesh = _Mesh64(vert_properties=verts, tri_verts=np.array(faces, dtype=np.uint64, order="C"))
     else:  # pragma: no cover
         mesh = Mesh(vert_properties=verts.astype(np.float32), tri_verts=np.array(faces, dtype=np.uint32, order="C"))
-    man = Manifold(mesh)
+    try:
+        man = Manifold(mesh)
+    except _ManifoldError:
+        return None
     if man.status().name != "NoError" or man.is_empty() or not man.volume() > 0.0:
         return None
     return man
