@@ -119,6 +119,18 @@ def test_same_input_same_output_bit_for_bit(scene):
     assert np.array_equal(outs[0], outs[1])
 
 
+def test_solver_progress_bar_only_on_a_terminal(scene, capsys, monkeypatch):
+    """Logs and pipes stay clean: a bar asked for is drawn only when stderr is a terminal (or forced)."""
+    _, model, cam = scene
+    prob, q = _problem(model, cam, T=4)
+    monkeypatch.delenv("ANCHORHOI_PROGRESS", raising=False)
+    levenberg_marquardt(prob, q, max_iterations=2, progress=True)
+    assert capsys.readouterr().err == ""
+    monkeypatch.setenv("ANCHORHOI_PROGRESS", "1")
+    levenberg_marquardt(prob, q, max_iterations=2, progress=True, desc="forced")
+    assert "forced" in capsys.readouterr().err
+
+
 def test_lm_decreases_cost_and_respects_limits(scene):
     _, model, cam = scene
     prob, q = _problem(model, cam, T=8)

@@ -251,7 +251,7 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
                         mu0: float = 1e-3, mu_max: float = 1e8, max_step: float = 0.5,
                         progress: bool = True, desc: str = "track") -> SolveResult:
     """Minimise the tracking cost from ``qpos0`` ``(T, nq)``; deterministic for a given input."""
-    from tqdm import tqdm
+    from anchorhoi_sim.progress import progress_bar
 
     t_start = time.perf_counter()
     q = clamp_hinges(problem.layout, qpos0)
@@ -263,7 +263,7 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
     cholesky = BlockCholesky(len(q), problem.nv)
     reason = "max_iterations"
     it = 0
-    bar = tqdm(total=max_iterations, desc=desc, unit="it", disable=not progress, leave=False)
+    bar = progress_bar(total=max_iterations, enabled=progress, desc=desc, unit="it")
     try:
         while it < max_iterations:
             it += 1
