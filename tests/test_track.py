@@ -50,13 +50,14 @@ def _problem(model, cam, T=3, seed=0, conf=None):
 
 
 @pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
-                                   "ground", "stance", "object_support", "foot_flat"])
+                                   "ground", "stance", "object_support", "foot_flat", "drag_heading"])
 def test_block_jacobian_matches_finite_differences(scene, block):
     _, model, cam = scene
     prob, q = _problem(model, cam)
     prob.stance = np.array([[1.0, 0.5], [0.0, 1.0]])
     prob.foot_ground = np.array([[1.0, 0.0], [0.5, 1.0], [1.0, 1.0]])
     prob.object_support = np.array([1.0, 0.0, 0.7])
+    prob.drag_heading = np.array([0.4, np.nan, -2.9])       # frame 2: the yaw error wraps past pi
     if block == "object_support":
         q[:, -5] -= 1.25                 # the box down near the floor (the distance query is capped at 1 m)
     ev = evaluate(prob, q, jac=False, blocks=(block,))
@@ -482,3 +483,56 @@ def test_cli_track_with_object_masks_and_a_bad_mask_directory(scene, tmp_path):
     (tmp_path / "nomasks").mkdir()
     assert cli.main(args + [str(tmp_path / "nomasks"), "--out", str(tmp_path / "run2")]) == 2
     assert not (tmp_path / "run2").exists()
+
+
+def test_a_dragged_object_turns_with_the_heading(scene):
+    """One hand drags the object while the person turns: the start turns the object about the vertical
+    through the hand (a gripping hand keeps its grip), the rows hold its yaw relative to the heading, a one-hand flicker
+    shorter than DRAG_MIN_FRAMES is no drag, and after the drag the object rests where it was left."""
+    from anchorhoi_sim.track.heading import (DRAG_MIN_FRAMES, drag_frames, drag_heading_targets,
+                                             relative_yaw, turn_with_heading)
+
+    _, model, cam = scene
+    T = DRAG_MIN_FRAMES + 3
+    prob, _ = _problem(model, cam, T=T)
+    prob.contacts = prob.contacts[1:]                              # the right hand only
+    groups = ("right_wrist",)
+    labels = np.ones((T, 1), np.uint8)
+    labels[-2:] = 0                                                # released on the last two frames
+    drag = drag_frames(labels, groups, object_on_floor=True)
+    assert drag[:-2].all() and not drag[-2:].any()
+    flicker = labels.copy()
+    flicker[DRAG_MIN_FRAMES - 1:] = 0
+    assert not drag_frames(flicker, groups, object_on_floor=True).any()
+    assert not drag_frames(labels, groups, object_on_floor=False).any()     # a lifted object is no drag
+
+    q = np.tile(static_qpos(model), (T, 1))
+    turn = np.linspace(0.0, 1.2, T)                                # the person turns 69 degrees
+    for t in range(T):
+        quat = np.array([np.cos(turn[t] / 2), 0.0, 0.0, np.sin(turn[t] / 2)])
+        mujoco.mju_mulQuat(q[t, 3:7], quat, q[0, 3:7].copy())
+    prob.contact_weight = labels.astype(float)
+    prob.drag_heading = drag_heading_targets(prob, q, drag)
+    assert np.isfinite(prob.drag_heading[:-2]).all() and np.isnan(prob.drag_heading[-2:]).all()
+    d = mujoco.MjData(model)
+
+    def rel_and_gap(qt):
+        d.qpos[:] = qt
+        mujoco.mj_kinematics(model, d)
+        c = prob.contacts[0]
+        hand = d.xpos[model.body(c.body).id] + d.xmat[model.body(c.body).id].reshape(3, 3) @ c.human_point
+        ob = model.body("object").id
+        grip = d.xpos[ob] + d.xmat[ob].reshape(3, 3) @ c.object_point
+        return relative_yaw(prob, d.xmat), hand, grip
+
+    before = [rel_and_gap(qt) for qt in q]
+    prob.weights["drag_heading"] = 1e4
+    held = evaluate(prob, q, jac=False, blocks=("drag_heading",)).costs["drag_heading"]
+    turned = turn_with_heading(prob, q)
+    after = [rel_and_gap(qt) for qt in turned]
+    for t in range(T - 2):
+        assert abs(after[t][0] - prob.drag_heading[t]) < 1e-9          # the yaw relative to the heading
+        gap_a, gap_b = after[t][1] - after[t][2], before[t][1] - before[t][2]   # turned about the hand:
+        assert np.linalg.norm(gap_a) == pytest.approx(np.linalg.norm(gap_b)) and gap_a[2] == pytest.approx(gap_b[2])
+    assert np.allclose(turned[-1, -7:], turned[-3, -7:]) and np.allclose(turned[-2, -7:], turned[-3, -7:])
+    assert held > 1.0 > evaluate(prob, turned, jac=False, blocks=("drag_heading",)).costs["drag_heading"]

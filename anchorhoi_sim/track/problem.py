@@ -46,6 +46,8 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "stance_sigma": 0.01,    # m per frame, Geman-McClure scale of the stance residual (0.3 m/s at 30 fps)
     "foot_flat": 1.0e3,      # 1 / rad^2: a planted foot's sole flat on the floor (as in the rest stance)
     "foot_flat_sigma": 0.3,  # rad, Geman-McClure scale of the sole tilt (tiptoe costs a bounded amount)
+    "drag_heading": 1.0e4,   # 1 / rad^2: an object one hand drags keeps its yaw relative to the heading
+    "drag_heading_sigma": 0.5,  # rad, Geman-McClure scale of that yaw (a deliberate turn costs a bounded amount)
     "mask": 10.0,            # 1 / px^2: the object's outline on its mask (frames with a mask)
     "mask_sigma": 5.0,       # px, Geman-McClure scale of the outline residual (occluding hands)
 }
@@ -146,6 +148,9 @@ class TrackProblem:
             toe joints are pulled still); ``None`` = no stance rows.
         object_masks / object_outline: per-frame object mask outlines and the object's convex hull
             vertices for the silhouette term (:mod:`~anchorhoi_sim.track.silhouette`); ``None`` = no term.
+        drag_heading: ``(T,)`` rad: where one grasping group drags the object along the floor, its yaw
+            relative to the pelvis heading, held from the grasp's first frame
+            (:mod:`~anchorhoi_sim.track.heading`); NaN elsewhere; ``None`` = no rows.
         fixed: ``(T, nv)`` dofs the solver never moves (the object's static pose on the frames before it
             is first grasped: the human cannot push it by penetration or drag it by a support contact).
     """
@@ -178,6 +183,7 @@ class TrackProblem:
     stance: NDArray[np.float64] | None = None          # (T-1, 2) planted left/right foot per interval
     object_masks: ObjectMasks | None = None            # per-frame object mask outlines (silhouette term)
     object_outline: NDArray[np.float64] | None = None  # (N, 3) m object-frame convex hull vertices
+    drag_heading: NDArray[np.float64] | None = None    # (T,) rad relative yaw target of a dragged object
 
     def first_frames(self, n: int) -> "TrackProblem":
         """The same problem restricted to frames ``0 .. n-1`` (own ``MjData``; per-frame arrays cut)."""
@@ -189,7 +195,8 @@ class TrackProblem:
             contact_weight=self.contact_weight[:n], prior_qpos=cut(self.prior_qpos, n),
             object_rest=cut(self.object_rest, n - 1), ground_weight=cut(self.ground_weight, n),
             fixed=cut(self.fixed, n), stance=cut(self.stance, n - 1), foot_ground=cut(self.foot_ground, n),
-            object_support=cut(self.object_support, n), weights=dict(self.weights),
+            object_support=cut(self.object_support, n), drag_heading=cut(self.drag_heading, n),
+            weights=dict(self.weights),
             object_masks=None if self.object_masks is None else dataclasses.replace(
                 self.object_masks, polygons=self.object_masks.polygons[:n]))
 

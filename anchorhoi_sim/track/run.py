@@ -295,8 +295,10 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     3. final whole-sequence LM (up to ``iterations``; stops on a relative cost decrease < 5e-3 by a step
        the quadratic model predicted well or promised < 5e-3 for) with the labels: engaged contacts
        pull; the object is fixed at its static pose until first grasped and, once put down, rests (free,
-       kept still and on its support); planted feet stand flat.
+       kept still and on its support); planted feet stand flat; an object one hand drags along the
+       floor turns with the pelvis heading (:mod:`~anchorhoi_sim.track.heading`, also in the start).
     """
+    from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
     from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
 
     t0 = time.perf_counter()
@@ -346,6 +348,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     problem.fixed = fixed_object(problem, labels, rest)
     problem.object_support = object_support(labels, groups, on_floor)
     problem.stance = stance_weights(problem.model, q, still)
+    if problem.contacts and problem.weights.get("drag_heading", 0.0) > 0:
+        problem.drag_heading = drag_heading_targets(problem, q, drag_frames(labels, groups, on_floor))
+        q = turn_with_heading(problem, q)
     t1 = time.perf_counter()
     res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
     passes.append(res)
