@@ -52,8 +52,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         else:
             r = bench_real(real)
             cols = [c for c in TRACK_COLUMNS if c[0] in ("scenario", "frames", "mpjpe", "pa_mpjpe", "obj_pos",
-                                                            "seconds", "fps")]
-            cols.insert(5, ("wrist_abs", "wrist (world) mm", "{:.1f}"))
+                                                            "obj_rot", "seconds", "fps")]
+            cols.insert(6, ("wrist_abs", "wrist (world) mm", "{:.1f}"))
             cols.insert(2, ("compose_mm", "frame-0 fit mm", "{:.2f}"))
             print("\nreal capture\n" + format_table([r], cols) + f"\nnotes: {r['notes']}")
     return 0

@@ -58,12 +58,13 @@ def test_real_capture_inputs_present(real_dir):
 def test_real_capture_is_tracked_within_the_acceptance_limits(real_dir, tmp_path, hull_cache):
     """The real capture: root-aligned MPJPE <= 60 mm and object position <= 50 mm (the box is never
     observed: one hand drags it and it turns ~105 degrees with the person, which the drag-heading
-    rows recover; without them it was 362 mm off)."""
+    rows recover; without them it was 362 mm and 63 degrees off)."""
     from anchorhoi_sim.bench.real import bench_real
 
     row = bench_real(real_dir, workdir=tmp_path, cache_dir=hull_cache, progress=False)
     assert row["mpjpe"] <= 60.0
     assert row["obj_pos"] <= 50.0
+    assert row["obj_rot"] <= 20.0
 
 
 def test_carry_ground_truth_keeps_contacts_on_engaged_frames(tmp_path, hull_cache):

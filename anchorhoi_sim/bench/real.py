@@ -1,5 +1,6 @@
 """Score the tracker on a real capture directory (``camera.json``, ``keypoints/``, ``object.obj``,
-``static_hoi.json``, ``gt.npz`` with ``joints`` (T, 22, 3) m by ``joint_names``, ``obj_pos`` (T, 3)).
+``static_hoi.json``, ``gt.npz`` with ``joints`` (T, 22, 3) m by ``joint_names``, ``obj_pos`` (T, 3),
+optionally ``obj_quat_wxyz`` (T, 4)).
 
 Frame 0 is composed from the static HOI's 3D joints (object at its given pose), contacts are
 extracted from it (``interaction="carry"``); when frame 0 has no contact pairs (hands away from the
@@ -48,7 +49,7 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
     """Track the capture and score it; returns a metrics row (mm) with notes (``wrist_abs``: mean world
     position error of the wrists, not root-aligned: what carries an object that is never observed;
     ``compose_mm``: mean joint error of the avatar composed to the static HOI's joints)."""
-    from anchorhoi_sim.bench.report import pose_errors
+    from anchorhoi_sim.bench.report import pose_errors, rotation_error_deg
     from anchorhoi_sim.compose import compose_static_hoi, read_static_hoi
     from anchorhoi_sim.contacts import write_contacts
     from anchorhoi_sim.keypoints.camera import read_camera
@@ -97,20 +98,23 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
     bodies = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names]
     obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
     T = min(len(result.qpos), len(gt["joints"]))
-    P, O = np.zeros((T, len(names), 3)), np.zeros((T, 3))
+    P, O, Q = np.zeros((T, len(names), 3)), np.zeros((T, 3)), np.zeros((T, 4))
     for t in range(T):
         d.qpos[:] = result.qpos[t]
         mujoco.mj_kinematics(model, d)
-        P[t], O[t] = d.xpos[bodies], d.xpos[obj]
+        P[t], O[t], Q[t] = d.xpos[bodies], d.xpos[obj], d.xquat[obj]
     G = np.asarray(gt["joints"][:T], float)
     pel = names.index("pelvis")
     order = [pel] + [i for i in range(len(names)) if i != pel]   # pose_errors aligns on column 0
     mp, pa = pose_errors(P[:, order], G[:, order])
     obj_err = 1000 * float(np.linalg.norm(O - np.asarray(gt["obj_pos"][:T], float), axis=1).mean())
+    obj_rot = (float(rotation_error_deg(Q, np.asarray(gt["obj_quat_wxyz"][:T], float)).mean())
+               if "obj_quat_wxyz" in gt else float("nan"))
     wrists = [names.index(n) for n in ("left_wrist", "right_wrist") if n in names]
     wrist_abs = 1000 * float(np.linalg.norm(P[:, wrists] - G[:, wrists], axis=2).mean()) if wrists else float("nan")
     (tmp / "notes.json").write_text(json.dumps(notes))
     return {"scenario": f"real:{real.name}", "frames": T, "mpjpe": mp, "pa_mpjpe": pa, "obj_pos": obj_err,
+            "obj_rot": obj_rot,
             "wrist_abs": wrist_abs, "compose_mm": float(comp.metrics.get("joint_error_mm_mean", float("nan"))),
             "seconds": wall, "fps": T / wall, "notes": "; ".join(notes),
             "labels_engaged": float(result.labels.mean()) if result.labels.size else float("nan")}
