@@ -50,12 +50,20 @@ def object_axis(problem: TrackProblem) -> NDArray[np.float64]:
     return R.reshape(3, 3).T @ _FORWARD
 
 
+def _yaw_pair(problem: TrackProblem, xmat: NDArray[np.float64], pel: int, axis: NDArray[np.float64]
+              ) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
+    """Object yaw minus heading (rad, not wrapped) for body rotations ``xmat`` ``(nbody, 9)``, the
+    heading body id ``pel`` and the object axis ``axis`` (:func:`object_axis`), with the two yaws'
+    angular-velocity gradients."""
+    psi_o, g_o = horizontal_yaw(xmat[problem.layout.object_body], axis)
+    psi_h, g_h = horizontal_yaw(xmat[pel], _FORWARD)
+    return psi_o - psi_h, g_o, g_h
+
+
 def relative_yaw(problem: TrackProblem, xmat: NDArray[np.float64]) -> float:
     """Object yaw minus heading (rad, wrapped) for body rotations ``xmat`` ``(nbody, 9)``."""
     pel = mujoco.mj_name2id(problem.model, mujoco.mjtObj.mjOBJ_BODY, HEADING_BODY)
-    psi_o, _ = horizontal_yaw(xmat[problem.layout.object_body], object_axis(problem))
-    psi_h, _ = horizontal_yaw(xmat[pel], _FORWARD)
-    return float(wrap_angle(psi_o - psi_h))
+    return float(wrap_angle(_yaw_pair(problem, xmat, pel, object_axis(problem))[0]))
 
 
 #: Frames: a run of one-hand frames shorter than this is no drag (two hands letting go a few frames apart).
@@ -107,7 +115,6 @@ def turn_with_heading(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArr
         return out
     m, d, lay = problem.model, problem.data, problem.layout
     oq = lay.object_qpos
-    body_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, c.body) for c in problem.contacts]
     last = None
     for t in range(len(out)):
         if not np.isfinite(targets[t]):
@@ -121,8 +128,7 @@ def turn_with_heading(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArr
         eng = np.flatnonzero(problem.contact_weight[t] > 0)
         if not len(eng):
             continue
-        pivot = np.mean([d.xpos[body_ids[p]] + d.xmat[body_ids[p]].reshape(3, 3) @ problem.contacts[p].human_point
-                         for p in eng], axis=0)
+        pivot = problem.human_contact_points(eng).mean(axis=0)
         turn = float(wrap_angle(targets[t] - relative_yaw(problem, d.xmat)))
         c, s = np.cos(turn), np.sin(turn)
         Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -150,17 +156,15 @@ def heading_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
         pel = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, HEADING_BODY)
         ctx = scratch["heading"] = (pel, object_axis(problem), np.zeros((3, m.nv)))
     pel, axis, jacr = ctx
-    ob = problem.layout.object_body
-    psi_o, g_o = horizontal_yaw(d.xmat[ob], axis)
-    psi_h, g_h = horizontal_yaw(d.xmat[pel], _FORWARD)
-    e = float(wrap_angle(psi_o - psi_h - targets[t]))
+    rel, g_o, g_h = _yaw_pair(problem, d.xmat, pel, axis)
+    e = float(wrap_angle(rel - targets[t]))
     sig = problem.weights.get("drag_heading_sigma", 0.5)
     den = np.sqrt(sig * sig + e * e)
     s = np.sqrt(lam)
     r = np.array([s * sig * e / den])
     if not jac:
         return r, None
-    mujoco.mj_jacBody(m, d, None, jacr, ob)
+    mujoco.mj_jacBody(m, d, None, jacr, problem.layout.object_body)
     row = g_o @ jacr
     mujoco.mj_jacBody(m, d, None, jacr, pel)
     row = row - g_h @ jacr

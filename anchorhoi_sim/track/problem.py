@@ -10,6 +10,7 @@ frame (MuJoCo's qvel convention), never by raw quaternion arithmetic. Stacked in
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -236,6 +237,17 @@ class TrackProblem:
     def contact_groups(self) -> tuple[str, ...]:
         """Contact groups (human body names) in first-seen order."""
         return tuple(dict.fromkeys(c.body for c in self.contacts))
+
+    def human_contact_points(self, pairs: Sequence[int] | NDArray[np.int_]) -> NDArray[np.float64]:
+        """World positions ``(n, 3)`` m of the human points of contact ``pairs`` (indices into
+        ``contacts``) in the current ``data`` (kinematics done)."""
+        m, d = self.model, self.data
+        out = np.empty((len(pairs), 3))
+        for k, p in enumerate(pairs):
+            c = self.contacts[p]
+            b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, c.body)
+            out[k] = d.xpos[b] + d.xmat[b].reshape(3, 3) @ c.human_point
+        return out
 
 
 def integrate(model: mujoco.MjModel, qpos: NDArray[np.float64], dq: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -300,7 +300,6 @@ def object_path(problem: TrackProblem, qpos: NDArray[np.float64], labels: NDArra
         return out
     a = int(lay.object_qpos[0])
     col = {g: i for i, g in enumerate(groups)}
-    cb = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, c.body) for c in problem.contacts]
     pose = problem.static_qpos[a:a + 7].copy()
     R = np.zeros(9)
     moving = False
@@ -311,8 +310,7 @@ def object_path(problem: TrackProblem, qpos: NDArray[np.float64], labels: NDArra
         if eng:
             d.qpos[:] = out[t]
             mujoco.mj_kinematics(m, d)
-            xh = np.array([d.xpos[cb[p]] + d.xmat[cb[p]].reshape(3, 3) @ problem.contacts[p].human_point
-                           for p in eng])
+            xh = problem.human_contact_points(eng)
             mujoco.mju_quat2Mat(R, pose[3:])
             Ro = R.reshape(3, 3)
             xo = np.array([Ro @ problem.contacts[p].object_point for p in eng])   # about the origin
