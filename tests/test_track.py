@@ -50,7 +50,8 @@ def _problem(model, cam, T=3, seed=0, conf=None):
 
 
 @pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
-                                   "ground", "stance", "object_support", "foot_flat", "drag_heading"])
+                                   "ground", "stance", "object_support", "foot_flat", "drag_heading",
+                                   "object_level"])
 def test_block_jacobian_matches_finite_differences(scene, block):
     _, model, cam = scene
     prob, q = _problem(model, cam)
@@ -58,6 +59,7 @@ def test_block_jacobian_matches_finite_differences(scene, block):
     prob.foot_ground = np.array([[1.0, 0.0], [0.5, 1.0], [1.0, 1.0]])
     prob.object_support = np.array([1.0, 0.0, 0.7])
     prob.drag_heading = np.array([0.4, np.nan, -2.9])       # frame 2: the yaw error wraps past pi
+    prob.object_level = np.array([1.0, 0.0, 0.6])
     if block == "object_support":
         q[:, -5] -= 1.25                 # the box down near the floor (the distance query is capped at 1 m)
     ev = evaluate(prob, q, jac=False, blocks=(block,))
@@ -536,3 +538,58 @@ def test_a_dragged_object_turns_with_the_heading(scene):
         assert np.linalg.norm(gap_a) == pytest.approx(np.linalg.norm(gap_b)) and gap_a[2] == pytest.approx(gap_b[2])
     assert np.allclose(turned[-1, -7:], turned[-3, -7:]) and np.allclose(turned[-2, -7:], turned[-3, -7:])
     assert held > 1.0 > evaluate(prob, turned, jac=False, blocks=("drag_heading",)).costs["drag_heading"]
+
+
+def test_a_released_object_is_settled_flat_on_the_face_it_stood_on(scene):
+    """The level rows vanish at the static orientation and under any turn about the vertical, pull a
+    tipped resting object back flat, and are off where a hand holds it, where it is still at its static
+    pose, or where it did not start on the floor."""
+    from anchorhoi_sim.track.level import object_up, resting_frames
+    from anchorhoi_sim.track.problem import integrate
+    from anchorhoi_sim.track.residuals import dense_jacobian, dense_residual
+
+    held = np.array([False, True, False, False])
+    fixed = np.array([True, False, False, False])
+    np.testing.assert_array_equal(resting_frames(held, fixed, True), [0.0, 0.0, 1.0, 1.0])
+    assert not resting_frames(held, fixed, False).any()
+
+    _, model, cam = scene
+    prob, _ = _problem(model, cam, T=2)
+    prob.object_level = np.array([1.0, 0.0])          # frame 1: held, no rows
+    oq = prob.layout.object_qpos
+    up = object_up(prob)
+    q = np.tile(prob.static_qpos, (2, 1))
+
+    def cost(qq):
+        return evaluate(prob, qq, jac=False, blocks=("object_level",)).costs["object_level"]
+
+    def tilt_deg(qq):
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, qq[oq[3:7]])
+        return float(np.degrees(np.arccos(np.clip((R.reshape(3, 3) @ up)[2], -1.0, 1.0))))
+
+    def turned(qq, axis, angle):                      # about a world axis (free-joint dofs: body frame)
+        out = qq.copy()
+        R = np.zeros(9)
+        for t in range(len(out)):
+            mujoco.mju_quat2Mat(R, out[t, oq[3:7]])
+            dq = np.zeros(model.nv)
+            dq[prob.layout.object_dofs[3:]] = angle * R.reshape(3, 3).T @ np.asarray(axis, float)
+            mujoco.mj_integratePos(model, out[t], dq, 1.0)
+        return out
+
+    assert cost(q) == pytest.approx(0.0, abs=1e-12)
+    assert cost(turned(q, [0, 0, 1], 1.0)) == pytest.approx(0.0, abs=1e-12)   # yaw is free
+    tipped = turned(q, [1, 0, 0], 0.3)                                      # 17 degrees on an edge
+    assert tilt_deg(tipped[0]) > 15 and cost(tipped) > 100
+    # held on frame 1: the same tilt costs nothing there
+    assert cost(np.stack([q[0], tipped[1]])) == pytest.approx(0.0, abs=1e-12)
+    x = tipped.copy()
+    for _ in range(30):                                # Gauss-Newton with backtracking, level rows alone
+        ev = evaluate(prob, x, blocks=("object_level",))
+        J, r = dense_jacobian(prob, ev), dense_residual(ev)
+        step = -np.linalg.lstsq(J, r, rcond=None)[0].reshape(2, model.nv)
+        while cost(integrate(model, x, step)) >= ev.cost and np.abs(step).max() > 1e-12:
+            step /= 2
+        x = integrate(model, x, step)
+    assert tilt_deg(x[0]) < 0.01 and tilt_deg(x[1]) == pytest.approx(tilt_deg(tipped[1]))

@@ -295,10 +295,11 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     3. final whole-sequence LM (up to ``iterations``; stops on a relative cost decrease < 5e-3 by a step
        the quadratic model predicted well or promised < 5e-3 for) with the labels: engaged contacts
        pull; the object is fixed at its static pose until first grasped and, once put down, rests (free,
-       kept still and on its support); planted feet stand flat; an object one hand drags along the
+       kept still, on its support and flat on the face it stood on: :mod:`~anchorhoi_sim.track.level`); planted feet stand flat; an object one hand drags along the
        floor turns with the pelvis heading (:mod:`~anchorhoi_sim.track.heading`, also in the start).
     """
     from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
+    from anchorhoi_sim.track.level import resting_frames
     from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
 
     t0 = time.perf_counter()
@@ -311,6 +312,7 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     T = problem.T
     groups = problem.contact_groups
     problem.drag_heading = None                           # set from the labels, for the final solve only
+    problem.object_level = None                           # likewise
     static_object = not grasp_mask(groups).any()          # nothing can move the object
     still = still_in_image(problem, np.tile(problem.static_qpos, (T, 1)))
     problem.foot_ground = still.astype(float)
@@ -352,6 +354,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     if problem.contacts and problem.weights.get("drag_heading", 0.0) > 0:
         problem.drag_heading = drag_heading_targets(problem, q, drag_frames(labels, groups, on_floor))
         q = turn_with_heading(problem, q)
+    if problem.contacts and problem.weights.get("object_level", 0.0) > 0:
+        problem.object_level = resting_frames(object_held(labels, groups),
+                                              problem.fixed[:, problem.layout.object_dofs].all(axis=1), on_floor)
     t1 = time.perf_counter()
     res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
     passes.append(res)

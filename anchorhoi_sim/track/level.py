@@ -1,0 +1,68 @@
+"""A released object rests flat on the face it stood on.
+
+Body keypoints never see the object, so once the hands let go nothing observes its orientation: it
+keeps whatever tilt it had at release (two hands at a box's sides leave its swing about the line
+through them free while it is carried, and the released-velocity term then holds that tilt), and it
+would rest on an edge, which no object does. An object at rest on the floor lies on a face. So on
+frames where the object rests after being moved (free, no grasping group holding it), the direction
+that points up at the static pose (where it stands on the floor) points up again: ``e`` = the
+horizontal part of ``R u0`` (``|e|`` = sine of the tilt), robustly (Geman-McClure, scale
+``object_level_sigma``), so an object put down on another face costs a bounded amount and a mask
+showing that wins (:mod:`~anchorhoi_sim.track.silhouette`).
+
+``d (R u0) = omega x (R u0)`` for the object's world angular velocity ``omega = jacr dq``
+(``mj_jacBody``).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.track.problem import TrackProblem
+
+
+def object_up(problem: TrackProblem) -> NDArray[np.float64]:
+    """``(3,)`` the object-frame direction that is world up (+z) at the static pose."""
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, problem.static_qpos[problem.layout.object_qpos[3:7]])
+    return R.reshape(3, 3)[2].copy()
+
+
+def resting_frames(held: NDArray[np.bool_], object_fixed: NDArray[np.bool_], object_on_floor: bool
+                   ) -> NDArray[np.float64]:
+    """``(T,)`` 1 on frames where an object that starts on the floor (``object_on_floor``) rests after
+    being moved: no grasping group holds it (``held`` ``(T,)`` False) and it is not held at its
+    static pose (``object_fixed`` ``(T,)`` False); 0 elsewhere."""
+    return (object_on_floor & ~np.asarray(held, bool) & ~np.asarray(object_fixed, bool)).astype(float)
+
+
+def level_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """The two rows of frame ``t`` (kinematics done): ``sqrt(lambda w_t) sigma e / sqrt(sigma^2 +
+    |e|^2)`` with ``w_t = problem.object_level[t]``, none where that is 0 (or unset).
+    Returns ``(r (0|2,), J (0|2, nv))``."""
+    m, d = problem.model, problem.data
+    w = problem.object_level
+    lam = problem.weights.get("object_level", 0.0) * (0.0 if w is None else float(w[t]))
+    if lam <= 0.0:
+        return np.zeros(0), (np.zeros((0, m.nv)) if jac else None)
+    ctx = scratch.get("level")
+    if ctx is None:
+        ctx = scratch["level"] = (object_up(problem), np.zeros((3, m.nv)))
+    up, jacr = ctx
+    ob = problem.layout.object_body
+    v = d.xmat[ob].reshape(3, 3) @ up
+    e = v[:2]
+    sig = problem.weights.get("object_level_sigma", 0.25)
+    den = np.sqrt(sig * sig + float(e @ e))
+    s = np.sqrt(lam)
+    r = s * sig * e / den
+    if not jac:
+        return r, None
+    mujoco.mj_jacBody(m, d, None, jacr, ob)
+    vx, vy, vz = v
+    de = np.array([[0.0, vz, -vy], [-vz, 0.0, vx]]) @ jacr        # d e / d dq (rows x, y of omega x v)
+    dr = s * sig * (np.eye(2) / den - np.outer(e, e) / den ** 3)
+    return r, dr @ de
