@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.track.problem import TrackProblem
+from anchorhoi_sim.track.robust import gmof_vector
 
 
 def object_up(problem: TrackProblem) -> NDArray[np.float64]:
@@ -54,15 +55,10 @@ def level_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
     up, jacr = ctx
     ob = problem.layout.object_body
     v = d.xmat[ob].reshape(3, 3) @ up
-    e = v[:2]
-    sig = problem.weights.get("object_level_sigma", 0.25)
-    den = np.sqrt(sig * sig + float(e @ e))
-    s = np.sqrt(lam)
-    r = s * sig * e / den
+    r, dr = gmof_vector(v[:2], problem.weights.get("object_level_sigma", 0.25), np.sqrt(lam))
     if not jac:
         return r, None
     mujoco.mj_jacBody(m, d, None, jacr, ob)
     vx, vy, vz = v
     de = np.array([[0.0, vz, -vy], [-vz, 0.0, vx]]) @ jacr        # d e / d dq (rows x, y of omega x v)
-    dr = s * sig * (np.eye(2) / den - np.outer(e, e) / den ** 3)
     return r, dr @ de

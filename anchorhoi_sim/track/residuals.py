@@ -46,6 +46,7 @@ from anchorhoi_sim.track.heading import heading_rows
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
 from anchorhoi_sim.track.level import level_rows
 from anchorhoi_sim.track.problem import Layout, TrackProblem
+from anchorhoi_sim.track.robust import gmof_vector
 from anchorhoi_sim.track.silhouette import outline_terms
 
 #: Distance cap passed to ``mj_geomDistance`` (m).
@@ -566,18 +567,6 @@ def stance_weights(model: mujoco.MjModel, qpos: NDArray[np.float64],
     if still is not None:
         low &= still
     return (low[:-1] & low[1:]).astype(float)
-
-
-def gmof_vector(v: NDArray[np.float64], sigma: float, scale: NDArray[np.float64]
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Geman-McClure square root of vectors ``v`` ``(..., k)``: ``r = scale sigma v / sqrt(sigma^2 +
-    |v|^2)`` (``|r|^2 = scale^2 rho_GM(|v|)``) and ``d r / d v`` ``(..., k, k)``; ``scale``
-    broadcasts against ``v``."""
-    den = np.sqrt(sigma * sigma + np.einsum("...i,...i->...", v, v))[..., None]
-    r = scale * sigma * v / den
-    dr = scale[..., None] * sigma * (np.eye(v.shape[-1]) / den[..., None] - v[..., :, None] * v[..., None, :]
-                                     / den[..., None] ** 3)
-    return r, dr
 
 
 def stance_block(problem: TrackProblem, pos: NDArray[np.float64], jacs: NDArray[np.float64] | None
