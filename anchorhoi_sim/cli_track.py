@@ -67,8 +67,8 @@ def register(subparsers) -> None:
                               description="Whole-sequence constrained least squares (Levenberg-Marquardt): "
                               "robust keypoint reprojection, anchor contacts with per-frame engaged/released "
                               "labels, MuJoCo penetration (object, floor, self), planted feet flat on the floor, a resting or "
-                              "supported object (a put-down object lies flat), an object one hand drags turning with the person's heading, smoothness, hinge "
-                              "limits as bounds; with --object-masks the object's outline on "
+                              "supported object (a put-down object lies flat), an object one hand drags turning with the "
+                              "person's heading, smoothness, hinge limits as bounds; with --object-masks the object's outline on "
                               "its masks. Writes RUN/motion.npz, "
                               "RUN/scene/ and RUN/solver_log.json (complete or absent).")
     t.add_argument("--scene", required=True, metavar="DIR", help="scene bundle from 'anchorhoi-sim build'")

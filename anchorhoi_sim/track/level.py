@@ -7,8 +7,9 @@ would rest on an edge, which no object does. An object at rest on the floor lies
 frames where the object rests after being moved (free, no grasping group holding it), the direction
 that points up at the static pose (where it stands on the floor) points up again: ``e`` = the
 horizontal part of ``R u0`` (``|e|`` = sine of the tilt), robustly (Geman-McClure, scale
-``object_level_sigma``), so an object put down on another face costs a bounded amount and a mask
-showing that wins (:mod:`~anchorhoi_sim.track.silhouette`).
+``object_level_sigma``), so an object put down on another face costs a bounded amount (at most
+``lambda sigma^2 / 2`` per frame) that object masks showing it can outweigh
+(:mod:`~anchorhoi_sim.track.silhouette`).
 
 ``d (R u0) = omega x (R u0)`` for the object's world angular velocity ``omega = jacr dq``
 (``mj_jacBody``).
