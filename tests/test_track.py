@@ -544,7 +544,7 @@ def test_a_released_object_is_settled_flat_on_the_face_it_stood_on(scene):
     """The level rows vanish at the static orientation and under any turn about the vertical, pull a
     tipped resting object back flat, and are off where a hand holds it, where it is still at its static
     pose, or where it did not start on the floor."""
-    from anchorhoi_sim.track.level import object_up, resting_frames
+    from anchorhoi_sim.track.level import resting_frames
     from anchorhoi_sim.track.problem import integrate
     from anchorhoi_sim.track.residuals import dense_jacobian, dense_residual
 
@@ -557,7 +557,7 @@ def test_a_released_object_is_settled_flat_on_the_face_it_stood_on(scene):
     prob, _ = _problem(model, cam, T=2)
     prob.object_level = np.array([1.0, 0.0])          # frame 1: held, no rows
     oq = prob.layout.object_qpos
-    up = object_up(prob)
+    up = prob.static_object_direction([0.0, 0.0, 1.0])
     q = np.tile(prob.static_qpos, (2, 1))
 
     def cost(qq):

@@ -44,10 +44,7 @@ def horizontal_yaw(xmat: NDArray[np.float64], axis: NDArray[np.float64]) -> tupl
 def object_axis(problem: TrackProblem) -> NDArray[np.float64]:
     """``(3,)`` the object-frame direction that points along world +X at the static pose (horizontal
     there, and it stays so while the object slides on the floor)."""
-    q = problem.static_qpos[problem.layout.object_qpos[3:7]]
-    R = np.zeros(9)
-    mujoco.mju_quat2Mat(R, q)
-    return R.reshape(3, 3).T @ _FORWARD
+    return problem.static_object_direction(_FORWARD)
 
 
 def _yaw_pair(problem: TrackProblem, xmat: NDArray[np.float64], pel: int, axis: NDArray[np.float64]

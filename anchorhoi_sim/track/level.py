@@ -25,11 +25,8 @@ from anchorhoi_sim.track.problem import TrackProblem
 from anchorhoi_sim.track.robust import gmof_vector
 
 
-def object_up(problem: TrackProblem) -> NDArray[np.float64]:
-    """``(3,)`` the object-frame direction that is world up (+z) at the static pose."""
-    R = np.zeros(9)
-    mujoco.mju_quat2Mat(R, problem.static_qpos[problem.layout.object_qpos[3:7]])
-    return R.reshape(3, 3)[2].copy()
+#: World up (+z): the direction a resting object's static-pose up keeps.
+_UP = np.array([0.0, 0.0, 1.0])
 
 
 def resting_frames(held: NDArray[np.bool_], object_fixed: NDArray[np.bool_], object_on_floor: bool
@@ -52,7 +49,7 @@ def level_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
         return np.zeros(0), (np.zeros((0, m.nv)) if jac else None)
     ctx = scratch.get("level")
     if ctx is None:
-        ctx = scratch["level"] = (object_up(problem), np.zeros((3, m.nv)))
+        ctx = scratch["level"] = (problem.static_object_direction(_UP), np.zeros((3, m.nv)))
     up, jacr = ctx
     ob = problem.layout.object_body
     v = d.xmat[ob].reshape(3, 3) @ up

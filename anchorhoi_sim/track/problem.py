@@ -244,6 +244,13 @@ class TrackProblem:
         """Contact groups (human body names) in first-seen order."""
         return tuple(dict.fromkeys(c.body for c in self.contacts))
 
+    def static_object_direction(self, world: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(3,)`` the object-frame direction that points along the world direction ``world`` ``(3,)``
+        at the static pose."""
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, self.static_qpos[self.layout.object_qpos[3:7]])
+        return R.reshape(3, 3).T @ np.asarray(world, dtype=float)
+
     def human_contact_points(self, pairs: Sequence[int] | NDArray[np.int_]) -> NDArray[np.float64]:
         """World positions ``(n, 3)`` m of the human points of contact ``pairs`` (indices into
         ``contacts``) in the current ``data`` (kinematics done)."""
