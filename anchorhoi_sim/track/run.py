@@ -295,8 +295,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     3. final whole-sequence LM (up to ``iterations``; stops on a relative cost decrease < 5e-3 by a step
        the quadratic model predicted well or promised < 5e-3 for) with the labels: engaged contacts
        pull; the object is fixed at its static pose until first grasped and, once put down, rests (free,
-       kept still, on its support and flat on the face it stood on: :mod:`~anchorhoi_sim.track.level`); planted feet stand flat; an object one hand drags along the
-       floor turns with the pelvis heading (:mod:`~anchorhoi_sim.track.heading`, also in the start).
+       kept still, on its support and flat on the face it stood on: :mod:`~anchorhoi_sim.track.level`);
+       planted feet stand flat; an object one hand drags along the floor turns with the pelvis heading
+       (:mod:`~anchorhoi_sim.track.heading`, also in the start).
     """
     from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
     from anchorhoi_sim.track.level import resting_frames
