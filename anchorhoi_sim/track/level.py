@@ -29,6 +29,14 @@ from anchorhoi_sim.track.robust import gmof_vector
 _UP = np.array([0.0, 0.0, 1.0])
 
 
+def horizontal_rate(v: NDArray[np.float64], jacr: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(2, nv)`` derivative of the horizontal part ``(v_x, v_y)`` of a body-fixed world direction
+    ``v`` ``(3,)`` with respect to ``dq``, from the body's rotational Jacobian ``jacr`` ``(3, nv)``
+    (``d v = omega x v``)."""
+    vx, vy, vz = v
+    return np.array([[0.0, vz, -vy], [-vz, 0.0, vx]]) @ jacr
+
+
 def resting_frames(held: NDArray[np.bool_], object_fixed: NDArray[np.bool_], object_on_floor: bool
                    ) -> NDArray[np.float64]:
     """``(T,)`` 1 on frames where an object that starts on the floor (``object_on_floor``) rests after
@@ -57,6 +65,4 @@ def level_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
     if not jac:
         return r, None
     mujoco.mj_jacBody(m, d, None, jacr, ob)
-    vx, vy, vz = v
-    de = np.array([[0.0, vz, -vy], [-vz, 0.0, vx]]) @ jacr        # d e / d dq (rows x, y of omega x v)
-    return r, dr @ de
+    return r, dr @ horizontal_rate(v, jacr)

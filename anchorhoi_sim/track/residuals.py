@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.track.broadphase import BROADPHASE_SLACK, near_pairs
 from anchorhoi_sim.track.heading import heading_rows
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
-from anchorhoi_sim.track.level import level_rows
+from anchorhoi_sim.track.level import horizontal_rate, level_rows
 from anchorhoi_sim.track.problem import Layout, TrackProblem
 from anchorhoi_sim.track.robust import gmof_vector
 from anchorhoi_sim.track.silhouette import outline_terms
@@ -635,8 +635,7 @@ class FootFlatTerms:
         jacr dq``."""
         if jacr is None:
             return self.r[t, side], None
-        vx, vy, vz = self.v[t, side]
-        de = np.array([[0.0, vz, -vy], [-vz, 0.0, vx]]) @ jacr
+        de = horizontal_rate(self.v[t, side], jacr)
         return self.r[t, side], self.dr[t, side] @ de
 
 
