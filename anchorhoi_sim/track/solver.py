@@ -44,14 +44,21 @@ class NormalEquations:
     g: NDArray[np.float64]
 
     def matvec(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``H @ x`` for ``x`` ``(T, nv)``."""
-        y = np.einsum("tij,tj->ti", self.D, x)
-        y[:-1] += np.einsum("tij,tj->ti", self.B1, x[1:])
-        y[1:] += np.einsum("tji,tj->ti", self.B1, x[:-1])
+        """``H @ x`` for ``x`` ``(T, nv)`` (batched matrix-vector products)."""
+        y = _blocks_times(self.D, x)
+        y[:-1] += _blocks_times(self.B1, x[1:])
+        y[1:] += _blocks_times(self.B1, x[:-1], transpose=True)
         if len(self.B2):
-            y[:-2] += np.einsum("tij,tj->ti", self.B2, x[2:])
-            y[2:] += np.einsum("tji,tj->ti", self.B2, x[:-2])
+            y[:-2] += _blocks_times(self.B2, x[2:])
+            y[2:] += _blocks_times(self.B2, x[:-2], transpose=True)
         return y
+
+
+def _blocks_times(A: NDArray[np.float64], x: NDArray[np.float64], transpose: bool = False) -> NDArray[np.float64]:
+    """``A[t] @ x[t]`` (or ``A[t].T @ x[t]``) ``(k, n)`` for blocks ``A`` ``(k, n, n)`` and ``x`` ``(k, n)``."""
+    if transpose:
+        return np.matmul(x[:, None, :], A)[:, 0]
+    return np.matmul(A, x[:, :, None])[:, :, 0]
 
 
 def normal_equations(problem: TrackProblem, ev: Evaluation) -> NormalEquations:
@@ -114,24 +121,25 @@ class BlockCholesky:
     """Solver of symmetric block-pentadiagonal systems ``H x = b`` of one shape (``T`` blocks of ``n``).
 
     Block Cholesky ``H = L L^T`` with ``L[t, t] = C_t`` (lower), ``L[t, t-1]``, ``L[t, t-2]``, in
-    BLAS-3 steps per block: two triangular solves (``dtrsm``), two symmetric rank-k updates
-    (``dsyrk``), one ``dgemm`` and one ``dpotrf`` (about ``6 n^3`` flops; no explicit inverses).
-    The factor blocks are written in place into arrays allocated once (Fortran-order views of
-    ``(T, n, n)`` buffers), so repeated solves (one per damping trial) allocate nothing per block.
-    The inputs ``D``, ``B1``, ``B2`` are never written (one factorisation per damping trial).
+    BLAS-3 steps per block: two triangular solves (``dtrsm``), one symmetric rank-``2n`` update of
+    the pivot by ``[L[t, t-2], L[t, t-1]]`` (``dsyrk``), one ``dgemm`` and one ``dpotrf`` (about
+    ``6 n^3`` flops; no explicit inverses). The pivots ``D_t`` + damping and the off-diagonal blocks
+    ``H[t, t-1]``, ``H[t, t-2]`` (frozen rows and columns cleared) are copied into the factor buffers
+    in one vectorised pass over all blocks first, so the per-block loop only calls BLAS and LAPACK.
+    The buffers are allocated once (Fortran-order views of ``(T, n, n)`` and ``(T, 2, n, n)``
+    arrays), so repeated solves (one per damping trial) allocate nothing per block. The inputs
+    ``D``, ``B1``, ``B2`` are never written (one factorisation per damping trial).
     """
 
     def __init__(self, T: int, n: int) -> None:
         self.shape = (T, n)
-
-        def blocks() -> list[NDArray[np.float64]]:
-            return list(np.empty((T, n, n)).transpose(0, 2, 1))
-
-        self._C = blocks()                 # lower Cholesky factors of the pivots
-        self._L1 = blocks()                # L[t, t-1]
-        self._L2 = blocks()                # L[t, t-2]
-        self._L1T = [b.T for b in self._L1]
-        self._L2T = [b.T for b in self._L2]
+        # _S[t] holds C_t^T (C-order), _L[t] holds L[t, t-2]^T, L[t, t-1]^T: Fortran-order block views
+        self._S = np.empty((T, n, n))
+        self._L = np.empty((T, 2, n, n))
+        self._C = list(self._S.transpose(0, 2, 1))                      # lower Cholesky factors of the pivots
+        self._L21 = list(self._L.reshape(T, 2 * n, n).transpose(0, 2, 1))   # (n, 2n): [L[t, t-2], L[t, t-1]]
+        self._L2 = [b[:, :n] for b in self._L21]                        # L[t, t-2]
+        self._L1 = [b[:, n:] for b in self._L21]                        # L[t, t-1]
 
     def solve(self, D: NDArray[np.float64], B1: NDArray[np.float64], B2: NDArray[np.float64],
               b: NDArray[np.float64], damping: NDArray[np.float64] | None = None,
@@ -142,75 +150,71 @@ class BlockCholesky:
         are not modified). Raises :class:`NotPositiveDefinite` if a pivot block is not positive definite."""
         if D.shape[:2] != self.shape:
             raise ValueError(f"system of shape {D.shape[:2]}, solver built for {self.shape}")
-        self._factor(D, B1, B2, damping, frozen)
+        self._load(D, B1, B2, damping, frozen)
+        self._factor()
         return self._substitute(b)
 
-    def _factor(self, D: NDArray[np.float64], B1: NDArray[np.float64], B2: NDArray[np.float64],
-                damping: NDArray[np.float64] | None, frozen: NDArray[np.bool_] | None) -> None:
-        """Block by block, the factor of H (+ damping, frozen dofs cleared) into the buffers."""
-        T, n = self.shape
-        C, L1, L2 = self._C, self._L1, self._L2
-        B1T, B2T = B1.transpose(0, 2, 1), B2.transpose(0, 2, 1)   # Fortran-order views: H[t+1, t], H[t+2, t]
-        diag = np.arange(n)
-        fz = [None] * T if frozen is None else [np.flatnonzero(f) if f.any() else None for f in frozen]
-        dtrsm, dsyrk, dgemm = blas.dtrsm, blas.dsyrk, blas.dgemm
+    def _load(self, D: NDArray[np.float64], B1: NDArray[np.float64], B2: NDArray[np.float64],
+              damping: NDArray[np.float64] | None, frozen: NDArray[np.bool_] | None) -> None:
+        """All blocks at once into the buffers: pivots ``D_t`` + damping, ``H[t, t-1]`` and ``H[t, t-2]``,
+        with the rows and columns of ``frozen`` ``(T, n)`` dofs cleared and a unit pivot."""
+        S, L = self._S, self._L                 # transposed blocks: S[t] = C_t^T, L[t, k] = L[t, t-2+k]^T
+        S[...] = D                              # = D^T: H is symmetric (only one triangle is read)
+        L[1:, 1] = B1                           # H[t, t-1]^T = H[t-1, t]
+        L[2:, 0] = B2
+        if frozen is not None:
+            t, i = np.nonzero(frozen)
+            S[t, i, :] = 0.0
+            S[t, :, i] = 0.0
+            S[t, i, i] = 1.0
+            L[t, :, :, i] = 0.0                 # rows of H[t, t-1], H[t, t-2]
+            for k, off in ((1, 1), (0, 2)):     # columns of H[t+1, t], H[t+2, t]
+                sel = t + off < len(L)
+                L[t[sel] + off, k, i[sel], :] = 0.0
+        if damping is not None:
+            T, n = self.shape
+            S.reshape(T, n * n)[:, ::n + 1] += damping  # the diagonals
+
+    def _factor(self) -> None:
+        """Block by block, the factor of the loaded blocks in place (see :meth:`_load`)."""
+        T, _ = self.shape
+        C, L1, L2, L21 = self._C, self._L1, self._L2, self._L21
+        dtrsm, dsyrk, dgemm, dpotrf = blas.dtrsm, blas.dsyrk, blas.dgemm, lapack.dpotrf
         for t in range(T):
             S = C[t]
-            _copy_cleared(S, D[t], fz[t], fz[t])
-            if fz[t] is not None:
-                S[fz[t], fz[t]] = 1.0
-            if damping is not None:
-                S[diag, diag] += damping[t]
-            if t >= 1:
-                l1 = L1[t]
-                _copy_cleared(l1, B1T[t - 1], fz[t], fz[t - 1])
             if t >= 2:                          # L2 C_{t-2}^T = H[t, t-2]
-                l2 = L2[t]
-                _copy_cleared(l2, B2T[t - 2], fz[t], fz[t - 2])
-                dtrsm(1.0, C[t - 2], l2, side=1, lower=1, trans_a=1, overwrite_b=1)
-                dsyrk(-1.0, l2, beta=1.0, c=S, lower=1, overwrite_c=1)
-                dgemm(-1.0, l2, L1[t - 1], beta=1.0, c=l1, trans_b=1, overwrite_c=1)
+                dtrsm(1.0, C[t - 2], L2[t], side=1, lower=1, trans_a=1, overwrite_b=1)
+                dgemm(-1.0, L2[t], L1[t - 1], beta=1.0, c=L1[t], trans_b=1, overwrite_c=1)
             if t >= 1:                          # L1 C_{t-1}^T = H[t, t-1] - L2 L1[t-1]^T
-                dtrsm(1.0, C[t - 1], l1, side=1, lower=1, trans_a=1, overwrite_b=1)
-                dsyrk(-1.0, l1, beta=1.0, c=S, lower=1, overwrite_c=1)
-            _, info = lapack.dpotrf(S, lower=1, clean=1, overwrite_a=1)
+                dtrsm(1.0, C[t - 1], L1[t], side=1, lower=1, trans_a=1, overwrite_b=1)
+                dsyrk(-1.0, L21[t] if t >= 2 else L1[t], beta=1.0, c=S, lower=1, overwrite_c=1)
+            _, info = dpotrf(S, lower=1, clean=0, overwrite_a=1)    # the upper triangle is never read
             if info != 0:
                 raise NotPositiveDefinite(f"block {t} is not positive definite")
 
     def _substitute(self, b: NDArray[np.float64]) -> NDArray[np.float64]:
         """Forward then backward substitution with the factor of the last :meth:`_factor`."""
-        T, _ = self.shape
-        C, L1, L2 = self._C, self._L1, self._L2
-        dtrsv, matmul = blas.dtrsv, np.matmul
-        tmp = np.empty(b.shape[1])
+        T, n = self.shape
+        C, L1, L2, L21 = self._C, self._L1, self._L2, self._L21
+        dtrsv, dgemv = blas.dtrsv, blas.dgemv
         y = np.array(b, dtype=float)            # each row becomes its solution in place
-        for t in range(T):
+        flat = y.reshape(-1)
+        for t in range(T):                      # y_t = C_t^{-1} (b_t - L[t, t-2] y_{t-2} - L[t, t-1] y_{t-1})
             r = y[t]
-            if t >= 1:
-                r -= matmul(L1[t], y[t - 1], out=tmp)
             if t >= 2:
-                r -= matmul(L2[t], y[t - 2], out=tmp)
+                dgemv(-1.0, L21[t], flat[(t - 2) * n:t * n], beta=1.0, y=r, overwrite_y=1)
+            elif t == 1:
+                dgemv(-1.0, L1[t], y[0], beta=1.0, y=r, overwrite_y=1)
             dtrsv(C[t], r, lower=1, overwrite_x=1)
-        L1T, L2T = self._L1T, self._L2T
         x = y
-        for t in range(T - 1, -1, -1):
+        for t in range(T - 1, -1, -1):          # x_t = C_t^{-T} (y_t - L[t+1, t]^T x_{t+1} - L[t+2, t]^T x_{t+2})
             r = x[t]
             if t + 1 < T:
-                r -= matmul(L1T[t + 1], x[t + 1], out=tmp)
+                dgemv(-1.0, L1[t + 1], x[t + 1], beta=1.0, y=r, trans=1, overwrite_y=1)
             if t + 2 < T:
-                r -= matmul(L2T[t + 2], x[t + 2], out=tmp)
+                dgemv(-1.0, L2[t + 2], x[t + 2], beta=1.0, y=r, trans=1, overwrite_y=1)
             dtrsv(C[t], r, lower=1, trans=1, overwrite_x=1)
         return x
-
-
-def _copy_cleared(dst: NDArray[np.float64], src: NDArray[np.float64], rows: NDArray[np.int_] | None,
-                  cols: NDArray[np.int_] | None) -> None:
-    """``dst[...] = src`` with the given rows and columns set to 0 (``None``: none)."""
-    dst[...] = src
-    if rows is not None:
-        dst[rows, :] = 0.0
-    if cols is not None:
-        dst[:, cols] = 0.0
 
 
 def block_cholesky_solve(D: NDArray[np.float64], B1: NDArray[np.float64], B2: NDArray[np.float64],
