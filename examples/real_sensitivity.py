@@ -42,6 +42,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise", type=float, default=1e-12, help="joint noise, metres (default 1e-12)")
     ap.add_argument("--real", type=Path, default=DEFAULT_REAL, help=f"capture directory (default {DEFAULT_REAL})")
     args = ap.parse_args(argv)
+    if args.draws < 0 or not args.noise >= 0.0:
+        print(f"real_sensitivity: --draws must be >= 0 and --noise >= 0 (got {args.draws}, {args.noise})",
+              file=sys.stderr)
+        return 2
     if not (args.real / "static_hoi.json").is_file():
         print(f"real_sensitivity: {args.real}: no real capture there (static_hoi.json missing)", file=sys.stderr)
         return 2
