@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.track.labels import grasp_mask
 from anchorhoi_sim.track.problem import TrackProblem
+from anchorhoi_sim.track.robust import gmof_vector
 
 #: The human body whose forward axis (+X in the canonical rest pose) is the person's heading.
 HEADING_BODY = "pelvis"
@@ -155,14 +156,11 @@ def heading_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
     pel, axis, jacr = ctx
     rel, g_o, g_h = _yaw_pair(problem, d.xmat, pel, axis)
     e = float(wrap_angle(rel - targets[t]))
-    sig = problem.weights.get("drag_heading_sigma", 0.5)
-    den = np.sqrt(sig * sig + e * e)
-    s = np.sqrt(lam)
-    r = np.array([s * sig * e / den])
+    r, dr = gmof_vector(np.array([e]), problem.weights.get("drag_heading_sigma", 0.5), np.sqrt(lam))
     if not jac:
         return r, None
     mujoco.mj_jacBody(m, d, None, jacr, problem.layout.object_body)
     row = g_o @ jacr
     mujoco.mj_jacBody(m, d, None, jacr, pel)
     row = row - g_h @ jacr
-    return r, (s * sig ** 3 / den ** 3 * row)[None, :]
+    return r, dr @ row[None, :]

@@ -22,8 +22,10 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.model.object import OBJECT_BODY
+from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
 from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, estimate_contact_labels, grasp_mask, object_clearance,
                                         object_rest_frames)
+from anchorhoi_sim.track.level import resting_frames
 from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
 from anchorhoi_sim.track.residuals import penetration_pairs, root_linear_dofs, stance_weights, still_in_image
 from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks
@@ -299,8 +301,6 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
        planted feet stand flat; an object one hand drags along the floor turns with the pelvis heading
        (:mod:`~anchorhoi_sim.track.heading`, also in the start).
     """
-    from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
-    from anchorhoi_sim.track.level import resting_frames
     from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
 
     t0 = time.perf_counter()
