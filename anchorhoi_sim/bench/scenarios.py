@@ -7,8 +7,9 @@ by inverse kinematics so that every foot is either planted (still, level, on the
 alternating steps (:class:`Walk`, :func:`walk_feet`). An inverse-kinematics problem solved with the
 tracking machinery itself (no keypoints; contacts pull on engaged frames; penetration, floor and
 planted-foot terms on; arms free, trunk and legs held to the script) then keeps the hands on the object
-while it moves and the object on the floor otherwise. Contact pairs are taken from the ground truth at
-frame 0 (the static HOI).
+while it moves and the object on the floor otherwise; a second solve holds each hand rigidly to the
+object in the pose it grasped with (:func:`rigid_grasp_pairs`: hands do not pivot about a point on a
+box they carry or push). Contact pairs are taken from the ground truth at frame 0 (the static HOI).
 """
 
 from __future__ import annotations
@@ -95,13 +96,14 @@ def _scene(avatar, asset, out_dir: Path, qpos0: NDArray[np.float64], camera, col
 
 def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs: list[ContactPair],
                        engaged: NDArray[np.float64], free_dofs: NDArray[np.int_], camera,
-                       iterations: int = 80, stance: bool | NDArray[np.float64] = False) -> NDArray[np.float64]:
+                       iterations: int = 80, stance: bool | NDArray[np.float64] = False,
+                       start: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """IK over the sequence: hold the script (strongly on trunk/legs/root/object, weakly on
     ``free_dofs``), pull engaged contacts together, keep penetration and floor terms on.
 
     ``stance`` holds planted feet still (their ankle and toe joints): ``(T-1, 2)`` flags per frame
     interval for the left and right foot (:meth:`Feet.stance`), True for both feet on every interval,
-    False for none."""
+    False for none. ``start``: where the solve starts ``(T, nq)`` (default the script)."""
     from anchorhoi_sim.track.run import build_problem
     from anchorhoi_sim.track.solver import levenberg_marquardt
 
@@ -122,8 +124,31 @@ def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs
     if np.any(stance):
         prob.stance = np.asarray(stance, float)
         prob.weights.update(stance=1e8, stance_sigma=1.0)
-    return levenberg_marquardt(prob, script, max_iterations=iterations, ftol=1e-6, good_fit=0.0, mu0=1e-4,
-                               max_step=1.0, progress=False).qpos
+    return levenberg_marquardt(prob, script if start is None else start, max_iterations=iterations, ftol=1e-6,
+                               good_fit=0.0, mu0=1e-4, max_step=1.0, progress=False).qpos
+
+
+#: m, arm of the two extra hand-frame points that make a grasp rigid (:func:`rigid_grasp_pairs`)
+GRASP_ARM = 0.06
+
+
+def rigid_grasp_pairs(model: mujoco.MjModel, qpos: NDArray[np.float64], pairs: list[ContactPair]
+                      ) -> tuple[list[ContactPair], list[int]]:
+    """Pairs that hold each hand of ``pairs`` rigidly to the object as it is at ``qpos`` ``(nq,)``.
+
+    A contact pair is one point: a hand held by it alone may pivot about it, which no hand carrying
+    or pushing a box does (and no body keypoint would see). Three more points of each hand's frame
+    (its origin and :data:`GRASP_ARM` along its x and y axes), paired with where they are in the
+    object frame at ``qpos``, fix the hand's whole pose to the object. Returns the pairs and, for
+    each, the index of the pair in ``pairs`` whose engagement it shares."""
+    hands = [i for i, p in enumerate(pairs) if p.body.endswith("_wrist")]
+    points = [np.zeros(3), np.array([GRASP_ARM, 0.0, 0.0]), np.array([0.0, GRASP_ARM, 0.0])]
+    out: list[ContactPair] = []
+    owner: list[int] = []
+    for i in hands:
+        out += _pairs_from_frame(model, qpos, [pairs[i].body] * len(points), points)
+        owner += [i] * len(points)
+    return out, owner
 
 
 def _pairs_from_frame(model: mujoco.MjModel, qpos: NDArray[np.float64], bodies: list[str],
@@ -559,6 +584,10 @@ def make_scenario(name: str, out_dir: str | Path, *, frames: int = 150, fps: flo
     if name == "sit":
         free = np.array([], dtype=int)
     gt = solve_ground_truth(model, q, pairs, engaged, free, camera, stance=stance)
+    grasp, owner = rigid_grasp_pairs(model, gt[0], pairs)
+    if grasp:                 # hold the hands as they grasp at frame 0 (the solve above placed them)
+        gt = solve_ground_truth(model, q, pairs + grasp, np.concatenate([engaged, engaged[:, owner]], axis=1),
+                                free, camera, stance=stance, start=gt)
     pairs = _pairs_from_frame(model, gt[0], bodies, [p.human_point for p in pairs])
     model = _scene(avatar, asset, out_dir, gt[0], camera, collision)
     groups = tuple(dict.fromkeys(bodies))
