@@ -51,7 +51,7 @@ def _problem(model, cam, T=3, seed=0, conf=None):
 
 @pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
                                    "ground", "stance", "object_support", "foot_flat", "drag_heading",
-                                   "object_level"])
+                                   "object_level", "balance"])
 def test_block_jacobian_matches_finite_differences(scene, block):
     _, model, cam = scene
     prob, q = _problem(model, cam)
@@ -60,11 +60,36 @@ def test_block_jacobian_matches_finite_differences(scene, block):
     prob.object_support = np.array([1.0, 0.0, 0.7])
     prob.drag_heading = np.array([0.4, np.nan, -2.9])       # frame 2: the yaw error wraps past pi
     prob.object_level = np.array([1.0, 0.0, 0.6])
+    prob.balance = np.array([1.0, 0.0, 0.8])
+    prob.balance_object = np.array([False, False, True])      # frame 2: the held box's mass counts
+    prob.weights["balance_radius"] = 0.0                       # every balance row active
     if block == "object_support":
         q[:, -5] -= 1.25                 # the box down near the floor (the distance query is capped at 1 m)
     ev = evaluate(prob, q, jac=False, blocks=(block,))
     assert ev.costs[block] > 0, f"{block} rows must be active in the test configuration"
     assert jacobian_fd_error(prob, q, (block,)) < 1e-5
+
+
+def test_balance_rows_pull_a_lean_over_planted_feet_only_where_they_apply(scene):
+    from anchorhoi_sim.track.balance import balance_frames
+
+    _, model, cam = scene
+    prob, _ = _problem(model, cam, T=2)
+    q = np.tile(static_qpos(model), (2, 1))
+    prob.balance, prob.balance_object = np.ones(2), np.zeros(2, bool)
+    assert evaluate(prob, q, jac=False, blocks=("balance",)).costs["balance"] == 0.0   # upright: free
+    for name, v in (("spine1_y", 0.5), ("spine2_y", 0.4), ("left_shoulder_z", -1.3), ("right_shoulder_z", 1.3)):
+        q[:, model.joint(name).qposadr[0]] = v                  # bent forward, arms out
+    lean = evaluate(prob, q, jac=False, blocks=("balance",)).costs["balance"]
+    assert lean > 1.0
+    prob.balance = np.array([1.0, 0.0])
+    assert evaluate(prob, q, jac=False, blocks=("balance",)).costs["balance"] == pytest.approx(lean / 2)
+    # frames: both feet planted on both sides, no other support, not within 15 frames of a change
+    stance = np.ones((59, 2))
+    stance[40, 1] = 0.0                                          # the right foot steps over [40, 41]
+    supported = np.arange(60) < 10                               # seated until frame 10
+    w = balance_frames(stance, supported)
+    assert not w[:25].any() and w[25:40].all() and not w[40:42].any() and w[42:].all()
 
 
 def test_a_still_foot_is_pulled_flat_and_a_swinging_one_is_left_alone(scene):

@@ -51,6 +51,9 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "drag_heading_sigma": 0.5,  # rad, Geman-McClure scale of that yaw (a deliberate turn costs a bounded amount)
     "object_level": 1.0e4,   # 1 / sin^2: a released object rests flat on the face it stood on
     "object_level_sigma": 0.25,  # Geman-McClure scale of that tilt's sine (put down on another face: bounded)
+    "balance": 1.0e5,        # 1 / m^2: standing on both feet, the centre of mass stays over them
+    "balance_sigma": 0.05,   # m, Geman-McClure scale of that distance (a real lean costs a bounded amount)
+    "balance_radius": 0.07,  # m, free radius about the middle of the feet (half the support's)
     "mask": 10.0,            # 1 / px^2: the object's outline on its mask (frames with a mask)
     "mask_sigma": 5.0,       # px, Geman-McClure scale of the outline residual (occluding hands)
 }
@@ -156,6 +159,9 @@ class TrackProblem:
             (:mod:`~anchorhoi_sim.track.heading`); NaN elsewhere; ``None`` = no rows.
         object_level: ``(T,)`` in [0, 1]: 1 where the object rests after being moved, so it lies flat on
             the face it stood on at the static pose (:mod:`~anchorhoi_sim.track.level`); ``None`` = no rows.
+        balance / balance_object: ``(T,)``: 1 where the person stands on both feet with nothing else
+            bearing weight, so the centre of mass stays over the feet, and whether it includes the
+            object's mass (held off the floor) (:mod:`~anchorhoi_sim.track.balance`); ``None`` = no rows.
         fixed: ``(T, nv)`` dofs the solver never moves (the object's static pose on the frames before it
             is first grasped: the human cannot push it by penetration or drag it by a support contact).
     """
@@ -190,6 +196,8 @@ class TrackProblem:
     object_outline: NDArray[np.float64] | None = None  # (N, 3) m object-frame convex hull vertices
     drag_heading: NDArray[np.float64] | None = None    # (T,) rad relative yaw target of a dragged object
     object_level: NDArray[np.float64] | None = None    # (T,) 1 where a moved object rests (lies flat)
+    balance: NDArray[np.float64] | None = None         # (T,) 1 where standing on both feet (COM over them)
+    balance_object: NDArray[np.bool_] | None = None    # (T,) the COM includes the (held, lifted) object
 
     def first_frames(self, n: int) -> "TrackProblem":
         """The same problem restricted to frames ``0 .. n-1`` (own ``MjData``; per-frame arrays cut)."""
@@ -202,8 +210,8 @@ class TrackProblem:
             object_rest=cut(self.object_rest, n - 1), ground_weight=cut(self.ground_weight, n),
             fixed=cut(self.fixed, n), stance=cut(self.stance, n - 1), foot_ground=cut(self.foot_ground, n),
             object_support=cut(self.object_support, n), drag_heading=cut(self.drag_heading, n),
-            object_level=cut(self.object_level, n),
-            weights=dict(self.weights),
+            object_level=cut(self.object_level, n), balance=cut(self.balance, n),
+            balance_object=cut(self.balance_object, n), weights=dict(self.weights),
             object_masks=None if self.object_masks is None else dataclasses.replace(
                 self.object_masks, polygons=self.object_masks.polygons[:n]))
 

@@ -23,6 +23,8 @@ drag_heading   sqrt(lambda_dh) GMoF-sqrt(yaw(object) - yaw(pelvis) -      d yaw/
                target), rad, frames one hand drags the object (heading)   minus pelvis (mj_jacBody)
 object_level   sqrt(lambda_ol w_t) GMoF-sqrt((R_object u_static)_xy),     -[v]x jacr (mj_jacBody)
                frames a moved object rests: it lies flat (level)
+balance        sqrt(lambda_b w_t) GMoF-sqrt(|c_xy - s_xy| - radius), m,  u . (J_com - J_feet)_xy
+               standing on both feet: COM c over the feet' middle s      (mj_jacSubtreeCom)
 =============  ========================================================  =========================
 
 ``diff`` is ``mj_differentiatePos``; its Jacobians are -I / +I on linear dofs and ``mjd_subQuat``
@@ -41,6 +43,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from anchorhoi_sim.track.balance import balance_rows
 from anchorhoi_sim.track.broadphase import BROADPHASE_SLACK, near_pairs
 from anchorhoi_sim.track.heading import heading_rows
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
@@ -909,13 +912,13 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     want = set(blocks) if blocks is not None else {"keypoints", "contact", "penetration", "accel",
                                                       "velocity", "prior", "static", "ground", "stance",
                                                       "object_support", "mask", "foot_flat", "drag_heading",
-                                                      "object_level"}
+                                                      "object_level", "balance"}
     m, d, lay, w = problem.model, problem.data, problem.layout, problem.weights
     T, nv, K = len(qpos), m.nv, len(problem.site_ids)
     P = len(problem.contacts)
     site_J = np.zeros((T, K, 3, nv)) if jac else None
     costs = {"contact": 0.0, "penetration": 0.0, "static": 0.0, "ground": 0.0, "object_support": 0.0,
-             "mask": 0.0, "foot_flat": 0.0, "drag_heading": 0.0, "object_level": 0.0}
+             "mask": 0.0, "foot_flat": 0.0, "drag_heading": 0.0, "object_level": 0.0, "balance": 0.0}
     use_mask = "mask" in want and problem.object_masks is not None and problem.object_outline is not None
     use_contact = bool(P) and "contact" in want
     use_pen = "penetration" in want
@@ -954,7 +957,8 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     jacr = np.zeros((3, nv)) if use_flat and jac else None
     use_heading = "drag_heading" in want and problem.drag_heading is not None
     use_level = "object_level" in want and problem.object_level is not None
-    if jac or use_pen or use_mask or use_flat or use_heading or use_level or want & {"ground", "object_support", "static"}:
+    use_balance = "balance" in want and problem.balance is not None
+    if jac or use_pen or use_mask or use_flat or use_heading or use_level or use_balance or want & {"ground", "object_support", "static"}:
         for t in range(T):
             d.qpos[:] = qpos[t]
             mujoco.mj_kinematics(m, d)
@@ -993,6 +997,11 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                 if len(r_l):
                     costs["object_level"] += 0.5 * float(r_l @ r_l)
                     rows.append((r_l, J_l))
+            if use_balance:
+                r_b, J_b = balance_rows(problem, t, jac, scratch)
+                if len(r_b):
+                    costs["balance"] += 0.5 * float(r_b @ r_b)
+                    rows.append((r_b, J_b))
             if use_flat:
                 for side in flat_sides[t]:
                     if jacr is not None:

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.model.object import OBJECT_BODY
+from anchorhoi_sim.track.balance import balance_frames
 from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
 from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, estimate_contact_labels, grasp_mask, object_clearance,
                                         object_rest_frames)
@@ -32,6 +33,8 @@ from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_obje
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
 
 STATIC_KEY = "static"
+#: m: an object whose lowest point is this far above the floor is off it (held up, not leant on)
+LIFTED_CLEARANCE = 0.02
 
 
 # --------------------------------------------------------------------------- contacts file
@@ -285,6 +288,23 @@ def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free
     return out
 
 
+def balance_targets(problem: TrackProblem, qpos: NDArray[np.float64], labels: NDArray[np.uint8]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """``(T,)`` balance weights and ``(T,)`` whether the object's mass counts, for the final solve
+    from its start ``qpos`` ``(T, nq)``: frames standing on both feet (``problem.stance``) where no
+    contact group bears weight, hands holding the object off the floor (more than 2 cm up) excepted
+    (:func:`~anchorhoi_sim.track.balance.balance_frames`)."""
+    T = problem.T
+    groups = problem.contact_groups
+    lifted = (object_clearance(problem, qpos) > LIFTED_CLEARANCE if problem.layout.object_body >= 0
+              else np.zeros(T, bool))
+    grasp = grasp_mask(groups)
+    engaged = labels.astype(bool) if labels.size else np.zeros((T, 0), bool)
+    bearing = engaged & ~(grasp[None, :] & lifted[:, None])
+    stance = problem.stance if problem.stance is not None else np.zeros((max(T - 1, 0), 2))
+    return balance_frames(stance, bearing.any(axis=1)), object_held(labels, groups) & lifted
+
+
 def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations: int = 3,
           estimate_labels: bool = True, progress: bool = True) -> TrackResult:
     """Track the whole sequence.
@@ -299,7 +319,8 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
        pull; the object is fixed at its static pose until first grasped and, once put down, rests (free,
        kept still, on its support and flat on the face it stood on: :mod:`~anchorhoi_sim.track.level`);
        planted feet stand flat; an object one hand drags along the floor turns with the pelvis heading
-       (:mod:`~anchorhoi_sim.track.heading`, also in the start).
+       (:mod:`~anchorhoi_sim.track.heading`, also in the start); standing on both feet with nothing
+       else bearing weight, the centre of mass stays over them (:mod:`~anchorhoi_sim.track.balance`).
     """
     from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
 
@@ -358,6 +379,8 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     if problem.contacts and problem.weights.get("object_level", 0.0) > 0:
         problem.object_level = resting_frames(object_held(labels, groups),
                                               problem.fixed[:, problem.layout.object_dofs].all(axis=1), on_floor)
+    if problem.weights.get("balance", 0.0) > 0:
+        problem.balance, problem.balance_object = balance_targets(problem, q, labels)
     t1 = time.perf_counter()
     res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
     passes.append(res)
