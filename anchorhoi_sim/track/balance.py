@@ -53,7 +53,9 @@ def _context(problem: TrackProblem, scratch: dict) -> tuple:
 
     m, ob = problem.model, problem.layout.object_body
     feet = stance_body_ids(m).ravel()
-    root = int(m.body_rootid[feet[0]])                  # the human tree's root (the pelvis)
+    if (feet < 0).any():
+        feet = feet[:0]
+    root = int(m.body_rootid[feet[0]]) if len(feet) else 1   # the human tree's root (the pelvis)
     human = np.flatnonzero(m.body_rootid == root)
     ctx = (human, m.body_mass[human], root, ob, float(m.body_mass[ob]) if ob >= 0 else 0.0, feet,
            np.zeros((3, m.nv)), np.zeros((3, m.nv)))
@@ -72,6 +74,8 @@ def balance_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
     if lam <= 0.0:
         return np.zeros(0), (np.zeros((0, m.nv)) if jac else None)
     human, mass, root, ob, m_obj, feet, jp, jb = scratch.get("balance") or _context(problem, scratch)
+    if not len(feet):                                   # a model without ankle and toe bodies
+        return np.zeros(0), (np.zeros((0, m.nv)) if jac else None)
     carry = ob >= 0 and problem.balance_object is not None and bool(problem.balance_object[t])
     M = float(mass.sum())
     c = mass @ d.xipos[human]
