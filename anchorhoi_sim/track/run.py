@@ -299,8 +299,7 @@ def balance_targets(problem: TrackProblem, qpos: NDArray[np.float64], labels: ND
     lifted = (object_clearance(problem, qpos) > LIFTED_CLEARANCE if problem.layout.object_body >= 0
               else np.zeros(T, bool))
     grasp = grasp_mask(groups)
-    engaged = labels.astype(bool) if labels.size else np.zeros((T, 0), bool)
-    bearing = engaged & ~(grasp[None, :] & lifted[:, None])
+    bearing = labels.astype(bool) & ~(grasp[None, :] & lifted[:, None])     # (T, C); C may be 0
     stance = problem.stance if problem.stance is not None else np.zeros((max(T - 1, 0), 2))
     return balance_frames(stance, bearing.any(axis=1)), object_held(labels, groups) & lifted
 
