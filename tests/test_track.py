@@ -14,7 +14,8 @@ from anchorhoi_sim.keypoints.camera import look_at_camera
 from anchorhoi_sim.track.problem import ContactPair
 from anchorhoi_sim.track.residuals import evaluate, jacobian_fd_error
 from anchorhoi_sim.track.run import build_problem, static_qpos
-from anchorhoi_sim.track.solver import block_cholesky_solve, levenberg_marquardt
+from anchorhoi_sim.track.banded import block_cholesky_solve
+from anchorhoi_sim.track.solver import levenberg_marquardt
 
 
 @pytest.fixture(scope="module")

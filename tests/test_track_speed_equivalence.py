@@ -14,7 +14,7 @@ import test_track  # noqa: E402
 
 from anchorhoi_sim.track.broadphase import BROADPHASE_SLACK, near_pairs  # noqa: E402
 from anchorhoi_sim.track.residuals import evaluate, frame_poses  # noqa: E402
-from anchorhoi_sim.track.solver import BlockCholesky, block_cholesky_solve  # noqa: E402
+from anchorhoi_sim.track.banded import BlockCholesky, block_cholesky_solve  # noqa: E402
 
 scene = test_track.scene                     # the same module-scoped scene fixture
 _problem = test_track._problem

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.track.problem import TrackProblem, clamp_hinges, integrate
 from anchorhoi_sim.track.residuals import Evaluation, dense_residual, evaluate
+from anchorhoi_sim.track.solver import pair_gradient
 
 
 def gradient(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]:
@@ -27,7 +28,9 @@ def gradient(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]:
                 g[t, dofs] += (sw[dofs][:, None] * Db).T @ ev.prior_r[t, dofs]
     if ev.temporal_J is not None and ev.temporal_J.shape[0]:
         g += (ev.temporal_J.T @ ev.temporal_r).reshape(T, nv)
-    return g + ev.pair_gradient(nv)
+    if ev.pair is not None and ev.pair[2] is not None:
+        g += pair_gradient(ev.pair, T, nv)
+    return g
 
 
 def adam(problem: TrackProblem, qpos0: NDArray[np.float64], *, lr: float = 0.01, iterations: int = 1000,

@@ -164,6 +164,8 @@ class TrackProblem:
             object's mass (held off the floor) (:mod:`~anchorhoi_sim.track.balance`); ``None`` = no rows.
         fixed: ``(T, nv)`` dofs the solver never moves (the object's static pose on the frames before it
             is first grasped: the human cannot push it by penetration or drag it by a support contact).
+        first_frame: where frame 0 of this problem sits in the whole sequence (:meth:`frames`); the
+            static rows hold the sequence's frame 0 only.
     """
 
     model: mujoco.MjModel
@@ -198,22 +200,33 @@ class TrackProblem:
     object_level: NDArray[np.float64] | None = None    # (T,) 1 where a moved object rests (lies flat)
     balance: NDArray[np.float64] | None = None         # (T,) 1 where standing on both feet (COM over them)
     balance_object: NDArray[np.bool_] | None = None    # (T,) the COM includes the (held, lifted) object
+    first_frame: int = 0                                # index of frame 0 in the whole sequence (see frames)
 
     def first_frames(self, n: int) -> "TrackProblem":
         """The same problem restricted to frames ``0 .. n-1`` (own ``MjData``; per-frame arrays cut)."""
-        def cut(a, k):
-            return None if a is None else a[:k]
+        return self.frames(0, n)
+
+    def frames(self, lo: int, hi: int) -> "TrackProblem":
+        """The same problem restricted to frames ``lo .. hi-1`` (own ``MjData``; per-frame arrays and
+        per-interval arrays cut; ``first_frame`` += ``lo``, so only the sequence's own frame 0 is held
+        to the static HOI)."""
+        if not 0 <= lo < hi <= self.T:
+            raise ValueError(f"frames [{lo}, {hi}) of a {self.T}-frame problem")
+
+        def cut(a, k=0):
+            return None if a is None else a[lo:hi - k]
 
         return dataclasses.replace(
-            self, data=mujoco.MjData(self.model), kp_xy=self.kp_xy[:n], kp_conf=self.kp_conf[:n],
-            contact_weight=self.contact_weight[:n], prior_qpos=cut(self.prior_qpos, n),
-            object_rest=cut(self.object_rest, n - 1), ground_weight=cut(self.ground_weight, n),
-            fixed=cut(self.fixed, n), stance=cut(self.stance, n - 1), foot_ground=cut(self.foot_ground, n),
-            object_support=cut(self.object_support, n), drag_heading=cut(self.drag_heading, n),
-            object_level=cut(self.object_level, n), balance=cut(self.balance, n),
-            balance_object=cut(self.balance_object, n), weights=dict(self.weights),
+            self, data=mujoco.MjData(self.model), kp_xy=cut(self.kp_xy), kp_conf=cut(self.kp_conf),
+            contact_weight=cut(self.contact_weight), prior_qpos=cut(self.prior_qpos),
+            object_rest=cut(self.object_rest, 1), ground_weight=cut(self.ground_weight),
+            fixed=cut(self.fixed), stance=cut(self.stance, 1), foot_ground=cut(self.foot_ground),
+            object_support=cut(self.object_support), drag_heading=cut(self.drag_heading),
+            object_level=cut(self.object_level), balance=cut(self.balance),
+            balance_object=cut(self.balance_object), weights=dict(self.weights),
+            first_frame=self.first_frame + lo,
             object_masks=None if self.object_masks is None else dataclasses.replace(
-                self.object_masks, polygons=self.object_masks.polygons[:n]))
+                self.object_masks, polygons=self.object_masks.polygons[lo:hi]))
 
     def prior_targets(self) -> NDArray[np.float64]:
         """``(T, nq)`` per-frame prior targets (the static pose unless set)."""

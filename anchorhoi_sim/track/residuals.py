@@ -75,6 +75,8 @@ class Evaluation:
             normal equations directly, never as a sparse matrix).
         contact_dist: ``(T, P)`` m, |x_human - x_object| per contact pair (unweighted).
         pen_depth: ``(T,)`` m, deepest human-object penetration per frame (>= 0).
+        stance_pos / stance_J: the stance joints' positions and Jacobians the ``pair`` rows come from
+            (``None`` without stance rows; ``stance_J`` also without Jacobians).
     """
 
     costs: dict[str, float]
@@ -90,6 +92,8 @@ class Evaluation:
     prior_rot: list = None            # per frame: [(dofs, d diff / d dq)] of rotation dofs (if weighted)
     prior_sqrt_w: NDArray[np.float64] | None = None
     pair: tuple | None = None         # rows coupling frames t, t+1: (t (n,), r (n, k), J_t, J_t+1 (n, k, nv))
+    stance_pos: NDArray[np.float64] | None = None   # (T, 2, 2, 3) m stance joints (side, ankle | toe)
+    stance_J: NDArray[np.float64] | None = None     # (T, 2, 2, 3, nv) their translational Jacobians
 
     @property
     def cost(self) -> float:
@@ -98,16 +102,6 @@ class Evaluation:
     @property
     def temporal_J(self) -> sp.csr_matrix | None:
         return self.temporal.jacobian if self.temporal is not None else None
-
-    def pair_gradient(self, nv: int) -> NDArray[np.float64]:
-        """``J^T r`` ``(T, nv)`` of the pair rows (zeros without them)."""
-        T = self.kp_r.shape[0]
-        g = np.zeros((T, nv))
-        if self.pair is not None and len(self.pair[0]) and self.pair[2] is not None:
-            t, r, Ja, Jb = self.pair                # one block per interval: t is unique
-            g[t] += np.einsum("nkv,nk->nv", Ja, r)
-            g[t + 1] += np.einsum("nkv,nk->nv", Jb, r)
-        return g
 
 
 # --------------------------------------------------------------------------- tangent differences
@@ -898,12 +892,16 @@ def _frame_rows(contact: ContactTerms | None, extra: list[list[tuple[NDArray, ND
 
 
 def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
-             blocks: tuple[str, ...] | None = None, dense_penetration: bool = False) -> Evaluation:
+             blocks: tuple[str, ...] | None = None, dense_penetration: bool = False,
+             coupled: bool = True) -> Evaluation:
     """All residual blocks at ``qpos`` ``(T, nq)`` (Jacobians if ``jac``).
 
     ``blocks`` restricts the evaluation (used by the derivative checks); default all.
     ``dense_penetration`` gives one penetration row per candidate pair (zeros included) so the
     residual vector has a fixed length (finite-difference baselines).
+    ``coupled=False`` leaves out the rows that couple frames (accel, velocity, stance: no
+    ``temporal_r`` and ``pair``, their costs 0) but still returns ``stance_pos`` / ``stance_J``: the
+    per-frame part of a range of frames (:mod:`~anchorhoi_sim.track.partition` adds the couplings).
 
     Two sweeps over the frames: the poses of every frame first (contacts, stance positions and the
     penetration broad phase are then vectorised over frames), then the MuJoCo queries that need each
@@ -1013,7 +1011,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                 r_m, J_m = outline.rows(m, d, lay.object_body, t, jac)
                 costs["mask"] += 0.5 * float(r_m @ r_m)
                 rows.append((r_m, J_m))
-            if t == 0 and "static" in want:
+            if t == 0 and problem.first_frame == 0 and "static" in want:
                 v, rot = diff_jacobians(m, lay, problem.static_qpos, qpos[0])
                 s = np.sqrt(w["static"])
                 costs["static"] += 0.5 * float(s * s * (v @ v))
@@ -1054,7 +1052,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
 
     temporal_r, temporal = np.zeros(0), (TemporalTerms(T, nv) if jac else None)
     costs["accel"] = costs["velocity"] = 0.0
-    if "accel" in want or "velocity" in want:
+    if coupled and ("accel" in want or "velocity" in want):
         saved = dict(w)
         if "accel" not in want:
             w["accel"] = w["accel_object"] = 0.0
@@ -1067,12 +1065,13 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
             w.update(saved)
     costs["stance"] = 0.0
     pair = None
-    if use_stance:
+    if use_stance and coupled:
         pair = stance_block(problem, stance_pos, stance_J)
         costs["stance"] = 0.5 * float((pair[1] ** 2).sum())
     return Evaluation(costs, kp_r, kp_J, frame_r, frame_J, prior_r, temporal_r, temporal,
                       contact_dist, pen_depth, prior_rot,
-                      np.sqrt(problem.prior_weights()) if "prior" in want else np.zeros(nv), pair)
+                      np.sqrt(problem.prior_weights()) if "prior" in want else np.zeros(nv), pair,
+                      stance_pos, stance_J)
 
 
 def _linear_qpos_index(model: mujoco.MjModel, dofs: NDArray[np.int_]) -> NDArray[np.int_]:

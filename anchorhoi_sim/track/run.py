@@ -321,9 +321,13 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
        (:mod:`~anchorhoi_sim.track.heading`, also in the start); standing on both feet with nothing
        else bearing weight, the centre of mass stays over them (:mod:`~anchorhoi_sim.track.balance`).
     """
+    from anchorhoi_sim.track import worker
+    from anchorhoi_sim.track.banded import MIN_SPLIT_FRAMES
     from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
 
     t0 = time.perf_counter()
+    if problem.T >= MIN_SPLIT_FRAMES:
+        worker.start()                                    # boots during the warm start
     stages: dict[str, float] = {}
     notes: list[str] = []
     if not np.any(problem.kp_conf > 0):

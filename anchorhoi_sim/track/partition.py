@@ -1,0 +1,318 @@
+"""The solver's per-trial work on a sequence cut into two halves that can run in two processes.
+
+A whole-sequence Levenberg-Marquardt trial is: evaluate every frame (MuJoCo kinematics, Jacobians,
+distance queries: independent per frame), form the normal equations (per-frame blocks, plus the
+rows that couple neighbouring frames), and solve the banded system. :class:`SplitSequence` does the
+per-frame work of frames ``[0, h)`` here and of ``[h, T)`` in a :class:`SecondHalf`, solves the
+system with :class:`~anchorhoi_sim.track.banded.SplitCholesky`'s halves (the right one in the same
+:class:`SecondHalf`), and adds the coupling rows (velocity, acceleration, planted feet: cheap,
+vectorised) itself.
+
+The :class:`SecondHalf` runs in this process or in a worker process
+(:mod:`~anchorhoi_sim.track.worker`); it works on the arrays of an :class:`ArrayBundle`, which a
+worker shares through shared memory. Either way it performs the same arithmetic on the same inputs,
+so the result does not depend on where it ran, nor on how many cores the machine has.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.track.banded import Half, assemble, separator_frame, separator_solve, separator_substitute
+from anchorhoi_sim.track.problem import TrackProblem
+from anchorhoi_sim.track.residuals import evaluate, stance_block, temporal_block
+from anchorhoi_sim.track.worker import WorkerGone
+
+def array_specs(T: int, nv: int, nq: int) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Shapes and dtypes of the arrays both halves read and write (:class:`ArrayBundle`)."""
+    return {"qpos": ((T, nq), "f8"), "D": ((T, nv, nv), "f8"), "B1": ((max(T - 1, 0), nv, nv), "f8"),
+            "B2": ((max(T - 2, 0), nv, nv), "f8"), "g": ((T, nv), "f8"), "b": ((T, nv), "f8"),
+            "damping": ((T, nv), "f8"), "frozen": ((T, nv), "u1"), "stance_J": ((T, 2, 2, 3, nv), "f8")}
+
+
+def array_layout(specs: dict[str, tuple[tuple[int, ...], str]]) -> tuple[dict[str, int], int]:
+    """Byte offsets of the ``specs`` arrays in one buffer (64-byte aligned) and its size."""
+    offsets, size = {}, 0
+    for name, (shape, dtype) in specs.items():
+        offsets[name] = size
+        size += -(-int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize // 64) * 64
+    return offsets, max(size, 64)
+
+
+class ArrayBundle:
+    """Named arrays laid out in one buffer (a fresh ``bytearray``, or shared memory) by
+    :func:`array_layout`."""
+
+    def __init__(self, specs: dict[str, tuple[tuple[int, ...], str]], buffer=None) -> None:
+        self.specs = specs
+        self.offsets, self.nbytes = array_layout(specs)
+        self.buffer = bytearray(self.nbytes) if buffer is None else buffer
+        self.arrays = {name: np.ndarray(shape, dtype, self.buffer, self.offsets[name])
+                       for name, (shape, dtype) in specs.items()}
+
+    def __getitem__(self, name: str) -> NDArray:
+        return self.arrays[name]
+
+
+class SecondHalf:
+    """Frames ``[h, T)`` of a split sequence and the right half of its banded solve, on the arrays of
+    an :class:`ArrayBundle` (see the module docstring). ``problem`` is the whole problem cut to those
+    frames (:meth:`~anchorhoi_sim.track.problem.TrackProblem.frames`)."""
+
+    def __init__(self, problem: TrackProblem, T: int, arrays: ArrayBundle) -> None:
+        self.problem, self.T, self.arrays = problem, T, arrays
+        self.h = problem.first_frame
+        self.half = Half(T, problem.nv, separator_frame(T), "right")
+        self._ev = None
+
+    def evaluate(self) -> tuple[dict[str, float], NDArray[np.float64] | None]:
+        """Evaluate the frames at ``arrays['qpos']``; returns their costs and stance joint positions."""
+        self._ev = evaluate(self.problem, np.array(self.arrays["qpos"][self.h:]), jac=True, coupled=False)
+        return self._ev.costs, self._ev.stance_pos
+
+    def accept(self) -> None:
+        """Write the last evaluation's per-frame normal equations and stance Jacobians into the arrays."""
+        from anchorhoi_sim.track.solver import frame_normal_equations
+
+        D, g = frame_normal_equations(self.problem, self._ev)
+        self.arrays["D"][self.h:], self.arrays["g"][self.h:] = D, g
+        if self._ev.stance_J is not None:
+            self.arrays["stance_J"][self.h:] = self._ev.stance_J
+
+    def factor(self) -> tuple[tuple[NDArray[np.float64], ...], NDArray[np.float64]]:
+        """Factor the right half of the loaded system and substitute ``arrays['b']`` forward; returns
+        its separator parts (:meth:`~anchorhoi_sim.track.banded.Half.factor`) and corrections."""
+        a = self.arrays
+        parts = self.half.factor(a["D"], a["B1"], a["B2"], a["damping"], a["frozen"].view(bool))
+        return parts, self.half.forward(a["b"])
+
+    def backward(self, x_sep: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The right interior's solution for the separator's ``x_sep`` ``(2, nv)``."""
+        return self.half.backward(x_sep)
+
+
+class LocalRunner:
+    """Runs a :class:`SecondHalf` in this process (calls complete when they are made)."""
+
+    def __init__(self, second: SecondHalf) -> None:
+        self.second = second
+
+    def submit(self, method: str, *args):
+        return _Done(getattr(self.second, method)(*args))
+
+    def close(self) -> None:
+        pass
+
+
+@dataclass
+class _Done:
+    value: object
+
+    def result(self):
+        return self.value
+
+
+@dataclass
+class Costs:
+    """Costs of one evaluated configuration (what the solver logs and compares)."""
+
+    costs: dict[str, float]
+
+    @property
+    def cost(self) -> float:
+        return float(sum(self.costs.values()))
+
+
+@dataclass
+class Blocks:
+    """The normal equations' blocks (views of the shared arrays; see ``NormalEquations``)."""
+
+    D: NDArray[np.float64]
+    B1: NDArray[np.float64]
+    B2: NDArray[np.float64]
+    g: NDArray[np.float64]
+
+    def matvec(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        from anchorhoi_sim.track.solver import NormalEquations
+
+        return NormalEquations(self.D, self.B1, self.B2, self.g).matvec(x)
+
+
+class WholeSequence:
+    """The same interface as :class:`SplitSequence` on the whole sequence in one piece (short
+    sequences): :func:`~anchorhoi_sim.track.residuals.evaluate`, ``normal_equations`` and one
+    :class:`~anchorhoi_sim.track.banded.BlockCholesky`."""
+
+    def __init__(self, problem: TrackProblem) -> None:
+        from anchorhoi_sim.track.banded import BlockCholesky
+
+        self.problem = problem
+        self.cholesky = BlockCholesky(problem.T, problem.nv)
+        self.evaluation = None                  # the last evaluated configuration's
+        self._ne = None
+
+    def evaluate(self, qpos: NDArray[np.float64]):
+        self.evaluation = evaluate(self.problem, qpos, jac=True)
+        return self.evaluation
+
+    def accept(self):
+        from anchorhoi_sim.track.solver import normal_equations
+
+        self._ne = normal_equations(self.problem, self.evaluation)
+        return self._ne
+
+    def solve(self, b: NDArray[np.float64], damping: NDArray[np.float64],
+              frozen: NDArray[np.bool_] | None) -> NDArray[np.float64]:
+        ne = self._ne
+        return self.cholesky.solve(ne.D, ne.B1, ne.B2, b, damping, frozen if frozen is not None and frozen.any() else None)
+
+    def close(self) -> None:
+        pass
+
+
+def sequence_solver(problem: TrackProblem, place="auto") -> "WholeSequence | SplitSequence":
+    """:class:`SplitSequence` for sequences of :data:`~anchorhoi_sim.track.banded.MIN_SPLIT_FRAMES`
+    frames or more, else :class:`WholeSequence`. ``place``: where the second half runs (see
+    :class:`SplitSequence`); ``"auto"``: in the worker process once it runs
+    (:func:`~anchorhoi_sim.track.worker.placement`), in this one until then."""
+    from anchorhoi_sim.track.banded import MIN_SPLIT_FRAMES
+
+    if problem.T >= MIN_SPLIT_FRAMES:
+        if place == "auto":
+            from anchorhoi_sim.track.worker import placement
+
+            return SplitSequence(problem, placement(), later=placement)
+        return SplitSequence(problem, place)
+    return WholeSequence(problem)
+
+
+class SplitSequence:
+    """Evaluate, form and solve the normal equations of ``problem`` with frames ``[0, h)`` here and
+    ``[h, T)`` in a :class:`SecondHalf`.
+
+    ``place``: ``None`` runs the second half in this process; else a callable ``(second_problem, T,
+    specs) -> (runner, ArrayBundle)`` that places it elsewhere (raising
+    :class:`~anchorhoi_sim.track.worker.WorkerGone` if it cannot). ``later``: while the second half runs
+    here, asked before each evaluation for such a callable (``None``: not yet); the second half then
+    moves there with the arrays' contents (the arithmetic stays the same).
+    """
+
+    def __init__(self, problem: TrackProblem, place=None, later=None) -> None:
+        T, nv, nq = problem.T, problem.nv, problem.model.nq
+        self.problem, self.T, self.nv = problem, T, nv
+        self.s = separator_frame(T)
+        self.h = self.s + 1
+        self.first = problem.frames(0, self.h)
+        second = problem.frames(self.h, T)
+        specs = array_specs(T, nv, nq)
+        self._second, self._specs, self._later = second, specs, later
+        self.runner = None
+        if place is not None:
+            try:
+                self.runner, self.arrays = place(second, T, specs)
+                self._later = None
+            except WorkerGone:                  # carry on here
+                self.runner = None
+        if self.runner is None:
+            self.arrays = ArrayBundle(specs)
+            self.runner = LocalRunner(SecondHalf(second, T, self.arrays))
+        self.left = Half(T, nv, self.s, "left")
+        self._ev = None
+        self._pending: tuple | None = None
+
+    def _finish(self, job, method: str, *args):
+        """``job``'s result; if the worker is gone, the second half moves here (on the same arrays)
+        and redoes what ``method`` needs, with the same arithmetic."""
+        try:
+            return job.result()
+        except WorkerGone:
+            pass
+        self.runner.close()
+        second = SecondHalf(self._second, self.T, self.arrays)
+        self.runner = LocalRunner(second)
+        if method == "accept":                  # the evaluation it accepts was the worker's
+            second.evaluate()
+        if method == "backward":                # so was the factor
+            second.factor()
+        return getattr(second, method)(*args)
+
+    def _move_when_placed(self) -> None:
+        """Move the second half where ``later`` says, if it says so now."""
+        place = self._later() if self._later is not None and isinstance(self.runner, LocalRunner) else None
+        if place is None:
+            return
+        self._later = None
+        try:
+            runner, arrays = place(self._second, self.T, self._specs)
+        except WorkerGone:
+            return
+        for name in self._specs:
+            arrays[name][...] = self.arrays[name]
+        self.runner, self.arrays = runner, arrays
+
+    def evaluate(self, qpos: NDArray[np.float64]) -> Costs:
+        """Costs at ``qpos`` ``(T, nq)`` (both halves' per-frame blocks and the coupling rows); the
+        evaluation is kept for :meth:`accept`."""
+        self._move_when_placed()
+        a = self.arrays
+        a["qpos"][...] = qpos
+        job = self.runner.submit("evaluate")
+        ev = evaluate(self.first, np.array(qpos[:self.h]), jac=True, coupled=False)
+        costs_2, stance_2 = self._finish(job, "evaluate")
+        temporal_r, temporal, c_acc, c_vel = temporal_block(self.problem, qpos, jac=True)
+        stance_pos = (np.concatenate([ev.stance_pos, stance_2]) if ev.stance_pos is not None else None)
+        costs = {k: v + costs_2[k] for k, v in ev.costs.items()}
+        costs["accel"], costs["velocity"] = c_acc, c_vel
+        if stance_pos is not None:
+            costs["stance"] = 0.5 * float((stance_block(self.problem, stance_pos, None)[1] ** 2).sum())
+        self._ev, self._pending = ev, (temporal_r, temporal, stance_pos)
+        return Costs(costs)
+
+    def accept(self) -> Blocks:
+        """The normal equations at the last evaluated configuration."""
+        from anchorhoi_sim.track.solver import add_couplings, frame_normal_equations
+
+        a, h = self.arrays, self.h
+        job = self.runner.submit("accept")
+        D, g = frame_normal_equations(self.first, self._ev)
+        a["D"][:h], a["g"][:h] = D, g
+        if self._ev.stance_J is not None:
+            a["stance_J"][:h] = self._ev.stance_J
+        self._finish(job, "accept")
+        temporal_r, temporal, stance_pos = self._pending
+        a["B1"][...] = 0.0
+        a["B2"][...] = 0.0
+        pair = stance_block(self.problem, stance_pos, np.array(a["stance_J"])) if stance_pos is not None else None
+        add_couplings(self.nv, temporal, temporal_r, pair, a["D"], a["B1"], a["B2"], a["g"])
+        return Blocks(a["D"], a["B1"], a["B2"], a["g"])
+
+    def solve(self, b: NDArray[np.float64], damping: NDArray[np.float64],
+              frozen: NDArray[np.bool_] | None) -> NDArray[np.float64]:
+        """``x`` ``(T, nv)`` solving the last accepted normal equations (``damping`` on the diagonal,
+        ``frozen`` dofs held) for ``b`` ``(T, nv)``; raises
+        :class:`~anchorhoi_sim.track.banded.NotPositiveDefinite` as the block solver does."""
+        a = self.arrays
+        a["b"][...] = b
+        a["damping"][...] = damping
+        a["frozen"][...] = False if frozen is None else frozen
+        job = self.runner.submit("factor")
+        error = None
+        try:
+            parts_1 = self.left.factor(a["D"], a["B1"], a["B2"], a["damping"], a["frozen"].view(bool))
+            corr_1 = self.left.forward(a["b"])
+        except ArithmeticError as e:            # still collect the other half's reply
+            error = e
+        parts_2, corr_2 = self._finish(job, "factor")
+        if error is not None:
+            raise error
+        factor = separator_solve([parts_1, parts_2])
+        x_sep = separator_substitute(factor, b[self.s:self.s + 2], [corr_1, corr_2])
+        job = self.runner.submit("backward", x_sep)
+        x_left = self.left.backward(x_sep)
+        return assemble((self.T, self.nv), self.s, x_left, x_sep, self._finish(job, "backward", x_sep))
+
+    def close(self) -> None:
+        self.runner.close()

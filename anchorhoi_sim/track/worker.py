@@ -1,0 +1,310 @@
+"""A helper process that runs the second half of a split sequence (:mod:`~anchorhoi_sim.track.partition`).
+
+The solver's work per trial is per-frame MuJoCo queries and a banded factorisation, both split in
+two halves (:class:`~anchorhoi_sim.track.partition.SplitSequence`); with a second core, this process
+takes the second half. It is started as ``python -m anchorhoi_sim.track.worker FD`` (a fresh
+interpreter: nothing of the caller's script runs in it), talks over a socket, and shares the
+halves' arrays through one memory-mapped file (unlinked as soon as both sides have mapped it).
+
+The caller's side is :class:`Worker` and :func:`placement`: the first split solve starts the worker
+and runs its second half in-process while the worker boots; later solves hand it to the worker. Set
+``ANCHORHOI_WORKERS=0`` to never start one. Results are the same either way (the second half's
+arithmetic does not depend on where it runs).
+"""
+
+from __future__ import annotations
+
+import atexit
+import dataclasses
+import mmap
+import os
+import pickle
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+from multiprocessing.connection import Connection
+
+#: Environment variable: ``0`` keeps every solve in one process.
+WORKERS_ENV = "ANCHORHOI_WORKERS"
+
+
+def _usable_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:                      # not Linux
+        return os.cpu_count() or 1
+
+
+def workers_enabled() -> bool:
+    """Whether split solves may use a worker process: two or more usable cores and
+    ``ANCHORHOI_WORKERS`` not ``0``."""
+    return os.environ.get(WORKERS_ENV, "").strip() != "0" and _usable_cpus() >= 2
+
+
+class _SharedFile:
+    """A memory-mapped scratch file both processes map (``/dev/shm`` where there is one)."""
+
+    def __init__(self, size: int) -> None:
+        folder = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+        fd, self.path = tempfile.mkstemp(prefix="anchorhoi_", dir=folder)
+        try:
+            os.ftruncate(fd, size)
+            self.map = mmap.mmap(fd, size)
+        finally:
+            os.close(fd)
+        self.size = size
+
+    def unlink(self) -> None:
+        if self.path is not None:
+            try:
+                os.unlink(self.path)
+            except FileNotFoundError:
+                pass
+            self.path = None
+
+
+#: s a worker may take to answer one call before it counts as hung (its first call after a boot
+#: can load compiled kernels).
+REPLY_TIMEOUT = 300.0
+
+
+class WorkerGone(RuntimeError):
+    """The worker process exited, hung or could not be reached (the caller carries on without it)."""
+
+
+class _Reply:
+    def __init__(self, worker: "Worker", error: WorkerGone | None = None) -> None:
+        self.worker, self.error = worker, error
+
+    def result(self):
+        if self.error is not None:
+            raise self.error
+        return self.worker._receive()
+
+
+class _RemoteRunner:
+    """Submits :class:`~anchorhoi_sim.track.partition.SecondHalf` calls to the worker (one at a
+    time: each reply is collected before the next call); holds the worker until :meth:`close`."""
+
+    def __init__(self, worker: "Worker") -> None:
+        self.worker = worker
+
+    def submit(self, method: str, *args) -> _Reply:
+        try:
+            self.worker._send(("call", method, args))
+        except WorkerGone as e:
+            return _Reply(self.worker, e)
+        return _Reply(self.worker)
+
+    def close(self) -> None:
+        self.worker.release()
+
+
+class Worker:
+    """The caller's handle on one worker process (started at construction, ready once it has
+    imported the tracker)."""
+
+    def __init__(self) -> None:
+        import anchorhoi_sim
+
+        # the worker imports this very package, wherever the caller got it from
+        root = os.path.dirname(os.path.dirname(os.path.abspath(anchorhoi_sim.__file__)))
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+        ours, theirs = socket.socketpair()
+        try:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "anchorhoi_sim.track.worker", str(theirs.fileno())],
+                pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                close_fds=True, env=env)
+        except BaseException:
+            ours.close()
+            raise
+        finally:
+            theirs.close()
+        self.conn = Connection(ours.detach())
+        self._ready = False
+        self._outstanding = 0                   # messages sent whose reply has not been read
+        self._lock = threading.Lock()           # held by the solve using the worker
+        self._model = None                      # the model the worker holds (kept alive: its id is the key)
+        self._file: _SharedFile | None = None
+
+    def ready(self) -> bool:
+        """Whether the worker has started (non-blocking)."""
+        if not self._ready and self.alive() and self.conn.poll():
+            try:
+                self._ready = self.conn.recv() == ("ok", "ready")
+            except (EOFError, OSError):
+                self._ready = False
+        return self._ready
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def reserve(self) -> bool:
+        """Take the worker for one solve (non-blocking; ``False`` if another solve holds it)."""
+        return self._lock.acquire(blocking=False)
+
+    def release(self) -> None:
+        if self._lock.locked():
+            self._lock.release()
+
+    def _send(self, message) -> None:
+        while self._outstanding:                # a reply left unread (an interrupted call): drop it
+            try:
+                self._receive()
+            except WorkerGone:
+                raise
+            except Exception:
+                pass
+        try:
+            self.conn.send(message)
+        except OSError as e:
+            self._fail(f"cannot be reached ({e})")
+        self._outstanding += 1
+
+    def _receive(self):
+        try:
+            if not self.conn.poll(REPLY_TIMEOUT):
+                self._fail(f"did not answer within {REPLY_TIMEOUT:.0f} s")
+            kind, value = self.conn.recv()
+        except (EOFError, OSError) as e:
+            self._fail(f"exited (status {self.process.poll()}: {e})")
+        self._outstanding -= 1
+        if kind == "error":
+            raise value
+        return value
+
+    def _fail(self, why: str):
+        self._outstanding = 0
+        if self.alive():
+            self.process.kill()
+        raise WorkerGone(f"tracker worker process {why}")
+
+    def place(self, second_problem, T: int, specs: dict):
+        """Put a :class:`~anchorhoi_sim.track.partition.SecondHalf` of ``second_problem`` in the worker
+        (reserved with :meth:`reserve`): returns ``(runner, ArrayBundle)`` over shared memory; raises
+        :class:`WorkerGone` if the worker cannot take it."""
+        from anchorhoi_sim.track.partition import ArrayBundle, array_layout
+
+        try:
+            nbytes = array_layout(specs)[1]
+            if self._file is None or self._file.size < nbytes:
+                self._file = _SharedFile(nbytes)
+                self._send(("map", self._file.path, self._file.size))
+                self._receive()
+                self._file.unlink()             # both sides have it mapped
+            if self._model is not second_problem.model:
+                self._model = None
+                self._send(("model", pickle.dumps(second_problem.model, protocol=pickle.HIGHEST_PROTOCOL)))
+                self._receive()
+                self._model = second_problem.model
+            state = dataclasses.replace(second_problem, model=None, data=None)
+            self._send(("session", pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL), T, specs))
+            self._receive()
+        except BaseException:
+            self.release()
+            raise
+        return _RemoteRunner(self), ArrayBundle(specs, buffer=self._file.map)
+
+    def close(self) -> None:
+        if self.alive():
+            try:
+                self.conn.send(("quit",))
+            except OSError:
+                pass
+            try:
+                self.process.wait(timeout=2)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+        self.conn.close()
+        if self._file is not None:
+            self._file.unlink()
+
+
+_worker: Worker | None = None
+_exit_hook = False
+_boot_failed = False                            # a worker exited before it was ready: do not retry
+
+
+def _close_worker() -> None:
+    global _worker
+    if _worker is not None:
+        _worker.close()
+        _worker = None
+
+
+def start() -> None:
+    """Start the worker now (if :func:`workers_enabled` and none runs), so that it has booted by the
+    time the first split solve needs it."""
+    global _worker, _exit_hook, _boot_failed
+    if not workers_enabled() or _boot_failed or (_worker is not None and _worker.alive()):
+        return
+    if _worker is not None and not _worker._ready:
+        _boot_failed = True                     # it died while booting: it would again
+        _close_worker()
+        return
+    _close_worker()
+    try:
+        _worker = Worker()
+    except (OSError, ValueError):               # no subprocesses here: stay in one process
+        return
+    if not _exit_hook:
+        atexit.register(_close_worker)
+        _exit_hook = True
+
+
+def placement():
+    """Where a split solve's second half runs: the worker's :meth:`Worker.place` once it is ready and
+    free (reserved for the caller, released when its runner closes), else ``None`` (this process).
+    The first call starts the worker (if :func:`workers_enabled`)."""
+    if not workers_enabled():
+        return None
+    if _worker is None or not _worker.alive():
+        start()
+        return None
+    return _worker.place if _worker.ready() and _worker.reserve() else None
+
+
+def main(fd: int) -> None:
+    """The worker's loop: answer :class:`Worker` messages on the socket ``fd`` until told to quit."""
+    import mujoco
+
+    from anchorhoi_sim.track.partition import ArrayBundle, SecondHalf
+
+    conn = Connection(fd)
+    conn.send(("ok", "ready"))
+    shared, model, second = None, None, None
+    while True:
+        try:
+            message = conn.recv()
+        except EOFError:
+            return
+        op = message[0]
+        try:
+            if op == "quit":
+                return
+            if op == "map":
+                with open(message[1], "r+b") as f:
+                    shared = mmap.mmap(f.fileno(), message[2])
+                reply = None
+            elif op == "model":
+                model = pickle.loads(message[1])
+                reply = None
+            elif op == "session":
+                state, T, specs = pickle.loads(message[1]), message[2], message[3]
+                problem = dataclasses.replace(state, model=model, data=mujoco.MjData(model))
+                second = SecondHalf(problem, T, ArrayBundle(specs, buffer=shared))
+                reply = None
+            elif op == "call":
+                reply = getattr(second, message[1])(*message[2])
+            else:
+                raise ValueError(f"unknown message {op!r}")
+            conn.send(("ok", reply))
+        except Exception as e:                  # the caller re-raises it
+            conn.send(("error", e))
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]))
