@@ -70,7 +70,9 @@ def register(subparsers) -> None:
                               "supported object (a put-down object lies flat), an object one hand drags turning with the "
                               "person's heading, smoothness, hinge limits as bounds; with --object-masks the object's outline on "
                               "its masks. Writes RUN/motion.npz, "
-                              "RUN/scene/ and RUN/solver_log.json (complete or absent).")
+                              "RUN/scene/ and RUN/solver_log.json (complete or absent). Sequences of 32 frames or "
+                              "more are solved in two halves, the second in a worker process when there is a second "
+                              "core (same result; ANCHORHOI_WORKERS=0 keeps one process).")
     t.add_argument("--scene", required=True, metavar="DIR", help="scene bundle from 'anchorhoi-sim build'")
     t.add_argument("--keypoints", required=True, metavar="DIR", help="OpenPose JSON directory (COCO-18 or BODY_25)")
     t.add_argument("--camera", required=True, metavar="CAM.json", help="OpenCV camera file")
