@@ -56,6 +56,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             cols.insert(6, ("wrist_abs", "wrist (world) mm", "{:.1f}"))
             cols.insert(2, ("compose_mm", "frame-0 fit mm", "{:.2f}"))
             print("\nreal capture\n" + format_table([r], cols) + f"\nnotes: {r['notes']}")
+    from anchorhoi_sim.track.worker import describe
+
+    print(f"\n{describe()}")
     return 0
 
 

@@ -17,7 +17,8 @@ from anchorhoi_sim.track import worker as worker_mod  # noqa: E402
 from anchorhoi_sim.track.banded import BlockCholesky, NotPositiveDefinite, SplitCholesky  # noqa: E402
 from anchorhoi_sim.track.partition import SplitSequence  # noqa: E402
 from anchorhoi_sim.track.residuals import evaluate  # noqa: E402
-from anchorhoi_sim.track.solver import levenberg_marquardt, normal_equations  # noqa: E402
+from anchorhoi_sim.track.normal import normal_equations  # noqa: E402
+from anchorhoi_sim.track.solver import levenberg_marquardt  # noqa: E402
 
 scene = test_track.scene
 _problem = test_track._problem
@@ -159,3 +160,15 @@ def test_no_worker_process_when_disabled(monkeypatch, scene):
     monkeypatch.setenv(worker_mod.WORKERS_ENV, "0")
     worker_mod._close_worker()
     assert worker_mod.placement() is None and worker_mod._worker is None
+
+
+def test_shared_arrays_go_to_the_temporary_directory_when_dev_shm_is_small(monkeypatch, tmp_path):
+    import tempfile
+
+    monkeypatch.setattr(worker_mod, "_free_bytes", lambda folder: 1000)      # a container's tiny /dev/shm
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    f = worker_mod._SharedFile(1 << 20)
+    assert f.path.startswith(str(tmp_path)) and f.map.size() == 1 << 20
+    f.map[:4] = b"abcd"
+    f.unlink()
+    assert not any(tmp_path.iterdir()) and f.map[:4] == b"abcd"             # mapped, nothing left on disk

@@ -416,7 +416,7 @@ def test_object_rest_frames_end_when_the_gripping_wrist_moves_in_the_image(scene
 
 def test_banded_normal_equations_equal_the_dense_product(scene):
     from anchorhoi_sim.track.residuals import dense_jacobian, dense_residual
-    from anchorhoi_sim.track.solver import normal_equations
+    from anchorhoi_sim.track.normal import normal_equations
 
     _, model, cam = scene
     T = 4

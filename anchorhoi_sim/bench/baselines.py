@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.track.problem import TrackProblem, clamp_hinges, integrate
 from anchorhoi_sim.track.residuals import Evaluation, dense_residual, evaluate
-from anchorhoi_sim.track.solver import pair_gradient
+from anchorhoi_sim.track.normal import pair_gradient
 
 
 def gradient(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]:

@@ -24,6 +24,37 @@ from numpy.typing import NDArray
 from scipy.linalg import blas, lapack
 
 
+@dataclass
+class NormalEquations:
+    """``H = J^T J`` as blocks and the gradient ``g = J^T r``.
+
+    Attributes: D ``(T, nv, nv)`` diagonal blocks; B1 ``(T-1, nv, nv)`` = H[t, t+1];
+    B2 ``(T-2, nv, nv)`` = H[t, t+2]; g ``(T, nv)``.
+    """
+
+    D: NDArray[np.float64]
+    B1: NDArray[np.float64]
+    B2: NDArray[np.float64]
+    g: NDArray[np.float64]
+
+    def matvec(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``H @ x`` for ``x`` ``(T, nv)`` (batched matrix-vector products)."""
+        y = _blocks_times(self.D, x)
+        y[:-1] += _blocks_times(self.B1, x[1:])
+        y[1:] += _blocks_times(self.B1, x[:-1], transpose=True)
+        if len(self.B2):
+            y[:-2] += _blocks_times(self.B2, x[2:])
+            y[2:] += _blocks_times(self.B2, x[:-2], transpose=True)
+        return y
+
+
+def _blocks_times(A: NDArray[np.float64], x: NDArray[np.float64], transpose: bool = False) -> NDArray[np.float64]:
+    """``A[t] @ x[t]`` (or ``A[t].T @ x[t]``) ``(k, n)`` for blocks ``A`` ``(k, n, n)`` and ``x`` ``(k, n)``."""
+    if transpose:
+        return np.matmul(x[:, None, :], A)[:, 0]
+    return np.matmul(A, x[:, :, None])[:, :, 0]
+
+
 class NotPositiveDefinite(ArithmeticError):
     pass
 

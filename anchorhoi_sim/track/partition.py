@@ -21,10 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.track.banded import Half, assemble, separator_frame, separator_solve, separator_substitute
+from anchorhoi_sim.track.banded import (MIN_SPLIT_FRAMES, BlockCholesky, Half, NormalEquations, assemble,
+                                        separator_frame, separator_solve, separator_substitute)
+from anchorhoi_sim.track.normal import add_couplings, frame_normal_equations, normal_equations
 from anchorhoi_sim.track.problem import TrackProblem
 from anchorhoi_sim.track.residuals import evaluate, stance_block, temporal_block
-from anchorhoi_sim.track.worker import WorkerGone
+from anchorhoi_sim.track.worker import WorkerGone, placement
 
 def array_specs(T: int, nv: int, nq: int) -> dict[str, tuple[tuple[int, ...], str]]:
     """Shapes and dtypes of the arrays both halves read and write (:class:`ArrayBundle`)."""
@@ -75,8 +77,6 @@ class SecondHalf:
 
     def accept(self) -> None:
         """Write the last evaluation's per-frame normal equations and stance Jacobians into the arrays."""
-        from anchorhoi_sim.track.solver import frame_normal_equations
-
         D, g = frame_normal_equations(self.problem, self._ev)
         self.arrays["D"][self.h:], self.arrays["g"][self.h:] = D, g
         if self._ev.stance_J is not None:
@@ -126,29 +126,12 @@ class Costs:
         return float(sum(self.costs.values()))
 
 
-@dataclass
-class Blocks:
-    """The normal equations' blocks (views of the shared arrays; see ``NormalEquations``)."""
-
-    D: NDArray[np.float64]
-    B1: NDArray[np.float64]
-    B2: NDArray[np.float64]
-    g: NDArray[np.float64]
-
-    def matvec(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        from anchorhoi_sim.track.solver import NormalEquations
-
-        return NormalEquations(self.D, self.B1, self.B2, self.g).matvec(x)
-
-
 class WholeSequence:
     """The same interface as :class:`SplitSequence` on the whole sequence in one piece (short
     sequences): :func:`~anchorhoi_sim.track.residuals.evaluate`, ``normal_equations`` and one
     :class:`~anchorhoi_sim.track.banded.BlockCholesky`."""
 
     def __init__(self, problem: TrackProblem) -> None:
-        from anchorhoi_sim.track.banded import BlockCholesky
-
         self.problem = problem
         self.cholesky = BlockCholesky(problem.T, problem.nv)
         self.evaluation = None                  # the last evaluated configuration's
@@ -159,8 +142,6 @@ class WholeSequence:
         return self.evaluation
 
     def accept(self):
-        from anchorhoi_sim.track.solver import normal_equations
-
         self._ne = normal_equations(self.problem, self.evaluation)
         return self._ne
 
@@ -178,12 +159,8 @@ def sequence_solver(problem: TrackProblem, place="auto") -> "WholeSequence | Spl
     frames or more, else :class:`WholeSequence`. ``place``: where the second half runs (see
     :class:`SplitSequence`); ``"auto"``: in the worker process once it runs
     (:func:`~anchorhoi_sim.track.worker.placement`), in this one until then."""
-    from anchorhoi_sim.track.banded import MIN_SPLIT_FRAMES
-
     if problem.T >= MIN_SPLIT_FRAMES:
         if place == "auto":
-            from anchorhoi_sim.track.worker import placement
-
             return SplitSequence(problem, placement(), later=placement)
         return SplitSequence(problem, place)
     return WholeSequence(problem)
@@ -271,10 +248,8 @@ class SplitSequence:
         self._ev, self._pending = ev, (temporal_r, temporal, stance_pos)
         return Costs(costs)
 
-    def accept(self) -> Blocks:
+    def accept(self) -> NormalEquations:
         """The normal equations at the last evaluated configuration."""
-        from anchorhoi_sim.track.solver import add_couplings, frame_normal_equations
-
         a, h = self.arrays, self.h
         job = self.runner.submit("accept")
         D, g = frame_normal_equations(self.first, self._ev)
@@ -287,7 +262,7 @@ class SplitSequence:
         a["B2"][...] = 0.0
         pair = stance_block(self.problem, stance_pos, np.array(a["stance_J"])) if stance_pos is not None else None
         add_couplings(self.nv, temporal, temporal_r, pair, a["D"], a["B1"], a["B2"], a["g"])
-        return Blocks(a["D"], a["B1"], a["B2"], a["g"])
+        return NormalEquations(a["D"], a["B1"], a["B2"], a["g"])
 
     def solve(self, b: NDArray[np.float64], damping: NDArray[np.float64],
               frozen: NDArray[np.bool_] | None) -> NDArray[np.float64]:

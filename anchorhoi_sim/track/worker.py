@@ -43,17 +43,34 @@ def workers_enabled() -> bool:
     return os.environ.get(WORKERS_ENV, "").strip() != "0" and _usable_cpus() >= 2
 
 
+def _free_bytes(folder: str) -> int:
+    try:
+        st = os.statvfs(folder)
+    except (AttributeError, OSError):
+        return 0
+    return st.f_bavail * st.f_frsize
+
+
 class _SharedFile:
-    """A memory-mapped scratch file both processes map (``/dev/shm`` where there is one)."""
+    """A memory-mapped scratch file both processes map: in ``/dev/shm`` if it has room (containers
+    often give it 64 MB), else in the temporary directory. Its blocks are allocated up front, so a
+    full file system fails here (``OSError``) rather than in a later write to the mapping."""
 
     def __init__(self, size: int) -> None:
-        folder = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+        shm = "/dev/shm"
+        folder = shm if os.path.isdir(shm) and _free_bytes(shm) > 2 * size else tempfile.gettempdir()
         fd, self.path = tempfile.mkstemp(prefix="anchorhoi_", dir=folder)
         try:
-            os.ftruncate(fd, size)
+            if hasattr(os, "posix_fallocate"):
+                os.posix_fallocate(fd, 0, size)
+            else:
+                os.ftruncate(fd, size)
             self.map = mmap.mmap(fd, size)
-        finally:
+        except BaseException:
             os.close(fd)
+            self.unlink()
+            raise
+        os.close(fd)
         self.size = size
 
     def unlink(self) -> None:
@@ -191,7 +208,10 @@ class Worker:
         try:
             nbytes = array_layout(specs)[1]
             if self._file is None or self._file.size < nbytes:
-                self._file = _SharedFile(nbytes)
+                try:
+                    self._file = _SharedFile(nbytes)
+                except OSError as e:
+                    raise WorkerGone(f"no room for the shared arrays ({e})") from e
                 self._send(("map", self._file.path, self._file.size))
                 self._receive()
                 self._file.unlink()             # both sides have it mapped
@@ -265,6 +285,15 @@ def placement():
         start()
         return None
     return _worker.place if _worker.ready() and _worker.reserve() else None
+
+
+def describe() -> str:
+    """One line on where this process's split solves run their second half."""
+    if not workers_enabled():
+        return "split solves: both halves in this process (one usable core, or ANCHORHOI_WORKERS=0)"
+    if _worker is not None and _worker.alive() and _worker.ready():
+        return f"split solves: second half in worker process {_worker.process.pid}"
+    return "split solves: both halves in this process (the worker process has not started)"
 
 
 def main(fd: int) -> None:
