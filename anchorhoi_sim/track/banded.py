@@ -122,6 +122,13 @@ class BlockCholesky:
             T, n = self.shape
             S.reshape(T, n * n)[:, ::n + 1] += damping  # the diagonals
 
+    def clear_tail(self) -> None:
+        """Zero the loaded pivots of the last two blocks and the coupling between them (another
+        solver carries them; this one adds only what its other blocks contribute)."""
+        T, _ = self.shape
+        self._S[T - 2:] = 0.0
+        self._L[T - 1, 1] = 0.0
+
     def factor(self, tail: int = 0) -> None:
         """Block by block, the factor of the loaded blocks in place (see :meth:`load`); with ``tail=2``
         the last two blocks stay partial (class docstring)."""
@@ -249,7 +256,7 @@ class Half:
         """Factor this half of the full blocks ``D`` ``(T, n, n)``, ``B1``, ``B2`` (damping and frozen
         dofs as in :meth:`BlockCholesky.load`, ``(T, n)``); returns its part of the separator's Schur
         complement: ``(S[s, s], S[s+1, s+1], S[s+1, s])``."""
-        s, T, ch = self.s, self.T, self.chol
+        s, ch = self.s, self.chol
         if self.side == "left":
             ch.load(D[:s + 2], B1[:s + 1], B2[:s], self._local(damping), self._local(frozen))
         else:
@@ -258,9 +265,7 @@ class Half:
                 dmp[-2:] = 0.0                  # the separator's own blocks belong to the left half
             ch.load(D[s:][::-1], B1[s:][::-1].transpose(0, 2, 1), B2[s:][::-1].transpose(0, 2, 1),
                     dmp, self._local(frozen))
-            N = T - s
-            ch._S[N - 2:] = 0.0
-            ch._L[N - 1, 1] = 0.0               # H[s, s+1] (left half)
+            ch.clear_tail()                     # D[s], D[s+1] and H[s, s+1] belong to the left half
         ch.factor(tail=2)
         Pa, Pb, Q = ch.tail_blocks()
         if self.side == "left":                 # a = s, b = s + 1
