@@ -320,6 +320,10 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
        planted feet stand flat; an object one hand drags along the floor turns with the pelvis heading
        (:mod:`~anchorhoi_sim.track.heading`, also in the start); standing on both feet with nothing
        else bearing weight, the centre of mass stays over them (:mod:`~anchorhoi_sim.track.balance`).
+
+    Both LM solves of a sequence of :data:`~anchorhoi_sim.track.banded.MIN_SPLIT_FRAMES` frames or more
+    run in two halves (:mod:`~anchorhoi_sim.track.partition`); the worker process that takes the
+    second half (:mod:`~anchorhoi_sim.track.worker`) is started here, to boot during the warm start.
     """
     from anchorhoi_sim.track import worker
     from anchorhoi_sim.track.banded import MIN_SPLIT_FRAMES
