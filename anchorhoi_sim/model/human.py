@@ -11,10 +11,10 @@ import json
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
-import trimesh
 from numpy.typing import NDArray
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar
@@ -31,6 +31,9 @@ from anchorhoi_sim.model.bodyfit import (
     set_explicit_inertial,
 )
 from anchorhoi_sim.model.joints import JOINT_SPECS, ROOT_JOINT
+
+if TYPE_CHECKING:                                   # trimesh loads in 0.5 s: only where meshes are made
+    import trimesh
 
 #: Bodies closer than this in the kinematic tree never collide with each other (parent/child,
 #: siblings, grandparent/grandchild): their capsules overlap by construction at the shared joints.
@@ -82,6 +85,8 @@ def excluded_body_pairs(avatar: RiggedAvatar) -> list[tuple[str, str]]:
 
 def _visual_pieces(avatar: RiggedAvatar) -> dict[str, trimesh.Trimesh]:
     """The skin split by skin-weight partition into one rigid piece per body, in body frames."""
+    import trimesh
+
     part = avatar.partition()
     owner = np.array([np.bincount(row, minlength=avatar.num_joints).argmax() for row in part[avatar.faces]])
     pieces = {}
@@ -108,6 +113,8 @@ def keypoint_site_positions(avatar: RiggedAvatar) -> dict[str, tuple[str, NDArra
 
 def contact_region_vertices(avatar: RiggedAvatar) -> dict[str, NDArray[np.int_]]:
     """``{region: vertex indices}`` of the contact-candidate regions in ``contact_regions.json``."""
+    import trimesh
+
     table = load_data_json("contact_regions.json")["regions"]
     part = avatar.partition()
     normals = trimesh.Trimesh(avatar.vertices, avatar.faces, process=False).vertex_normals
@@ -127,6 +134,8 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
 
     ``collision``: ``"primitive"`` (capsules, boxes for flat parts) or ``"hull"`` (convex hull per body).
     """
+    import trimesh
+
     spec = mujoco.MjSpec.from_file(str(template_path("human.xml")))
     spec.compiler.degree = False
     spec.modelname = "human"

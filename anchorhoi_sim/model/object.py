@@ -4,12 +4,15 @@ convex collision hulls, all in the object frame (the mesh file's own coordinates
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import mujoco
-import trimesh
 
 from anchorhoi_sim.model.bodyfit import set_explicit_inertial
 from anchorhoi_sim.model.human import template_path
+
+if TYPE_CHECKING:                                   # trimesh loads in 0.5 s: only where meshes are made
+    import trimesh
 
 OBJECT_BODY = "object"
 OBJECT_JOINT = "object_root"
