@@ -2,16 +2,15 @@
 
 A whole-sequence Levenberg-Marquardt trial is: evaluate every frame (MuJoCo kinematics, Jacobians,
 distance queries: independent per frame), form the normal equations (per-frame blocks, plus the
-rows that couple neighbouring frames), and solve the banded system. :class:`SplitSequence` does the
-per-frame work of frames ``[0, h)`` here and of ``[h, T)`` in a :class:`SecondHalf`, solves the
-system with :class:`~anchorhoi_sim.track.banded.SplitCholesky`'s halves (the right one in the same
-:class:`SecondHalf`), and adds the coupling rows (velocity, acceleration, planted feet: cheap,
-vectorised) itself.
+rows that couple neighbouring frames), and solve the banded system. :class:`SplitSequence` gives
+frames ``[0, h)`` and ``[h, T)`` a :class:`SequenceHalf` each: its frames' per-frame work and its
+side of :class:`~anchorhoi_sim.track.banded.SplitCholesky`'s solve. It adds the coupling rows
+(velocity, acceleration, planted feet: cheap, vectorised) itself.
 
-The :class:`SecondHalf` runs in this process or in a worker process
-(:mod:`~anchorhoi_sim.track.worker`); it works on the arrays of an :class:`ArrayBundle`, which a
-worker shares through shared memory. Either way it performs the same arithmetic on the same inputs,
-so the result does not depend on where it ran, nor on how many cores the machine has.
+The first half runs in this process, the second here or in a worker process
+(:mod:`~anchorhoi_sim.track.worker`); both work on the arrays of an :class:`ArrayBundle`, which a
+worker shares through shared memory. Either way the same arithmetic runs on the same inputs, so the
+result does not depend on where it ran, nor on how many cores the machine has.
 """
 
 from __future__ import annotations
@@ -27,6 +26,7 @@ from anchorhoi_sim.track.normal import add_couplings, frame_normal_equations, no
 from anchorhoi_sim.track.problem import TrackProblem
 from anchorhoi_sim.track.residuals import evaluate, stance_block, temporal_block
 from anchorhoi_sim.track.worker import WorkerGone, placement
+
 
 def array_specs(T: int, nv: int, nq: int) -> dict[str, tuple[tuple[int, ...], str]]:
     """Shapes and dtypes of the arrays both halves read and write (:class:`ArrayBundle`)."""
@@ -59,45 +59,47 @@ class ArrayBundle:
         return self.arrays[name]
 
 
-class SecondHalf:
-    """Frames ``[h, T)`` of a split sequence and the right half of its banded solve, on the arrays of
-    an :class:`ArrayBundle` (see the module docstring). ``problem`` is the whole problem cut to those
-    frames (:meth:`~anchorhoi_sim.track.problem.TrackProblem.frames`)."""
+class SequenceHalf:
+    """One half of a split sequence: its frames and its side of the banded solve, on the arrays of an
+    :class:`ArrayBundle` (see the module docstring). ``problem`` is the whole problem cut to those
+    frames (:meth:`~anchorhoi_sim.track.problem.TrackProblem.frames`): frames ``[0, h)`` are the left
+    half, frames ``[h, T)`` the right one."""
 
     def __init__(self, problem: TrackProblem, T: int, arrays: ArrayBundle) -> None:
         self.problem, self.T, self.arrays = problem, T, arrays
-        self.h = problem.first_frame
-        self.half = Half(T, problem.nv, separator_frame(T), "right")
+        lo = problem.first_frame
+        self.frames = slice(lo, lo + problem.T)
+        self.half = Half(T, problem.nv, separator_frame(T), "left" if lo == 0 else "right")
         self._ev = None
 
     def evaluate(self) -> tuple[dict[str, float], NDArray[np.float64] | None]:
         """Evaluate the frames at ``arrays['qpos']``; returns their costs and stance joint positions."""
-        self._ev = evaluate(self.problem, np.array(self.arrays["qpos"][self.h:]), jac=True, coupled=False)
+        self._ev = evaluate(self.problem, np.array(self.arrays["qpos"][self.frames]), jac=True, coupled=False)
         return self._ev.costs, self._ev.stance_pos
 
     def accept(self) -> None:
         """Write the last evaluation's per-frame normal equations and stance Jacobians into the arrays."""
         D, g = frame_normal_equations(self.problem, self._ev)
-        self.arrays["D"][self.h:], self.arrays["g"][self.h:] = D, g
+        self.arrays["D"][self.frames], self.arrays["g"][self.frames] = D, g
         if self._ev.stance_J is not None:
-            self.arrays["stance_J"][self.h:] = self._ev.stance_J
+            self.arrays["stance_J"][self.frames] = self._ev.stance_J
 
     def factor(self) -> tuple[tuple[NDArray[np.float64], ...], NDArray[np.float64]]:
-        """Factor the right half of the loaded system and substitute ``arrays['b']`` forward; returns
-        its separator parts (:meth:`~anchorhoi_sim.track.banded.Half.factor`) and corrections."""
+        """Factor this half of the loaded system and substitute ``arrays['b']`` forward; returns its
+        separator parts (:meth:`~anchorhoi_sim.track.banded.Half.factor`) and corrections."""
         a = self.arrays
         parts = self.half.factor(a["D"], a["B1"], a["B2"], a["damping"], a["frozen"].view(bool))
         return parts, self.half.forward(a["b"])
 
     def backward(self, x_sep: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The right interior's solution for the separator's ``x_sep`` ``(2, nv)``."""
+        """This half's interior solution for the separator's ``x_sep`` ``(2, nv)``."""
         return self.half.backward(x_sep)
 
 
 class LocalRunner:
-    """Runs a :class:`SecondHalf` in this process (calls complete when they are made)."""
+    """Runs a :class:`SequenceHalf` in this process (calls complete when they are made)."""
 
-    def __init__(self, second: SecondHalf) -> None:
+    def __init__(self, second: SequenceHalf) -> None:
         self.second = second
 
     def submit(self, method: str, *args):
@@ -168,7 +170,7 @@ def sequence_solver(problem: TrackProblem, place="auto") -> "WholeSequence | Spl
 
 class SplitSequence:
     """Evaluate, form and solve the normal equations of ``problem`` with frames ``[0, h)`` here and
-    ``[h, T)`` in a :class:`SecondHalf`.
+    ``[h, T)`` in a :class:`SequenceHalf`.
 
     ``place``: ``None`` runs the second half in this process; else a callable ``(second_problem, T,
     specs) -> (runner, ArrayBundle)`` that places it elsewhere (raising
@@ -182,7 +184,6 @@ class SplitSequence:
         self.problem, self.T, self.nv = problem, T, nv
         self.s = separator_frame(T)
         self.h = self.s + 1
-        self.first = problem.frames(0, self.h)
         second = problem.frames(self.h, T)
         specs = array_specs(T, nv, nq)
         self._second, self._specs, self._later = second, specs, later
@@ -195,9 +196,8 @@ class SplitSequence:
                 self.runner = None
         if self.runner is None:
             self.arrays = ArrayBundle(specs)
-            self.runner = LocalRunner(SecondHalf(second, T, self.arrays))
-        self.left = Half(T, nv, self.s, "left")
-        self._ev = None
+            self.runner = LocalRunner(SequenceHalf(second, T, self.arrays))
+        self.first = SequenceHalf(problem.frames(0, self.h), T, self.arrays)
         self._pending: tuple | None = None
 
     def _finish(self, job, method: str, *args):
@@ -208,7 +208,7 @@ class SplitSequence:
         except WorkerGone:
             pass
         self.runner.close()
-        second = SecondHalf(self._second, self.T, self.arrays)
+        second = SequenceHalf(self._second, self.T, self.arrays)
         self.runner = LocalRunner(second)
         if method == "accept":                  # the evaluation it accepts was the worker's
             second.evaluate()
@@ -229,34 +229,31 @@ class SplitSequence:
         for name in self._specs:
             arrays[name][...] = self.arrays[name]
         self.runner, self.arrays = runner, arrays
+        self.first.arrays = arrays
 
     def evaluate(self, qpos: NDArray[np.float64]) -> Costs:
         """Costs at ``qpos`` ``(T, nq)`` (both halves' per-frame blocks and the coupling rows); the
         evaluation is kept for :meth:`accept`."""
         self._move_when_placed()
-        a = self.arrays
-        a["qpos"][...] = qpos
+        self.arrays["qpos"][...] = qpos
         job = self.runner.submit("evaluate")
-        ev = evaluate(self.first, np.array(qpos[:self.h]), jac=True, coupled=False)
+        costs_1, stance_1 = self.first.evaluate()
         costs_2, stance_2 = self._finish(job, "evaluate")
         temporal_r, temporal, c_acc, c_vel = temporal_block(self.problem, qpos, jac=True)
-        stance_pos = (np.concatenate([ev.stance_pos, stance_2]) if ev.stance_pos is not None else None)
-        costs = {k: v + costs_2[k] for k, v in ev.costs.items()}
+        stance_pos = (np.concatenate([stance_1, stance_2]) if stance_1 is not None else None)
+        costs = {k: v + costs_2[k] for k, v in costs_1.items()}
         costs["accel"], costs["velocity"] = c_acc, c_vel
         if stance_pos is not None:
             costs["stance"] = 0.5 * float((stance_block(self.problem, stance_pos, None)[1] ** 2).sum())
-        self._ev, self._pending = ev, (temporal_r, temporal, stance_pos)
+        self._pending = (temporal_r, temporal, stance_pos)
         return Costs(costs)
 
     def accept(self) -> NormalEquations:
         """The normal equations at the last evaluated configuration."""
-        a, h = self.arrays, self.h
         job = self.runner.submit("accept")
-        D, g = frame_normal_equations(self.first, self._ev)
-        a["D"][:h], a["g"][:h] = D, g
-        if self._ev.stance_J is not None:
-            a["stance_J"][:h] = self._ev.stance_J
+        self.first.accept()
         self._finish(job, "accept")
+        a = self.arrays
         temporal_r, temporal, stance_pos = self._pending
         a["B1"][...] = 0.0
         a["B2"][...] = 0.0
@@ -276,8 +273,7 @@ class SplitSequence:
         job = self.runner.submit("factor")
         error = None
         try:
-            parts_1 = self.left.factor(a["D"], a["B1"], a["B2"], a["damping"], a["frozen"].view(bool))
-            corr_1 = self.left.forward(a["b"])
+            parts_1, corr_1 = self.first.factor()
         except ArithmeticError as e:            # still collect the other half's reply
             error = e
         parts_2, corr_2 = self._finish(job, "factor")
@@ -286,7 +282,7 @@ class SplitSequence:
         factor = separator_solve([parts_1, parts_2])
         x_sep = separator_substitute(factor, b[self.s:self.s + 2], [corr_1, corr_2])
         job = self.runner.submit("backward", x_sep)
-        x_left = self.left.backward(x_sep)
+        x_left = self.first.backward(x_sep)
         return assemble((self.T, self.nv), self.s, x_left, x_sep, self._finish(job, "backward", x_sep))
 
     def close(self) -> None:

@@ -102,7 +102,7 @@ class _Reply:
 
 
 class _RemoteRunner:
-    """Submits :class:`~anchorhoi_sim.track.partition.SecondHalf` calls to the worker (one at a
+    """Submits :class:`~anchorhoi_sim.track.partition.SequenceHalf` calls to the worker (one at a
     time: each reply is collected before the next call); holds the worker until :meth:`close`."""
 
     def __init__(self, worker: "Worker") -> None:
@@ -200,7 +200,7 @@ class Worker:
         raise WorkerGone(f"tracker worker process {why}")
 
     def place(self, second_problem, T: int, specs: dict):
-        """Put a :class:`~anchorhoi_sim.track.partition.SecondHalf` of ``second_problem`` in the worker
+        """Put a :class:`~anchorhoi_sim.track.partition.SequenceHalf` of ``second_problem`` in the worker
         (reserved with :meth:`reserve`): returns ``(runner, ArrayBundle)`` over shared memory; raises
         :class:`WorkerGone` if the worker cannot take it."""
         from anchorhoi_sim.track.partition import ArrayBundle, array_layout
@@ -300,7 +300,7 @@ def main(fd: int) -> None:
     """The worker's loop: answer :class:`Worker` messages on the socket ``fd`` until told to quit."""
     import mujoco
 
-    from anchorhoi_sim.track.partition import ArrayBundle, SecondHalf
+    from anchorhoi_sim.track.partition import ArrayBundle, SequenceHalf
 
     conn = Connection(fd)
     conn.send(("ok", "ready"))
@@ -324,7 +324,7 @@ def main(fd: int) -> None:
             elif op == "session":
                 state, T, specs = pickle.loads(message[1]), message[2], message[3]
                 problem = dataclasses.replace(state, model=model, data=mujoco.MjData(model))
-                second = SecondHalf(problem, T, ArrayBundle(specs, buffer=shared))
+                second = SequenceHalf(problem, T, ArrayBundle(specs, buffer=shared))
                 reply = None
             elif op == "call":
                 reply = getattr(second, message[1])(*message[2])
