@@ -113,3 +113,18 @@ def test_carry_ground_truth_holds_each_hand_rigidly_to_the_box(tmp_path, hull_ca
         assert max(np.linalg.norm(p - p0) for p, _ in poses) < 0.002            # m
         cos = [(np.trace(R0.T @ R) - 1) / 2 for _, R in poses]
         assert np.degrees(np.arccos(np.clip(min(cos), -1, 1))) < 1.0          # degrees
+
+
+def test_tracking_the_same_problem_twice_gives_the_same_motion(tmp_path, hull_cache):
+    """Rows set up for the final solve (balance, drag heading, object level) do not leak into the
+    next track of the same problem object."""
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.track.run import build_problem, track
+
+    sc = make_scenario("carry", tmp_path / "scene", frames=40, cache_dir=hull_cache)
+    seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera)
+    prob = build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts)
+    first = track(prob, progress=False).qpos
+    assert prob.balance is not None and prob.balance.any()      # the final solve had balance rows
+    assert np.array_equal(track(prob, progress=False).qpos, first)

@@ -342,6 +342,7 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     groups = problem.contact_groups
     problem.drag_heading = None                           # set from the labels, for the final solve only
     problem.object_level = None                           # likewise
+    problem.balance = problem.balance_object = None       # likewise
     static_object = not grasp_mask(groups).any()          # nothing can move the object
     still = still_in_image(problem, np.tile(problem.static_qpos, (T, 1)))
     problem.foot_ground = still.astype(float)
