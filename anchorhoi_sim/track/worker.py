@@ -2,8 +2,8 @@
 
 The solver's work per trial is per-frame MuJoCo queries and a banded factorisation, both split in
 two halves (:class:`~anchorhoi_sim.track.partition.SplitSequence`); with a second core, this process
-takes the second half. It is started as ``python -m anchorhoi_sim.track.worker FD`` (a fresh
-interpreter: nothing of the caller's script runs in it), talks over a socket, and shares the
+takes the second half. It is started as a fresh interpreter that runs :func:`main` on a socket
+(:data:`WORKER_COMMAND`: nothing of the caller's script runs in it), talks over that socket, and shares the
 halves' arrays through one memory-mapped file (unlinked as soon as both sides have mapped it).
 
 The caller's side is :class:`Worker` and :func:`placement`: the first split solve starts the worker
@@ -28,6 +28,10 @@ from multiprocessing.connection import Connection
 
 #: Environment variable: ``0`` keeps every solve in one process.
 WORKERS_ENV = "ANCHORHOI_WORKERS"
+
+#: What the worker's interpreter runs (``python -c WORKER_COMMAND FD``). Not ``-m``: running a module of
+#: this package as ``__main__`` imports it twice (the package imports it first) and Python warns so.
+WORKER_COMMAND = "import sys; from anchorhoi_sim.track.worker import main; main(int(sys.argv[1]))"
 
 
 def _usable_cpus() -> int:
@@ -132,7 +136,7 @@ class Worker:
         ours, theirs = socket.socketpair()
         try:
             self.process = subprocess.Popen(
-                [sys.executable, "-m", "anchorhoi_sim.track.worker", str(theirs.fileno())],
+                [sys.executable, "-c", WORKER_COMMAND, str(theirs.fileno())],
                 pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                 close_fds=True, env=env)
         except BaseException:
@@ -333,7 +337,3 @@ def main(fd: int) -> None:
             conn.send(("ok", reply))
         except Exception as e:                  # the caller re-raises it
             conn.send(("error", e))
-
-
-if __name__ == "__main__":
-    main(int(sys.argv[1]))
