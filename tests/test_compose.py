@@ -51,10 +51,18 @@ def base():
 
 @pytest.fixture(scope="module")
 def truth(box):
-    """The 1.68 m mannequin in :data:`POSE`, with the box on the floor well away from it."""
+    """The 1.68 m mannequin in :data:`POSE`, standing on the floor (not through it), with the box on
+    the floor well away from it."""
     avatar = mannequin(1.68)
     model = C.build_scene_model(avatar, box, (np.array([2.0, 1.5, 0.14]), np.array([1.0, 0, 0, 0])))
-    return avatar, model, posed(model, POSE)
+    return avatar, model, on_floor(model, posed(model, POSE), avatar.joint_names)
+
+
+def on_floor(model: mujoco.MjModel, q: np.ndarray, joint_names) -> np.ndarray:
+    """``q`` with the human raised out of the floor (a pose that dips a foot into it)."""
+    q = q.copy()
+    q[2] += C.penetration_depths(model, q, joint_names)[1]
+    return q
 
 
 @pytest.fixture(scope="module")
@@ -170,7 +178,7 @@ def test_joints3d_mannequin_keeps_the_skeleton_hip_width_and_collars(box):
                                      "left_collar": [-0.02, 0.08, 0.11], "right_collar": [-0.02, -0.08, 0.11]})
     far = (np.array([2.0, 1.5, 0.14]), np.array([1.0, 0, 0, 0]))
     model = C.build_scene_model(narrow, box, far)
-    joints = _joints_of(model, posed(model, POSE, yaw=1.1), narrow.joint_names)
+    joints = _joints_of(model, on_floor(model, posed(model, POSE, yaw=1.1), narrow.joint_names), narrow.joint_names)
     res = C.compose_from_joints(joints, box, object_pose=far)
     assert res.metrics["joint_error_mm_max"] < 2.0
     hips = [res.avatar.joint_index(n) for n in ("left_hip", "right_hip")]
@@ -188,8 +196,19 @@ def test_real_static_hoi(real_dir, hull_cache):
     res = C.compose_from_joints(hoi.joints3d, asset, object_pose=hoi.object_pose)
     model = C.build_scene_model(res.avatar, asset, res.object_pose)
     names = [n for n in res.avatar.joint_names if n in hoi.joints3d]
-    err = np.linalg.norm(C.body_positions(model, res.qpos, names) - np.array([hoi.joints3d[n] for n in names]), axis=1)
+    # the capture's right heel dips 13 mm into the mannequin's floor: the body is raised out of it
+    raised = res.metrics["raised_mm"] / 1000
+    assert 0.005 < raised < 0.02
+    targets = np.array([hoi.joints3d[n] for n in names]) + [0.0, 0.0, raised]
+    err = np.linalg.norm(C.body_positions(model, res.qpos, names) - targets, axis=1)
     assert 1000 * err.mean() < 2.0 and 1000 * err.max() < 5.0     # the mannequin takes the capture's hip width
+    # rounding-level changes of the joints give the same pose (the refit once rolled that ankle onto
+    # its edge to lift the heel, either way: 1e-12 m moved the ankle by 60 degrees)
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        noisy = {n: np.asarray(p) + rng.normal(0.0, 1e-12, 3) for n, p in hoi.joints3d.items()}
+        again = C.compose_from_joints(noisy, asset, object_pose=hoi.object_pose)
+        assert np.abs(again.human_qpos[7:] - res.human_qpos[7:]).max() < 1e-4
     pen_obj, _ = C.penetration_depths(model, res.qpos, res.avatar.joint_names)
     assert pen_obj <= 0.005
     assert np.allclose(res.object_pose[0], hoi.object_position)
@@ -221,10 +240,18 @@ def test_smplx_parameters_convert_exactly_and_clip(truth, box):
     res = C.compose_from_smplx(params, box, avatar, object_pose=far)
     assert res.metrics["clipped_hinges"] == []
     assert np.allclose(res.human_qpos[3:7] @ q[3:7], 1.0, atol=1e-3) or np.allclose(res.human_qpos[3:7] @ q[3:7], -1.0, atol=1e-3)
-    # The pose dips a foot into the floor; the refit lifts it and stays within millimetres.
-    assert res.metrics["penetration_before_mm"]["floor"] > 2.0
-    assert res.metrics["penetration_mm"]["floor"] <= 1000 * C.PENETRATION_TOL
-    assert res.metrics["joint_error_mm_mean"] < 5.0
+    assert res.metrics["penetration_before_mm"]["floor"] < 1.0 and "raised_mm" not in res.metrics
+    assert res.metrics["joint_error_mm_mean"] < 1.0
+    # The same pose 8 mm lower dips a foot into the floor: the body is raised out of it, back to
+    # within 2 mm of where it stood, not bent or twisted out of it.
+    dipped = C.SMPLXParams(params.global_orient, params.body_pose, transl - R_YUP_FROM_ZUP @ [0.0, 0.0, 0.008], None)
+    low = C.compose_from_smplx(dipped, box, avatar, object_pose=far)
+    assert low.metrics["penetration_before_mm"]["floor"] > 7.0
+    assert low.metrics["raised_mm"] == pytest.approx(8.0 + 1000 * C.PENETRATION_MARGIN, abs=0.5)
+    assert low.metrics["penetration_mm"]["floor"] <= 1000 * C.PENETRATION_TOL
+    names = avatar.joint_names
+    stood = C.body_positions(C.build_scene_model(avatar, box, far), low.qpos, names)
+    assert np.abs(stood - C.body_positions(model, q, names)).max() < 0.002
     # A hyper-extended knee (-0.4 rad about the knee's flexion axis) is clipped to the limit, and the
     # refit keeps the other joints where SMPL-X put them.
     bent = rots.copy()

@@ -29,7 +29,10 @@ keeps unobserved joints near the rest pose.
 the fit the avatar is rebuilt at the fitted size (the mannequin at height ``s * h``; other avatars
 are scaled uniformly about their floor origin) and everything after that uses the rebuilt avatar.
 
-**Penetration.** With the final avatar and the object in place, penetration residuals
+**Penetration.** With the final avatar and the object in place, a body whose feet dip into the floor
+is first raised out of it (``metrics["raised_mm"]``; an object placed by its hands rises with it):
+joint targets fix every dof of a foot but its twist about the ankle-toe line, and a refit would
+resolve the dip by rolling the ankle onto the sole's edge, either way alike. Then penetration residuals
 ``w_pen * (d - margin)`` for every human capsule vs object hull / floor pair closer than ``margin``
 (signed distance ``d`` from ``mj_geomDistance``, derivative ``n . (J_2 - J_1)``) are added and the fit
 is repeated with ``w_pen`` growing until the deepest penetration is below ``PENETRATION_TOL``.

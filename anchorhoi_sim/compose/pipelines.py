@@ -14,6 +14,7 @@ from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES
 from anchorhoi_sim.compose.constants import (
     MIN_CONFIDENCE,
     PENETRATION_GROWTH,
+    PENETRATION_MARGIN,
     PENETRATION_ROUNDS,
     PENETRATION_TOL,
     PENETRATION_WEIGHT_M,
@@ -96,6 +97,15 @@ def _finish(avatar: RiggedAvatar, asset, qpos_h: NDArray[np.float64], object_pos
     bar.update(1)
     pen_obj, pen_floor = penetration_depths(model, qfull, names)
     metrics["penetration_before_mm"] = {"object": 1000 * pen_obj, "floor": 1000 * pen_floor}
+    if pen_floor > PENETRATION_TOL:
+        # feet through the floor: raise the body (and an object its hands place) rather than let the
+        # refit twist an ankle onto the sole's edge, the one dof the joint targets leave free
+        lift = pen_floor + PENETRATION_MARGIN
+        qfull[2] += lift
+        if metrics["object_pose_from"] == "from contacts":
+            qfull[-5] += lift
+        metrics["raised_mm"] = 1000 * lift
+        pen_obj, pen_floor = penetration_depths(model, qfull, names)
     fitter = PoseFitter(model, qfull, names)
     rounds = 0
     w = pen_weight
