@@ -62,13 +62,14 @@ def test_real_capture_is_tracked_and_the_box_follows_the_hand(real_dir, tmp_path
     would be 784 mm off on average).
 
     The acceptance's 50 mm on the box is not asserted: rounding-level noise on the static HOI moves
-    the box error between 35 and 149 mm (``examples/real_sensitivity.py``), so one run meeting it
-    proves nothing. 200 mm bounds that spread."""
+    the box error between 36.6 and 55.9 mm (9 of 10 draws within 50 mm, ``examples/real_sensitivity.py``;
+    35-149 mm before the composed ankle stopped twisting and the carried box was kept level), so one
+    run meeting it proves little. 100 mm bounds that spread."""
     from anchorhoi_sim.bench.real import bench_real
 
     row = bench_real(real_dir, workdir=tmp_path, cache_dir=hull_cache, progress=False)
     assert row["mpjpe"] <= 60.0
-    assert row["obj_pos"] <= 200.0
+    assert row["obj_pos"] <= 100.0
     assert row["obj_rot"] <= 20.0
 
 
@@ -128,3 +129,27 @@ def test_tracking_the_same_problem_twice_gives_the_same_motion(tmp_path, hull_ca
     first = track(prob, progress=False).qpos
     assert prob.balance is not None and prob.balance.any()      # the final solve had balance rows
     assert np.array_equal(track(prob, progress=False).qpos, first)
+
+
+def test_a_carried_box_is_tracked_level(tmp_path, hull_cache):
+    """Two hands at a box's sides leave its swing about the line through them unobserved: the box is
+    carried upright (level rows on every frame after it is first moved; without them it pitched by up
+    to 8.5 degrees while held)."""
+    import mujoco
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.track.run import build_problem, track
+
+    sc = make_scenario("carry", tmp_path / "scene", frames=150, cache_dir=hull_cache)
+    seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera)
+    res = track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
+    m, d = sc.model, mujoco.MjData(sc.model)
+    ob = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
+    held = np.flatnonzero(res.labels.any(axis=1) & (sc.qpos[:, -5] > sc.qpos[0, -5] + 0.1))    # lifted
+    assert len(held) > 40
+    tilt = []
+    for t in held:
+        d.qpos[:] = res.qpos[t]
+        mujoco.mj_kinematics(m, d)
+        tilt.append(np.degrees(np.arccos(min(1.0, d.xmat[ob][8]))))
+    assert max(tilt) < 2.0

@@ -566,22 +566,21 @@ def test_a_dragged_object_turns_with_the_heading(scene):
     assert held > 1.0 > evaluate(prob, turned, jac=False, blocks=("drag_heading",)).costs["drag_heading"]
 
 
-def test_a_released_object_is_settled_flat_on_the_face_it_stood_on(scene):
+def test_a_moved_object_is_kept_level_on_the_face_it_stood_on(scene):
     """The level rows vanish at the static orientation and under any turn about the vertical, pull a
-    tipped resting object back flat, and are off where a hand holds it, where it is still at its static
-    pose, or where it did not start on the floor."""
-    from anchorhoi_sim.track.level import resting_frames
+    tipped resting object back flat, and are on wherever the object has been moved (held or resting),
+    off where it is still at its static pose or where it did not start on the floor."""
+    from anchorhoi_sim.track.level import level_frames
     from anchorhoi_sim.track.problem import integrate
     from anchorhoi_sim.track.residuals import dense_jacobian, dense_residual
 
-    held = np.array([False, True, False, False])
     fixed = np.array([True, False, False, False])
-    np.testing.assert_array_equal(resting_frames(held, fixed, True), [0.0, 0.0, 1.0, 1.0])
-    assert not resting_frames(held, fixed, False).any()
+    np.testing.assert_array_equal(level_frames(fixed, True), [0.0, 1.0, 1.0, 1.0])
+    assert not level_frames(fixed, False).any()
 
     _, model, cam = scene
     prob, _ = _problem(model, cam, T=2)
-    prob.object_level = np.array([1.0, 0.0])          # frame 1: held, no rows
+    prob.object_level = np.array([1.0, 0.0])          # frame 1: weight 0, no rows
     oq = prob.layout.object_qpos
     up = prob.static_object_direction([0.0, 0.0, 1.0])
     q = np.tile(prob.static_qpos, (2, 1))
@@ -608,7 +607,7 @@ def test_a_released_object_is_settled_flat_on_the_face_it_stood_on(scene):
     assert cost(turned(q, [0, 0, 1], 1.0)) == pytest.approx(0.0, abs=1e-12)   # yaw is free
     tipped = turned(q, [1, 0, 0], 0.3)                                      # 17 degrees on an edge
     assert tilt_deg(tipped[0]) > 15 and cost(tipped) > 100
-    # held on frame 1: the same tilt costs nothing there
+    # weight 0 on frame 1: the same tilt costs nothing there
     assert cost(np.stack([q[0], tipped[1]])) == pytest.approx(0.0, abs=1e-12)
     x = tipped.copy()
     for _ in range(30):                                # Gauss-Newton with backtracking, level rows alone

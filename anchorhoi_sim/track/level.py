@@ -1,13 +1,15 @@
-"""A released object rests flat on the face it stood on.
+"""An object that stood on the floor stays level: carried upright, and at rest flat on the face it
+stood on.
 
-Body keypoints never see the object, so once the hands let go nothing observes its orientation: it
-keeps whatever tilt it had at release (two hands at a box's sides leave its swing about the line
-through them free while it is carried, and the released-velocity term then holds that tilt), and it
-would rest on an edge, which no object does. An object at rest on the floor lies on a face. So on
-frames where the object rests after being moved (free, no grasping group holding it), the direction
-that points up at the static pose (where it stands on the floor) points up again: ``e`` = the
-horizontal part of ``R u0`` (``|e|`` = sine of the tilt), robustly (Geman-McClure, scale
-``object_level_sigma``), so an object put down on another face costs a bounded amount (at most
+Body keypoints never see the object, so nothing observes its tilt: two hands at a box's sides leave
+its swing about the line through them free while it is carried (the box took whatever pitch the
+start gave it, 8 degrees on the carry scenario), and once the hands let go it would keep that tilt
+and rest on an edge, which no object does. People carry what they picked up from the floor about
+level, and an object at rest on the floor lies on a face. So on frames where an object that starts
+on the floor has been moved (free: held, or resting after being moved), the direction that points up
+at the static pose (where it stands on the floor) points up again: ``e`` = the horizontal part of
+``R u0`` (``|e|`` = sine of the tilt), robustly (Geman-McClure, scale ``object_level_sigma``), so an
+object tipped on purpose or put down on another face costs a bounded amount (at most
 ``lambda sigma^2 / 2`` per frame) that object masks showing it can outweigh
 (:mod:`~anchorhoi_sim.track.silhouette`).
 
@@ -37,12 +39,11 @@ def horizontal_rate(v: NDArray[np.float64], jacr: NDArray[np.float64]) -> NDArra
     return np.array([[0.0, vz, -vy], [-vz, 0.0, vx]]) @ jacr
 
 
-def resting_frames(held: NDArray[np.bool_], object_fixed: NDArray[np.bool_], object_on_floor: bool
-                   ) -> NDArray[np.float64]:
-    """``(T,)`` 1 on frames where an object that starts on the floor (``object_on_floor``) rests after
-    being moved: no grasping group holds it (``held`` ``(T,)`` False) and it is not held at its
-    static pose (``object_fixed`` ``(T,)`` False); 0 elsewhere."""
-    return (object_on_floor & ~np.asarray(held, bool) & ~np.asarray(object_fixed, bool)).astype(float)
+def level_frames(object_fixed: NDArray[np.bool_], object_on_floor: bool) -> NDArray[np.float64]:
+    """``(T,)`` 1 on frames where an object that starts on the floor (``object_on_floor``) has been
+    moved: it is not held at its static pose (``object_fixed`` ``(T,)`` False), whether a hand holds
+    it or it rests where it was put; 0 elsewhere."""
+    return (object_on_floor & ~np.asarray(object_fixed, bool)).astype(float)
 
 
 def level_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict

@@ -49,8 +49,8 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "foot_flat_sigma": 0.3,  # rad, Geman-McClure scale of the sole tilt (tiptoe costs a bounded amount)
     "drag_heading": 1.0e4,   # 1 / rad^2: an object one hand drags keeps its yaw relative to the heading
     "drag_heading_sigma": 0.5,  # rad, Geman-McClure scale of that yaw (a deliberate turn costs a bounded amount)
-    "object_level": 1.0e4,   # 1 / sin^2: a released object rests flat on the face it stood on
-    "object_level_sigma": 0.25,  # Geman-McClure scale of that tilt's sine (put down on another face: bounded)
+    "object_level": 1.0e4,   # 1 / sin^2: a moved object stays level (carried upright, rests on the face it stood on)
+    "object_level_sigma": 0.25,  # Geman-McClure scale of that tilt's sine (tipped or put down on another face: bounded)
     "balance": 1.0e5,        # 1 / m^2: standing on both feet, the centre of mass stays over them
     "balance_sigma": 0.05,   # m, Geman-McClure scale of that distance (a real lean costs a bounded amount)
     "balance_radius": 0.07,  # m, free radius about the middle of the feet (half the support's)
@@ -157,8 +157,9 @@ class TrackProblem:
         drag_heading: ``(T,)`` rad: where one grasping group drags the object along the floor, its yaw
             relative to the pelvis heading, held from the grasp's first frame
             (:mod:`~anchorhoi_sim.track.heading`); NaN elsewhere; ``None`` = no rows.
-        object_level: ``(T,)`` in [0, 1]: 1 where the object rests after being moved, so it lies flat on
-            the face it stood on at the static pose (:mod:`~anchorhoi_sim.track.level`); ``None`` = no rows.
+        object_level: ``(T,)`` in [0, 1]: 1 where the object has been moved (held, or resting), so it
+            stays as level as it stood at the static pose (:mod:`~anchorhoi_sim.track.level`);
+            ``None`` = no rows.
         balance / balance_object: ``(T,)``: 1 where the person stands on both feet with nothing else
             bearing weight, so the centre of mass stays over the feet, and whether it includes the
             object's mass (held off the floor) (:mod:`~anchorhoi_sim.track.balance`); ``None`` = no rows.
@@ -197,7 +198,7 @@ class TrackProblem:
     object_masks: ObjectMasks | None = None            # per-frame object mask outlines (silhouette term)
     object_outline: NDArray[np.float64] | None = None  # (N, 3) m object-frame convex hull vertices
     drag_heading: NDArray[np.float64] | None = None    # (T,) rad relative yaw target of a dragged object
-    object_level: NDArray[np.float64] | None = None    # (T,) 1 where a moved object rests (lies flat)
+    object_level: NDArray[np.float64] | None = None    # (T,) 1 where a moved object stays level
     balance: NDArray[np.float64] | None = None         # (T,) 1 where standing on both feet (COM over them)
     balance_object: NDArray[np.bool_] | None = None    # (T,) the COM includes the (held, lifted) object
     first_frame: int = 0                                # index of frame 0 in the whole sequence (see frames)

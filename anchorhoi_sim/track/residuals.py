@@ -22,7 +22,7 @@ foot_flat      sqrt(lambda_ff w_t) GMoF-sqrt((R_ankle u_rest)_xy), still  -[v]x 
 drag_heading   sqrt(lambda_dh) GMoF-sqrt(yaw(object) - yaw(pelvis) -      d yaw/d omega . jacr, object
                target), rad, frames one hand drags the object (heading)   minus pelvis (mj_jacBody)
 object_level   sqrt(lambda_ol w_t) GMoF-sqrt((R_object u_static)_xy),     -[v]x jacr (mj_jacBody)
-               frames a moved object rests: it lies flat (level)
+               frames a moved object is held or rests: it stays level
 balance        sqrt(lambda_b w_t) GMoF-sqrt(|c_xy - s_xy| - radius), m,  u . (J_com - J_feet)_xy
                standing on both feet: COM c over the feet' middle s      (mj_jacSubtreeCom)
 =============  ========================================================  =========================

@@ -26,7 +26,7 @@ from anchorhoi_sim.track.balance import balance_frames
 from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
 from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, estimate_contact_labels, grasp_mask, object_clearance,
                                         object_rest_frames)
-from anchorhoi_sim.track.level import resting_frames
+from anchorhoi_sim.track.level import level_frames
 from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
 from anchorhoi_sim.track.residuals import penetration_pairs, root_linear_dofs, stance_weights, still_in_image
 from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks
@@ -315,8 +315,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
        static); labels by the hypothesis test with change points (:mod:`~anchorhoi_sim.track.labels`);
     3. final whole-sequence LM (up to ``iterations``; stops on a relative cost decrease < 5e-3 by a step
        the quadratic model predicted well or promised < 5e-3 for) with the labels: engaged contacts
-       pull; the object is fixed at its static pose until first grasped and, once put down, rests (free,
-       kept still, on its support and flat on the face it stood on: :mod:`~anchorhoi_sim.track.level`);
+       pull; the object is fixed at its static pose until first grasped, is carried level
+       (:mod:`~anchorhoi_sim.track.level`) and, once put down, rests (free, kept still, on its support
+       and flat on the face it stood on);
        planted feet stand flat; an object one hand drags along the floor turns with the pelvis heading
        (:mod:`~anchorhoi_sim.track.heading`, also in the start); standing on both feet with nothing
        else bearing weight, the centre of mass stays over them (:mod:`~anchorhoi_sim.track.balance`).
@@ -385,8 +386,7 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
         problem.drag_heading = drag_heading_targets(problem, q, drag_frames(labels, groups, on_floor))
         q = turn_with_heading(problem, q)
     if problem.contacts and problem.weights.get("object_level", 0.0) > 0:
-        problem.object_level = resting_frames(object_held(labels, groups),
-                                              problem.fixed[:, problem.layout.object_dofs].all(axis=1), on_floor)
+        problem.object_level = level_frames(problem.fixed[:, problem.layout.object_dofs].all(axis=1), on_floor)
     if problem.weights.get("balance", 0.0) > 0:
         problem.balance, problem.balance_object = balance_targets(problem, q, labels)
     t1 = time.perf_counter()
