@@ -302,6 +302,19 @@ def test_object_placed_from_contacts_and_pushed_out(truth, box):
     assert C.penetration_depths(fitted, res.qpos, avatar.joint_names)[0] <= C.PENETRATION_TOL
     assert np.linalg.norm(res.object_pose[0] - pose[0]) < 0.03
     assert res.metrics["joint_error_mm_mean"] < 15.0
+    # Standing on the floor and 8 mm lower, feet through it: the body is raised out of the floor and
+    # the box in its hands with it; a box standing on the floor is not (it would float).
+    stand = on_floor(model, q, avatar.joint_names)
+    up = C.compose_from_joints(_joints_of(model, stand, avatar.joint_names), box, contacts=cs)
+    low = stand.copy()
+    low[2] -= 0.008
+    raised = C.compose_from_joints(_joints_of(model, low, avatar.joint_names), box, contacts=cs)
+    assert 7.0 < raised.metrics["raised_mm"] < 10.0
+    assert np.linalg.norm(raised.object_pose[0] - up.object_pose[0]) < 0.003
+    on_the_floor = q_hoi.copy()
+    on_the_floor[-5] = -box.mesh.bounds[0][2]                     # upright, its bottom face at z = 0
+    assert abs(C.object_floor_gap(model, on_the_floor, avatar.joint_names)) < 1e-6
+    assert C.object_floor_gap(model, q_hoi, avatar.joint_names) > C.PENETRATION_TOL
 
 
 def test_rescaled_mannequin_is_exactly_similar(base):

@@ -29,6 +29,7 @@ from anchorhoi_sim.compose.geometry import (
     _site_ids,
     body_positions,
     build_scene_model,
+    object_floor_gap,
     penetration_depths,
     rescale_avatar,
     triangulate,
@@ -98,11 +99,13 @@ def _finish(avatar: RiggedAvatar, asset, qpos_h: NDArray[np.float64], object_pos
     pen_obj, pen_floor = penetration_depths(model, qfull, names)
     metrics["penetration_before_mm"] = {"object": 1000 * pen_obj, "floor": 1000 * pen_floor}
     if pen_floor > PENETRATION_TOL:
-        # feet through the floor: raise the body (and an object its hands place) rather than let the
-        # refit twist an ankle onto the sole's edge, the one dof the joint targets leave free
+        # feet through the floor: raise the body (and an object its hands place off the floor) rather
+        # than let the refit twist an ankle onto the sole's edge, the one dof the joint targets leave free
         lift = pen_floor + PENETRATION_MARGIN
+        held = (metrics["object_pose_from"] == "from contacts"
+                and object_floor_gap(model, qfull, names) > PENETRATION_TOL)
         qfull[2] += lift
-        if metrics["object_pose_from"] == "from contacts":
+        if held:
             qfull[-5] += lift
         metrics["raised_mm"] = 1000 * lift
         pen_obj, pen_floor = penetration_depths(model, qfull, names)
