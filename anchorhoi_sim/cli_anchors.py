@@ -192,8 +192,10 @@ def cmd_compose(args: argparse.Namespace) -> int:
     info = C.write_composed_scene(result, asset, args.out, camera=camera, density=args.density,
                                   total_mass=args.human_mass, overwrite=args.overwrite)
     pen = result.metrics["penetration_mm"]
+    raised = (f"; raised {result.metrics['raised_mm']:.1f} mm out of the floor (its feet dipped into it)"
+              if "raised_mm" in result.metrics else "")
     print(f"wrote {info.scene_xml}: {line}; penetration {pen['object']:.1f} mm into the object, "
-          f"{pen['floor']:.1f} mm into the floor; object pose {result.metrics['object_pose_from']}")
+          f"{pen['floor']:.1f} mm into the floor{raised}; object pose {result.metrics['object_pose_from']}")
     return 0
 
 

@@ -410,7 +410,8 @@ def test_cli_compose_static_hoi(truth, tmp_path, capsys):
     out = tmp_path / "scene"
     args = ["compose", "--static-hoi", str(path), "--object", str(bundled_object("box")), "--out", str(out)]
     assert _cli(args) == 0
-    assert "joint error" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "joint error" in printed and "raised" not in printed       # it stands on the floor
     m = mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
     qk = m.key_qpos[m.key("static").id]
     err = np.linalg.norm(C.body_positions(m, qk, avatar.joint_names) - C.body_positions(model, q, avatar.joint_names),

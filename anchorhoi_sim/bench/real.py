@@ -67,6 +67,8 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
     asset = load_object(real / "object.obj", cache_dir=cache_dir)
     scene = tmp / "scene"
     comp, cs = compose_static_hoi(hoi, asset, scene, interaction="carry", camera=cam, overwrite=True)
+    if "raised_mm" in comp.metrics:
+        notes.append(f"frame 0 raised {comp.metrics['raised_mm']:.1f} mm out of the floor (in the frame-0 fit)")
     model = mujoco.MjModel.from_xml_path(str(scene / "scene.xml"))
     gt = np.load(real / "gt.npz")
     t0 = time.perf_counter()
