@@ -174,24 +174,10 @@ def test_shared_arrays_go_to_the_temporary_directory_when_dev_shm_is_small(monke
     assert not any(tmp_path.iterdir()) and f.map[:4] == b"abcd"             # mapped, nothing left on disk
 
 
-def test_the_worker_boots_and_quits_without_a_word_on_stderr():
-    """A user's terminal shows nothing from the worker (once launched with ``-m``, Python warned that
-    the module was imported twice)."""
-    import os
-    import socket
-    import subprocess
-    import sys
-    from multiprocessing.connection import Connection
-
-    ours, theirs = socket.socketpair()
-    root = os.path.dirname(os.path.dirname(os.path.abspath(worker_mod.__file__)))
-    env = {**os.environ, "PYTHONPATH": os.path.dirname(root)}
-    proc = subprocess.Popen([sys.executable, "-c", worker_mod.WORKER_COMMAND, str(theirs.fileno())],
-                            pass_fds=(theirs.fileno(),), stderr=subprocess.PIPE, env=env)
-    theirs.close()
-    conn = Connection(ours.detach())
-    assert conn.poll(120) and conn.recv() == ("ok", "ready")
-    conn.send(("quit",))
-    _, err = proc.communicate(timeout=60)
-    conn.close()
-    assert proc.returncode == 0 and err.decode() == ""
+def test_the_worker_boots_and_quits_without_a_word_on_stderr(capfd, fresh_worker):
+    """A user's terminal shows nothing from the worker, which inherits its stderr (once launched with
+    ``-m``, Python warned that the module was imported twice)."""
+    assert fresh_worker.ready()
+    worker_mod._close_worker()                          # sends quit and waits for the exit
+    assert fresh_worker.process.returncode == 0
+    assert capfd.readouterr().err == ""
