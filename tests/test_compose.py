@@ -168,6 +168,15 @@ def test_joints3d_fit_is_near_exact_and_removes_penetration(truth, box):
               and 0 not in (fitted.geom_bodyid[c.geom1], fitted.geom_bodyid[c.geom2])]
     assert max(depths, default=0.0) <= 0.002 + 1e-4
     assert hit.metrics["joint_error_mm_mean"] < 25.0
+    # 12 mm lower, feet through the floor as well: the raise survives the refit that the box forces
+    # (its targets rise with the body; against the dipped targets it sank back and twisted an ankle)
+    low = q.copy()
+    low[2] -= 0.012
+    sunk = C.compose_from_joints(_joints_of(model, low, avatar.joint_names), box, object_pose=inside)
+    assert sunk.metrics["raised_mm"] > 10.0 and sunk.metrics["penetration_rounds"] >= 1
+    assert abs(sunk.qpos[2] - hit.qpos[2]) < 0.002
+    ankles = [fitted.jnt_qposadr[fitted.joint(f"right_ankle_{a}").id] for a in "xz"]
+    assert np.abs(sunk.qpos[ankles] - hit.qpos[ankles]).max() < 0.02
 
 
 def test_joints3d_mannequin_keeps_the_skeleton_hip_width_and_collars(box):
@@ -277,7 +286,7 @@ def test_object_placed_from_contacts_and_pushed_out(truth, box):
     # than the box (0.32 m), so the box presses ~1 cm into each hand.
     hold = {"left_shoulder_x": np.pi / 2, "left_shoulder_z": -np.pi / 2, "right_shoulder_x": -np.pi / 2,
             "right_shoulder_z": np.pi / 2, "spine1_y": 0.1, "left_knee_y": 0.2}
-    q = posed(model, hold)
+    q = on_floor(model, posed(model, hold), avatar.joint_names)       # standing on the floor
     d = mujoco.MjData(model)
     d.qpos[:] = q
     mujoco.mj_kinematics(model, d)
@@ -304,13 +313,11 @@ def test_object_placed_from_contacts_and_pushed_out(truth, box):
     assert res.metrics["joint_error_mm_mean"] < 15.0
     # Standing on the floor and 8 mm lower, feet through it: the body is raised out of the floor and
     # the box in its hands with it; a box standing on the floor is not (it would float).
-    stand = on_floor(model, q, avatar.joint_names)
-    up = C.compose_from_joints(_joints_of(model, stand, avatar.joint_names), box, contacts=cs)
-    low = stand.copy()
+    low = q.copy()
     low[2] -= 0.008
     raised = C.compose_from_joints(_joints_of(model, low, avatar.joint_names), box, contacts=cs)
     assert 7.0 < raised.metrics["raised_mm"] < 10.0
-    assert np.linalg.norm(raised.object_pose[0] - up.object_pose[0]) < 0.003
+    assert np.linalg.norm(raised.object_pose[0] - res.object_pose[0]) < 0.003
     on_the_floor = q_hoi.copy()
     on_the_floor[-5] = -box.mesh.bounds[0][2]                     # upright, its bottom face at z = 0
     assert abs(C.object_floor_gap(model, on_the_floor, avatar.joint_names)) < 1e-6

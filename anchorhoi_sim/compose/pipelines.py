@@ -76,8 +76,9 @@ class ComposeResult:
 def _finish(avatar: RiggedAvatar, asset, qpos_h: NDArray[np.float64], object_pose, contacts,
             add_data_terms, pen_weight: float, prior_weight: float, metrics: dict, bar,
             model: mujoco.MjModel | None = None) -> tuple:
-    """Shared tail: place the object, refit with penetration. ``model`` is the scene model of
-    ``avatar`` (built here when not given)."""
+    """Shared tail: place the object, raise a body whose feet dip into the floor, refit with
+    penetration. ``add_data_terms(fitter, lift)`` adds the pipeline's data terms for a body raised by
+    ``lift`` (m); ``model`` is the scene model of ``avatar`` (built here when not given)."""
     if model is None:
         model = build_scene_model(avatar, asset, object_pose)
     names = avatar.joint_names
@@ -98,6 +99,7 @@ def _finish(avatar: RiggedAvatar, asset, qpos_h: NDArray[np.float64], object_pos
     bar.update(1)
     pen_obj, pen_floor = penetration_depths(model, qfull, names)
     metrics["penetration_before_mm"] = {"object": 1000 * pen_obj, "floor": 1000 * pen_floor}
+    lift = 0.0
     if pen_floor > PENETRATION_TOL:
         # feet through the floor: raise the body (and an object its hands place off the floor) rather
         # than let the refit twist an ankle onto the sole's edge, the one dof the joint targets leave free
@@ -114,7 +116,7 @@ def _finish(avatar: RiggedAvatar, asset, qpos_h: NDArray[np.float64], object_pos
     w = pen_weight
     while max(pen_obj, pen_floor) > PENETRATION_TOL and rounds < PENETRATION_ROUNDS:
         fitter.clear_terms()
-        add_data_terms(fitter)
+        add_data_terms(fitter, lift)
         fitter.add_prior(prior_weight)
         fitter.add_penetration(w)
         x = fitter.solve()
@@ -198,7 +200,7 @@ def compose_from_views(views: Sequence, cameras: Sequence, asset, *, avatar: Rig
     metrics["iterations"] = fitter.iterations
     fitted = rescale_avatar(avatar, s) if fit_scale else avatar
 
-    def data_terms(f: PoseFitter) -> None:
+    def data_terms(f: PoseFitter, lift: float) -> None:     # pixels: a raise is weighed against them
         f.add_reprojection(_site_ids(f.m, names), cameras, uv, conf)
 
     model, qfull = _finish(fitted, asset, q_h, object_pose, contacts, data_terms,
@@ -223,8 +225,9 @@ def _finish_joint_targets(avatar: RiggedAvatar, asset, q_h: NDArray[np.float64],
     """Shared end of the 3D-target pipelines (joints, SMPL-X): penetration refit with the body
     targets (m) kept as data terms, then the joint-error metrics (mm)."""
 
-    def data_terms(f: PoseFitter) -> None:
-        f.add_point_targets(targets, np.ones(len(names)), bodies=np.array([f.m.body(n).id for n in names]))
+    def data_terms(f: PoseFitter, lift: float) -> None:     # the targets rise with the body
+        f.add_point_targets(targets + [0.0, 0.0, lift], np.ones(len(names)),
+                            bodies=np.array([f.m.body(n).id for n in names]))
 
     model, qfull = _finish(avatar, asset, q_h, object_pose, contacts, data_terms,
                            PENETRATION_WEIGHT_M, prior_weight, metrics, bar, model=model)
