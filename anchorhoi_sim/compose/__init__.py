@@ -33,7 +33,8 @@ are scaled uniformly about their floor origin) and everything after that uses th
 is first raised out of it (``metrics["raised_mm"]``; an object its hands place off the floor rises
 with it, one standing on the floor stays):
 joint targets fix every dof of a foot but its twist about the ankle-toe line, and a refit would
-resolve the dip by rolling the ankle onto the sole's edge, either way alike. Then penetration residuals
+resolve the dip by rolling the ankle onto the sole's edge, either way alike (3D targets rise with
+the body; 2D keypoints weigh the raise against their pixels). Then penetration residuals
 ``w_pen * (d - margin)`` for every human capsule vs object hull / floor pair closer than ``margin``
 (signed distance ``d`` from ``mj_geomDistance``, derivative ``n . (J_2 - J_1)``) are added and the fit
 is repeated with ``w_pen`` growing until the deepest penetration is below ``PENETRATION_TOL``.
