@@ -18,6 +18,7 @@ from anchorhoi_sim.keypoints.camera import PinholeCamera, look_at_camera
 from anchorhoi_sim.keypoints.mapping import keypoint_names
 from anchorhoi_sim.keypoints.openpose import KeypointSequence
 from anchorhoi_sim.model.joints import JOINT_SPECS, euler_to_matrix
+from anchorhoi_sim.model.object import floor_clearance
 from anchorhoi_sim.objects import load_object
 
 #: A known pose (hinge name -> rad) inside the limits; ankles, wrists and feet stay at rest since
@@ -320,8 +321,8 @@ def test_object_placed_from_contacts_and_pushed_out(truth, box):
     assert np.linalg.norm(raised.object_pose[0] - res.object_pose[0]) < 0.003
     on_the_floor = q_hoi.copy()
     on_the_floor[-5] = -box.mesh.bounds[0][2]                     # upright, its bottom face at z = 0
-    assert abs(C.object_floor_gap(model, on_the_floor, avatar.joint_names)) < 1e-6
-    assert C.object_floor_gap(model, q_hoi, avatar.joint_names) > C.PENETRATION_TOL
+    assert abs(floor_clearance(model, on_the_floor[None])[0]) < 1e-6
+    assert floor_clearance(model, q_hoi[None])[0] > C.PENETRATION_TOL
 
 
 def test_rescaled_mannequin_is_exactly_similar(base):

@@ -63,20 +63,6 @@ def penetration_depths(model: mujoco.MjModel, qpos: NDArray[np.float64], joint_n
     return max(obj, 0.0), max(flo, 0.0)
 
 
-def object_floor_gap(model: mujoco.MjModel, qpos: NDArray[np.float64], joint_names: Sequence[str],
-                     cutoff: float = DISTANCE_CUTOFF) -> float:
-    """Signed distance (m) from the object hulls to the floor (``cutoff`` when farther, or without a
-    floor): about 0 for an object standing on it."""
-    d = mujoco.MjData(model)
-    d.qpos[:] = qpos
-    mujoco.mj_kinematics(model, d)
-    L = _layout(model, joint_names)
-    if L.floor_geom < 0:
-        return cutoff
-    ft = np.zeros(6)
-    return min([cutoff] + [mujoco.mj_geomDistance(model, d, int(h), L.floor_geom, cutoff, ft) for h in L.object_geoms])
-
-
 def project_keypoints(model: mujoco.MjModel, qpos: NDArray[np.float64], cameras: Sequence, fmt: str = "COCO18"
                       ) -> NDArray[np.float64]:
     """Pixels ``(V, K, 2)`` of the model's ``kp_*`` sites of OpenPose format ``fmt`` at ``qpos`` seen by

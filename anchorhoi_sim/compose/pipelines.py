@@ -29,7 +29,6 @@ from anchorhoi_sim.compose.geometry import (
     _site_ids,
     body_positions,
     build_scene_model,
-    object_floor_gap,
     penetration_depths,
     rescale_avatar,
     triangulate,
@@ -41,6 +40,7 @@ from anchorhoi_sim.compose.placement import object_in_front, place_object_from_c
 from anchorhoi_sim.conventions import R_ZUP_FROM_YUP, axis_angle_to_mat, mat_to_quat
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.model.joints import JOINT_SPECS, matrix_to_euler
+from anchorhoi_sim.model.object import floor_clearance
 from anchorhoi_sim.progress import progress_bar
 
 
@@ -105,7 +105,7 @@ def _finish(avatar: RiggedAvatar, asset, qpos_h: NDArray[np.float64], object_pos
         # than let the refit twist an ankle onto the sole's edge, the one dof the joint targets leave free
         lift = pen_floor + PENETRATION_MARGIN
         held = (metrics["object_pose_from"] == "from contacts"
-                and object_floor_gap(model, qfull, names) > PENETRATION_TOL)
+                and floor_clearance(model, qfull[None])[0] > PENETRATION_TOL)
         qfull[2] += lift
         if held:
             qfull[-5] += lift

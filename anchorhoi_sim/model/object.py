@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import mujoco
+import numpy as np
+from numpy.typing import NDArray
 
 from anchorhoi_sim.model.bodyfit import set_explicit_inertial
 from anchorhoi_sim.model.human import template_path
@@ -45,3 +47,37 @@ def build_object_spec(asset) -> ObjectBuild:
                       type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"object_hull_{i:02d}")
     set_explicit_inertial(body, asset.mass, asset.com, asset.inertia)
     return ObjectBuild(spec, meshes)
+
+
+def hull_vertices(model: mujoco.MjModel, obj: int) -> NDArray[np.float64]:
+    """Collision-hull vertices of the object body ``obj`` in its body frame, ``(N, 3)`` m (a zero row
+    when it has none)."""
+    pts = []
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] != obj or model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
+            continue
+        if not model.geom(g).name.startswith("object_hull_"):
+            continue
+        mid = int(model.geom_dataid[g])
+        a, n = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
+        v = model.mesh_vert[a:a + n]
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, model.geom_quat[g])
+        pts.append(v @ R.reshape(3, 3).T + model.geom_pos[g])
+    return np.concatenate(pts) if pts else np.zeros((1, 3))
+
+
+def floor_clearance(model: mujoco.MjModel, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(T,)`` m: the object's lowest hull vertex above the floor (the world geom ``floor``'s height,
+    else 0) for scene configurations ``qpos`` ``(T, nq)``; about 0 for an object standing on it."""
+    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    verts = hull_vertices(model, obj)
+    a = int(model.jnt_qposadr[model.body_jntadr[obj]])
+    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    fz = float(model.geom_pos[floor, 2]) if floor >= 0 else 0.0      # a world geom: its position is its place
+    R = np.zeros(9)
+    out = np.empty(len(qpos))
+    for t, q in enumerate(qpos):
+        mujoco.mju_quat2Mat(R, q[a + 3:a + 7])
+        out[t] = float((verts @ R.reshape(3, 3)[2] + q[a + 2]).min()) - fz
+    return out

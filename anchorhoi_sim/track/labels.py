@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from anchorhoi_sim.model.object import floor_clearance
 from anchorhoi_sim.track.problem import TrackProblem
 
 #: Bodies that can grasp (hold an object off its support).
@@ -89,40 +90,9 @@ class LabelEvidence:
     grasp: NDArray[np.bool_]
 
 
-def hull_vertices(model: mujoco.MjModel, obj: int) -> NDArray[np.float64]:
-    """Collision-hull vertices of the object in its body frame, ``(N, 3)`` m (a zero row when it has none)."""
-    pts = []
-    for g in range(model.ngeom):
-        if model.geom_bodyid[g] != obj or model.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH:
-            continue
-        if not model.geom(g).name.startswith("object_hull_"):
-            continue
-        mid = int(model.geom_dataid[g])
-        a, n = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
-        v = model.mesh_vert[a:a + n]
-        R = np.zeros(9)
-        mujoco.mju_quat2Mat(R, model.geom_quat[g])
-        pts.append(v @ R.reshape(3, 3).T + model.geom_pos[g])
-    return np.concatenate(pts) if pts else np.zeros((1, 3))
-
-
 def object_clearance(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(T,)`` m: lowest object hull vertex above the floor (z of the ``floor`` geom, else 0)."""
-    m, d = problem.model, problem.data
-    obj = problem.layout.object_body
-    verts = hull_vertices(m, obj)
-    a = int(problem.layout.object_qpos[0])
-    floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-    fz = 0.0
-    if floor >= 0:
-        mujoco.mj_kinematics(m, d)
-        fz = float(d.geom_xpos[floor, 2])
-    R = np.zeros(9)
-    out = np.empty(len(qpos))
-    for t, q in enumerate(qpos):
-        mujoco.mju_quat2Mat(R, q[a + 3:a + 7])
-        out[t] = float((verts @ R.reshape(3, 3)[2] + q[a + 2]).min()) - fz
-    return out
+    """``(T,)`` m: lowest object hull vertex above the floor (:func:`~anchorhoi_sim.model.object.floor_clearance`)."""
+    return floor_clearance(problem.model, qpos)
 
 
 def _chain_columns(problem: TrackProblem, group: str) -> NDArray[np.int_]:

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.errors import InputError
-from anchorhoi_sim.track.labels import hull_vertices
+from anchorhoi_sim.model.object import hull_vertices
 
 #: Minimum mask area (px) for a frame to count as observed.
 MIN_MASK_PIXELS = 30
