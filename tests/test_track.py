@@ -314,6 +314,30 @@ def test_warm_start_interpolates_dropped_frames(scene):
     assert q[2, 0] < q[3, 0] < q[4, 0]
 
 
+def test_warm_start_keeps_a_straightening_knee_inside_its_bound(scene):
+    """Knees straightening fast onto their 0 bound: the constant-velocity prediction of the next frame
+    is a hyperextended knee. The sweep must start that frame inside the bounds, or no step is ever
+    accepted there (every step is clipped back in) and the track freezes on the infeasible pose."""
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.track.warmstart import sequential_warm_start
+
+    _, model, cam = scene
+    T = 10
+    gt = np.tile(static_qpos(model), (T, 1))
+    knees = [model.jnt_qposadr[model.joint(f"{side}_knee_y").id] for side in ("left", "right")]
+    bend = np.clip(np.linspace(0.8, -0.4, T), 0.0, None)          # 0.8 rad down to straight at frame 6
+    gt[:, knees] = bend[:, None]
+    gt[:, 2] -= 0.45 * (1 - np.cos(bend))                          # the body rides lower on bent knees
+    seq, _ = render_keypoints(model, gt, cam, noise_px=0.0, drop_rate=0.0)
+    prob = build_problem(model, cam, "COCO18", seq.xy, seq.conf, [], {"static": 1e2})
+    prob.static_qpos = gt[0].copy()
+    q = sequential_warm_start(prob)
+    lay = prob.layout
+    assert np.all(q[:, lay.hinge_qpos] >= lay.hinge_lo - 1e-9)
+    assert np.all(q[:, lay.hinge_qpos] <= lay.hinge_hi + 1e-9)
+    assert np.abs(q[-2:, knees]).max() < 0.05                    # straight again, as the keypoints show
+
+
 def test_grounding_pulls_floating_feet_down(scene):
     _, model, cam = scene
     T = 2

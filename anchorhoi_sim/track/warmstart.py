@@ -194,28 +194,11 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
 
     step = np.zeros(nv)
     hinge_in_hum = np.searchsorted(hum, lay.hinge_dofs)      # position of each hinge dof within ``hum``
-    blend = _blend(problem, temporal_scale)
-    root_lin = root_linear_dofs(m, lay)
-    for t in range(T):
-        prev = out[t - 1] if t >= 1 else None
-        observed = bool(np.any(problem.kp_conf[t] > 0))
-        if not observed and t >= 1:          # dropped frame: hold, then interpolate after the sweep
-            out[t] = out[t - 1]
-            continue
-        if t >= 2:
-            v = np.empty(nv)
-            mujoco.mj_differentiatePos(m, v, 1.0, out[t - 2], out[t - 1])
-            v[lay.object_dofs] = 0.0
-            v *= momentum
-            v[root_lin] /= momentum            # the root translation: constant-velocity prediction
-            pred = out[t - 1].copy()
-            mujoco.mj_integratePos(m, pred, v, 1.0)
-        else:
-            pred = out[t - 1].copy() if t >= 1 else problem.static_qpos.copy()
-        target, W = blend.targets(prev, pred)
-        target[-7:] = problem.static_qpos[-7:] if prev is None else out[t - 1, -7:]
-        sW = np.sqrt(W)
-        q = pred.copy()
+
+    def solve_frame(q: NDArray, t: int, target: NDArray, sW: NDArray) -> tuple[NDArray, bool]:
+        """Frame ``t``'s damped Gauss-Newton steps from ``q``; returns the pose and whether a step
+        was accepted."""
+        accepted = False
         cost, (H, g) = frame_terms(q, t, target, sW, True)
         lam = mu
         for _ in range(iterations):
@@ -241,11 +224,44 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             if cn < cost:
                 converged = cost - cn < ftol * cost
                 q, cost, (H, g) = qn, cn, HG
+                accepted = True
                 lam = max(lam / 3, 1e-8)
                 if converged:
                     break
             else:
                 lam *= 8
+        return q, accepted
+
+    blend = _blend(problem, temporal_scale)
+    root_lin = root_linear_dofs(m, lay)
+    for t in range(T):
+        prev = out[t - 1] if t >= 1 else None
+        observed = bool(np.any(problem.kp_conf[t] > 0))
+        if not observed and t >= 1:          # dropped frame: hold, then interpolate after the sweep
+            out[t] = out[t - 1]
+            continue
+        if t >= 2:
+            v = np.empty(nv)
+            mujoco.mj_differentiatePos(m, v, 1.0, out[t - 2], out[t - 1])
+            v[lay.object_dofs] = 0.0
+            v *= momentum
+            v[root_lin] /= momentum            # the root translation: constant-velocity prediction
+            pred = out[t - 1].copy()
+            mujoco.mj_integratePos(m, pred, v, 1.0)
+        else:
+            pred = out[t - 1].copy() if t >= 1 else problem.static_qpos.copy()
+        target, W = blend.targets(prev, pred)
+        target[-7:] = problem.static_qpos[-7:] if prev is None else out[t - 1, -7:]
+        sW = np.sqrt(W)
+        q, accepted = solve_frame(pred.copy(), t, target, sW)
+        if not accepted and not _in_box(q, lay):
+            # the extrapolation carried a hinge past its bound (a knee straightening into
+            # hyperextension) and no step was taken from there: every step is clipped back into the
+            # box and costs more than the infeasible start, so the frame would keep it (and the
+            # next frames its extrapolation). Solve it again from the prediction clipped into the box.
+            start = pred.copy()
+            start[lay.hinge_qpos] = np.clip(start[lay.hinge_qpos], lay.hinge_lo, lay.hinge_hi)
+            q, _ = solve_frame(start, t, target, sW)
         out[t] = q
         if use_stance:
             d.qpos[:] = q
@@ -253,6 +269,12 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             anchor[:] = d.xpos[feet]
             planted[:] = foot_planted(d.xpos[feet], rest) & (True if still is None else still[min(t + 1, T - 1)])
     return _fill_unobserved(m, out, np.any(problem.kp_conf > 0, axis=1))
+
+
+def _in_box(q: NDArray[np.float64], layout) -> bool:
+    """Whether every hinge of ``q`` ``(nq,)`` is inside its bounds."""
+    qh = q[layout.hinge_qpos]
+    return bool(np.all((qh >= layout.hinge_lo) & (qh <= layout.hinge_hi)))
 
 
 def _fill_unobserved(model: mujoco.MjModel, q: NDArray[np.float64], observed: NDArray[np.bool_]
