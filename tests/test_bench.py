@@ -153,3 +153,24 @@ def test_a_carried_box_is_tracked_level(tmp_path, hull_cache):
         mujoco.mj_kinematics(m, d)
         tilt.append(np.degrees(np.arccos(min(1.0, d.xmat[ob][8]))))
     assert max(tilt) < 2.0
+
+
+def test_sitting_back_down_is_tracked_and_labelled_seated(tmp_path, hull_cache):
+    """Sit, stand up, sit back down, on a keypoint noise draw where two things went wrong: the
+    per-frame sweep froze on a hyperextended-knee prediction for 35 frames (MPJPE 94 mm, the left hip
+    never seated again: contact on 44% of engaged frames), and with that mended, the engaged
+    hypothesis, dominated by the hips pulled 35 cm down onto the seat while standing, was still too
+    unconverged where the person sits back down (contact on 94.9%)."""
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.bench.runner import score
+    from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.track.run import build_problem, track
+
+    sc = make_scenario("sit", tmp_path / "scene", frames=150, cache_dir=hull_cache)
+    seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=2)
+    res = track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
+    seated_again = np.flatnonzero(sc.labels.all(axis=1))[-20:]
+    assert seated_again[0] > 100
+    assert res.labels[seated_again].all()
+    s = score(res.problem, sc.model, res.qpos, sc.qpos, res.labels, sc.labels)
+    assert s["mpjpe"] < 50.0 and s["label_f1"] > 0.9 and s["contact_ok"] > 95.0

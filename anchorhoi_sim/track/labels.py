@@ -103,6 +103,25 @@ def _chain_columns(problem: TrackProblem, group: str) -> NDArray[np.int_]:
     return np.array([c for k in ks for c in (2 * k, 2 * k + 1)], dtype=int)
 
 
+#: m: a support contact (not a hand) still this far apart after the engaged hypothesis' first round
+#: is plainly not in contact on that frame (a person standing away from the seat). Its pull dominates
+#: that round; a second round without it lets the frames that are in contact converge (sitting back
+#: down), which the labels then see.
+FAR_CONTACT = 0.03
+
+
+def far_contacts(problem: TrackProblem, q_engaged: NDArray[np.float64], far: float = FAR_CONTACT
+                 ) -> NDArray[np.bool_]:
+    """``(T, P)`` support contact pairs (not of a grasping body) more than ``far`` m apart in
+    ``q_engaged`` ``(T, nq)``. Hands are left alone: an object they are forced to hold follows them."""
+    from anchorhoi_sim.track.residuals import evaluate
+
+    support = np.array([pc.body not in GRASP_BODIES for pc in problem.contacts], bool)
+    if not support.any():
+        return np.zeros((len(q_engaged), len(problem.contacts)), bool)
+    return (evaluate(problem, q_engaged, jac=False, blocks=("contact",)).contact_dist > far) & support
+
+
 def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
                         q_released: NDArray[np.float64], *, lift_tol: float = 0.04) -> LabelEvidence:
     """Evidence (see module docstring) from the all-engaged solution and the contact-free one.

@@ -9,6 +9,7 @@ LM with the labels re-estimated once half-way (see :func:`track`).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import time
@@ -24,8 +25,8 @@ from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.model.object import OBJECT_BODY
 from anchorhoi_sim.track.balance import balance_frames
 from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
-from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, estimate_contact_labels, grasp_mask, object_clearance,
-                                        object_rest_frames)
+from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, estimate_contact_labels, far_contacts, grasp_mask,
+                                        object_clearance, object_rest_frames)
 from anchorhoi_sim.track.level import level_frames
 from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
 from anchorhoi_sim.track.residuals import penetration_pairs, root_linear_dofs, stance_weights, still_in_image
@@ -364,10 +365,16 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
         q_e = object_path(problem, q, labels)
         if estimate_labels:
             t1 = time.perf_counter()
-            hyp_problem = problem if static_object else without_object_penetration(problem)
+            hyp_problem = dataclasses.replace(problem if static_object else without_object_penetration(problem))
             hyp = levenberg_marquardt(hyp_problem, q_e, max_iterations=hypothesis_iterations,
                                       progress=progress, desc="track (hypothesis: engaged)")
             passes.append(hyp)
+            far = far_contacts(hyp_problem, hyp.qpos)
+            if far.any():                  # a second round with the contacts that are plainly apart let go
+                hyp_problem.contact_weight = np.where(far, 0.0, 1.0)
+                hyp = levenberg_marquardt(hyp_problem, hyp.qpos, max_iterations=hypothesis_iterations,
+                                          progress=progress, desc="track (hypothesis: engaged, refined)")
+                passes.append(hyp)
             stages["hypothesis solve"] = time.perf_counter() - t1
             t1 = time.perf_counter()
             labels, _ = estimate_contact_labels(problem, hyp.qpos, q)
