@@ -28,9 +28,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.scenario == "none":
         names = ()
     rows, base = [], []
+    if names and args.noise_seed:
+        print(f"keypoint noise draw {args.noise_seed} (the default is draw 0)")
     for n in names:
         r, b = bench_scenario(n, args.frames, baselines=not args.no_baselines, collision=args.collision,
-                              repeat=args.repeat, masks=args.masks)
+                              repeat=args.repeat, masks=args.masks, noise_seed=args.noise_seed)
         rows.append(r)
         base.extend(b)
         print(format_table([r], TRACK_COLUMNS), flush=True)
@@ -108,6 +110,10 @@ def register(subparsers) -> None:
                         "with the silhouette term (track --object-masks)")
     b.add_argument("--repeat", type=bounded(int, 1, 100), default=3,
                    help="track each scenario this many times; the table shows the median and the best wall time")
+    b.add_argument("--noise-seed", type=bounded(int, 0), default=0, metavar="N",
+                   help="seed of the rendered keypoints' pixel noise, occlusion confidences and dropped frames "
+                        "(default 0); other draws show how much the scores move with the noise "
+                        "(examples/noise_draws.py runs several)")
     b.add_argument("--collision", choices=COLLISION_KINDS, default=DEFAULT_COLLISION,
                    help=f"human collision shapes of the scenario scenes (see 'build --collision'; default {DEFAULT_COLLISION})")
     b.set_defaults(func=_cmd_bench)

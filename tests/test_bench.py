@@ -174,3 +174,19 @@ def test_sitting_back_down_is_tracked_and_labelled_seated(tmp_path, hull_cache):
     assert res.labels[seated_again].all()
     s = score(res.problem, sc.model, res.qpos, sc.qpos, res.labels, sc.labels)
     assert s["mpjpe"] < 50.0 and s["label_f1"] > 0.9 and s["contact_ok"] > 95.0
+
+
+def test_bench_scenario_takes_the_noise_draw_and_leaves_no_scratch_behind(tmp_path, monkeypatch, hull_cache):
+    import tempfile
+
+    from anchorhoi_sim.bench.runner import bench_scenario
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    kw = dict(baselines=False, repeat=1, progress=False, cache_dir=hull_cache)
+    a, _ = bench_scenario("push", 12, **kw)
+    b, _ = bench_scenario("push", 12, noise_seed=1, **kw)
+    assert list(tmp_path.iterdir()) == []                 # the scratch directories are gone
+    assert a["mpjpe"] != b["mpjpe"] and np.isfinite([a["mpjpe"], b["mpjpe"]]).all()
+    kept = tmp_path / "kept"
+    bench_scenario("push", 12, workdir=kept, **kw)
+    assert (kept / "run" / "motion.npz").is_file()        # a directory the caller names is kept

@@ -37,10 +37,12 @@ def score(problem, model, qpos, gt_qpos, labels=None, gt_labels=None) -> dict:
 def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None = None, baselines: bool = True,
                    adam_iterations: int = 1000, scipy_frames: int = 6, iterations: int = 25,
                    progress: bool = True, cache_dir=None, collision: str = DEFAULT_COLLISION,
-                   repeat: int = 3, masks: bool = False) -> tuple[dict, list[dict]]:
+                   repeat: int = 3, masks: bool = False, noise_seed: int = 0) -> tuple[dict, list[dict]]:
     """Track scenario ``name`` through real files; returns (metrics row, baseline rows).
 
     ``masks``: also render the object masks and track with the silhouette term.
+    ``noise_seed``: seed of the rendered keypoints' pixel noise, confidences and dropped frames.
+    ``workdir``: where the scenario's files and run go (kept); default a temporary directory, removed.
 
     The tracking runs ``repeat`` times (identical results: it is deterministic); the row's wall time
     (``run_track``: read the inputs, solve, write the run directory) is the median and ``seconds_min``
@@ -55,10 +57,17 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     from anchorhoi_sim.motion import load_motion
     import json
 
-    tmp = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix=f"bench_{name}_"))
+    if not workdir:                     # a scratch directory of our own, removed afterwards
+        with tempfile.TemporaryDirectory(prefix=f"bench_{name}_") as scratch:
+            return bench_scenario(name, frames, workdir=scratch, baselines=baselines,
+                                  adam_iterations=adam_iterations, scipy_frames=scipy_frames,
+                                  iterations=iterations, progress=progress, cache_dir=cache_dir,
+                                  collision=collision, repeat=repeat, masks=masks, noise_seed=noise_seed)
+    tmp = Path(workdir)
+    tmp.mkdir(parents=True, exist_ok=True)
     sc = make_scenario(name, tmp / "scene", frames=frames, cache_dir=cache_dir, collision=collision)
     np.savez(tmp / "ground_truth.npz", qpos=sc.qpos, labels=sc.labels, groups=np.array(sc.groups))
-    seq, rinfo = render_keypoints(sc.model, sc.qpos, sc.camera)
+    seq, rinfo = render_keypoints(sc.model, sc.qpos, sc.camera, seed=noise_seed)
     write_keypoints(seq, tmp / "keypoints")
     write_camera(sc.camera, tmp / "camera.json")
     (tmp / "contacts.json").write_text(json.dumps(contact_pairs_to_json(sc.contacts)))
