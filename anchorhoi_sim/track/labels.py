@@ -4,7 +4,8 @@ Two solutions of the sequence are compared per frame and contact group g (a huma
 anchor contacts):
 
 * hypothesis E ("engaged"): the whole sequence solved with every contact engaged and the object free
-  (contacts hold the object rigidly; this also keeps the grip width where wrists are occluded);
+  (contacts hold the object rigidly; this also keeps the grip width where wrists are occluded), in a
+  second round without the support contacts that the first left plainly apart (:func:`far_contacts`);
 * hypothesis R ("released"): the warm start, which fits the keypoints with no contact at all.
 
 Evidence (cost units of the objective, ``1/2 |r|^2``):

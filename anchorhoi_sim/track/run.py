@@ -313,7 +313,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
        only, object at rest (hypothesis "released");
     2. with contacts: whole-sequence LM (``hypothesis_iterations``) with every contact engaged and the
        object free (hypothesis "engaged", without human-object penetration pairs unless the object is
-       static); labels by the hypothesis test with change points (:mod:`~anchorhoi_sim.track.labels`);
+       static), then, where support contacts (not hands) are still plainly apart
+       (:func:`~anchorhoi_sim.track.labels.far_contacts`), a second round with those let go; labels by
+       the hypothesis test with change points (:mod:`~anchorhoi_sim.track.labels`);
     3. final whole-sequence LM (up to ``iterations``; stops on a relative cost decrease < 5e-3 by a step
        the quadratic model predicted well or promised < 5e-3 for) with the labels: engaged contacts
        pull; the object is fixed at its static pose until first grasped, is carried level
