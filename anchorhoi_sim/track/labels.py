@@ -4,8 +4,8 @@ Two solutions of the sequence are compared per frame and contact group g (a huma
 anchor contacts):
 
 * hypothesis E ("engaged"): the whole sequence solved with every contact engaged and the object free
-  (contacts hold the object rigidly; this also keeps the grip width where wrists are occluded), in a
-  second round without the support contacts that the first left plainly apart (:func:`far_contacts`);
+  (contacts hold the object rigidly; this also keeps the grip width where wrists are occluded),
+  except support contacts plainly apart in the warm start (:func:`far_contacts`);
 * hypothesis R ("released"): the warm start, which fits the keypoints with no contact at all.
 
 Evidence (cost units of the objective, ``1/2 |r|^2``):
@@ -104,23 +104,23 @@ def _chain_columns(problem: TrackProblem, group: str) -> NDArray[np.int_]:
     return np.array([c for k in ks for c in (2 * k, 2 * k + 1)], dtype=int)
 
 
-#: m: a support contact (not a hand) still this far apart after the engaged hypothesis' first round
-#: is plainly not in contact on that frame (a person standing away from the seat). Its pull dominates
-#: that round; a second round without it lets the frames that are in contact converge (sitting back
-#: down), which the labels then see.
-FAR_CONTACT = 0.03
+#: m: a support contact (not a hand) this far apart in the warm start is plainly not in contact on
+#: that frame (a person standing away from the seat). Forced on, its pull dominates the engaged
+#: hypothesis' few iterations, which then leave the frames that are in contact unconverged (sitting
+#: back down, a hip 1-3 cm off the seat looks released); so the hypothesis lets it go.
+FAR_CONTACT = 0.05
 
 
-def far_contacts(problem: TrackProblem, q_engaged: NDArray[np.float64], far: float = FAR_CONTACT
+def far_contacts(problem: TrackProblem, qpos: NDArray[np.float64], far: float = FAR_CONTACT
                  ) -> NDArray[np.bool_]:
-    """``(T, P)`` support contact pairs (not of a grasping body) more than ``far`` m apart in
-    ``q_engaged`` ``(T, nq)``. Hands are left alone: an object they are forced to hold follows them."""
+    """``(T, P)`` support contact pairs (not of a grasping body) more than ``far`` m apart in ``qpos``
+    ``(T, nq)``. Hands are left alone: an object they are forced to hold follows them."""
     from anchorhoi_sim.track.residuals import evaluate
 
     support = np.array([pc.body not in GRASP_BODIES for pc in problem.contacts], bool)
     if not support.any():
-        return np.zeros((len(q_engaged), len(problem.contacts)), bool)
-    return (evaluate(problem, q_engaged, jac=False, blocks=("contact",)).contact_dist > far) & support
+        return np.zeros((len(qpos), len(problem.contacts)), bool)
+    return (evaluate(problem, qpos, jac=False, blocks=("contact",)).contact_dist > far) & support
 
 
 def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],

@@ -313,9 +313,9 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
        only, object at rest (hypothesis "released");
     2. with contacts: whole-sequence LM (``hypothesis_iterations``) with every contact engaged and the
        object free (hypothesis "engaged", without human-object penetration pairs unless the object is
-       static), then, where support contacts (not hands) are still plainly apart
-       (:func:`~anchorhoi_sim.track.labels.far_contacts`), a second round with those let go; labels by
-       the hypothesis test with change points (:mod:`~anchorhoi_sim.track.labels`);
+       static), except support contacts (not hands) plainly apart in the warm start
+       (:func:`~anchorhoi_sim.track.labels.far_contacts`); labels by the hypothesis test with change
+       points (:mod:`~anchorhoi_sim.track.labels`);
     3. final whole-sequence LM (up to ``iterations``; stops on a relative cost decrease < 5e-3 by a step
        the quadratic model predicted well or promised < 5e-3 for) with the labels: engaged contacts
        pull; the object is fixed at its static pose until first grasped, is carried level
@@ -368,15 +368,12 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
         if estimate_labels:
             t1 = time.perf_counter()
             hyp_problem = dataclasses.replace(problem if static_object else without_object_penetration(problem))
+            far = far_contacts(hyp_problem, q_e)          # support contacts plainly apart: let go
+            if far.any():
+                hyp_problem.contact_weight = np.where(far, 0.0, 1.0)
             hyp = levenberg_marquardt(hyp_problem, q_e, max_iterations=hypothesis_iterations,
                                       progress=progress, desc="track (hypothesis: engaged)")
             passes.append(hyp)
-            far = far_contacts(hyp_problem, hyp.qpos)
-            if far.any():                  # a second round with the contacts that are plainly apart let go
-                hyp_problem.contact_weight = np.where(far, 0.0, 1.0)
-                hyp = levenberg_marquardt(hyp_problem, hyp.qpos, max_iterations=hypothesis_iterations,
-                                          progress=progress, desc="track (hypothesis: engaged, refined)")
-                passes.append(hyp)
             stages["hypothesis solve"] = time.perf_counter() - t1
             t1 = time.perf_counter()
             labels, _ = estimate_contact_labels(problem, hyp.qpos, q)
