@@ -367,10 +367,10 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
         q_e = object_path(problem, q, labels)
         if estimate_labels:
             t1 = time.perf_counter()
-            hyp_problem = dataclasses.replace(problem if static_object else without_object_penetration(problem))
+            hyp_problem = problem if static_object else without_object_penetration(problem)
             far = far_contacts(hyp_problem, q_e)          # support contacts plainly apart: let go
             if far.any():
-                hyp_problem.contact_weight = np.where(far, 0.0, 1.0)
+                hyp_problem = dataclasses.replace(hyp_problem, contact_weight=np.where(far, 0.0, 1.0))
             hyp = levenberg_marquardt(hyp_problem, q_e, max_iterations=hypothesis_iterations,
                                       progress=progress, desc="track (hypothesis: engaged)")
             passes.append(hyp)

@@ -7,6 +7,9 @@ pull per dof that folds the hinge prior (toward the static pose), the accelerati
 prediction ``q_{t-1} + (q_{t-1} - q_{t-2})``) and the velocity term (toward ``q_{t-1}``) into a single
 target, + human-floor penetration + grounding (the lowest foot, and each foot the image shows still,
 on the floor) + stance (a foot planted on the previous frame is pulled to where it was, robustly).
+A frame whose prediction leaves the joint box and takes no step from it is solved again from the
+prediction clipped into the box (every step is clipped back in, and may cost more than the infeasible
+start, which the sweep would then keep and extrapolate).
 The object does not move in this sweep and human-object terms are off (the object is not observed;
 contacts are labelled afterwards) unless the object is static. Frame 0 is the static HOI.
 The sweep uses a 10x wider keypoint Geman-McClure scale than the final solves (graduated
@@ -29,7 +32,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.track.kernels import Reprojector, camera_intrinsics
 from anchorhoi_sim.track.labels import GRASP_BODIES
-from anchorhoi_sim.track.problem import TrackProblem
+from anchorhoi_sim.track.problem import Layout, TrackProblem
 from anchorhoi_sim.track.residuals import (foot_planted, ground_rows, penetration_rows, rest_foot_heights,
                                            root_linear_dofs, stance_body_ids)
 
@@ -271,7 +274,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     return _fill_unobserved(m, out, np.any(problem.kp_conf > 0, axis=1))
 
 
-def _in_box(q: NDArray[np.float64], layout) -> bool:
+def _in_box(q: NDArray[np.float64], layout: Layout) -> bool:
     """Whether every hinge of ``q`` ``(nq,)`` is inside its bounds."""
     qh = q[layout.hinge_qpos]
     return bool(np.all((qh >= layout.hinge_lo) & (qh <= layout.hinge_hi)))
