@@ -48,7 +48,8 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
                iterations: int = 25, touch_tol: float = 0.03, progress: bool = True) -> dict:
     """Track the capture and score it; returns a metrics row (mm) with notes (``wrist_abs``: mean world
     position error of the wrists, not root-aligned: what carries an object that is never observed;
-    ``compose_mm``: mean joint error of the avatar composed to the static HOI's joints)."""
+    ``compose_mm``: mean joint error of the avatar composed to the static HOI's joints). ``workdir``:
+    where the scene and runs go (kept); default a temporary directory, removed."""
     from anchorhoi_sim.bench.report import pose_errors, rotation_error_deg
     from anchorhoi_sim.compose import compose_static_hoi, read_static_hoi
     from anchorhoi_sim.contacts import write_contacts
@@ -60,7 +61,12 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
     for f in ("camera.json", "static_hoi.json", "object.obj", "gt.npz", "keypoints"):
         if not (real / f).exists():
             raise InputError(real, f"is not a real capture directory (no {f})")
-    tmp = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="bench_real_"))
+    if not workdir:                     # a scratch directory of our own, removed afterwards
+        with tempfile.TemporaryDirectory(prefix="bench_real_") as scratch:
+            return bench_real(real, workdir=scratch, cache_dir=cache_dir, iterations=iterations,
+                              touch_tol=touch_tol, progress=progress)
+    tmp = Path(workdir)
+    tmp.mkdir(parents=True, exist_ok=True)
     notes = []
     cam = read_camera(real / "camera.json")
     hoi = read_static_hoi(real / "static_hoi.json")
