@@ -243,8 +243,6 @@ def without_object_penetration(problem: TrackProblem) -> TrackProblem:
     the object it drags along ends up in the body, and resolving that penetration would dominate the
     hypothesis solve. Its evidence is the arm chains' keypoint fit and the contact stretch, so the
     hypothesis is solved without those pairs (floor and self pairs stay)."""
-    import dataclasses
-
     kind = problem.pen_kind if problem.pen_kind is not None else np.zeros(len(problem.pen_pairs), int)
     keep = kind != 0
     return dataclasses.replace(problem, pen_pairs=problem.pen_pairs[keep], pen_margin=problem.pen_margin[keep],
