@@ -1,6 +1,6 @@
 """Print the scene builder's acceptance numbers (issue: scene builder).
 
-    python examples/scene_numbers.py [--real ../shared/real/plasticbox_000]
+    python examples/scene_numbers.py [--real ../shared/real/plasticbox_000] [--keep DIR]
 
 Builds the default 1.75 m mannequin scene with the bundled box, checks it from another working
 directory, parses it with dm_control, round-trips it through MjSpec, builds a mannequin of another
@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -38,8 +39,20 @@ def row(name: str, value: str, target: str, ok: bool | None) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--real", default=str(REPO.parent / "shared" / "real" / "plasticbox_000"))
+    ap.add_argument("--keep", metavar="DIR", help="build the scenes here and keep them (default: a temporary "
+                                                 "directory, removed at the end)")
     args = ap.parse_args()
-    work = Path(tempfile.mkdtemp(prefix="scene_numbers-"))
+    work = Path(args.keep).resolve() if args.keep else Path(tempfile.mkdtemp(prefix="scene_numbers-"))
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        measure(work, Path(args.real))
+    finally:
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def measure(work: Path, real: Path) -> None:
+    """Build the scenes under ``work`` and print one row per quantity."""
     cache = work / "cache"
     print(f"{'quantity':<48} {'measured':>16}   {'target':<18}")
 
@@ -81,7 +94,6 @@ def main() -> None:
         row(f"mannequin {h} m: height / mass / self-contacts", f"{a.height:.3f}/{r2.human_mass_kg:.1f}/"
             f"{r2.self_contacts_not_excluded}", "", None)
 
-    real = Path(args.real)
     if (real / "object.obj").is_file():
         times = []
         for _ in range(2):
