@@ -956,7 +956,12 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     use_heading = "drag_heading" in want and problem.drag_heading is not None
     use_level = "object_level" in want and problem.object_level is not None
     use_balance = "balance" in want and problem.balance is not None
-    if jac or use_pen or use_mask or use_flat or use_heading or use_level or use_balance or want & {"ground", "object_support", "static"}:
+    # per-frame blocks of the form (problem, t, jac, scratch) -> (r, J, ...), in row order
+    frame_blocks = [(name, block_rows) for name, block_rows, on in (
+        ("ground", ground_rows, "ground" in want), ("object_support", object_support_rows, "object_support" in want),
+        ("drag_heading", heading_rows, use_heading), ("object_level", level_rows, use_level),
+        ("balance", balance_rows, use_balance)) if on]
+    if jac or use_pen or use_mask or use_flat or frame_blocks or "static" in want:
         for t in range(T):
             d.qpos[:] = qpos[t]
             mujoco.mj_kinematics(m, d)
@@ -975,30 +980,10 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                 if len(r_pen):
                     costs["penetration"] += 0.5 * float(r_pen @ r_pen)
                     rows.append((r_pen, J_pen))
-            if "ground" in want:
-                r_g, J_g, _ = ground_rows(problem, t, jac, scratch)
-                if len(r_g):
-                    costs["ground"] += 0.5 * float(r_g @ r_g)
-                    rows.append((r_g, J_g))
-            if "object_support" in want:
-                r_o, J_o = object_support_rows(problem, t, jac, scratch)
-                if len(r_o):
-                    costs["object_support"] += 0.5 * float(r_o @ r_o)
-                    rows.append((r_o, J_o))
-            if use_heading:
-                r_h, J_h = heading_rows(problem, t, jac, scratch)
-                if len(r_h):
-                    costs["drag_heading"] += 0.5 * float(r_h @ r_h)
-                    rows.append((r_h, J_h))
-            if use_level:
-                r_l, J_l = level_rows(problem, t, jac, scratch)
-                if len(r_l):
-                    costs["object_level"] += 0.5 * float(r_l @ r_l)
-                    rows.append((r_l, J_l))
-            if use_balance:
-                r_b, J_b = balance_rows(problem, t, jac, scratch)
+            for name, block_rows in frame_blocks:
+                r_b, J_b = block_rows(problem, t, jac, scratch)[:2]
                 if len(r_b):
-                    costs["balance"] += 0.5 * float(r_b @ r_b)
+                    costs[name] += 0.5 * float(r_b @ r_b)
                     rows.append((r_b, J_b))
             if use_flat:
                 for side in flat_sides[t]:
