@@ -190,3 +190,19 @@ def test_bench_scenario_takes_the_noise_draw_and_leaves_no_scratch_behind(tmp_pa
     kept = tmp_path / "kept"
     bench_scenario("push", 12, workdir=kept, **kw)
     assert (kept / "run" / "motion.npz").is_file()        # a directory the caller names is kept
+
+
+def test_bench_baselines_run_on_the_final_objective_and_report_where_they_end(hull_cache):
+    from anchorhoi_sim.bench.runner import bench_scenario
+
+    row, base = bench_scenario("push", 12, repeat=1, progress=False, cache_dir=hull_cache, adam_iterations=30,
+                               scipy_frames=2)
+    methods = [b["method"] for b in base]
+    assert methods == ["LM (ours)", "LM from ground truth", "Adam-30", "LM (ours, reduced)", "scipy trf FD (reduced)"]
+    ours, truth, adam = base[:3]
+    # the baseline LM run is the tracked motion's own final solve: same start, same objective, same motion
+    assert ours["mpjpe"] == pytest.approx(row["mpjpe"]) and ours["obj_pos"] == pytest.approx(row["obj_pos"])
+    assert truth["loss_ratio"] == pytest.approx(truth["cost"] / ours["cost"])
+    assert adam["loss_ratio"] > 1.0                       # 30 Adam steps do not reach LM's minimum
+    for b in (ours, truth, adam):
+        assert np.isfinite([b["mpjpe"], b["obj_pos"], b["cost"], b["seconds"]]).all() and b["seconds"] > 0

@@ -87,4 +87,5 @@ TRACK_COLUMNS = [("scenario", "scenario", "{}"), ("frames", "T", "{:d}"), ("mpjp
                  ("seconds_min", "best s", "{:.2f}"), ("fps", "frames/s", "{:.1f}")]
 BASELINE_COLUMNS = [("scenario", "scenario", "{}"), ("frames", "T", "{:d}"), ("method", "method", "{}"),
                     ("cost", "final cost", "{:.1f}"), ("seconds", "wall s", "{:.2f}"),
-                    ("speedup", "LM speed-up", "{:.1f}x"), ("loss_ratio", "loss / LM loss", "{:.3f}")]
+                    ("speedup", "LM speed-up", "{:.1f}x"), ("loss_ratio", "loss / LM loss", "{:.3f}"),
+                    ("mpjpe", "MPJPE mm", "{:.1f}"), ("obj_pos", "obj pos mm", "{:.1f}")]

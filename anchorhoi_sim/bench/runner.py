@@ -102,18 +102,25 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
         from anchorhoi_sim.track.solver import levenberg_marquardt
         lm = levenberg_marquardt(problem, q0, max_iterations=iterations, progress=False)
         lm_cost, lm_time = lm.cost, lm.seconds
+
+        def accuracy(q):                        # where a method's motion ends, against the truth
+            sc_q = score(problem, sc.model, q, sc.qpos)
+            return {"mpjpe": sc_q["mpjpe"], "obj_pos": sc_q["obj_pos"]}
+
         base_rows.append({"scenario": name, "frames": frames, "method": "LM (ours)", "cost": lm_cost,
-                          "seconds": lm_time, "speedup": 1.0, "loss_ratio": 1.0})
+                          "seconds": lm_time, "speedup": 1.0, "loss_ratio": 1.0, **accuracy(lm.qpos)})
         # the same objective started at the ground truth: a lower cost there would blame the optimiser
-        # (a better minimum it missed), a higher one the objective (it prefers what we found)
+        # (a better minimum it missed), a higher one the objective (it prefers what we found); its
+        # accuracy is how far the objective's own minimum near the truth lies from it
         truth = levenberg_marquardt(problem, sc.qpos, max_iterations=iterations, progress=False)
         base_rows.append({"scenario": name, "frames": frames, "method": "LM from ground truth",
                           "cost": truth.cost, "seconds": truth.seconds, "speedup": truth.seconds / lm_time,
-                          "loss_ratio": truth.cost / lm_cost})
+                          "loss_ratio": truth.cost / lm_cost, **accuracy(truth.qpos)})
         if adam_iterations:
-            _, c, s = adam(problem, q0, iterations=adam_iterations)
+            q_adam, c, s = adam(problem, q0, iterations=adam_iterations)
             base_rows.append({"scenario": name, "frames": frames, "method": f"Adam-{adam_iterations}", "cost": c,
-                              "seconds": s, "speedup": s / lm_time, "loss_ratio": c / lm_cost})
+                              "seconds": s, "speedup": s / lm_time, "loss_ratio": c / lm_cost,
+                              **accuracy(q_adam)})
         if scipy_frames:
             small = problem.first_frames(scipy_frames)
             qs0 = q0[:scipy_frames]
