@@ -206,3 +206,21 @@ def test_bench_baselines_run_on_the_final_objective_and_report_where_they_end(hu
     assert adam["loss_ratio"] > 1.0                       # 30 Adam steps do not reach LM's minimum
     for b in (ours, truth, adam):
         assert np.isfinite([b["mpjpe"], b["obj_pos"], b["cost"], b["seconds"]]).all() and b["seconds"] > 0
+
+
+def test_carry_with_dropped_frames_during_the_lift_keeps_its_contact_labels(tmp_path, hull_cache):
+    """Carry on a noise draw whose frames 36, 38 and 39 are dropped while the box is lifted: the
+    sweep used to take frame 40 minus the held frame 39 (three frames of motion) as one frame's
+    velocity, a hand ran off, and the contact labels let go of the box for good at frame 25 (label F1
+    0.34, contact on 20 % of engaged frames, the box 0.64 m off)."""
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.bench.runner import score
+    from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.track.run import build_problem, track
+
+    sc = make_scenario("carry", tmp_path / "scene", frames=150, cache_dir=hull_cache)
+    seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=10)
+    assert not seq.conf[[36, 38, 39]].any()
+    res = track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
+    s = score(res.problem, sc.model, res.qpos, sc.qpos, res.labels, sc.labels)
+    assert s["label_f1"] > 0.9 and s["contact_ok"] > 95.0 and s["obj_pos"] < 100.0

@@ -338,6 +338,25 @@ def test_warm_start_keeps_a_straightening_knee_inside_its_bound(scene):
     assert np.abs(q[-2:, knees]).max() < 0.05                    # straight again, as the keypoints show
 
 
+def test_warm_start_prediction_after_dropped_frames_is_one_frame_ahead(scene):
+    """Frames 5 and 6 carry no keypoints and are held in the sweep, so the last two solved frames, 4
+    and 7, are three frames of motion apart. The prediction of frame 8 is one frame's step from frame
+    7 at that motion's velocity per frame (constant for the root translation), not the three frames'
+    difference taken as one frame's velocity."""
+    from anchorhoi_sim.track.problem import make_layout
+    from anchorhoi_sim.track.residuals import root_linear_dofs
+    from anchorhoi_sim.track.warmstart import _predict
+
+    _, model, _ = scene
+    lay = make_layout(model)
+    q = np.tile(static_qpos(model), (9, 1))
+    q[:, 0] += 0.02 * np.arange(9)                 # walking 2 cm per frame along x
+    q[5:7] = q[4]                                  # dropped frames 5, 6: held
+    pred = _predict(model, q, 4, 7, 0.8, lay.object_dofs, root_linear_dofs(model, lay))
+    assert pred[0] == pytest.approx(q[7, 0] + 0.02)
+    np.testing.assert_allclose(pred[3:], q[7, 3:], atol=1e-12)    # nothing else moved
+
+
 def test_grounding_pulls_floating_feet_down(scene):
     _, model, cam = scene
     T = 2

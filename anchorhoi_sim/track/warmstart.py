@@ -1,8 +1,9 @@
 """Initialisation of the whole-sequence solve: a per-frame sweep, then an object path from the labels.
 
 :func:`sequential_warm_start` solves the frames in order, each with a few damped Gauss-Newton steps
-from a prediction of the previous frames (constant velocity for the root translation, damped by
-``momentum`` elsewhere): keypoints (warp kernel) + one quadratic
+from a prediction of the last two solved frames (one frame's step at their velocity per frame:
+constant for the root translation, damped by ``momentum`` elsewhere; dropped frames are held, and a
+gap's difference counts as that many frames of motion): keypoints (warp kernel) + one quadratic
 pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
 prediction ``q_{t-1} + (q_{t-1} - q_{t-2})``) and the velocity term (toward ``q_{t-1}``) into a single
 target, + human-floor penetration + grounding (the lowest foot, and each foot the image shows still,
@@ -237,22 +238,18 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
 
     blend = _blend(problem, temporal_scale)
     root_lin = root_linear_dofs(m, lay)
+    solved: list[int] = []                   # frames solved so far (frame 0 and observed frames)
     for t in range(T):
         prev = out[t - 1] if t >= 1 else None
         observed = bool(np.any(problem.kp_conf[t] > 0))
         if not observed and t >= 1:          # dropped frame: hold, then interpolate after the sweep
             out[t] = out[t - 1]
             continue
-        if t >= 2:
-            v = np.empty(nv)
-            mujoco.mj_differentiatePos(m, v, 1.0, out[t - 2], out[t - 1])
-            v[lay.object_dofs] = 0.0
-            v *= momentum
-            v[root_lin] /= momentum            # the root translation: constant-velocity prediction
-            pred = out[t - 1].copy()
-            mujoco.mj_integratePos(m, pred, v, 1.0)
+        if len(solved) >= 2:
+            pred = _predict(m, out, solved[-2], solved[-1], momentum, lay.object_dofs, root_lin)
         else:
             pred = out[t - 1].copy() if t >= 1 else problem.static_qpos.copy()
+        solved.append(t)
         target, W = blend.targets(prev, pred)
         target[-7:] = problem.static_qpos[-7:] if prev is None else out[t - 1, -7:]
         sW = np.sqrt(W)
@@ -272,6 +269,25 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             anchor[:] = d.xpos[feet]
             planted[:] = foot_planted(d.xpos[feet], rest) & (True if still is None else still[min(t + 1, T - 1)])
     return _fill_unobserved(m, out, np.any(problem.kp_conf > 0, axis=1))
+
+
+def _predict(model: mujoco.MjModel, q: NDArray[np.float64], b: int, a: int, momentum: float,
+             object_dofs: NDArray[np.int_], root_lin: NDArray[np.int_]) -> NDArray[np.float64]:
+    """Prediction ``(nq,)`` of the next frame to solve from the last two solved frames ``b < a`` of
+    ``q`` ``(T, nq)``: one frame's step from ``a`` at their velocity per frame (tangent space; frames
+    dropped between them are held, so their difference is ``a - b`` frames of motion), constant for
+    the root translation and damped by ``momentum`` for the other dofs; the object does not move.
+    Frames dropped since ``a`` are not extrapolated through: the frame's solve catches up."""
+    v = np.empty(model.nv)
+    mujoco.mj_differentiatePos(model, v, 1.0, q[b], q[a])
+    if a - b > 1:
+        v /= a - b
+    v[object_dofs] = 0.0
+    v *= momentum
+    v[root_lin] /= momentum                  # the root translation: constant-velocity prediction
+    pred = q[a].copy()
+    mujoco.mj_integratePos(model, pred, v, 1.0)
+    return pred
 
 
 def _in_box(q: NDArray[np.float64], layout: Layout) -> bool:
