@@ -48,7 +48,9 @@ def main(argv: list[str] | None = None) -> int:
             row, _ = bench_scenario(name, args.frames, baselines=False, repeat=1, progress=False, noise_seed=draw)
             row["draw"] = draw
             rows.append(row)
-            print(format_table([row], cols), flush=True)
+            print(f"{name} draw {draw}: MPJPE {row['mpjpe']:.1f} mm, object {row['obj_pos']:.1f} mm, "
+                  f"contact {row['contact_ok']:.1f} %, label F1 {row['label_f1']:.3f} ({row['seconds']:.1f} s)",
+                  flush=True)
     print("\nper draw\n" + format_table(rows, cols))
     summary = []
     for name in names:
