@@ -49,8 +49,8 @@ def main(argv: list[str] | None = None) -> int:
             row["draw"] = draw
             rows.append(row)
             print(f"{name} draw {draw}: MPJPE {row['mpjpe']:.1f} mm, object {row['obj_pos']:.1f} mm, "
-                  f"contact {row['contact_ok']:.1f} %, label F1 {row['label_f1']:.3f} ({row['seconds']:.1f} s)",
-                  flush=True)
+                  f"contact {row.get('contact_ok', float('nan')):.1f} %, "
+                  f"label F1 {row.get('label_f1', float('nan')):.3f} ({row['seconds']:.1f} s)", flush=True)
     print("\nper draw\n" + format_table(rows, cols))
     summary = []
     for name in names:

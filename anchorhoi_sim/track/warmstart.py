@@ -5,7 +5,7 @@ from a prediction of the last two solved frames (one frame's step at their veloc
 constant for the root translation, damped by ``momentum`` elsewhere; dropped frames are held, and a
 gap's difference counts as that many frames of motion): keypoints (warp kernel) + one quadratic
 pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
-prediction ``q_{t-1} + (q_{t-1} - q_{t-2})``) and the velocity term (toward ``q_{t-1}``) into a single
+prediction) and the velocity term (toward ``q_{t-1}``) into a single
 target, + human-floor penetration + grounding (the lowest foot, and each foot the image shows still,
 on the floor) + stance (a foot planted on the previous frame is pulled to where it was, robustly).
 A frame whose prediction leaves the joint box and takes no step from it is solved again from the
