@@ -14,13 +14,13 @@ within ``touch_tol`` of the object surface, else the sequence is tracked without
 from __future__ import annotations
 
 import json
-import tempfile
 import time
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from anchorhoi_sim.bench.workdir import work_directory
 from anchorhoi_sim.errors import InputError
 
 #: Default capture, relative to the repository (present on developer machines only).
@@ -64,68 +64,63 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
     for f in ("camera.json", "static_hoi.json", "object.obj", "gt.npz", "keypoints"):
         if not (real / f).exists():
             raise InputError(real, f"is not a real capture directory (no {f})")
-    if not workdir:                     # a scratch directory of our own, removed afterwards
-        with tempfile.TemporaryDirectory(prefix="bench_real_") as scratch:
-            return bench_real(real, workdir=scratch, cache_dir=cache_dir, iterations=iterations,
-                              touch_tol=touch_tol, progress=progress)
-    tmp = Path(workdir)
-    tmp.mkdir(parents=True, exist_ok=True)
-    notes = []
-    cam = read_camera(real / "camera.json")
-    hoi = read_static_hoi(real / "static_hoi.json")
-    asset = load_object(real / "object.obj", cache_dir=cache_dir)
-    scene = tmp / "scene"
-    comp, cs = compose_static_hoi(hoi, asset, scene, interaction="carry", camera=cam, overwrite=True)
-    if "raised_mm" in comp.metrics:
-        notes.append(f"frame 0 raised {comp.metrics['raised_mm']:.1f} mm out of the floor (in the frame-0 fit)")
-    model = mujoco.MjModel.from_xml_path(str(scene / "scene.xml"))
-    gt = np.load(real / "gt.npz")
-    t0 = time.perf_counter()
-    contacts, free = None, None
-    if cs.pairs:
-        write_contacts(cs, tmp / "contacts.json", overwrite=True)
-        contacts = tmp / "contacts.json"
-        notes.append(f"{len(cs.pairs)} contact pairs at frame 0")
-    else:
-        free = run_track(scene, real / "keypoints", real / "camera.json", tmp / "run_free", iterations=iterations,
-                         overwrite=True, progress=progress)
-        t_touch, cs_t = _first_touch_pairs(model, free.qpos, comp.avatar, asset.mesh, touch_tol)
-        if cs_t is None:
-            notes.append("no contact pairs at frame 0 and no hand within "
-                         f"{1000 * touch_tol:.0f} mm of the object: tracked without contacts")
-        else:
-            write_contacts(cs_t, tmp / "contacts.json", overwrite=True)
+    with work_directory(workdir, "bench_real_") as tmp:
+        notes = []
+        cam = read_camera(real / "camera.json")
+        hoi = read_static_hoi(real / "static_hoi.json")
+        asset = load_object(real / "object.obj", cache_dir=cache_dir)
+        scene = tmp / "scene"
+        comp, cs = compose_static_hoi(hoi, asset, scene, interaction="carry", camera=cam, overwrite=True)
+        if "raised_mm" in comp.metrics:
+            notes.append(f"frame 0 raised {comp.metrics['raised_mm']:.1f} mm out of the floor (in the frame-0 fit)")
+        model = mujoco.MjModel.from_xml_path(str(scene / "scene.xml"))
+        gt = np.load(real / "gt.npz")
+        t0 = time.perf_counter()
+        contacts, free = None, None
+        if cs.pairs:
+            write_contacts(cs, tmp / "contacts.json", overwrite=True)
             contacts = tmp / "contacts.json"
-            notes.append(f"no contact pairs at frame 0; {len(cs_t.pairs)} pairs from frame {t_touch} "
-                         "(first hand touch of the contact-free track)")
-    if contacts is not None:
-        result = run_track(scene, real / "keypoints", real / "camera.json", tmp / "run", contacts=contacts,
-                           iterations=iterations, overwrite=True, progress=progress)
-    else:
-        result = free
-    wall = time.perf_counter() - t0
-    d = mujoco.MjData(model)
-    names = [str(n) for n in gt["joint_names"]]
-    bodies = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names]
-    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
-    T = min(len(result.qpos), len(gt["joints"]))
-    P, O, Q = np.zeros((T, len(names), 3)), np.zeros((T, 3)), np.zeros((T, 4))
-    for t in range(T):
-        d.qpos[:] = result.qpos[t]
-        mujoco.mj_kinematics(model, d)
-        P[t], O[t], Q[t] = d.xpos[bodies], d.xpos[obj], d.xquat[obj]
-    G = np.asarray(gt["joints"][:T], float)
-    pel = names.index("pelvis")
-    order = [pel] + [i for i in range(len(names)) if i != pel]   # pose_errors aligns on column 0
-    mp, pa = pose_errors(P[:, order], G[:, order])
-    obj_err = 1000 * float(np.linalg.norm(O - np.asarray(gt["obj_pos"][:T], float), axis=1).mean())
-    obj_rot = (float(rotation_error_deg(Q, np.asarray(gt["obj_quat_wxyz"][:T], float)).mean())
-               if "obj_quat_wxyz" in gt else float("nan"))
-    wrists = [names.index(n) for n in ("left_wrist", "right_wrist") if n in names]
-    wrist_abs = 1000 * float(np.linalg.norm(P[:, wrists] - G[:, wrists], axis=2).mean()) if wrists else float("nan")
-    (tmp / "notes.json").write_text(json.dumps(notes))
-    return {"scenario": f"real:{real.name}", "frames": T, "mpjpe": mp, "pa_mpjpe": pa, "obj_pos": obj_err,
-            "obj_rot": obj_rot,
-            "wrist_abs": wrist_abs, "compose_mm": float(comp.metrics.get("joint_error_mm_mean", float("nan"))),
-            "seconds": wall, "fps": T / wall, "notes": "; ".join(notes),
-            "labels_engaged": float(result.labels.mean()) if result.labels.size else float("nan")}
+            notes.append(f"{len(cs.pairs)} contact pairs at frame 0")
+        else:
+            free = run_track(scene, real / "keypoints", real / "camera.json", tmp / "run_free", iterations=iterations,
+                             overwrite=True, progress=progress)
+            t_touch, cs_t = _first_touch_pairs(model, free.qpos, comp.avatar, asset.mesh, touch_tol)
+            if cs_t is None:
+                notes.append("no contact pairs at frame 0 and no hand within "
+                             f"{1000 * touch_tol:.0f} mm of the object: tracked without contacts")
+            else:
+                write_contacts(cs_t, tmp / "contacts.json", overwrite=True)
+                contacts = tmp / "contacts.json"
+                notes.append(f"no contact pairs at frame 0; {len(cs_t.pairs)} pairs from frame {t_touch} "
+                             "(first hand touch of the contact-free track)")
+        if contacts is not None:
+            result = run_track(scene, real / "keypoints", real / "camera.json", tmp / "run", contacts=contacts,
+                               iterations=iterations, overwrite=True, progress=progress)
+        else:
+            result = free
+        wall = time.perf_counter() - t0
+        d = mujoco.MjData(model)
+        names = [str(n) for n in gt["joint_names"]]
+        bodies = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names]
+        obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
+        T = min(len(result.qpos), len(gt["joints"]))
+        P, O, Q = np.zeros((T, len(names), 3)), np.zeros((T, 3)), np.zeros((T, 4))
+        for t in range(T):
+            d.qpos[:] = result.qpos[t]
+            mujoco.mj_kinematics(model, d)
+            P[t], O[t], Q[t] = d.xpos[bodies], d.xpos[obj], d.xquat[obj]
+        G = np.asarray(gt["joints"][:T], float)
+        pel = names.index("pelvis")
+        order = [pel] + [i for i in range(len(names)) if i != pel]   # pose_errors aligns on column 0
+        mp, pa = pose_errors(P[:, order], G[:, order])
+        obj_err = 1000 * float(np.linalg.norm(O - np.asarray(gt["obj_pos"][:T], float), axis=1).mean())
+        obj_rot = (float(rotation_error_deg(Q, np.asarray(gt["obj_quat_wxyz"][:T], float)).mean())
+                   if "obj_quat_wxyz" in gt else float("nan"))
+        wrists = [names.index(n) for n in ("left_wrist", "right_wrist") if n in names]
+        wrist_abs = 1000 * float(np.linalg.norm(P[:, wrists] - G[:, wrists], axis=2).mean()) if wrists else float("nan")
+        (tmp / "notes.json").write_text(json.dumps(notes))
+        return {"scenario": f"real:{real.name}", "frames": T, "mpjpe": mp, "pa_mpjpe": pa, "obj_pos": obj_err,
+                "obj_rot": obj_rot,
+                "wrist_abs": wrist_abs, "compose_mm": float(comp.metrics.get("joint_error_mm_mean", float("nan"))),
+                "seconds": wall, "fps": T / wall, "notes": "; ".join(notes),
+                "labels_engaged": float(result.labels.mean()) if result.labels.size else float("nan")}

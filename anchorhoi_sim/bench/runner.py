@@ -3,13 +3,13 @@ same objective; the real capture when present."""
 
 from __future__ import annotations
 
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from anchorhoi_sim.bench.report import body_positions, f1, macro_f1, pose_errors, rotation_error_deg
+from anchorhoi_sim.bench.workdir import work_directory
 from anchorhoi_sim.model.bodyfit import DEFAULT_COLLISION
 from anchorhoi_sim.track.residuals import evaluate
 
@@ -57,77 +57,70 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
     from anchorhoi_sim.motion import load_motion
     import json
 
-    if not workdir:                     # a scratch directory of our own, removed afterwards
-        with tempfile.TemporaryDirectory(prefix=f"bench_{name}_") as scratch:
-            return bench_scenario(name, frames, workdir=scratch, baselines=baselines,
-                                  adam_iterations=adam_iterations, scipy_frames=scipy_frames,
-                                  iterations=iterations, progress=progress, cache_dir=cache_dir,
-                                  collision=collision, repeat=repeat, masks=masks, noise_seed=noise_seed)
-    tmp = Path(workdir)
-    tmp.mkdir(parents=True, exist_ok=True)
-    sc = make_scenario(name, tmp / "scene", frames=frames, cache_dir=cache_dir, collision=collision)
-    np.savez(tmp / "ground_truth.npz", qpos=sc.qpos, labels=sc.labels, groups=np.array(sc.groups))
-    seq, rinfo = render_keypoints(sc.model, sc.qpos, sc.camera, seed=noise_seed)
-    write_keypoints(seq, tmp / "keypoints")
-    write_camera(sc.camera, tmp / "camera.json")
-    (tmp / "contacts.json").write_text(json.dumps(contact_pairs_to_json(sc.contacts)))
-    if masks:
-        write_object_masks(sc.model, sc.qpos, sc.camera, tmp / "masks")
-    # one-time warp compilation outside the timing
-    from anchorhoi_sim.track.kernels import reproject
-    reproject(np.zeros((1, 3)) + [0, 0, 1], np.zeros((1, 2)), np.ones(1), np.array([1.0, 1, 0, 0, 0, 0, 0, 0, 0, 0]),
-              np.eye(3), np.zeros(3), 1.0)
-    walls, solves = [], []
-    for _ in range(max(1, int(repeat))):
-        t0 = time.perf_counter()
-        result = run_track(tmp / "scene", tmp / "keypoints", tmp / "camera.json", tmp / "run",
-                           contacts=tmp / "contacts.json", iterations=iterations, overwrite=True, progress=progress,
-                           object_masks=tmp / "masks" if masks else None)
-        walls.append(time.perf_counter() - t0)
-        solves.append(result.seconds)
-    wall = float(np.median(walls))
-    motion = load_motion(tmp / "run" / "motion.npz")
-    problem = result.problem                    # the final solve's objective (labels, stance, ...)
-    row = {"scenario": name + (" +masks" if masks else ""), "frames": frames, "seconds": wall,
-           "seconds_min": min(walls), "fps": frames / wall,
-           "solve_seconds": float(np.median(solves)), "occluded": rinfo["occluded_fraction"],
-           **{f"t_{k.replace(' ', '_')}": v for k, v in result.stages.items()},
-           **score(problem, sc.model, motion.qpos, sc.qpos, result.labels, sc.labels)}
-    base_rows = []
-    if baselines:
-        lm_cost = evaluate(problem, result.qpos, jac=False).cost
-        lm_time = result.passes[-1].seconds
-        q0 = result.final_start
-        # same objective as LM's final pass (labels fixed), same start as that pass
-        from anchorhoi_sim.track.solver import levenberg_marquardt
-        lm = levenberg_marquardt(problem, q0, max_iterations=iterations, progress=False)
-        lm_cost, lm_time = lm.cost, lm.seconds
+    with work_directory(workdir, f"bench_{name}_") as tmp:
+        sc = make_scenario(name, tmp / "scene", frames=frames, cache_dir=cache_dir, collision=collision)
+        np.savez(tmp / "ground_truth.npz", qpos=sc.qpos, labels=sc.labels, groups=np.array(sc.groups))
+        seq, rinfo = render_keypoints(sc.model, sc.qpos, sc.camera, seed=noise_seed)
+        write_keypoints(seq, tmp / "keypoints")
+        write_camera(sc.camera, tmp / "camera.json")
+        (tmp / "contacts.json").write_text(json.dumps(contact_pairs_to_json(sc.contacts)))
+        if masks:
+            write_object_masks(sc.model, sc.qpos, sc.camera, tmp / "masks")
+        # one-time warp compilation outside the timing
+        from anchorhoi_sim.track.kernels import reproject
+        reproject(np.zeros((1, 3)) + [0, 0, 1], np.zeros((1, 2)), np.ones(1),
+                  np.array([1.0, 1, 0, 0, 0, 0, 0, 0, 0, 0]), np.eye(3), np.zeros(3), 1.0)
+        walls, solves = [], []
+        for _ in range(max(1, int(repeat))):
+            t0 = time.perf_counter()
+            result = run_track(tmp / "scene", tmp / "keypoints", tmp / "camera.json", tmp / "run",
+                               contacts=tmp / "contacts.json", iterations=iterations, overwrite=True, progress=progress,
+                               object_masks=tmp / "masks" if masks else None)
+            walls.append(time.perf_counter() - t0)
+            solves.append(result.seconds)
+        wall = float(np.median(walls))
+        motion = load_motion(tmp / "run" / "motion.npz")
+        problem = result.problem                    # the final solve's objective (labels, stance, ...)
+        row = {"scenario": name + (" +masks" if masks else ""), "frames": frames, "seconds": wall,
+               "seconds_min": min(walls), "fps": frames / wall,
+               "solve_seconds": float(np.median(solves)), "occluded": rinfo["occluded_fraction"],
+               **{f"t_{k.replace(' ', '_')}": v for k, v in result.stages.items()},
+               **score(problem, sc.model, motion.qpos, sc.qpos, result.labels, sc.labels)}
+        base_rows = []
+        if baselines:
+            lm_cost = evaluate(problem, result.qpos, jac=False).cost
+            lm_time = result.passes[-1].seconds
+            q0 = result.final_start
+            # same objective as LM's final pass (labels fixed), same start as that pass
+            from anchorhoi_sim.track.solver import levenberg_marquardt
+            lm = levenberg_marquardt(problem, q0, max_iterations=iterations, progress=False)
+            lm_cost, lm_time = lm.cost, lm.seconds
 
-        def accuracy(q):                        # where a method's motion ends, against the truth
-            sc_q = score(problem, sc.model, q, sc.qpos)
-            return {"mpjpe": sc_q["mpjpe"], "obj_pos": sc_q["obj_pos"]}
+            def accuracy(q):                        # where a method's motion ends, against the truth
+                sc_q = score(problem, sc.model, q, sc.qpos)
+                return {"mpjpe": sc_q["mpjpe"], "obj_pos": sc_q["obj_pos"]}
 
-        base_rows.append({"scenario": name, "frames": frames, "method": "LM (ours)", "cost": lm_cost,
-                          "seconds": lm_time, "speedup": 1.0, "loss_ratio": 1.0, **accuracy(lm.qpos)})
-        # the same objective started at the ground truth: a lower cost there would blame the optimiser
-        # (a better minimum it missed), a higher one the objective (it prefers what we found); its
-        # accuracy is how far the objective's own minimum near the truth lies from it
-        truth = levenberg_marquardt(problem, sc.qpos, max_iterations=iterations, progress=False)
-        base_rows.append({"scenario": name, "frames": frames, "method": "LM from ground truth",
-                          "cost": truth.cost, "seconds": truth.seconds, "speedup": truth.seconds / lm_time,
-                          "loss_ratio": truth.cost / lm_cost, **accuracy(truth.qpos)})
-        if adam_iterations:
-            q_adam, c, s = adam(problem, q0, iterations=adam_iterations)
-            base_rows.append({"scenario": name, "frames": frames, "method": f"Adam-{adam_iterations}", "cost": c,
-                              "seconds": s, "speedup": s / lm_time, "loss_ratio": c / lm_cost,
-                              **accuracy(q_adam)})
-        if scipy_frames:
-            small = problem.first_frames(scipy_frames)
-            qs0 = q0[:scipy_frames]
-            lm_s = levenberg_marquardt(small, qs0, max_iterations=iterations, progress=False)
-            _, c, s = scipy_least_squares(small, qs0)
-            base_rows.append({"scenario": name, "frames": scipy_frames, "method": "LM (ours, reduced)",
-                              "cost": lm_s.cost, "seconds": lm_s.seconds, "speedup": 1.0, "loss_ratio": 1.0})
-            base_rows.append({"scenario": name, "frames": scipy_frames, "method": "scipy trf FD (reduced)",
-                              "cost": c, "seconds": s, "speedup": s / lm_s.seconds, "loss_ratio": c / lm_s.cost})
-    return row, base_rows
+            base_rows.append({"scenario": name, "frames": frames, "method": "LM (ours)", "cost": lm_cost,
+                              "seconds": lm_time, "speedup": 1.0, "loss_ratio": 1.0, **accuracy(lm.qpos)})
+            # the same objective started at the ground truth: a lower cost there would blame the optimiser
+            # (a better minimum it missed), a higher one the objective (it prefers what we found); its
+            # accuracy is how far the objective's own minimum near the truth lies from it
+            truth = levenberg_marquardt(problem, sc.qpos, max_iterations=iterations, progress=False)
+            base_rows.append({"scenario": name, "frames": frames, "method": "LM from ground truth",
+                              "cost": truth.cost, "seconds": truth.seconds, "speedup": truth.seconds / lm_time,
+                              "loss_ratio": truth.cost / lm_cost, **accuracy(truth.qpos)})
+            if adam_iterations:
+                q_adam, c, s = adam(problem, q0, iterations=adam_iterations)
+                base_rows.append({"scenario": name, "frames": frames, "method": f"Adam-{adam_iterations}", "cost": c,
+                                  "seconds": s, "speedup": s / lm_time, "loss_ratio": c / lm_cost,
+                                  **accuracy(q_adam)})
+            if scipy_frames:
+                small = problem.first_frames(scipy_frames)
+                qs0 = q0[:scipy_frames]
+                lm_s = levenberg_marquardt(small, qs0, max_iterations=iterations, progress=False)
+                _, c, s = scipy_least_squares(small, qs0)
+                base_rows.append({"scenario": name, "frames": scipy_frames, "method": "LM (ours, reduced)",
+                                  "cost": lm_s.cost, "seconds": lm_s.seconds, "speedup": 1.0, "loss_ratio": 1.0})
+                base_rows.append({"scenario": name, "frames": scipy_frames, "method": "scipy trf FD (reduced)",
+                                  "cost": c, "seconds": s, "speedup": s / lm_s.seconds, "loss_ratio": c / lm_s.cost})
+        return row, base_rows
