@@ -224,3 +224,34 @@ def test_carry_with_dropped_frames_during_the_lift_keeps_its_contact_labels(tmp_
     res = track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
     s = score(res.problem, sc.model, res.qpos, sc.qpos, res.labels, sc.labels)
     assert s["label_f1"] > 0.9 and s["contact_ok"] > 95.0 and s["obj_pos"] < 100.0
+
+
+def test_carry_put_down_does_not_lean_the_body_along_the_camera_rays(tmp_path, hull_cache):
+    """Carry on a noise draw where the per-frame sweep let the body lean toward the camera while the
+    box is put down (every frame's keypoints fit to 3-5 px either way, and each frame's lean went on
+    to the next through the prediction): the pelvis ended 0.55 m off along the rays with the feet
+    planted, MPJPE 79 mm. Standing on both feet, the sweep keeps the centre of mass over them."""
+    import mujoco
+
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.bench.runner import score
+    from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.track.run import build_problem, track
+
+    sc = make_scenario("carry", tmp_path / "scene", frames=150, cache_dir=hull_cache)
+    seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=14)
+    res = track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
+    m, d = sc.model, mujoco.MjData(sc.model)
+    pelvis = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pelvis")
+
+    def pelvis_path(qpos):
+        out = []
+        for q in qpos:
+            d.qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+            out.append(d.xpos[pelvis].copy())
+        return np.array(out)
+
+    off = np.linalg.norm(pelvis_path(res.qpos) - pelvis_path(sc.qpos), axis=1)
+    assert off[95:].max() < 0.25
+    assert score(res.problem, m, res.qpos, sc.qpos, res.labels, sc.labels)["mpjpe"] < 60.0

@@ -7,7 +7,9 @@ gap's difference counts as that many frames of motion): keypoints (warp kernel) 
 pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
 prediction) and the velocity term (toward ``q_{t-1}``) into a single
 target, + human-floor penetration + grounding (the lowest foot, and each foot the image shows still,
-on the floor) + stance (a foot planted on the previous frame is pulled to where it was, robustly).
+on the floor) + stance (a foot planted on the previous frame is pulled to where it was, robustly)
++ balance (with both feet planted, the body's centre of mass over them, robustly:
+:mod:`~anchorhoi_sim.track.balance`; not where the object is static, since a seat may bear weight).
 A frame whose prediction leaves the joint box and takes no step from it is solved again from the
 prediction clipped into the box (every step is clipped back in, and may cost more than the infeasible
 start, which the sweep would then keep and extrapolate).
@@ -31,6 +33,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from anchorhoi_sim.track.balance import balance_rows
 from anchorhoi_sim.track.kernels import Reprojector, camera_intrinsics
 from anchorhoi_sim.track.labels import GRASP_BODIES
 from anchorhoi_sim.track.problem import Layout, TrackProblem
@@ -42,6 +45,16 @@ from anchorhoi_sim.track.residuals import (foot_planted, ground_rows, penetratio
 #: (the other dofs use ``temporal_scale``): single-view depth is weakly observed, but a stiffer root
 #: lags a root that really moves in depth.
 ROOT_SCALE = 0.1
+
+#: Scale of the balance rows in the sweep relative to ``weights['balance']``: a frame's keypoints leave
+#: the body's lean along the camera rays nearly free, and the sweep carries each frame's lean on to
+#: the next one through its prediction, so a lean the final solve's balance rows would pull back
+#: grows there instead (carry, keypoint noise draw 14: the pelvis 0.55 m off along the rays as the
+#: box is put down). x1 / x3 / x10 / x30: carry's box 51.1 / 48.6 / 47.8 / 49.6 mm on average over
+#: draws 0-13 (57.0 without), push 23.9 / 24.1 / 22.6 / 23.4 mm over draws 0-14 (24.2 without); the
+#: real capture (examples/real_sensitivity.py, 10 draws) 9 / 3 / 4 of 10 within 50 mm at x1 / x3 /
+#: x10 (8 without).
+BALANCE_SCALE = 1.0
 
 
 @dataclass(frozen=True)
@@ -97,7 +110,7 @@ def _blend(problem: TrackProblem, scale: float = 1.0, root_scale: float = ROOT_S
 def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float = 1e-3, momentum: float = 0.8,
                           temporal_scale: float = 0.3, sigma_scale: float = 10.0,
                           static_object: bool = False, still: NDArray[np.bool_] | None = None,
-                          ftol: float = 1e-4) -> NDArray[np.float64]:
+                          ftol: float = 1e-4, balance_scale: float = BALANCE_SCALE) -> NDArray[np.float64]:
     """``(T, nq)`` per-frame solution (see module docstring); the object stays at the static pose.
 
     ``static_object``: the object never moves (nothing grasps it, e.g. a chair being sat on), so the
@@ -107,6 +120,10 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     ``still``: ``(T, 2)`` image evidence that the left / right foot is still on each frame (see
     :func:`~anchorhoi_sim.track.residuals.still_in_image`); a foot is pulled to its previous position
     only when it was planted on the previous frame and is still on this one (default: always still).
+
+    ``balance_scale``: weight of the balance rows relative to ``weights['balance']`` (0: none); they
+    hold on frames where both feet were planted on the previous frame, with the body's mass only (the
+    sweep does not know whether the object is held), and not with ``static_object``.
 
     Each frame takes up to ``iterations`` damped Gauss-Newton steps and stops once a step lowers its
     cost by less than ``ftol`` (relative).
@@ -139,6 +156,9 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     planted = np.zeros(2, bool)                  # left / right foot planted on the previous frame
     jb = np.zeros((4, 3, nv))                    # Jacobians of the planted stance joints
     eye3 = np.eye(3)
+    use_balance = use_stance and not static_object and balance_scale * w.get("balance", 0.0) > 0
+    standing = dataclasses.replace(problem, balance=np.ones(T), balance_object=None,
+                                   weights={**w, "balance": balance_scale * w.get("balance", 0.0)})
     diag_hum = np.diag_indices(len(hum))
 
     def stance_terms(jac: bool):
@@ -175,6 +195,11 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             r_g = np.concatenate([r_g, r_s])
             if jac:
                 J_g = np.concatenate([J_g.reshape(-1, nv), J_s])
+        if use_balance and planted.all():
+            r_b, J_b = balance_rows(standing, t, jac, scratch)
+            r_g = np.concatenate([r_g, r_b])
+            if jac:
+                J_g = np.concatenate([J_g.reshape(-1, nv), J_b])
         if len(r_g):
             r_pen = np.concatenate([r_pen, r_g])
             if jac:
