@@ -193,6 +193,22 @@ def test_lm_stops_on_a_small_decrease_only_after_a_well_predicted_step(scene):
         assert all(b["cost"] < a["cost"] for a, b in zip([res.log[0]] + accepted, accepted))
 
 
+def test_lm_stops_after_several_slow_steps_in_a_row_however_they_were_predicted(scene):
+    """``slow_iterations`` accepted steps in a row, each lowering the cost by less than ``ftol``, stop
+    the solve even when no step was predicted well; 0 turns that stop off."""
+    _, model, cam = scene
+    prob, q = _problem(model, cam, T=8)
+    kw = dict(max_iterations=40, ftol=0.5, good_fit=1e9, ptol=0.0, progress=False)
+    slow = levenberg_marquardt(prob, q, slow_iterations=2, **kw)
+    assert slow.reason == "slow_progress"
+    steps = [e for e in slow.log[1:] if e["accepted"]]
+    rel = [(a["cost"] - b["cost"]) / a["cost"] for a, b in zip([slow.log[0]] + steps, steps)]
+    assert rel[-1] < 0.5 and rel[-2] < 0.5                   # the last two steps were slow
+    assert not any(a < 0.5 and b < 0.5 for a, b in zip(rel[:-2], rel[1:-1]))  # no earlier pair was
+    on = levenberg_marquardt(prob, q, slow_iterations=0, **kw)
+    assert on.reason != "slow_progress" and on.iterations > slow.iterations
+
+
 def test_zero_confidence_sequence_is_smooth_and_warns(scene):
     from anchorhoi_sim.track.run import track
 

@@ -16,7 +16,12 @@ Each step is scaled down so that no dof moves more than ``max_step`` (rad or m) 
 Stopping: relative cost decrease below ``ftol`` on a step the quadratic model predicted well (gain
 ratio above ``good_fit``) or for which the model itself predicted a relative decrease below ``ptol``
 (its minimum is near; a small decrease after a poorly predicted step that promised much more says the
-model is off, not that the minimum is near), step norm below ``xtol`` (tangent units), damping above
+model is off, not that the minimum is near), ``slow_iterations`` accepted steps in a row each lowering
+the cost by less than ``ftol`` however well predicted (the poorly modelled tail of the robust stance
+rows: on push, iterations 8-18 of the final solve lowered the cost by 0.1-0.8 % each at gain ratios
+0.01-0.37; on its keypoint draws 0-7 this stop takes 14.0 iterations instead of 15.1 on average, 14
+instead of 18 on draw 0, with MPJPE and object error unchanged to 0.1 mm), step norm below ``xtol``
+(tangent units), damping above
 ``mu_max`` (no descent possible), or ``max_iterations``; the reason is reported.
 """
 
@@ -64,13 +69,15 @@ def _active_bounds(problem: TrackProblem, qpos: NDArray[np.float64], g: NDArray[
 def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_iterations: int = 30,
                         ftol: float = 5e-3, good_fit: float = 0.25, ptol: float = 5e-3, xtol: float = 1e-6,
                         mu0: float = 1e-3, mu_max: float = 1e8, max_step: float = 0.5,
-                        progress: bool = True, desc: str = "track", place="auto") -> SolveResult:
+                        progress: bool = True, desc: str = "track", place="auto",
+                        slow_iterations: int = 3) -> SolveResult:
     """Minimise the tracking cost from ``qpos0`` ``(T, nq)``; deterministic for a given input.
 
     Sequences of :data:`~anchorhoi_sim.track.banded.MIN_SPLIT_FRAMES` frames or more are solved in
     two halves (:class:`~anchorhoi_sim.track.partition.SplitSequence`; ``place`` says where the second
     half runs: ``None`` in this process, ``"auto"`` in a worker process once one runs), shorter ones
-    whole; the result is the same wherever the second half runs."""
+    whole; the result is the same wherever the second half runs. ``slow_iterations`` 0: no stop on
+    slow progress alone (module docstring)."""
     from anchorhoi_sim.progress import progress_bar
 
     t_start = time.perf_counter()
@@ -85,6 +92,7 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
         mu, nu = mu0, 2.0
         reason = "max_iterations"
         it = 0
+        slow = 0
         while it < max_iterations:
             it += 1
             ne = seq.accept()
@@ -138,6 +146,10 @@ def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, ma
                 break
             if rel < ftol and (rho > good_fit or promised < ptol):
                 reason = "relative_cost_decrease"
+                break
+            slow = slow + 1 if rel < ftol else 0
+            if slow_iterations and slow >= slow_iterations:
+                reason = "slow_progress"
                 break
             if snorm < xtol:
                 reason = "step_norm"
