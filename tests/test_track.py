@@ -110,6 +110,31 @@ def test_a_still_foot_is_pulled_flat_and_a_swinging_one_is_left_alone(scene):
     assert tilt < 0.05 * ev.costs["foot_flat"]
 
 
+def test_a_still_foot_seen_only_as_occluded_is_still_and_a_moving_one_is_not(scene):
+    """Occluded ankle keypoints (low confidence, 3x the pixel noise) are fitted over a wider window:
+    over the narrow one their noise alone makes a still foot look like a moving one."""
+    from anchorhoi_sim.track.residuals import STANCE_KEYPOINTS, still_in_image
+
+    _, model, cam = scene
+    T = 60
+    prob, _ = _problem(model, cam, T=T)
+    q = np.tile(static_qpos(model), (T, 1))
+    rng = np.random.default_rng(3)
+    names = prob.keypoint_names
+    left, right = (names.index(n) for n in STANCE_KEYPOINTS)
+    prob.kp_xy[:, left] = [640.0, 600.0] + rng.normal(0.0, 9.0, (T, 2))     # still, occluded
+    prob.kp_xy[:, right] = np.outer(np.arange(T), [12.0, 0.0]) + [300.0, 600.0] + rng.normal(0.0, 9.0, (T, 2))
+    prob.kp_conf[:, [left, right]] = 0.15
+    occluded = still_in_image(prob, q)
+    assert occluded[:, 0].mean() > 0.9                      # the still foot is still
+    assert not occluded[:, 1].any()                         # 12 px/frame is not
+    prob.kp_xy[:, left] = [640.0, 600.0] + rng.normal(0.0, 3.0, (T, 2))     # still, seen
+    prob.kp_conf[:, left] = 0.8
+    assert still_in_image(prob, q)[:, 0].mean() > 0.9
+    prob.kp_conf[:, left] = 0.0                              # never observed: unknown, so still
+    assert still_in_image(prob, q)[:, 0].all()
+
+
 def test_rotation_prior_jacobian(scene):
     _, model, cam = scene
     prob, q = _problem(model, cam, T=2)

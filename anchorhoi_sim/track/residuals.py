@@ -500,6 +500,17 @@ def foot_planted(pos: NDArray[np.float64], rest: NDArray[np.float64]) -> NDArray
 STANCE_KEYPOINTS = ("lankle", "rankle")
 #: Half width (frames) of the window over which a foot keypoint's image speed is fitted.
 STANCE_WINDOW = 3
+#: Confidence from which a foot keypoint counts as seen. Below it (an occluded keypoint, guessed: the
+#: bench renders those at 0.15 with 3x the pixel noise) the slope over :data:`STANCE_WINDOW` cannot
+#: tell a still foot from a moving one (9 px noise: ~2 px/frame of slope error, against ~2.4 px/frame
+#: for 0.25 m/s at 3.5 m), so a window without three seen observations is widened to
+#: :data:`STANCE_WIDE_WINDOW` (2.6x smaller slope error). On carry (the left ankle hidden behind the
+#: box while it is lifted) still feet called moving went from 27-41 to 6-10 frames per draw (draws
+#: 0-7), on push from 14-25 to 3-8, with moving feet called still unchanged (0-2, 1-9).
+STANCE_SEEN = 0.2
+#: Half width (frames) of the window for a foot keypoint seen on fewer than three frames of
+#: :data:`STANCE_WINDOW`.
+STANCE_WIDE_WINDOW = 6
 #: m/s: a foot whose keypoint moves slower than this (at the foot's depth) may be planted.
 STANCE_SPEED = 0.25
 
@@ -510,7 +521,9 @@ def still_in_image(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[
     The keypoint's image velocity is the confidence-weighted least-squares slope over frames
     ``t - STANCE_WINDOW .. t + STANCE_WINDOW`` (3 px noise gives a slope error of ~0.6 px/frame); it is
     still when that slope is below :data:`STANCE_SPEED` projected at the ankle's depth in ``qpos``.
-    A window with fewer than 3 confident observations leaves the frame unknown (still).
+    A window with fewer than 3 observations seen (confidence of :data:`STANCE_SEEN` or more) is
+    widened to :data:`STANCE_WIDE_WINDOW`, where fewer than 3 observations above 0.1 leave the frame
+    unknown (still).
     """
     T = problem.T
     out = np.ones((T, 2), dtype=bool)
@@ -532,9 +545,11 @@ def still_in_image(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[
         xy, c = problem.kp_xy[:, k], problem.kp_conf[:, k]
         for t in range(T):
             lo, hi = max(0, t - STANCE_WINDOW), min(T, t + STANCE_WINDOW + 1)
+            if np.count_nonzero(c[lo:hi] >= STANCE_SEEN) < 3:
+                lo, hi = max(0, t - STANCE_WIDE_WINDOW), min(T, t + STANCE_WIDE_WINDOW + 1)
+                if np.count_nonzero(c[lo:hi] > 0.1) < 3:
+                    continue
             w = c[lo:hi]
-            if np.count_nonzero(w > 0.1) < 3:
-                continue
             tau = np.arange(lo, hi) - t
             tm = (w * tau).sum() / w.sum()
             den = (w * (tau - tm) ** 2).sum()
