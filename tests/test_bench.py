@@ -255,3 +255,21 @@ def test_carry_put_down_does_not_lean_the_body_along_the_camera_rays(tmp_path, h
     off = np.linalg.norm(pelvis_path(res.qpos) - pelvis_path(sc.qpos), axis=1)
     assert off[95:].max() < 0.25
     assert score(res.problem, m, res.qpos, sc.qpos, res.labels, sc.labels)["mpjpe"] < 60.0
+
+
+def test_a_box_at_rest_is_not_released_by_keypoint_noise_before_it_is_lifted(tmp_path, hull_cache):
+    """The box rests until frame 23. Where the hands' keypoints wobbled by 3 px noise alone, the rest
+    used to end on frames 11, 14 and 4 of these draws, and the box rose early with the hands' depth
+    error (150 mm off along the camera rays)."""
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.track.labels import object_rest_frames
+    from anchorhoi_sim.track.run import build_problem
+
+    sc = make_scenario("carry", tmp_path / "scene", frames=150, cache_dir=hull_cache)
+    a = int(sc.model.jnt_qposadr[sc.model.body_jntadr[sc.model.body("object").id]])
+    lifted = int(np.argmax(np.linalg.norm(sc.qpos[:, a:a + 3] - sc.qpos[0, a:a + 3], axis=1) > 1e-3))
+    for seed in (3, 8, 14):
+        seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=seed)
+        rest = object_rest_frames(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts))
+        assert lifted - 1 <= rest <= lifted + 4, (seed, rest, lifted)

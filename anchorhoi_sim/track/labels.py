@@ -233,7 +233,7 @@ def static_contact_held(problem: TrackProblem, tol: float) -> NDArray[np.bool_]:
 GRASP_KEYPOINT = {"left_wrist": "lwrist", "right_wrist": "rwrist", "left_elbow": "lelbow", "right_elbow": "relbow"}
 
 
-def object_rest_frames(problem: TrackProblem, tol_px: float = 7.0, window: int = 5) -> int:
+def object_rest_frames(problem: TrackProblem, tol_px: float = 9.0, window: int = 7) -> int:
     """Number of frames from frame 0 during which the image shows the grasped object still at its
     static pose (0 when no grasping group holds it in the static HOI).
 
@@ -242,6 +242,14 @@ def object_rest_frames(problem: TrackProblem, tol_px: float = 7.0, window: int =
     object rests (hands settle on a box before lifting it); the rest ends at the first frame where that
     offset has moved by more than ``tol_px`` (median over ``window`` frames, so keypoint noise and
     dropped frames do not end it). A resting object cannot slide with the hands' depth uncertainty.
+
+    With 3 px of keypoint noise an offset's deviation is about 3.4 px (Rayleigh): a median of 5 frames
+    above 7 px ended the rest 5-19 frames before the box was lifted on 5 of carry's 15 noise draws
+    (frame 4-18 against 23), and the box then rose early with the hands' depth error (150 mm off
+    along the camera rays). A median of 7 above 9 px (four frames out of seven at 2.6 sigma) ends it
+    on frames 24-26 on all 15, and push's 31-36 (it was 26-34 on the draws it did not end early; the
+    chair starts at frame 25 but slowly): carry's box 48.2 -> 43.1 mm on average over the 15 draws,
+    push 22.5 -> 22.8 mm.
     """
     groups = problem.contact_groups
     held0 = static_contact_held(problem, STATIC_CONTACT_TOL)
