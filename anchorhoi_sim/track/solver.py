@@ -19,8 +19,9 @@ ratio above ``good_fit``) or for which the model itself predicted a relative dec
 model is off, not that the minimum is near), ``slow_iterations`` accepted steps in a row each lowering
 the cost by less than ``ftol`` however well predicted (the poorly modelled tail of the robust stance
 rows: on push, iterations 8-18 of the final solve lowered the cost by 0.1-0.8 % each at gain ratios
-0.01-0.37; on its keypoint draws 0-7 this stop takes 14.0 iterations instead of 15.1 on average, 14
-instead of 18 on draw 0, with MPJPE and object error unchanged to 0.1 mm), step norm below ``xtol``
+0.01-0.37; on its keypoint draws 0-7 this stop took 14.0 iterations instead of 15.1 on average, 14
+instead of 18 on draw 0, with MPJPE and object error unchanged to 0.1 mm, measured before the wider
+window of :func:`~anchorhoi_sim.track.residuals.still_in_image`), step norm below ``xtol``
 (tangent units), damping above
 ``mu_max`` (no descent possible), or ``max_iterations``; the reason is reported.
 """

@@ -53,7 +53,8 @@ ROOT_SCALE = 0.1
 #: box is put down). x1 / x3 / x10 / x30: carry's box 51.1 / 48.6 / 47.8 / 49.6 mm on average over
 #: draws 0-13 (57.0 without), push 23.9 / 24.1 / 22.6 / 23.4 mm over draws 0-14 (24.2 without); the
 #: real capture (examples/real_sensitivity.py, 10 draws) 9 / 3 / 4 of 10 within 50 mm at x1 / x3 /
-#: x10 (8 without).
+#: x10 (8 without); measured before the wider window of ``still_in_image`` and the rest detection of
+#: ``object_rest_frames`` (README).
 BALANCE_SCALE = 1.0
 
 
