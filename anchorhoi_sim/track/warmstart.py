@@ -189,22 +189,14 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
         r_kp, J_kp = reproject(pts, problem.kp_xy[t], w["keypoints"] * problem.kp_conf[t])
         mujoco.mj_differentiatePos(m, tmp, 1.0, target, q)
         r_pr = sW * tmp
-        r_pen, J_pen, _ = penetration_rows(floor, jac, scratch)
-        r_g, J_g, _ = ground_rows(problem, t, jac, scratch)
+        # physical rows (r, J), in row order: floor penetration, grounding, stance, balance
+        blocks = [penetration_rows(floor, jac, scratch)[:2], ground_rows(problem, t, jac, scratch)[:2]]
         if use_stance and planted.any():
-            r_s, J_s = stance_terms(jac)
-            r_g = np.concatenate([r_g, r_s])
-            if jac:
-                J_g = np.concatenate([J_g.reshape(-1, nv), J_s])
+            blocks.append(stance_terms(jac))
         if use_balance and planted.all():
-            r_b, J_b = balance_rows(standing, t, jac, scratch)
-            r_g = np.concatenate([r_g, r_b])
-            if jac:
-                J_g = np.concatenate([J_g.reshape(-1, nv), J_b])
-        if len(r_g):
-            r_pen = np.concatenate([r_pen, r_g])
-            if jac:
-                J_pen = np.concatenate([J_pen.reshape(-1, nv), J_g])
+            blocks.append(balance_rows(standing, t, jac, scratch))
+        r_pen = np.concatenate([r for r, _ in blocks])
+        J_pen = np.concatenate([J.reshape(-1, nv) for _, J in blocks]) if jac else None
         cost = 0.5 * (float((r_kp ** 2).sum()) + float(r_pr @ r_pr) + float(r_pen @ r_pen))
         if not jac:
             return cost, None
