@@ -53,7 +53,7 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
     position error of the wrists, not root-aligned: what carries an object that is never observed;
     ``compose_mm``: mean joint error of the avatar composed to the static HOI's joints). ``workdir``:
     where the scene and runs go (kept); default a temporary directory, removed."""
-    from anchorhoi_sim.bench.report import pose_errors, rotation_error_deg
+    from anchorhoi_sim.bench.report import body_positions, pose_errors, rotation_error_deg
     from anchorhoi_sim.compose import compose_static_hoi, read_static_hoi
     from anchorhoi_sim.contacts import write_contacts
     from anchorhoi_sim.keypoints.camera import read_camera
@@ -99,16 +99,10 @@ def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | Non
         else:
             result = free
         wall = time.perf_counter() - t0
-        d = mujoco.MjData(model)
         names = [str(n) for n in gt["joint_names"]]
         bodies = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names]
-        obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
         T = min(len(result.qpos), len(gt["joints"]))
-        P, O, Q = np.zeros((T, len(names), 3)), np.zeros((T, 3)), np.zeros((T, 4))
-        for t in range(T):
-            d.qpos[:] = result.qpos[t]
-            mujoco.mj_kinematics(model, d)
-            P[t], O[t], Q[t] = d.xpos[bodies], d.xpos[obj], d.xquat[obj]
+        P, O, Q = body_positions(model, result.qpos[:T], bodies)
         G = np.asarray(gt["joints"][:T], float)
         pel = names.index("pelvis")
         order = [pel] + [i for i in range(len(names)) if i != pel]   # pose_errors aligns on column 0

@@ -88,8 +88,6 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
                **score(problem, sc.model, motion.qpos, sc.qpos, result.labels, sc.labels)}
         base_rows = []
         if baselines:
-            lm_cost = evaluate(problem, result.qpos, jac=False).cost
-            lm_time = result.passes[-1].seconds
             q0 = result.final_start
             # same objective as LM's final pass (labels fixed), same start as that pass
             from anchorhoi_sim.track.solver import levenberg_marquardt
