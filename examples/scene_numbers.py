@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import mujoco  # noqa: E402
 
 from anchorhoi_sim.avatar.mannequin import mannequin  # noqa: E402
+from anchorhoi_sim.bench.workdir import work_directory  # noqa: E402
 from anchorhoi_sim.demo import bundled_object  # noqa: E402
 from anchorhoi_sim.model.scene import write_scene  # noqa: E402
 from anchorhoi_sim.model.validate import check_scene  # noqa: E402
@@ -42,13 +42,8 @@ def main() -> None:
     ap.add_argument("--keep", metavar="DIR", help="build the scenes here and keep them (default: a temporary "
                                                  "directory, removed at the end)")
     args = ap.parse_args()
-    work = Path(args.keep).resolve() if args.keep else Path(tempfile.mkdtemp(prefix="scene_numbers-"))
-    work.mkdir(parents=True, exist_ok=True)
-    try:
+    with work_directory(Path(args.keep).resolve() if args.keep else None, "scene_numbers-") as work:
         measure(work, Path(args.real))
-    finally:
-        if not args.keep:
-            shutil.rmtree(work, ignore_errors=True)
 
 
 def measure(work: Path, real: Path) -> None:

@@ -235,6 +235,7 @@ def test_carry_put_down_does_not_lean_the_body_along_the_camera_rays(tmp_path, h
     import mujoco
 
     from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.bench.report import body_positions
     from anchorhoi_sim.bench.runner import score
     from anchorhoi_sim.bench.scenarios import make_scenario
     from anchorhoi_sim.track.run import build_problem, track
@@ -242,18 +243,9 @@ def test_carry_put_down_does_not_lean_the_body_along_the_camera_rays(tmp_path, h
     sc = make_scenario("carry", tmp_path / "scene", frames=150, cache_dir=hull_cache)
     seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=14)
     res = track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
-    m, d = sc.model, mujoco.MjData(sc.model)
-    pelvis = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pelvis")
-
-    def pelvis_path(qpos):
-        out = []
-        for q in qpos:
-            d.qpos[:] = q
-            mujoco.mj_kinematics(m, d)
-            out.append(d.xpos[pelvis].copy())
-        return np.array(out)
-
-    off = np.linalg.norm(pelvis_path(res.qpos) - pelvis_path(sc.qpos), axis=1)
+    m = sc.model
+    pelvis = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pelvis")]
+    off = np.linalg.norm(body_positions(m, res.qpos, pelvis)[0] - body_positions(m, sc.qpos, pelvis)[0], axis=2)
     assert off[95:].max() < 0.35
     assert score(res.problem, m, res.qpos, sc.qpos, res.labels, sc.labels)["mpjpe"] < 60.0
 
