@@ -8,6 +8,18 @@ import pytest
 from anchorhoi_sim.bench.report import f1, macro_f1, pose_errors, procrustes, rotation_error_deg
 
 
+def _tracked_draw(name, seed, tmp_path, hull_cache):
+    """Scenario ``name`` (150 frames), its keypoints rendered with noise draw ``seed``, and the track:
+    ``(scenario, keypoints, TrackResult)``."""
+    from anchorhoi_sim.bench.render import render_keypoints
+    from anchorhoi_sim.bench.scenarios import make_scenario
+    from anchorhoi_sim.track.run import build_problem, track
+
+    sc = make_scenario(name, tmp_path / "scene", frames=150, cache_dir=hull_cache)
+    seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=seed)
+    return sc, seq, track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
+
+
 def test_metrics_on_known_values():
     rng = np.random.default_rng(0)
     G = rng.normal(size=(4, 22, 3))
@@ -136,13 +148,8 @@ def test_a_carried_box_is_tracked_level(tmp_path, hull_cache):
     carried upright (level rows on every frame after it is first moved; without them it pitched by up
     to 8.5 degrees while held)."""
     import mujoco
-    from anchorhoi_sim.bench.render import render_keypoints
-    from anchorhoi_sim.bench.scenarios import make_scenario
-    from anchorhoi_sim.track.run import build_problem, track
 
-    sc = make_scenario("carry", tmp_path / "scene", frames=150, cache_dir=hull_cache)
-    seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera)
-    res = track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
+    sc, _, res = _tracked_draw("carry", 0, tmp_path, hull_cache)
     m, d = sc.model, mujoco.MjData(sc.model)
     ob = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
     held = np.flatnonzero(res.labels.any(axis=1) & (sc.qpos[:, -5] > sc.qpos[0, -5] + 0.1))    # lifted
@@ -161,14 +168,9 @@ def test_sitting_back_down_is_tracked_and_labelled_seated(tmp_path, hull_cache):
     never seated again: contact on 44% of engaged frames), and with that mended, the engaged
     hypothesis, dominated by the hips pulled 35 cm down onto the seat while standing, was still too
     unconverged where the person sits back down (contact on 94.9%)."""
-    from anchorhoi_sim.bench.render import render_keypoints
     from anchorhoi_sim.bench.runner import score
-    from anchorhoi_sim.bench.scenarios import make_scenario
-    from anchorhoi_sim.track.run import build_problem, track
 
-    sc = make_scenario("sit", tmp_path / "scene", frames=150, cache_dir=hull_cache)
-    seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=2)
-    res = track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
+    sc, _, res = _tracked_draw("sit", 2, tmp_path, hull_cache)
     seated_again = np.flatnonzero(sc.labels.all(axis=1))[-20:]
     assert seated_again[0] > 100
     assert res.labels[seated_again].all()
@@ -213,15 +215,10 @@ def test_carry_with_dropped_frames_during_the_lift_keeps_its_contact_labels(tmp_
     sweep used to take frame 40 minus the held frame 39 (three frames of motion) as one frame's
     velocity, a hand ran off, and the contact labels let go of the box for good at frame 25 (label F1
     0.34, contact on 20 % of engaged frames, the box 0.64 m off)."""
-    from anchorhoi_sim.bench.render import render_keypoints
     from anchorhoi_sim.bench.runner import score
-    from anchorhoi_sim.bench.scenarios import make_scenario
-    from anchorhoi_sim.track.run import build_problem, track
 
-    sc = make_scenario("carry", tmp_path / "scene", frames=150, cache_dir=hull_cache)
-    seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=10)
+    sc, seq, res = _tracked_draw("carry", 10, tmp_path, hull_cache)
     assert not seq.conf[[36, 38, 39]].any()
-    res = track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
     s = score(res.problem, sc.model, res.qpos, sc.qpos, res.labels, sc.labels)
     assert s["label_f1"] > 0.9 and s["contact_ok"] > 95.0 and s["obj_pos"] < 100.0
 
@@ -234,15 +231,10 @@ def test_carry_put_down_does_not_lean_the_body_along_the_camera_rays(tmp_path, h
     pelvis now ends at most 0.26 m off there, MPJPE 47 mm)."""
     import mujoco
 
-    from anchorhoi_sim.bench.render import render_keypoints
     from anchorhoi_sim.bench.report import body_positions
     from anchorhoi_sim.bench.runner import score
-    from anchorhoi_sim.bench.scenarios import make_scenario
-    from anchorhoi_sim.track.run import build_problem, track
 
-    sc = make_scenario("carry", tmp_path / "scene", frames=150, cache_dir=hull_cache)
-    seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=14)
-    res = track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
+    sc, _, res = _tracked_draw("carry", 14, tmp_path, hull_cache)
     m = sc.model
     pelvis = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pelvis")]
     off = np.linalg.norm(body_positions(m, res.qpos, pelvis)[0] - body_positions(m, sc.qpos, pelvis)[0], axis=2)
