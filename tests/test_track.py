@@ -499,7 +499,9 @@ def test_object_rest_frames_end_when_the_gripping_wrist_moves_in_the_image(scene
 
 
 def test_banded_normal_equations_equal_the_dense_product(scene):
-    from anchorhoi_sim.track.residuals import dense_jacobian, dense_residual
+    """The banded blocks are the dense ``J^T J`` of the model rows (the stance rows reweighted) and
+    the gradient is the exact one of the cost."""
+    from anchorhoi_sim.track.residuals import dense_jacobian, dense_residual, stance_block
     from anchorhoi_sim.track.normal import normal_equations
 
     _, model, cam = scene
@@ -509,7 +511,13 @@ def test_banded_normal_equations_equal_the_dense_product(scene):
     prob.foot_ground = np.ones((T, 2))
     ev = evaluate(prob, q, jac=True)
     J, r = dense_jacobian(prob, ev), dense_residual(ev)
-    H, g = J.T @ J, J.T @ r
+    model_ev = dataclasses.replace(ev, pair=stance_block(prob, ev.stance_pos, ev.stance_J, reweighted=True))
+    J_model, r_model = dense_jacobian(prob, model_ev), dense_residual(model_ev)
+    H, g = J_model.T @ J_model, J.T @ r
+    np.testing.assert_allclose(J_model.T @ r_model, g, rtol=1e-9, atol=1e-6)
+    slip = np.linalg.norm(np.diff(ev.stance_pos, axis=0), axis=-1)
+    assert slip.max() > 2 * prob.weights["stance_sigma"]     # the two models differ on these feet
+    assert not np.allclose(J.T @ J, H)
     ne = normal_equations(prob, ev)
     nv = prob.nv
     for t in range(T):
@@ -702,3 +710,23 @@ def test_a_moved_object_is_kept_level_on_the_face_it_stood_on(scene):
             step /= 2
         x = integrate(model, x, step)
     assert tilt_deg(x[0]) < 0.01 and tilt_deg(x[1]) == pytest.approx(tilt_deg(tipped[1]))
+
+
+def test_reweighted_geman_mcclure_rows_have_the_exact_gradient_and_pull_outliers_back():
+    from anchorhoi_sim.track.robust import gmof_reweighted, gmof_vector
+
+    rng = np.random.default_rng(3)
+    sigma = 0.01
+    v = rng.normal(0.0, 0.02, (50, 3))                # inliers and feet slipping past sigma
+    scale = rng.uniform(0.5, 2.0, (50, 1))
+    r, dr = gmof_vector(v, sigma, scale)
+    r_w, w = gmof_reweighted(v, sigma, scale)
+    exact_gradient = np.einsum("nab,na->nb", dr, r)       # d(1/2 |r|^2) / dv
+    np.testing.assert_allclose(w * r_w, exact_gradient, rtol=1e-12, atol=1e-15)
+    # the pull back along v: the exact square root models a far row as nearly flat, the reweighted
+    # model at the cost's own slope over the distance
+    u = v / np.linalg.norm(v, axis=1, keepdims=True)
+    exact_curvature = np.linalg.norm(np.einsum("nab,nb->na", dr, u), axis=1) ** 2
+    far = np.linalg.norm(v, axis=1) > 2 * sigma
+    assert far.sum() >= 5
+    assert np.all(w[far, 0] ** 2 > 5 * exact_curvature[far])

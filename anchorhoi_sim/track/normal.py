@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.track.banded import NormalEquations
 from anchorhoi_sim.track.problem import TrackProblem
-from anchorhoi_sim.track.residuals import Evaluation
+from anchorhoi_sim.track.residuals import Evaluation, stance_block
 
 
 def frame_normal_equations(problem: TrackProblem, ev: Evaluation) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -87,10 +87,13 @@ def pair_gradient(pair: tuple, T: int, nv: int) -> NDArray[np.float64]:
 
 
 def normal_equations(problem: TrackProblem, ev: Evaluation) -> NormalEquations:
-    """Accumulate ``J^T J`` blocks and ``J^T r`` from an evaluation with Jacobians."""
+    """Accumulate ``J^T J`` blocks and ``J^T r`` from an evaluation with Jacobians (the stance rows
+    in their reweighted model, :func:`~anchorhoi_sim.track.residuals.stance_block`)."""
     D, g = frame_normal_equations(problem, ev)
     T, nv = len(D), problem.nv
     B1 = np.zeros((max(T - 1, 0), nv, nv))
     B2 = np.zeros((max(T - 2, 0), nv, nv))
-    add_couplings(nv, ev.temporal, ev.temporal_r, ev.pair, D, B1, B2, g)
+    pair = (stance_block(problem, ev.stance_pos, ev.stance_J, reweighted=True)
+            if ev.pair is not None and ev.stance_J is not None else None)
+    add_couplings(nv, ev.temporal, ev.temporal_r, pair, D, B1, B2, g)
     return NormalEquations(D, B1, B2, g)

@@ -257,7 +257,8 @@ class SplitSequence:
         temporal_r, temporal, stance_pos = self._pending
         a["B1"][...] = 0.0
         a["B2"][...] = 0.0
-        pair = stance_block(self.problem, stance_pos, a["stance_J"]) if stance_pos is not None else None
+        pair = (stance_block(self.problem, stance_pos, a["stance_J"], reweighted=True)
+                if stance_pos is not None else None)
         add_couplings(self.nv, temporal, temporal_r, pair, a["D"], a["B1"], a["B2"], a["g"])
         return NormalEquations(a["D"], a["B1"], a["B2"], a["g"])
 
