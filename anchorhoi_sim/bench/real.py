@@ -6,9 +6,12 @@ Frame 0 is composed from the static HOI's 3D joints (object at its given pose), 
 extracted from it (``interaction="carry"``); when frame 0 has no contact pairs (hands away from the
 object), contact pairs are taken from the first frame of a contact-free track where a hand comes
 within ``touch_tol`` of the object surface, else the sequence is tracked without contacts (noted).
-``touch_tol`` is 5 mm, a touch: with 3 cm the pairs came from the hand still closing in on the box
+``touch_tol`` is 1 cm, a touch: with 3 cm the pairs came from the hand still closing in on the box
 (frame 13 on half of the rounding-level draws of ``examples/real_sensitivity.py``), and the box was
-50.9-64.2 mm off on those draws.
+50.9-64.2 mm off on those draws. With 5 mm the file as given skipped frames 18-23, where the palm's
+pair is 6.5 mm apart and the hand's collision shape 5-7 mm from the box, and took its pair from frame
+24, after the lift had begun (the box was 60.1 mm off; 28.5 mm with 1 cm; over the 10 draws 37.2-60.1,
+median 45.4, against 28.5-49.5, median 43.8).
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ def _first_touch_pairs(model, qpos, avatar, mesh, touch_tol: float):
 
 
 def bench_real(real_dir: str | Path = DEFAULT_REAL, *, workdir: str | Path | None = None, cache_dir=None,
-               iterations: int = 25, touch_tol: float = 0.005, progress: bool = True) -> dict:
+               iterations: int = 25, touch_tol: float = 0.01, progress: bool = True) -> dict:
     """Track the capture and score it; returns a metrics row (mm) with notes (``wrist_abs``: mean world
     position error of the wrists, not root-aligned: what carries an object that is never observed;
     ``compose_mm``: mean joint error of the avatar composed to the static HOI's joints). ``workdir``:
