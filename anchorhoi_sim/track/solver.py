@@ -17,11 +17,11 @@ Stopping: relative cost decrease below ``ftol`` on a step the quadratic model pr
 ratio above ``good_fit``) or for which the model itself predicted a relative decrease below ``ptol``
 (its minimum is near; a small decrease after a poorly predicted step that promised much more says the
 model is off, not that the minimum is near), ``slow_iterations`` accepted steps in a row each lowering
-the cost by less than ``ftol`` however well predicted (the poorly modelled tail of the robust stance
-rows: on push, iterations 8-18 of the final solve lowered the cost by 0.1-0.8 % each at gain ratios
-0.01-0.37; on its keypoint draws 0-7 this stop took 14.0 iterations instead of 15.1 on average, 14
-instead of 18 on draw 0, with MPJPE and object error unchanged to 0.1 mm, measured before the wider
-window of :func:`~anchorhoi_sim.track.residuals.still_in_image`), step norm below ``xtol``
+the cost by less than ``ftol`` however well predicted (a poorly modelled tail: with the robust stance
+rows as the Geman-McClure square root, iterations 8-18 of push's final solve lowered the cost by
+0.1-0.8 % each at gain ratios 0.01-0.37, and on its keypoint draws 0-7 this stop took 14.0
+iterations instead of 15.1 on average with MPJPE and object error unchanged to 0.1 mm; those rows
+now enter reweighted, :func:`~anchorhoi_sim.track.residuals.stance_block`), step norm below ``xtol``
 (tangent units), damping above
 ``mu_max`` (no descent possible), or ``max_iterations``; the reason is reported.
 """
