@@ -74,9 +74,9 @@ def test_real_capture_is_tracked_and_the_box_follows_the_hand(real_dir, tmp_path
     would be 784 mm off on average).
 
     The acceptance's 50 mm on the box is not asserted: rounding-level noise on the static HOI moves
-    the box error between 36.6 and 55.9 mm (9 of 10 draws within 50 mm, ``examples/real_sensitivity.py``;
-    35-149 mm before the composed ankle stopped twisting and the carried box was kept level), so one
-    run meeting it proves little. 100 mm bounds that spread."""
+    the box error between 28.5 and 49.5 mm (10 of 10 draws within 50 mm, ``examples/real_sensitivity.py``;
+    37.2-60.1 mm with a 5 mm first touch, 35-149 mm before the composed ankle stopped twisting and the
+    carried box was kept level), so one run meeting it proves little. 100 mm bounds that spread."""
     from anchorhoi_sim.bench.real import bench_real
 
     row = bench_real(real_dir, workdir=tmp_path, cache_dir=hull_cache, progress=False)
