@@ -5,6 +5,10 @@ only touch their frame's diagonal block (:func:`frame_normal_equations`); the ro
 frames (velocity and planted feet: t, t+1; acceleration: t-1, t, t+1) are added on top
 (:func:`add_couplings`). :mod:`~anchorhoi_sim.track.partition` forms the first part per half of the
 sequence and the second once for the whole.
+
+The planted-foot rows enter as their reweighted model (:func:`~anchorhoi_sim.track.robust.gmof_reweighted`),
+not as the Geman-McClure square root the cost is the norm of: ``g`` is the exact gradient either
+way, and ``J^T J`` is that model's.
 """
 
 from __future__ import annotations
