@@ -22,8 +22,8 @@ rows as the Geman-McClure square root, iterations 8-18 of push's final solve low
 0.1-0.8 % each at gain ratios 0.01-0.37, and on its keypoint draws 0-7 this stop took 14.0
 iterations instead of 15.1 on average with MPJPE and object error unchanged to 0.1 mm; those rows
 now enter reweighted, :func:`~anchorhoi_sim.track.residuals.stance_block`), step norm below ``xtol``
-(tangent units), damping above
-``mu_max`` (no descent possible), or ``max_iterations``; the reason is reported.
+(tangent units), damping above ``mu_max`` (no descent possible), or ``max_iterations``; the reason is
+reported.
 """
 
 from __future__ import annotations
