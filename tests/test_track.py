@@ -52,7 +52,7 @@ def _problem(model, cam, T=3, seed=0, conf=None):
 
 @pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
                                    "ground", "stance", "object_support", "foot_flat", "drag_heading",
-                                   "object_level", "balance"])
+                                   "object_level", "balance", "held"])
 def test_block_jacobian_matches_finite_differences(scene, block):
     _, model, cam = scene
     prob, q = _problem(model, cam)
@@ -64,6 +64,7 @@ def test_block_jacobian_matches_finite_differences(scene, block):
     prob.balance = np.array([1.0, 0.0, 0.8])
     prob.balance_object = np.array([False, False, True])      # frame 2: the held box's mass counts
     prob.weights["balance_radius"] = 0.0                       # every balance row active
+    prob.object_rest = np.array([0.0, 0.4])                   # the box held over both intervals
     if block == "object_support":
         q[:, -5] -= 1.25                 # the box down near the floor (the distance query is capped at 1 m)
     ev = evaluate(prob, q, jac=False, blocks=(block,))
@@ -294,6 +295,36 @@ def test_object_velocity_weight_follows_rest_flags(scene):
     assert rest > held                                           # released frames hold the object still
 
 
+def test_a_held_object_is_pulled_along_with_the_shoulders_and_a_released_one_is_not(scene):
+    """The held rows cost nothing while the object keeps its offset from the shoulders, pull a lagging
+    object after them, cost a bounded amount for a deliberate move, and are absent where it is let go."""
+    from anchorhoi_sim.bench.baselines import gradient
+
+    _, model, cam = scene
+    prob, _ = _problem(model, cam, T=3)
+    q = np.tile(static_qpos(model), (3, 1))
+    q[:, 0] += [0.0, 0.03, 0.06]                  # the person walks 3 cm per frame
+    q[:, -7] += [0.0, 0.03, 0.06]                 # carrying the box along
+    prob.object_rest = np.array([0.0, 1.0])       # held over [0, 1], let go over [1, 2]
+    lam, sig = prob.weights["held"], prob.weights["held_sigma"]
+
+    def held(qpos):
+        return evaluate(prob, qpos, jac=False, blocks=("held",)).costs["held"]
+
+    assert held(q) < 1e-12
+    lag = q.copy()
+    lag[1, -7] -= 0.01                            # the box lags 1 cm behind at frame 1
+    assert held(lag) > 0
+    g = gradient(prob, evaluate(prob, lag, jac=True, blocks=("held",)))
+    assert g[1, prob.layout.object_dofs[0]] < 0   # descent moves it forward, after the shoulders
+    far = q.copy()
+    far[1, -7] += 1.0                             # a 1 m move in one frame: bounded by the robust scale
+    assert 0.4 * lam * sig ** 2 < held(far) < 0.5 * lam * sig ** 2
+    free = q.copy()
+    free[2, -7] += 0.2                            # moved after it was let go: no rows there
+    assert held(free) < 1e-12
+
+
 def test_a_put_down_object_is_free_and_starts_on_the_floor(scene):
     from anchorhoi_sim.track.labels import object_clearance
     from anchorhoi_sim.track.run import fixed_object, labelled_start
@@ -499,8 +530,9 @@ def test_object_rest_frames_end_when_the_gripping_wrist_moves_in_the_image(scene
 
 
 def test_banded_normal_equations_equal_the_dense_product(scene):
-    """The banded blocks are the dense ``J^T J`` of the model rows (the stance rows reweighted) and
-    the gradient is the exact one of the cost."""
+    """The banded blocks are the dense ``J^T J`` of the model rows (the stance and held-object rows
+    reweighted) and the gradient is the exact one of the cost."""
+    from anchorhoi_sim.track.held import held_block
     from anchorhoi_sim.track.residuals import dense_jacobian, dense_residual, stance_block
     from anchorhoi_sim.track.normal import normal_equations
 
@@ -509,9 +541,12 @@ def test_banded_normal_equations_equal_the_dense_product(scene):
     prob, q = _problem(model, cam, T=T)
     prob.stance = np.array([[1.0, 0.5], [0.0, 1.0], [1.0, 1.0]])
     prob.foot_ground = np.ones((T, 2))
+    prob.object_rest = np.array([0.0, 0.5, 1.0])
     ev = evaluate(prob, q, jac=True)
+    assert ev.costs["held"] > 0
     J, r = dense_jacobian(prob, ev), dense_residual(ev)
-    model_ev = dataclasses.replace(ev, pair=stance_block(prob, ev.stance_pos, ev.stance_J, reweighted=True))
+    model_ev = dataclasses.replace(ev, pair=stance_block(prob, ev.stance_pos, ev.stance_J, reweighted=True),
+                                   held=held_block(prob, ev.held_offset, ev.held_J, reweighted=True))
     J_model, r_model = dense_jacobian(prob, model_ev), dense_residual(model_ev)
     H, g = J_model.T @ J_model, J.T @ r
     np.testing.assert_allclose(J_model.T @ r_model, g, rtol=1e-9, atol=1e-6)

@@ -28,8 +28,9 @@ def gradient(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]:
                 g[t, dofs] += (sw[dofs][:, None] * Db).T @ ev.prior_r[t, dofs]
     if ev.temporal_J is not None and ev.temporal_J.shape[0]:
         g += (ev.temporal_J.T @ ev.temporal_r).reshape(T, nv)
-    if ev.pair is not None and ev.pair[2] is not None:
-        g += pair_gradient(ev.pair, T, nv)
+    for pair in (ev.pair, ev.held):
+        if pair is not None and pair[2] is not None:
+            g += pair_gradient(pair, T, nv)
     return g
 
 

@@ -5,7 +5,7 @@ distance queries: independent per frame), form the normal equations (per-frame b
 rows that couple neighbouring frames), and solve the banded system. :class:`SplitSequence` gives
 frames ``[0, h)`` and ``[h, T)`` a :class:`SequenceHalf` each: its frames' per-frame work and its
 side of :class:`~anchorhoi_sim.track.banded.SplitCholesky`'s solve. It adds the coupling rows
-(velocity, acceleration, planted feet: cheap, vectorised) itself.
+(velocity, acceleration, planted feet, a held object: cheap, vectorised) itself.
 
 The first half runs in this process, the second here or in a worker process
 (:mod:`~anchorhoi_sim.track.worker`); both work on the arrays of an :class:`ArrayBundle`, which a
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from anchorhoi_sim.track.held import held_block, held_cost
 from anchorhoi_sim.track.banded import (MIN_SPLIT_FRAMES, BlockCholesky, Half, NormalEquations, assemble,
                                         separator_frame, separator_solve, separator_substitute)
 from anchorhoi_sim.track.normal import add_couplings, frame_normal_equations, normal_equations
@@ -32,7 +33,8 @@ def array_specs(T: int, nv: int, nq: int) -> dict[str, tuple[tuple[int, ...], st
     """Shapes and dtypes of the arrays both halves read and write (:class:`ArrayBundle`)."""
     return {"qpos": ((T, nq), "f8"), "D": ((T, nv, nv), "f8"), "B1": ((max(T - 1, 0), nv, nv), "f8"),
             "B2": ((max(T - 2, 0), nv, nv), "f8"), "g": ((T, nv), "f8"), "b": ((T, nv), "f8"),
-            "damping": ((T, nv), "f8"), "frozen": ((T, nv), "u1"), "stance_J": ((T, 2, 2, 3, nv), "f8")}
+            "damping": ((T, nv), "f8"), "frozen": ((T, nv), "u1"), "stance_J": ((T, 2, 2, 3, nv), "f8"),
+            "held_J": ((T, 3, nv), "f8")}
 
 
 def array_layout(specs: dict[str, tuple[tuple[int, ...], str]]) -> tuple[dict[str, int], int]:
@@ -72,17 +74,21 @@ class SequenceHalf:
         self.half = Half(T, problem.nv, separator_frame(T), "left" if lo == 0 else "right")
         self._ev = None
 
-    def evaluate(self) -> tuple[dict[str, float], NDArray[np.float64] | None]:
-        """Evaluate the frames at ``arrays['qpos']``; returns their costs and stance joint positions."""
+    def evaluate(self) -> tuple[dict[str, float], NDArray[np.float64] | None, NDArray[np.float64] | None]:
+        """Evaluate the frames at ``arrays['qpos']``; returns their costs, stance joint positions and
+        held-object offsets (``None``: no such rows)."""
         self._ev = evaluate(self.problem, np.array(self.arrays["qpos"][self.frames]), jac=True, coupled=False)
-        return self._ev.costs, self._ev.stance_pos
+        return self._ev.costs, self._ev.stance_pos, self._ev.held_offset
 
     def accept(self) -> None:
-        """Write the last evaluation's per-frame normal equations and stance Jacobians into the arrays."""
+        """Write the last evaluation's per-frame normal equations, stance and held-object Jacobians
+        into the arrays."""
         D, g = frame_normal_equations(self.problem, self._ev)
         self.arrays["D"][self.frames], self.arrays["g"][self.frames] = D, g
         if self._ev.stance_J is not None:
             self.arrays["stance_J"][self.frames] = self._ev.stance_J
+        if self._ev.held_J is not None:
+            self.arrays["held_J"][self.frames] = self._ev.held_J
 
     def factor(self) -> tuple[tuple[NDArray[np.float64], ...], NDArray[np.float64]]:
         """Factor this half of the loaded system and substitute ``arrays['b']`` forward; returns its
@@ -237,15 +243,18 @@ class SplitSequence:
         self._move_when_placed()
         self.arrays["qpos"][...] = qpos
         job = self.runner.submit("evaluate")
-        costs_1, stance_1 = self.first.evaluate()
-        costs_2, stance_2 = self._finish(job, "evaluate")
+        costs_1, stance_1, held_1 = self.first.evaluate()
+        costs_2, stance_2, held_2 = self._finish(job, "evaluate")
         temporal_r, temporal, c_acc, c_vel = temporal_block(self.problem, qpos, jac=True)
         stance_pos = (np.concatenate([stance_1, stance_2]) if stance_1 is not None else None)
+        held_offset = (np.concatenate([held_1, held_2]) if held_1 is not None else None)
         costs = {k: v + costs_2[k] for k, v in costs_1.items()}
         costs["accel"], costs["velocity"] = c_acc, c_vel
         if stance_pos is not None:
             costs["stance"] = 0.5 * float((stance_block(self.problem, stance_pos, None)[1] ** 2).sum())
-        self._pending = (temporal_r, temporal, stance_pos)
+        if held_offset is not None:
+            costs["held"] = held_cost(self.problem, held_offset)
+        self._pending = (temporal_r, temporal, stance_pos, held_offset)
         return Costs(costs)
 
     def accept(self) -> NormalEquations:
@@ -254,12 +263,14 @@ class SplitSequence:
         self.first.accept()
         self._finish(job, "accept")
         a = self.arrays
-        temporal_r, temporal, stance_pos = self._pending
+        temporal_r, temporal, stance_pos, held_offset = self._pending
         a["B1"][...] = 0.0
         a["B2"][...] = 0.0
         pair = (stance_block(self.problem, stance_pos, a["stance_J"], reweighted=True)
                 if stance_pos is not None else None)
-        add_couplings(self.nv, temporal, temporal_r, pair, a["D"], a["B1"], a["B2"], a["g"])
+        held = (held_block(self.problem, held_offset, a["held_J"], reweighted=True)
+                if held_offset is not None else None)
+        add_couplings(self.nv, temporal, temporal_r, [pair, held], a["D"], a["B1"], a["B2"], a["g"])
         return NormalEquations(a["D"], a["B1"], a["B2"], a["g"])
 
     def solve(self, b: NDArray[np.float64], damping: NDArray[np.float64],

@@ -54,6 +54,8 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "balance": 1.0e5,        # 1 / m^2: standing on both feet, the centre of mass stays over them
     "balance_sigma": 0.05,   # m, Geman-McClure scale of that distance (a real lean costs a bounded amount)
     "balance_radius": 0.07,  # m, free radius about the middle of the feet (half the support's)
+    "held": 1.0e6,           # 1 / (m per frame)^2: a held object moves with the shoulders' midpoint
+    "held_sigma": 0.01,      # m per frame, Geman-McClure scale of that (a lift or a put down: bounded)
     "mask": 10.0,            # 1 / px^2: the object's outline on its mask (frames with a mask)
     "mask_sigma": 5.0,       # px, Geman-McClure scale of the outline residual (occluding hands)
 }

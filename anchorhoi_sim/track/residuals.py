@@ -25,6 +25,8 @@ object_level   sqrt(lambda_ol w_t) GMoF-sqrt((R_object u_static)_xy),     -[v]x 
                frames a moved object is held or rests: it stays level
 balance        sqrt(lambda_b w_t) GMoF-sqrt(|c_xy - s_xy| - radius), m,  u . (J_com - J_feet)_xy
                standing on both feet: COM c over the feet' middle s      (mj_jacSubtreeCom)
+held           sqrt(lambda_h h_t) GMoF-sqrt(rel(t+1) - rel(t)), rel =    couples t, t+1: object dofs
+               object - shoulders' midpoint, m, intervals it is held     minus mj_jacBody (held)
 =============  ========================================================  =========================
 
 ``diff`` is ``mj_differentiatePos``; its Jacobians are -I / +I on linear dofs and ``mjd_subQuat``
@@ -46,6 +48,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.track.balance import balance_rows
 from anchorhoi_sim.track.broadphase import BROADPHASE_SLACK, near_pairs
 from anchorhoi_sim.track.heading import heading_rows
+from anchorhoi_sim.track.held import anchor_body_ids, held_block, held_offsets
 from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
 from anchorhoi_sim.track.level import horizontal_rate, level_rows
 from anchorhoi_sim.track.problem import Layout, TrackProblem
@@ -78,6 +81,10 @@ class Evaluation:
         pen_depth: ``(T,)`` m, deepest human-object penetration per frame (>= 0).
         stance_pos / stance_J: the stance joints' positions and Jacobians the ``pair`` rows come from
             (``None`` without stance rows; ``stance_J`` also without Jacobians).
+        held: the held-object rows (:func:`~anchorhoi_sim.track.held.held_block`), in the form of
+            ``pair`` (exact; the normal equations take their reweighted model); held_offset ``(T, 3)``
+            m and held_J ``(T, 3, nv)`` the object's offset from the shoulders' midpoint and its
+            Jacobian they come from (``None`` as for ``stance_pos`` / ``stance_J``).
     """
 
     costs: dict[str, float]
@@ -95,6 +102,9 @@ class Evaluation:
     pair: tuple | None = None         # rows coupling frames t, t+1: (t (n,), r (n, k), J_t, J_t+1 (n, k, nv))
     stance_pos: NDArray[np.float64] | None = None   # (T, 2, 2, 3) m stance joints (side, ankle | toe)
     stance_J: NDArray[np.float64] | None = None     # (T, 2, 2, 3, nv) their translational Jacobians
+    held: tuple | None = None         # held-object rows, as pair
+    held_offset: NDArray[np.float64] | None = None  # (T, 3) m object minus the shoulders' midpoint
+    held_J: NDArray[np.float64] | None = None       # (T, 3, nv) its Jacobian
 
     @property
     def cost(self) -> float:
@@ -927,9 +937,10 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     ``blocks`` restricts the evaluation (used by the derivative checks); default all.
     ``dense_penetration`` gives one penetration row per candidate pair (zeros included) so the
     residual vector has a fixed length (finite-difference baselines).
-    ``coupled=False`` leaves out the rows that couple frames (accel, velocity, stance: no
-    ``temporal_r`` and ``pair``, their costs 0) but still returns ``stance_pos`` / ``stance_J``: the
-    per-frame part of a range of frames (:mod:`~anchorhoi_sim.track.partition` adds the couplings).
+    ``coupled=False`` leaves out the rows that couple frames (accel, velocity, stance, held: no
+    ``temporal_r``, ``pair`` and ``held``, their costs 0) but still returns ``stance_pos`` /
+    ``stance_J`` and ``held_offset`` / ``held_J``: the per-frame part of a range of frames
+    (:mod:`~anchorhoi_sim.track.partition` adds the couplings).
 
     Two sweeps over the frames: the poses of every frame first (contacts, stance positions and the
     penetration broad phase are then vectorised over frames), then the MuJoCo queries that need each
@@ -938,7 +949,7 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     want = set(blocks) if blocks is not None else {"keypoints", "contact", "penetration", "accel",
                                                       "velocity", "prior", "static", "ground", "stance",
                                                       "object_support", "mask", "foot_flat", "drag_heading",
-                                                      "object_level", "balance"}
+                                                      "object_level", "balance", "held"}
     m, d, lay, w = problem.model, problem.data, problem.layout, problem.weights
     T, nv, K = len(qpos), m.nv, len(problem.site_ids)
     P = len(problem.contacts)
@@ -953,8 +964,11 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     use_stance = "stance" in want and problem.stance is not None and has_feet
     use_flat = ("foot_flat" in want and problem.foot_ground is not None and problem.weights.get("foot_flat", 0.0) > 0
                 and has_feet)
+    anchor_ids = anchor_body_ids(m)
+    use_held = ("held" in want and problem.object_rest is not None and w.get("held", 0.0) > 0
+                and len(anchor_ids) > 0 and bool(np.any(problem.object_rest < 1)))
     # pass 1: positions of every frame; the position-only parts of the blocks, vectorised over frames
-    poses = frame_poses(m, d, qpos, bodies=use_contact or use_stance or use_mask or use_flat,
+    poses = frame_poses(m, d, qpos, bodies=use_contact or use_stance or use_mask or use_flat or use_held,
                         sites="keypoints" in want and K > 0, geoms=use_pen and len(problem.pen_pairs) > 0)
     site_pos = poses.site_xpos[:, problem.site_ids] if poses.site_xpos is not None else np.zeros((T, K, 3))
     stance_pos = poses.xpos[:, stance_ids] if use_stance else None
@@ -979,6 +993,8 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     sites = [int(sid) for sid in problem.site_ids]
     stance_J = np.zeros((T, 2, 2, 3, nv)) if use_stance and jac else None
     stance_bodies = [(i, j, int(stance_ids[i, j])) for i in range(2) for j in range(2)] if use_stance else []
+    anchor_J = np.zeros((T, 3, nv)) if use_held and jac else None
+    jacp = np.zeros((3, nv)) if anchor_J is not None else None
     extra: list[list[tuple[NDArray, NDArray | None]]] = [[] for _ in range(T)]   # penetration .. static rows
     jacr = np.zeros((3, nv)) if use_flat and jac else None
     use_heading = "drag_heading" in want and problem.drag_heading is not None
@@ -1002,6 +1018,11 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
                     contact.jacobians(m, d, t)
                 for i, j, b in stance_bodies:
                     mujoco.mj_jacBody(m, d, stance_J[t, i, j], None, b)
+                if anchor_J is not None:
+                    for b in anchor_ids:
+                        mujoco.mj_jacBody(m, d, jacp, None, int(b))
+                        anchor_J[t] += jacp
+                    anchor_J[t] /= len(anchor_ids)
             rows = extra[t]
             if use_pen:
                 r_pen, J_pen, pen_depth[t] = penetration_rows(problem, jac, scratch, dense_penetration, near[t])
@@ -1081,10 +1102,18 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     if use_stance and coupled:
         pair = stance_block(problem, stance_pos, stance_J)
         costs["stance"] = 0.5 * float((pair[1] ** 2).sum())
+    costs["held"] = 0.0
+    held = held_offset = held_J = None
+    if use_held:
+        held_offset, held_J = held_offsets(problem, qpos[:, lay.object_qpos[:3]],
+                                           poses.xpos[:, anchor_ids].mean(axis=1), anchor_J)
+        if coupled:
+            held = held_block(problem, held_offset, held_J)
+            costs["held"] = 0.5 * float((held[1] ** 2).sum())
     return Evaluation(costs, kp_r, kp_J, frame_r, frame_J, prior_r, temporal_r, temporal,
                       contact_dist, pen_depth, prior_rot,
                       np.sqrt(problem.prior_weights()) if "prior" in want else np.zeros(nv), pair,
-                      stance_pos, stance_J)
+                      stance_pos, stance_J, held, held_offset, held_J)
 
 
 def _linear_qpos_index(model: mujoco.MjModel, dofs: NDArray[np.int_]) -> NDArray[np.int_]:
@@ -1100,8 +1129,8 @@ def _linear_qpos_index(model: mujoco.MjModel, dofs: NDArray[np.int_]) -> NDArray
 
 def dense_residual(ev: Evaluation) -> NDArray[np.float64]:
     """All residuals of ``ev`` as one vector (same order as :func:`dense_jacobian`)."""
-    pair_r = ev.pair[1].ravel() if ev.pair is not None else np.zeros(0)
-    return np.concatenate([ev.kp_r.ravel(), *ev.frame_r, ev.prior_r.ravel(), ev.temporal_r, pair_r])
+    coupled = [p[1].ravel() for p in (ev.pair, ev.held) if p is not None]
+    return np.concatenate([ev.kp_r.ravel(), *ev.frame_r, ev.prior_r.ravel(), ev.temporal_r, *coupled])
 
 
 def dense_jacobian(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]:
@@ -1126,13 +1155,14 @@ def dense_jacobian(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]
         Jp[t, :, t * nv:(t + 1) * nv] = B
     parts.append(Jp.reshape(-1, T * nv))
     parts.append(ev.temporal_J.toarray())
-    if ev.pair is not None and len(ev.pair[0]):
-        t, r, Ja, Jb = ev.pair
-        Jp = np.zeros((len(t), r.shape[1], T * nv))
-        for i, ti in enumerate(t):
-            Jp[i, :, ti * nv:(ti + 1) * nv] = Ja[i]
-            Jp[i, :, (ti + 1) * nv:(ti + 2) * nv] = Jb[i]
-        parts.append(Jp.reshape(-1, T * nv))
+    for pair in (ev.pair, ev.held):
+        if pair is not None and len(pair[0]):
+            t, r, Ja, Jb = pair
+            Jp = np.zeros((len(t), r.shape[1], T * nv))
+            for i, ti in enumerate(t):
+                Jp[i, :, ti * nv:(ti + 1) * nv] = Ja[i]
+                Jp[i, :, (ti + 1) * nv:(ti + 2) * nv] = Jb[i]
+            parts.append(Jp.reshape(-1, T * nv))
     return np.concatenate(parts, axis=0)
 
 
