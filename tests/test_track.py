@@ -64,7 +64,7 @@ def test_block_jacobian_matches_finite_differences(scene, block):
     prob.balance = np.array([1.0, 0.0, 0.8])
     prob.balance_object = np.array([False, False, True])      # frame 2: the held box's mass counts
     prob.weights["balance_radius"] = 0.0                       # every balance row active
-    prob.object_rest = np.array([0.0, 0.4])                   # the box held over both intervals
+    prob.held = np.array([1.0, 0.4])                          # the box held in both hands throughout
     if block == "object_support":
         q[:, -5] -= 1.25                 # the box down near the floor (the distance query is capped at 1 m)
     ev = evaluate(prob, q, jac=False, blocks=(block,))
@@ -297,7 +297,13 @@ def test_object_velocity_weight_follows_rest_flags(scene):
 
 def test_a_held_object_is_pulled_along_with_the_shoulders_and_a_released_one_is_not(scene):
     """The held rows cost nothing while the object keeps its offset from the shoulders, pull a lagging
-    object after them, cost a bounded amount for a deliberate move, and are absent where it is let go."""
+    object after them, cost a bounded amount for a deliberate move, and are absent where it is let go;
+    only two grasping hands hold it so (one hand drags it: the body moves past it)."""
+    from anchorhoi_sim.track.run import held_in_both_hands
+
+    groups = ("left_wrist", "right_wrist")
+    labels = np.array([[1, 1], [1, 1], [1, 0], [1, 0], [0, 0]], np.uint8)
+    np.testing.assert_array_equal(held_in_both_hands(labels, groups), [1.0, 1.0, 0.0, 0.0])
     from anchorhoi_sim.bench.baselines import gradient
 
     _, model, cam = scene
@@ -305,7 +311,7 @@ def test_a_held_object_is_pulled_along_with_the_shoulders_and_a_released_one_is_
     q = np.tile(static_qpos(model), (3, 1))
     q[:, 0] += [0.0, 0.03, 0.06]                  # the person walks 3 cm per frame
     q[:, -7] += [0.0, 0.03, 0.06]                 # carrying the box along
-    prob.object_rest = np.array([0.0, 1.0])       # held over [0, 1], let go over [1, 2]
+    prob.held = np.array([1.0, 0.0])              # held in both hands over [0, 1], let go over [1, 2]
     lam, sig = prob.weights["held"], prob.weights["held_sigma"]
 
     def held(qpos):
@@ -541,7 +547,7 @@ def test_banded_normal_equations_equal_the_dense_product(scene):
     prob, q = _problem(model, cam, T=T)
     prob.stance = np.array([[1.0, 0.5], [0.0, 1.0], [1.0, 1.0]])
     prob.foot_ground = np.ones((T, 2))
-    prob.object_rest = np.array([0.0, 0.5, 1.0])
+    prob.held = np.array([1.0, 0.5, 0.0])
     ev = evaluate(prob, q, jac=True)
     assert ev.costs["held"] > 0
     J, r = dense_jacobian(prob, ev), dense_residual(ev)

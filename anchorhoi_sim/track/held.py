@@ -1,12 +1,13 @@
-"""A held object moves with the person holding it.
+"""An object held in both hands moves with the person holding it.
 
-While contacts hold the object, its position relative to the shoulders' midpoint (where the arms that
-hold it attach) changes little from one frame to the next: the arms carry it, they do not wave it
-about. One view sees the arms' depth poorly (an upper arm nearly parallel to the image plane leaves the
+While two grasping contacts hold the object (carried, or pushed with both hands), its position
+relative to the shoulders' midpoint (where the arms that hold it attach) changes little from one frame
+to the next: the arms carry it, they do not wave it about. (One hand dragging an object along the floor
+is not held so: the body moves past it.) One view sees the arms' depth poorly (an upper arm nearly parallel to the image plane leaves the
 elbow free to swing out of it), so without this term a carried object can lead or lag the body along
 the camera rays by several centimetres while every keypoint still fits.
 
-Rows, per frame interval [t, t+1] on which the object is held (``problem.object_rest < 1``):
+Rows, per frame interval [t, t+1] on which both hands hold the object (``problem.held > 0``):
 ``v = (o(t+1) - a(t+1)) - (o(t) - a(t))`` (m per frame), ``o`` the object's position and ``a`` the
 shoulders' midpoint, robust (Geman-McClure, scale ``held_sigma``), so a deliberate move (a lift, a put
 down) costs a bounded amount. World axes: a person turning while carrying pays at most that bound.
@@ -32,11 +33,11 @@ def anchor_body_ids(model: mujoco.MjModel) -> NDArray[np.int_]:
 
 
 def held_intervals(problem: TrackProblem, T: int) -> tuple[NDArray[np.int_], NDArray[np.float64]]:
-    """Intervals ``t`` (``[t, t+1]``) on which the object is held and their weights ``1 - rest`` in
-    (0, 1]; none if ``problem.object_rest`` is unset (nothing ever holds the object)."""
-    if problem.object_rest is None or T < 2:
+    """Intervals ``t`` (``[t, t+1]``) on which both hands hold the object and their weights
+    ``problem.held`` in (0, 1]; none if that is unset."""
+    if problem.held is None or T < 2:
         return np.zeros(0, int), np.zeros(0)
-    held = 1.0 - np.asarray(problem.object_rest[:T - 1], float)
+    held = np.asarray(problem.held[:T - 1], float)
     ts = np.flatnonzero(held > 0)
     return ts, held[ts]
 

@@ -54,7 +54,7 @@ DEFAULT_WEIGHTS: dict[str, float] = {
     "balance": 1.0e5,        # 1 / m^2: standing on both feet, the centre of mass stays over them
     "balance_sigma": 0.05,   # m, Geman-McClure scale of that distance (a real lean costs a bounded amount)
     "balance_radius": 0.07,  # m, free radius about the middle of the feet (half the support's)
-    "held": 1.0e6,           # 1 / (m per frame)^2: a held object moves with the shoulders' midpoint
+    "held": 1.0e6,           # 1 / (m per frame)^2: an object held in both hands moves with the shoulders' midpoint
     "held_sigma": 0.01,      # m per frame, Geman-McClure scale of that (a lift or a put down: bounded)
     "mask": 10.0,            # 1 / px^2: the object's outline on its mask (frames with a mask)
     "mask_sigma": 5.0,       # px, Geman-McClure scale of the outline residual (occluding hands)
@@ -154,6 +154,9 @@ class TrackProblem:
             velocity weight is then ``velocity_object``, else ``velocity_object_engaged``); default all 1.
         stance: ``(T-1, 2)`` in [0, 1]: the left / right foot is planted over [t, t+1] (its ankle and
             toe joints are pulled still); ``None`` = no stance rows.
+        held: ``(T-1,)`` in [0, 1] per frame interval: 1 where two grasping groups hold the object on
+            either end (carried, or pushed with both hands), so it moves with the shoulders
+            (:mod:`~anchorhoi_sim.track.held`); ``None`` = no rows.
         object_masks / object_outline: per-frame object mask outlines and the object's convex hull
             vertices for the silhouette term (:mod:`~anchorhoi_sim.track.silhouette`); ``None`` = no term.
         drag_heading: ``(T,)`` rad: where one grasping group drags the object along the floor, its yaw
@@ -197,6 +200,7 @@ class TrackProblem:
     foot_ground: NDArray[np.float64] | None = None     # (T, 2) weight of each foot's own grounding row
     object_support: NDArray[np.float64] | None = None  # (T,) 1 where the object must rest on the floor
     stance: NDArray[np.float64] | None = None          # (T-1, 2) planted left/right foot per interval
+    held: NDArray[np.float64] | None = None            # (T-1,) 1 = held in both hands over [t, t+1]
     object_masks: ObjectMasks | None = None            # per-frame object mask outlines (silhouette term)
     object_outline: NDArray[np.float64] | None = None  # (N, 3) m object-frame convex hull vertices
     drag_heading: NDArray[np.float64] | None = None    # (T,) rad relative yaw target of a dragged object
@@ -223,7 +227,8 @@ class TrackProblem:
             self, data=mujoco.MjData(self.model), kp_xy=cut(self.kp_xy), kp_conf=cut(self.kp_conf),
             contact_weight=cut(self.contact_weight), prior_qpos=cut(self.prior_qpos),
             object_rest=cut(self.object_rest, 1), ground_weight=cut(self.ground_weight),
-            fixed=cut(self.fixed), stance=cut(self.stance, 1), foot_ground=cut(self.foot_ground),
+            fixed=cut(self.fixed), stance=cut(self.stance, 1), held=cut(self.held, 1),
+            foot_ground=cut(self.foot_ground),
             object_support=cut(self.object_support), drag_heading=cut(self.drag_heading),
             object_level=cut(self.object_level), balance=cut(self.balance),
             balance_object=cut(self.balance_object), weights=dict(self.weights),

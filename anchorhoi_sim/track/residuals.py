@@ -26,7 +26,7 @@ object_level   sqrt(lambda_ol w_t) GMoF-sqrt((R_object u_static)_xy),     -[v]x 
 balance        sqrt(lambda_b w_t) GMoF-sqrt(|c_xy - s_xy| - radius), m,  u . (J_com - J_feet)_xy
                standing on both feet: COM c over the feet' middle s      (mj_jacSubtreeCom)
 held           sqrt(lambda_h h_t) GMoF-sqrt(rel(t+1) - rel(t)), rel =    couples t, t+1: object dofs
-               object - shoulders' midpoint, m, intervals it is held     minus mj_jacBody (held)
+               object - shoulders' midpoint, m, held in both hands       minus mj_jacBody (held)
 =============  ========================================================  =========================
 
 ``diff`` is ``mj_differentiatePos``; its Jacobians are -I / +I on linear dofs and ``mjd_subQuat``
@@ -965,8 +965,8 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     use_flat = ("foot_flat" in want and problem.foot_ground is not None and problem.weights.get("foot_flat", 0.0) > 0
                 and has_feet)
     anchor_ids = anchor_body_ids(m)
-    use_held = ("held" in want and problem.object_rest is not None and w.get("held", 0.0) > 0
-                and len(anchor_ids) > 0 and bool(np.any(problem.object_rest < 1)))
+    use_held = ("held" in want and problem.held is not None and w.get("held", 0.0) > 0
+                and len(anchor_ids) > 0 and bool(np.any(problem.held > 0)))
     # pass 1: positions of every frame; the position-only parts of the blocks, vectorised over frames
     poses = frame_poses(m, d, qpos, bodies=use_contact or use_stance or use_mask or use_flat or use_held,
                         sites="keypoints" in want and K > 0, geoms=use_pen and len(problem.pen_pairs) > 0)

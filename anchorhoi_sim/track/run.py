@@ -214,6 +214,15 @@ def object_support(labels: NDArray[np.uint8], groups: tuple[str, ...], object_on
     return ((n < 2) & object_on_floor).astype(float)
 
 
+def held_in_both_hands(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.float64]:
+    """``(T-1,)`` 1 where two or more grasping groups are engaged on either end of the interval [t, t+1]
+    (the object then moves with the shoulders, :mod:`~anchorhoi_sim.track.held`)."""
+    mask = grasp_mask(groups)
+    n = labels[:, mask].astype(int).sum(axis=1) if labels.size and mask.any() else np.zeros(len(labels), int)
+    both = n >= 2
+    return (both[:-1] | both[1:]).astype(float)
+
+
 def object_rest(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.float64]:
     """``(T-1,)`` 1 where no grasping group is engaged on either end of the interval [t, t+1]."""
     held = object_held(labels, groups)
@@ -361,6 +370,7 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     if problem.contacts:
         problem.contact_weight = _pair_weights(problem, labels)
         problem.object_rest = object_rest(labels, groups)
+        problem.held = held_in_both_hands(labels, groups)
         problem.fixed = fixed_object(problem, labels)
         q_e = object_path(problem, q, labels)
         if estimate_labels:
@@ -383,6 +393,7 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
             q = q_e
         problem.contact_weight = _pair_weights(problem, labels)
         problem.object_rest = object_rest(labels, groups)
+        problem.held = held_in_both_hands(labels, groups)
     problem.fixed = fixed_object(problem, labels, rest)
     problem.object_support = object_support(labels, groups, on_floor)
     problem.stance = stance_weights(problem.model, q, still)
