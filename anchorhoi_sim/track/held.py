@@ -1,16 +1,17 @@
 """An object held in both hands moves with the person holding it.
 
 While two grasping contacts hold the object (carried, or pushed with both hands), its position
-relative to the shoulders' midpoint (where the arms that hold it attach) changes little from one frame
-to the next: the arms carry it, they do not wave it about. (One hand dragging an object along the floor
-is not held so: the body moves past it.) One view sees the arms' depth poorly (an upper arm nearly parallel to the image plane leaves the
-elbow free to swing out of it), so without this term a carried object can lead or lag the body along
-the camera rays by several centimetres while every keypoint still fits.
+relative to the shoulders' midpoint (where the arms that hold it attach) changes little from one
+frame to the next: the arms carry it, they do not wave it about. One hand dragging an object along
+the floor gets no such rows: the body moves past it. One view sees the arms' depth poorly (an upper
+arm nearly parallel to the image plane leaves the elbow free to swing out of it), so without these
+rows a carried object can lead or lag the body along the camera rays by several centimetres while
+every keypoint still fits.
 
 Rows, per frame interval [t, t+1] on which both hands hold the object (``problem.held > 0``):
 ``v = (o(t+1) - a(t+1)) - (o(t) - a(t))`` (m per frame), ``o`` the object's position and ``a`` the
-shoulders' midpoint, robust (Geman-McClure, scale ``held_sigma``), so a deliberate move (a lift, a put
-down) costs a bounded amount. World axes: a person turning while carrying pays at most that bound.
+shoulders' midpoint, robust (Geman-McClure, scale ``held_sigma``), so a deliberate move (a lift, a
+put-down) costs a bounded amount. World axes: a person turning while carrying pays at most that bound.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """Whole-sequence Levenberg-Marquardt with box bounds, exploiting the banded structure.
 
-Frames couple only through the temporal block (velocity and stance: t, t+1; acceleration: t-1, t,
-t+1), so the Gauss-Newton matrix ``J^T J`` over the stacked ``T * nv`` increments is block-pentadiagonal with
-``(nv x nv)`` blocks, factored in ``O(T nv^3)`` (never a dense ``(T nv)^2`` system;
+Frames couple only through the temporal rows (velocity, stance and a held object: t, t+1;
+acceleration: t-1, t, t+1), so the Gauss-Newton matrix ``J^T J`` over the stacked ``T * nv``
+increments is block-pentadiagonal with ``(nv x nv)`` blocks, factored in ``O(T nv^3)`` (never a
+dense ``(T nv)^2`` system;
 :mod:`~anchorhoi_sim.track.banded`). Sequences of :data:`~anchorhoi_sim.track.banded.MIN_SPLIT_FRAMES`
 frames or more are evaluated and solved in two halves, the second in a worker process when the
 machine has a second core (:mod:`~anchorhoi_sim.track.partition`); the result is the same either way.
