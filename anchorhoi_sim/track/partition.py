@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.track.held import held_block, held_cost
 from anchorhoi_sim.track.banded import (MIN_SPLIT_FRAMES, BlockCholesky, Half, NormalEquations, assemble,
                                         separator_frame, separator_solve, separator_substitute)
+from anchorhoi_sim.track.held import held_block, held_cost
 from anchorhoi_sim.track.normal import add_couplings, frame_normal_equations, normal_equations
 from anchorhoi_sim.track.problem import TrackProblem
 from anchorhoi_sim.track.residuals import evaluate, stance_block, temporal_block

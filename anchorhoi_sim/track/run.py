@@ -206,20 +206,22 @@ def object_held(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[n
     return labels[:, mask].astype(bool).any(axis=1)
 
 
+def grasping_groups(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.int_]:
+    """``(T,)`` how many grasping contact groups are engaged on each frame."""
+    mask = grasp_mask(groups)
+    return labels[:, mask].astype(int).sum(axis=1) if labels.size and mask.any() else np.zeros(len(labels), int)
+
+
 def object_support(labels: NDArray[np.uint8], groups: tuple[str, ...], object_on_floor: bool) -> NDArray[np.float64]:
     """``(T,)`` 1 on frames where fewer than two grasping groups are engaged (one hand pushes or drags;
     lifting takes two hands or forearms), if the object starts on the floor (``object_on_floor``)."""
-    mask = grasp_mask(groups)
-    n = labels[:, mask].astype(int).sum(axis=1) if labels.size and mask.any() else np.zeros(len(labels), int)
-    return ((n < 2) & object_on_floor).astype(float)
+    return ((grasping_groups(labels, groups) < 2) & object_on_floor).astype(float)
 
 
 def held_in_both_hands(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.float64]:
     """``(T-1,)`` 1 where two or more grasping groups are engaged on either end of the interval [t, t+1]
     (the object then moves with the shoulders, :mod:`~anchorhoi_sim.track.held`)."""
-    mask = grasp_mask(groups)
-    n = labels[:, mask].astype(int).sum(axis=1) if labels.size and mask.any() else np.zeros(len(labels), int)
-    both = n >= 2
+    both = grasping_groups(labels, groups) >= 2
     return (both[:-1] | both[1:]).astype(float)
 
 
