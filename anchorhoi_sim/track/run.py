@@ -198,18 +198,15 @@ def _pair_weights(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[n
     return np.stack([labels[:, col[c.body]] for c in problem.contacts], axis=1).astype(float)
 
 
-def object_held(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.bool_]:
-    """``(T,)`` frames where a grasping contact group is engaged (the object may move)."""
-    mask = grasp_mask(groups)
-    if not labels.size or not mask.any():
-        return np.zeros(len(labels), bool)
-    return labels[:, mask].astype(bool).any(axis=1)
-
-
 def grasping_groups(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.int_]:
     """``(T,)`` how many grasping contact groups are engaged on each frame."""
     mask = grasp_mask(groups)
     return labels[:, mask].astype(int).sum(axis=1) if labels.size and mask.any() else np.zeros(len(labels), int)
+
+
+def object_held(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.bool_]:
+    """``(T,)`` frames where a grasping contact group is engaged (the object may move)."""
+    return grasping_groups(labels, groups) > 0
 
 
 def object_support(labels: NDArray[np.uint8], groups: tuple[str, ...], object_on_floor: bool) -> NDArray[np.float64]:
