@@ -107,9 +107,16 @@ def cmd_contacts(args: argparse.Namespace) -> int:
         mesh = load_object(args.object, scale=args.scale).mesh
     else:
         mesh = scene_object_mesh(scene)
-    cs = extract_contacts(model, qpos, avatar, mesh, interaction=args.interaction, regions=args.regions,
-                          num_object_points=args.num_object_points, seed=args.seed, sigma=args.sigma,
-                          tau_d=args.tau_d, tau_n=args.tau_n)
+    options = dict(num_object_points=args.num_object_points, seed=args.seed, sigma=args.sigma, tau_d=args.tau_d,
+                   tau_n=args.tau_n)
+    found = None
+    if args.keypoints:
+        cs, found = _sequence_contacts(args, model, avatar, mesh, options)
+    else:
+        if args.camera or args.object_masks:
+            raise InputError("--camera" if args.camera else "--object-masks", "goes with --keypoints")
+        cs = extract_contacts(model, qpos, avatar, mesh, interaction=args.interaction, regions=args.regions,
+                              **options)
     path = write_contacts(cs, out, overwrite=args.overwrite)
     per_body = {}
     for p in cs.pairs:
@@ -117,9 +124,32 @@ def cmd_contacts(args: argparse.Namespace) -> int:
     summary = ", ".join(f"{b} {n}" for b, n in per_body.items()) or "none"
     print(f"wrote {path}: {len(cs.pairs)} contact pairs within "
           f"{100 * max_contact_distance(cs.sigma, cs.tau_d):.1f} cm ({summary})")
+    for f in found or ():
+        if f.frame is None:
+            print(f"  {f.region}: never within {100 * args.reach_tol:.0f} cm of the object "
+                  f"(closest {100 * f.closest:.1f} cm)")
+        else:
+            print(f"  {f.region}: reaches the object at frame {f.frame} (gap {100 * f.gap:.1f} cm): {f.pairs} pairs")
     if not cs.pairs:
         print("note: no human vertex of the chosen regions is near the object with antiparallel normals")
     return 0
+
+
+def _sequence_contacts(args: argparse.Namespace, model, avatar, mesh, options: dict):
+    """Pairs over the whole sequence (:mod:`anchorhoi_sim.engagement`) from the keypoints, camera and masks."""
+    from anchorhoi_sim.engagement import contact_free_motion, sequence_contacts
+    from anchorhoi_sim.keypoints.camera import read_camera
+    from anchorhoi_sim.keypoints.openpose import read_openpose_dir
+    from anchorhoi_sim.track.silhouette import read_object_masks
+
+    if not args.camera:
+        raise InputError("--keypoints", "needs --camera (the camera the keypoints were seen by)")
+    cam = read_camera(args.camera)
+    seq = read_openpose_dir(args.keypoints, width=cam.width, height=cam.height)
+    masks = read_object_masks(args.object_masks, len(seq.xy), cam) if args.object_masks else None
+    free = contact_free_motion(model, cam, seq, masks, progress=True)
+    return sequence_contacts(model, free, avatar, mesh, interaction=args.interaction, regions=args.regions,
+                             touch_tol=args.touch_tol, reach_tol=args.reach_tol, **options)
 
 
 # --------------------------------------------------------------------------- compose
@@ -237,6 +267,21 @@ def register(sub) -> None:
                         "scene's object, in its frame)")
     c.add_argument("--scale", type=float, default=1.0, help="scale of --object (default 1)")
     add_avatar_options(c)
+    from anchorhoi_sim.engagement import REACH_TOL, TOUCH_TOL
+
+    c.add_argument("--keypoints", metavar="DIR",
+                   help="OpenPose JSON directory of the clip: find the pairs over the whole sequence instead of "
+                        "at the static pose (a contact-free track, then each region's pairs at the first frame it "
+                        "touches the object, else at its closest approach); needs --camera")
+    c.add_argument("--camera", metavar="CAM.json", help="OpenCV camera of --keypoints")
+    c.add_argument("--object-masks", metavar="DIR",
+                   help="per-frame object masks (as for track): with --keypoints the object follows them in the "
+                        "contact-free track, so a region that reaches a moving object is found")
+    c.add_argument("--touch-tol", type=_positive, default=TOUCH_TOL, metavar="M",
+                   help=f"with --keypoints: a region this close to the object touches it (default {TOUCH_TOL} m)")
+    c.add_argument("--reach-tol", type=_positive, default=REACH_TOL, metavar="M",
+                   help="with --keypoints: a region that never touches but comes this close reaches the object "
+                        f"at its closest approach (default {REACH_TOL} m)")
     c.add_argument("--out", required=True, metavar="FILE", help="contacts.json to write (must not exist)")
     c.add_argument("--overwrite", action="store_true", help="replace FILE if it exists")
     c.set_defaults(func=cmd_contacts)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
@@ -12,7 +13,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
                     weights=args.weights, fps=args.fps, iterations=args.iterations, overwrite=args.overwrite,
                     object_masks=args.object_masks)
     for w in res.warnings:
-        print(f"warning: {w}")
+        print(f"anchorhoi-sim: warning: {w}", file=sys.stderr)
     last = res.passes[-1]
     print(f"wrote {args.out}: {len(res.qpos)} frames in {res.seconds:.2f} s "
           f"({len(res.passes)} pass(es), final cost {last.cost:.4g}, stopped: {last.reason})")

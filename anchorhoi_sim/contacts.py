@@ -36,7 +36,12 @@ Defaults: ``sigma = 0.02 m``, ``tau_d = 0.6`` (keeps ``d < sigma * sqrt(tau_d / 
                 "human_point": [...], "human_normal": [...],      # in the body's frame
                 "object_point": [...], "object_normal": [...],    # in the object frame
                 "distance": 0.004, "signed_gap": 0.003,           # metres
-                "object_index": 17, "human_vertex": 5123}, ...]}
+                "object_index": 17, "human_vertex": 5123,
+                "frame": 0}, ...]}                                # frame the pair was found at
+
+``frame`` is 0 for pairs of the static HOI; pairs found over a sequence
+(:mod:`anchorhoi_sim.engagement`) carry the frame their region reached the object, and the tracker
+keeps them released before it.
 
 Body frames are the MuJoCo body frames at the static pose (``p_body = xmat^T (p_world - xpos)``).
 ``signed_gap = (p_h - p_o) . n_o`` in the world: negative when the human point is inside the object.
@@ -224,6 +229,7 @@ class ContactPair:
     signed_gap: float                    # m, (p_h - p_o) . n_o in the world
     object_index: int
     human_vertex: int
+    frame: int = 0                       # the frame the pair was found at (the region reaches the object)
 
 
 @dataclass(frozen=True)
@@ -406,7 +412,8 @@ def contacts_to_dict(cs: ContactSet) -> dict:
         "pairs": [{"body": p.body, "region": p.region, "human_point": _vec(p.human_point),
                    "human_normal": _vec(p.human_normal), "object_point": _vec(p.object_point),
                    "object_normal": _vec(p.object_normal), "distance": p.distance, "signed_gap": p.signed_gap,
-                   "object_index": p.object_index, "human_vertex": p.human_vertex} for p in cs.pairs],
+                   "object_index": p.object_index, "human_vertex": p.human_vertex, "frame": p.frame}
+                  for p in cs.pairs],
     }
 
 
@@ -497,6 +504,9 @@ def contacts_from_dict(data: object, src: str = "contacts.json") -> ContactSet:
         region = p.get("region", "")
         if not isinstance(region, str):
             raise InputError(src, f"{where}: region must be a string")
+        frame = p.get("frame", 0)
+        if not isinstance(frame, int) or isinstance(frame, bool) or frame < 0:
+            raise InputError(src, f"{where}: frame must be a non-negative integer, got {frame!r}")
         pairs.append(ContactPair(
             body=p["body"], region=region,
             human_point=_vector(p["human_point"], f"{where} human_point", src),
@@ -504,7 +514,8 @@ def contacts_from_dict(data: object, src: str = "contacts.json") -> ContactSet:
             object_point=_vector(p["object_point"], f"{where} object_point", src),
             object_normal=_vector(p["object_normal"], f"{where} object_normal", src, unit=True),
             distance=dist, signed_gap=_number(p.get("signed_gap", dist), f"{where} signed_gap", src),
-            object_index=int(p.get("object_index", -1)), human_vertex=int(p.get("human_vertex", -1))))
+            object_index=int(p.get("object_index", -1)), human_vertex=int(p.get("human_vertex", -1)),
+            frame=frame))
     interaction = data.get("interaction")
     if interaction is not None and not isinstance(interaction, str):
         raise InputError(src, "interaction must be a string or null")

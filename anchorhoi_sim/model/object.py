@@ -67,14 +67,19 @@ def hull_vertices(model: mujoco.MjModel, obj: int) -> NDArray[np.float64]:
     return np.concatenate(pts) if pts else np.zeros((1, 3))
 
 
+def floor_height(model: mujoco.MjModel) -> float:
+    """m: the height of the world geom ``floor`` (0 without one)."""
+    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    return float(model.geom_pos[floor, 2]) if floor >= 0 else 0.0      # a world geom: its position is its place
+
+
 def floor_clearance(model: mujoco.MjModel, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
     """``(T,)`` m: the object's lowest hull vertex above the floor (the world geom ``floor``'s height,
     else 0) for scene configurations ``qpos`` ``(T, nq)``; about 0 for an object standing on it."""
     obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
     verts = hull_vertices(model, obj)
     a = int(model.jnt_qposadr[model.body_jntadr[obj]])
-    floor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-    fz = float(model.geom_pos[floor, 2]) if floor >= 0 else 0.0      # a world geom: its position is its place
+    fz = floor_height(model)
     R = np.zeros(9)
     out = np.empty(len(qpos))
     for t, q in enumerate(qpos):

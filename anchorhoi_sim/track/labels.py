@@ -209,12 +209,28 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
     resting = ev.clearance <= lift_tol
     labels = np.ones((problem.T, len(problem.contact_groups)), np.uint8)
     held0 = static_contact_held(problem, start_tol)
+    first = engage_frames(problem)
     for c in range(labels.shape[1]):
         can = resting if ev.grasp[c] else np.ones(problem.T, bool)
         diff = np.clip(ev.engaged_cost[:, c] - ev.released_cost[:, c] - margin, -margin, 1e12)
         diff = np.where(np.isfinite(diff), diff, 1e12)
-        labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty, start_engaged=bool(held0[c]))
+        diff[:first[c]] = 1e12                       # the region had not reached the object yet
+        labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty,
+                                    start_engaged=bool(held0[c]) and first[c] == 0)
     return labels, ev
+
+
+def engage_frames(problem: TrackProblem) -> NDArray[np.int_]:
+    """``(C,)`` per contact group the first frame any of its pairs may be engaged on
+    (:attr:`~anchorhoi_sim.track.problem.ContactPair.engage_from`)."""
+    return np.array([min(p.engage_from for p in problem.contacts if p.body == g) for g in problem.contact_groups],
+                    dtype=int)
+
+
+def engage_weights(problem: TrackProblem) -> NDArray[np.float64]:
+    """``(T, P)`` 1 from each pair's first engageable frame on, 0 before it."""
+    start = np.array([p.engage_from for p in problem.contacts], dtype=int)
+    return (np.arange(problem.T)[:, None] >= start[None, :]).astype(float)
 
 
 def static_contact_held(problem: TrackProblem, tol: float) -> NDArray[np.bool_]:

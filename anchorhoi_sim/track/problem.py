@@ -73,11 +73,14 @@ class ContactPair:
         body: human body name (SMPL-X joint name); also the contact group.
         human_point: ``(3,)`` m in the human body frame.
         object_point: ``(3,)`` m in the object frame.
+        engage_from: the first frame the pair may be engaged on (the frame the contact was found at:
+            before it the region had not reached the object).
     """
 
     body: str
     human_point: NDArray[np.float64]
     object_point: NDArray[np.float64]
+    engage_from: int = 0
 
 
 @dataclass

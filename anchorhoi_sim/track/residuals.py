@@ -965,8 +965,10 @@ def evaluate(problem: TrackProblem, qpos: NDArray[np.float64], jac: bool = True,
     use_flat = ("foot_flat" in want and problem.foot_ground is not None and problem.weights.get("foot_flat", 0.0) > 0
                 and has_feet)
     anchor_ids = anchor_body_ids(m)
+    # every part of a sequence with held rows computes its offsets (a row couples frames across the
+    # parts' boundary), so the test is whether the sequence has them (run: ``held`` is None otherwise)
     use_held = ("held" in want and problem.held is not None and w.get("held", 0.0) > 0
-                and len(anchor_ids) > 0 and bool(np.any(problem.held > 0)))
+                and len(anchor_ids) > 0)
     # pass 1: positions of every frame; the position-only parts of the blocks, vectorised over frames
     poses = frame_poses(m, d, qpos, bodies=use_contact or use_stance or use_mask or use_flat or use_held,
                         sites="keypoints" in want and K > 0, geoms=use_pen and len(problem.pen_pairs) > 0)

@@ -25,9 +25,10 @@ from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.model.object import OBJECT_BODY
 from anchorhoi_sim.track.balance import balance_frames
 from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
-from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, estimate_contact_labels, far_contacts, grasp_mask,
-                                        object_clearance, object_rest_frames)
+from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, engage_weights, estimate_contact_labels, far_contacts,
+                                        grasp_mask, object_clearance, object_rest_frames)
 from anchorhoi_sim.track.level import level_frames
+from anchorhoi_sim.track.mask_path import MaskPath, observed_in_motion, observed_object_path, with_observed_object
 from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
 from anchorhoi_sim.track.residuals import penetration_pairs, root_linear_dofs, stance_weights, still_in_image
 from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks
@@ -69,7 +70,7 @@ def read_contact_pairs(path: str | Path, model: mujoco.MjModel) -> list[ContactP
     from anchorhoi_sim.contacts import read_contacts
 
     pairs = [ContactPair(str(c.body), np.asarray(c.human_point, float).reshape(3),
-                         np.asarray(c.object_point, float).reshape(3)) for c in read_contacts(path).pairs]
+                         np.asarray(c.object_point, float).reshape(3), int(c.frame)) for c in read_contacts(path).pairs]
     for p in pairs:
         if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p.body) < 0:
             raise InputError(path, f"contact body {p.body!r} is not a body of the scene")
@@ -101,7 +102,7 @@ def anchor_to_static_pose(pairs: list[ContactPair], model: mujoco.MjModel, qpos:
         b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p.body)
         xh = d.xpos[b] + d.xmat[b].reshape(3, 3) @ p.human_point
         meets = np.linalg.norm(xh - (po + Ro @ p.object_point)) <= tol
-        out.append(ContactPair(p.body, p.human_point, Ro.T @ (xh - po)) if meets else p)
+        out.append(ContactPair(p.body, p.human_point, Ro.T @ (xh - po), p.engage_from) if meets else p)
     return out
 
 
@@ -222,13 +223,25 @@ def held_in_both_hands(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> ND
     return (both[:-1] | both[1:]).astype(float)
 
 
-def object_rest(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.float64]:
-    """``(T-1,)`` 1 where no grasping group is engaged on either end of the interval [t, t+1]."""
+def held_rows(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.float64] | None:
+    """:func:`held_in_both_hands`, or ``None`` when no interval is held (no rows, no offsets to compute)."""
+    held = held_in_both_hands(labels, groups)
+    return held if held.any() else None
+
+
+def object_rest(labels: NDArray[np.uint8], groups: tuple[str, ...],
+                in_motion: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
+    """``(T-1,)`` 1 where no grasping group is engaged on either end of the interval [t, t+1] and the
+    object's masks do not show it in motion there (``in_motion`` ``(T-1,)``)."""
     held = object_held(labels, groups)
-    return (~(held[:-1] | held[1:])).astype(float)
+    rest = ~(held[:-1] | held[1:])
+    if in_motion is not None:
+        rest &= ~in_motion
+    return rest.astype(float)
 
 
-def fixed_object(problem: TrackProblem, labels: NDArray[np.uint8], rest_frames: int = 0) -> NDArray[np.bool_]:
+def fixed_object(problem: TrackProblem, labels: NDArray[np.uint8], rest_frames: int = 0,
+                 observed_moving: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
     """``(T, nv)`` mask of the object dofs on the frames before a grasping group first holds the object,
     and on the first ``rest_frames`` frames: the object still rests at its static pose there
     (:func:`~anchorhoi_sim.track.labels.object_rest_frames`). An object that nothing ever grasps is
@@ -236,11 +249,17 @@ def fixed_object(problem: TrackProblem, labels: NDArray[np.uint8], rest_frames: 
 
     Once put down, the object stays free: where it rests is unknown (the start holds it where it was
     last held, possibly in the air), so the object-support rows settle it on the floor and the
-    released velocity weight keeps it still."""
+    released velocity weight keeps it still.
+
+    ``observed_moving`` ``(T,)``: frames where the object's masks show it moved
+    (:class:`~anchorhoi_sim.track.mask_path.MaskPath`); the object is free there, grasped or not."""
     fixed = np.zeros((problem.T, problem.nv), dtype=bool)
     held = object_held(labels, problem.contact_groups)
     first = int(np.argmax(held)) if held.any() else problem.T
-    fixed[:max(first, rest_frames), problem.layout.object_dofs] = True
+    still = np.arange(problem.T) < max(first, rest_frames)
+    if observed_moving is not None:
+        still &= ~observed_moving
+    fixed[np.ix_(still, problem.layout.object_dofs)] = True
     return fixed
 
 
@@ -275,11 +294,13 @@ def rest_at_static_pose(problem: TrackProblem, qpos: NDArray[np.float64], rest: 
 
 
 def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free: NDArray[np.float64],
-                   labels: NDArray[np.uint8], object_on_floor: bool = False) -> NDArray[np.float64]:
+                   labels: NDArray[np.uint8], object_on_floor: bool = False,
+                   observed: MaskPath | None = None) -> NDArray[np.float64]:
     """Start of the final solve ``(T, nq)``: the all-engaged solution on frames where every group is
     engaged, the contact-free one elsewhere; the object follows the engaged solution while a grasping
-    group holds it and stays where it was last held (at rest) otherwise. An object that started on the
-    floor (``object_on_floor``) is lowered onto it where it was let go."""
+    group holds it, its masks' path (``observed``) where they show it moved and nothing holds it, and
+    stays where it was last held (at rest) otherwise. An object that started on the floor
+    (``object_on_floor``) is lowered onto it where it was let go."""
     out = np.where(labels.all(axis=1)[:, None], q_engaged, q_free)
     oq = problem.layout.object_qpos
     held = object_held(labels, problem.contact_groups)
@@ -287,7 +308,11 @@ def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free
     for t in range(len(out)):
         if held[t]:
             pose = q_engaged[t, oq]
+        elif observed is not None and observed.moving[t]:
+            pose = np.concatenate([observed.position[t], observed.quat[t]])
         out[t, oq] = pose
+    if observed is not None:
+        held = held | observed.moving
     if object_on_floor and held.any():
         let_go = ~held & (np.arange(len(out)) > int(np.argmax(held)))
         if let_go.any():
@@ -353,10 +378,16 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     problem.drag_heading = None                           # set from the labels, for the final solve only
     problem.object_level = None                           # likewise
     problem.balance = problem.balance_object = None       # likewise
-    static_object = not grasp_mask(groups).any()          # nothing can move the object
+    observed = observed_object_path(problem)              # the object's masks, if any
+    stages["object masks"] = time.perf_counter() - t0
+    moving = observed.moving if observed is not None else None
+    in_motion = observed_in_motion(observed)
+    static_object = not grasp_mask(groups).any() and not (moving is not None and moving.any())
     still = still_in_image(problem, np.tile(problem.static_qpos, (T, 1)))
     problem.foot_ground = still.astype(float)
     q = sequential_warm_start(problem, static_object=static_object, still=still)
+    if observed is not None:
+        q = with_observed_object(problem, q, observed)
     stages["warm start"] = time.perf_counter() - t0
     still = still_in_image(problem, q)
     problem.foot_ground = still.astype(float)
@@ -367,33 +398,40 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     on_floor = bool(object_clearance(problem, problem.static_qpos[None])[0] <= 0.01)
     problem.object_support = object_support(labels, groups, on_floor)
     if problem.contacts:
+        reach = engage_weights(problem)                   # 0 before a pair's region reaches the object
+        labels[:] = np.stack([reach[:, [p for p, c in enumerate(problem.contacts) if c.body == g]].max(axis=1)
+                              for g in groups], axis=1).astype(np.uint8)
         problem.contact_weight = _pair_weights(problem, labels)
-        problem.object_rest = object_rest(labels, groups)
-        problem.held = held_in_both_hands(labels, groups)
-        problem.fixed = fixed_object(problem, labels)
+        problem.object_rest = object_rest(labels, groups, in_motion)
+        problem.held = held_rows(labels, groups)
+        problem.fixed = fixed_object(problem, labels, observed_moving=moving)
         q_e = object_path(problem, q, labels)
         if estimate_labels:
             t1 = time.perf_counter()
             hyp_problem = problem if static_object else without_object_penetration(problem)
             far = far_contacts(hyp_problem, q_e)          # support contacts plainly apart: let go
-            if far.any():
-                hyp_problem = dataclasses.replace(hyp_problem, contact_weight=np.where(far, 0.0, 1.0))
+            if far.any() or (reach < 1).any():
+                hyp_problem = dataclasses.replace(hyp_problem, contact_weight=np.where(far, 0.0, reach))
             hyp = levenberg_marquardt(hyp_problem, q_e, max_iterations=hypothesis_iterations,
                                       progress=progress, desc="track (hypothesis: engaged)")
             passes.append(hyp)
             stages["hypothesis solve"] = time.perf_counter() - t1
             t1 = time.perf_counter()
             labels, _ = estimate_contact_labels(problem, hyp.qpos, q)
-            q = labelled_start(problem, hyp.qpos, q, labels, on_floor)
+            q = labelled_start(problem, hyp.qpos, q, labels, on_floor, observed)
             rest = object_rest_frames(problem)     # the final solve holds a resting object still
+            if moving is not None and moving.any():
+                rest = min(rest, int(np.argmax(moving)))    # the masks show it move: it no longer rests
             q = rest_at_static_pose(problem, q, rest)
             stages["labels"] = time.perf_counter() - t1
         else:
             q = q_e
         problem.contact_weight = _pair_weights(problem, labels)
-        problem.object_rest = object_rest(labels, groups)
-        problem.held = held_in_both_hands(labels, groups)
-    problem.fixed = fixed_object(problem, labels, rest)
+        problem.object_rest = object_rest(labels, groups, in_motion)
+        problem.held = held_rows(labels, groups)
+    elif in_motion is not None:
+        problem.object_rest = object_rest(labels, groups, in_motion)
+    problem.fixed = fixed_object(problem, labels, rest, moving)
     problem.object_support = object_support(labels, groups, on_floor)
     problem.stance = stance_weights(problem.model, q, still)
     if problem.contacts and problem.weights.get("drag_heading", 0.0) > 0:
@@ -407,6 +445,12 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
     passes.append(res)
     stages["final solve"] = time.perf_counter() - t1
+    if not problem.contacts:
+        notes.append("no contact pairs were given: nothing holds the object"
+                     + (" (its masks move it)" if moving is not None and moving.any() else ""))
+    elif not labels.any():
+        notes.append("no contact pair was ever engaged: nothing held the object"
+                     + (" (its masks move it)" if moving is not None and moving.any() else ""))
     return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q, problem)
 
 

@@ -1,0 +1,7 @@
+"""``python -m anchorhoi_sim``: the same command line as ``anchorhoi-sim``."""
+
+import sys
+
+from anchorhoi_sim.cli import main
+
+sys.exit(main())

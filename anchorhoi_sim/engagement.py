@@ -1,0 +1,174 @@
+"""Contact keypoints over a whole sequence: where each region of the interaction reaches the object.
+
+The static HOI gives contact pairs only where its skin already touches the object. In a real clip the
+person walks up to the object first, or the avatar's hand sits a few centimetres off the captured
+object, and the static pose has no pair at all. This module finds the pairs from the motion itself,
+with no ground truth:
+
+1. a contact-free track of the sequence (keypoints, floor and smoothness; with object masks the
+   object follows them, :mod:`~anchorhoi_sim.track.mask_path`, else it rests at its static pose);
+2. per region of the interaction (left hand, right hand, buttocks, ...), the exact distance of the
+   region's collision geoms to the object's hulls on every frame (``mj_geomDistance``);
+3. the region's engagement frame: the first frame it touches the object (within ``touch_tol``), else
+   its closest approach if that is within ``reach_tol`` (a hand that stops short of the object by
+   the avatar's misfit, or reaches it only on frames the keypoints track loosely);
+4. the region's pairs at that frame, as the static extraction makes them
+   (:func:`~anchorhoi_sim.contacts.extract_contacts`, antiparallel normals), their distance bound
+   widened by the region's gap at that frame, so a hand that is 3 cm off still gets the pairs a
+   touching hand would. Each pair carries its frame: the tracker keeps it released before then and
+   its hypothesis test decides engagement from then on (several regions and phases in one run).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import mujoco
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+
+from anchorhoi_sim.avatar.rig import RiggedAvatar
+from anchorhoi_sim.contacts import (DEFAULT_SIGMA, DEFAULT_TAU_D, ContactSet, extract_contacts,
+                                    load_contact_table, max_contact_distance, regions_for)
+from anchorhoi_sim.model.object import OBJECT_BODY
+
+#: m: a region this close to the object touches it.
+TOUCH_TOL = 0.01
+#: m: a region whose closest approach is this close reaches the object (avatar misfit, loose tracking).
+REACH_TOL = 0.06
+#: LM iterations of the contact-free pass (its hands only need to be near where the keypoints put them).
+FREE_PASS_ITERATIONS = 8
+
+
+@dataclass(frozen=True)
+class RegionEngagement:
+    """Where one region reaches the object: ``frame`` (None if never), the gap there (m), its pairs."""
+
+    region: str
+    frame: int | None
+    gap: float
+    closest: float
+    pairs: int = 0
+
+
+def region_geoms(model: mujoco.MjModel, region: str) -> list[int]:
+    """Collision geoms (contype or conaffinity set) of the bodies of a contact region."""
+    bodies = load_contact_table()["regions"][region]["bodies"]
+    ids = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies} - {-1}
+    return [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in ids
+            and (model.geom_contype[g] or model.geom_conaffinity[g])]
+
+
+def object_hull_geoms(model: mujoco.MjModel) -> list[int]:
+    """The object's collision geoms."""
+    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    return [g for g in range(model.ngeom) if model.geom_bodyid[g] == obj
+            and (model.geom_contype[g] or model.geom_conaffinity[g])]
+
+
+def region_distances(model: mujoco.MjModel, qpos: NDArray[np.float64], geoms: Sequence[int],
+                     hulls: Sequence[int], distmax: float = 0.5) -> NDArray[np.float64]:
+    """``(T,)`` m: the smallest signed distance between ``geoms`` and ``hulls`` on each frame of ``qpos``
+    ``(T, nq)`` (``distmax`` where farther)."""
+    d = mujoco.MjData(model)
+    ft = np.zeros(6)
+    out = np.full(len(qpos), distmax)
+    for t, q in enumerate(qpos):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(model, d)
+        for g in geoms:
+            for h in hulls:
+                out[t] = min(out[t], mujoco.mj_geomDistance(model, d, g, h, distmax, ft))
+    return out
+
+
+def engagement_frame(dist: NDArray[np.float64], touch_tol: float = TOUCH_TOL,
+                     reach_tol: float = REACH_TOL) -> int | None:
+    """The first frame ``dist`` ``(T,)`` is within ``touch_tol``, else the closest approach if within
+    ``reach_tol``, else ``None``."""
+    touch = np.flatnonzero(dist <= touch_tol)
+    if len(touch):
+        return int(touch[0])
+    best = int(np.argmin(dist)) if len(dist) else 0
+    return best if len(dist) and dist[best] <= reach_tol else None
+
+
+def widened_tau_d(gap: float, sigma: float = DEFAULT_SIGMA, tau_d: float = DEFAULT_TAU_D) -> float:
+    """The ``tau_d`` whose distance bound is the default's plus ``gap`` (m, >= 0)."""
+    reach = max_contact_distance(sigma, tau_d) + max(gap, 0.0)
+    return reach * reach / (reach * reach + sigma * sigma)
+
+
+def sequence_contacts(model: mujoco.MjModel, qpos: NDArray[np.float64], avatar: RiggedAvatar,
+                      object_mesh: trimesh.Trimesh, *, interaction: str | None = "hold",
+                      regions: Sequence[str] | None = None, touch_tol: float = TOUCH_TOL,
+                      reach_tol: float = REACH_TOL, **extract) -> tuple[ContactSet, list[RegionEngagement]]:
+    """Contact pairs of every region of the interaction at the frame it reaches the object in the
+    contact-free motion ``qpos`` ``(T, nq)`` (module docstring); ``extract``: options of
+    :func:`~anchorhoi_sim.contacts.extract_contacts` (``num_object_points``, ``seed``, ``sigma``, ``tau_n``)."""
+    names = regions_for(interaction, regions)
+    hulls = object_hull_geoms(model)
+    sigma = float(extract.pop("sigma", DEFAULT_SIGMA))
+    tau_d = float(extract.pop("tau_d", DEFAULT_TAU_D))
+    pairs, found = [], []
+    base = None
+    for r in names:
+        dist = region_distances(model, qpos, region_geoms(model, r), hulls)
+        t = engagement_frame(dist, touch_tol, reach_tol)
+        if t is None:
+            found.append(RegionEngagement(r, None, float("nan"), float(dist.min()) if len(dist) else float("nan")))
+            continue
+        t, cs = _first_pairs(model, qpos, dist, t, r, avatar, object_mesh, sigma, tau_d, reach_tol, extract)
+        gap = float(max(dist[t], 0.0))
+        pairs.extend(replace(p, frame=t) for p in cs.pairs)
+        found.append(RegionEngagement(r, t, gap, float(dist.min()), len(cs.pairs)))
+        base = base or cs
+    if base is None:
+        base = extract_contacts(model, qpos[0], avatar, object_mesh, regions=names, sigma=sigma, tau_d=tau_d,
+                                **extract)
+    d = mujoco.MjData(model)
+    d.qpos[:] = qpos[0]
+    mujoco.mj_kinematics(model, d)
+    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, d.xmat[obj])
+    return replace(base, pairs=tuple(pairs), interaction=interaction, regions=names, sigma=sigma, tau_d=tau_d,
+                   object_position=d.xpos[obj].copy(), object_quat=quat), found
+
+
+#: frames after the engagement frame searched for one whose skin meets the object with antiparallel
+#: normals (the collision hull touches first; the palm turns onto the object as the grip closes).
+PAIR_SEARCH_FRAMES = 12
+#: the normal test of the fallback, when no frame of the search has pairs: within 90 degrees of antiparallel.
+FALLBACK_TAU_N = 1.0
+
+
+def _first_pairs(model, qpos, dist, t0: int, region: str, avatar, mesh, sigma: float, tau_d: float,
+                 reach_tol: float, extract: dict) -> tuple[int, ContactSet]:
+    """The first frame from ``t0`` on (within :data:`PAIR_SEARCH_FRAMES`, the region still within
+    ``reach_tol``) whose extraction finds pairs, else ``t0`` with the normal test relaxed to
+    :data:`FALLBACK_TAU_N`."""
+    def at(t: int, **kw) -> ContactSet:
+        return extract_contacts(model, qpos[t], avatar, mesh, regions=[region], sigma=sigma,
+                                tau_d=widened_tau_d(float(max(dist[t], 0.0)), sigma, tau_d), **{**extract, **kw})
+
+    for t in range(t0, min(t0 + PAIR_SEARCH_FRAMES, len(qpos))):
+        if dist[t] > reach_tol:
+            continue
+        cs = at(t)
+        if cs.pairs:
+            return t, cs
+    return t0, at(t0, tau_n=max(FALLBACK_TAU_N, float(extract.get("tau_n", 0.0))))
+
+
+def contact_free_motion(model: mujoco.MjModel, camera, keypoints, masks=None, *, weights=None,
+                        iterations: int = FREE_PASS_ITERATIONS, progress: bool = True) -> NDArray[np.float64]:
+    """``(T, nq)`` the contact-free track of a keypoint sequence (``keypoints``: an
+    :class:`~anchorhoi_sim.keypoints.openpose.OpenPoseSequence`), the object following its masks if given."""
+    from anchorhoi_sim.track.run import build_problem, track
+
+    problem = build_problem(model, camera, keypoints.format, keypoints.xy, keypoints.conf, [], weights,
+                            object_masks=masks)
+    return track(problem, iterations=iterations, progress=progress).qpos

@@ -1,0 +1,196 @@
+"""The object's path as its masks show it, whether or not anything grasps it.
+
+The whole-sequence solves pull the object's projected outline onto each frame's mask with a
+Geman-McClure scale of a few pixels (:mod:`~anchorhoi_sim.track.silhouette`): from a start a metre
+off, the outline's residuals saturate and the object stays put. This module gives those solves a
+start and a schedule: a sweep over the frames fits the object pose alone to each mask, starting from
+the previous frame's pose, with graduated scales (wide, then the solve's own) so a pose far off is
+still pulled in, and a frame with no mask holds the previous pose.
+
+A single view fixes the outline's image position and size (hence depth) but only weakly: a depth
+error of 1 cm at 3.5 m changes a box's outline by a fraction of a pixel, and depth and rotation
+trade against each other. So each frame's fit starts from, and is damped toward, the pose the last
+two observed frames predict (constant velocity: damping toward the previous pose would make a moving
+object lag), and the object's lowest hull point is kept above the floor (a soft row: the mask alone
+would let it sink along the camera rays).
+
+The sweep also says where the object *moves*: frames whose fitted pose has left the frame-0 fit by
+more than ``move_tol`` (m) for at least ``min_frames`` frames in a row. Comparing fits with fits
+cancels the silhouette's own bias (a ragged mask edge, a hull slightly larger than the scan), so an
+object that rests is never called moving by its masks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.track.silhouette import ObjectMasks, outline_terms
+
+#: px: the graduated Geman-McClure scales of the per-frame fit (the last is the solve's).
+SWEEP_SIGMAS = (60.0, 20.0, 5.0)
+#: m: a fitted position this far from the frame-0 fit means the object moved.
+MOVE_TOL = 0.04
+#: frames: the departure must last this long (a mask corrupted on a frame or two does not move it).
+MIN_MOVE_FRAMES = 3
+
+
+@dataclass(frozen=True)
+class MaskPath:
+    """The object's pose per frame from its masks.
+
+    Attributes:
+        position: ``(T, 3)`` m; quat ``(T, 4)`` w,x,y,z.
+        moving: ``(T,)`` frames where the masks show the object away from where it started.
+        observed: ``(T,)`` frames with a mask.
+    """
+
+    position: NDArray[np.float64]
+    quat: NDArray[np.float64]
+    moving: NDArray[np.bool_]
+    observed: NDArray[np.bool_]
+
+
+def _rotation(omega: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation matrix of the rotation vector ``omega`` (rad, world frame)."""
+    a = float(np.linalg.norm(omega))
+    if a < 1e-12:
+        return np.eye(3)
+    k = omega / a
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(a) * Kx + (1 - np.cos(a)) * Kx @ Kx
+
+
+def _quat_to_mat(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _mat_to_quat(R: NDArray[np.float64]) -> NDArray[np.float64]:
+    import mujoco
+
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).ravel())
+    return q
+
+
+def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int, pos: NDArray[np.float64],
+                     R: NDArray[np.float64], K: NDArray[np.float64], Rc: NDArray[np.float64],
+                     tc: NDArray[np.float64], *, floor_z: float = 0.0, damping: float = 1e3,
+                     iterations: int = 6) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Object pose ``(position (3,), rotation (3, 3))`` fitted to frame ``frame``'s mask from ``pos``, ``R``.
+
+    Gauss-Newton on the outline residuals (:func:`~anchorhoi_sim.track.silhouette.outline_terms`,
+    scale 1) through :data:`SWEEP_SIGMAS`, with ``damping`` (px^2 per m^2 and per rad^2) toward the
+    start pose (the prediction) and a soft floor row on the lowest of ``points`` (body frame, ``(N, 3)``)."""
+    single = ObjectMasks((masks.polygons[frame],))
+    p0, R0 = pos.copy(), R.copy()
+    for sigma in SWEEP_SIGMAS:
+        for _ in range(iterations):
+            terms = outline_terms(points, single, pos[None], R.reshape(1, 9), K, Rc, tc, 1.0, sigma, True)
+            n = len(terms.idx[0])
+            if n < 3:
+                return pos, R
+            r = terms.r[0, :n]
+            J = np.concatenate([terms.g_world[0, :n], terms.g_rot[0, :n]], axis=1)     # (n, 6)
+            # damping toward the start pose: translation and rotation (small-angle) offsets
+            dp = pos - p0
+            dR = R @ R0.T
+            dw = 0.5 * np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]])
+            rows = [r, np.sqrt(damping) * np.concatenate([dp, dw])]
+            Js = [J, np.sqrt(damping) * np.eye(6)]
+            world = points @ R.T + pos
+            low = int(np.argmin(world[:, 2]))
+            below = floor_z - world[low, 2]
+            if below > 0:                                       # soft floor (px^2 per mm^2)
+                s = np.sqrt(1e6)
+                rows.append(np.array([s * below]))
+                jrow = np.zeros((1, 6))
+                jrow[0, 2] = -s
+                jrow[0, 3:] = -s * np.cross(world[low] - pos, np.array([0.0, 0.0, 1.0]))
+                Js.append(jrow)
+            rr, JJ = np.concatenate(rows), np.concatenate(Js)
+            H = JJ.T @ JJ + 1e-6 * np.eye(6)
+            step = -np.linalg.solve(H, JJ.T @ rr)
+            pos = pos + step[:3]
+            R = _rotation(step[3:]) @ R
+            if np.linalg.norm(step[:3]) < 1e-4 and np.linalg.norm(step[3:]) < 1e-3:
+                break
+    return pos, R
+
+
+def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos: NDArray[np.float64],
+                     start_quat: NDArray[np.float64], K: NDArray[np.float64], Rc: NDArray[np.float64],
+                     tc: NDArray[np.float64], *, floor_z: float = 0.0, move_tol: float = MOVE_TOL,
+                     min_frames: int = MIN_MOVE_FRAMES) -> MaskPath:
+    """The object's path from its masks (module docstring): ``points`` ``(N, 3)`` its convex outline
+    vertices (body frame), the start pose its static pose, ``K, Rc, tc`` the undistorted pinhole camera."""
+    T = len(masks.polygons)
+    observed = masks.observed
+    pos, R = np.asarray(start_pos, float).copy(), _quat_to_mat(np.asarray(start_quat, float))
+    P, Q = np.zeros((T, 3)), np.zeros((T, 4))
+    velocity = np.zeros(3)                       # m per frame, of the last two observed frames
+    last = None
+    for t in range(T):
+        if observed[t]:
+            pred = pos + velocity * (t - last if last is not None else 0)
+            new, R = fit_pose_to_mask(points, masks, t, pred, R, K, Rc, tc, floor_z=floor_z)
+            if last is not None:
+                velocity = (new - pos) / (t - last)
+            pos, last = new, t
+        P[t], Q[t] = pos, _mat_to_quat(R)
+    first = int(np.argmax(observed)) if observed.any() else 0
+    away = observed & (np.linalg.norm(P - P[first], axis=1) > move_tol)
+    moving = np.zeros(T, bool)
+    run = 0
+    for t in range(T):
+        run = run + 1 if away[t] else 0
+        if run >= min_frames:
+            moving[t - run + 1:t + 1] = True
+    if moving.any():                   # once moved, an object is where the masks put it from then on
+        moving[int(np.argmax(moving)):] = True
+    return MaskPath(P, Q, moving, observed)
+
+
+#: m per frame: the masks' path moving this fast (median over 5 frames) shows the object in motion.
+MOTION_SPEED = 0.004
+
+
+def observed_object_path(problem) -> MaskPath | None:
+    """The :class:`MaskPath` of a :class:`~anchorhoi_sim.track.problem.TrackProblem` with object masks
+    (``None`` without masks), from the object's static pose; the camera's distortion is already
+    undone in the mask outlines."""
+    if problem.object_masks is None or problem.object_outline is None or problem.layout.object_body < 0:
+        return None
+    from anchorhoi_sim.model.object import floor_height
+
+    oq = problem.layout.object_qpos
+    start = problem.static_qpos[oq]
+    return mask_object_path(problem.object_outline, problem.object_masks, start[:3], start[3:], problem.K,
+                            problem.R, problem.t, floor_z=floor_height(problem.model))
+
+
+def observed_in_motion(observed: MaskPath | None, speed: float = MOTION_SPEED) -> NDArray[np.bool_] | None:
+    """``(T-1,)`` intervals [t, t+1] where the masks' path moves faster than ``speed`` (m per frame,
+    median over 5 frames), only on frames the masks show moved; ``None`` without masks."""
+    if observed is None:
+        return None
+    v = np.linalg.norm(np.diff(observed.position, axis=0), axis=1)
+    if not len(v):
+        return np.zeros(0, bool)
+    pad = np.pad(v, 2, mode="edge")
+    med = np.median(np.lib.stride_tricks.sliding_window_view(pad, 5), axis=1)
+    return (med > speed) & observed.moving[1:]
+
+
+def with_observed_object(problem, qpos: NDArray[np.float64], observed: MaskPath) -> NDArray[np.float64]:
+    """``qpos`` ``(T, nq)`` with the object at the masks' pose on the frames they show it moved."""
+    out = np.array(qpos, copy=True)
+    oq = problem.layout.object_qpos
+    out[np.ix_(observed.moving, oq[:3])] = observed.position[observed.moving]
+    out[np.ix_(observed.moving, oq[3:])] = observed.quat[observed.moving]
+    return out

@@ -1,0 +1,95 @@
+"""Contacts over a sequence (engagement frames, widened pairs) and the object's path from its masks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from anchorhoi_sim.contacts import contacts_from_dict, contacts_to_dict, max_contact_distance
+from anchorhoi_sim.engagement import engagement_frame, widened_tau_d
+from anchorhoi_sim.keypoints.camera import look_at_camera
+from anchorhoi_sim.track.mask_path import mask_object_path, observed_in_motion
+from anchorhoi_sim.track.silhouette import ObjectMasks, positive_area
+
+
+def test_a_region_engages_where_it_first_touches_else_at_its_closest_approach_within_reach():
+    d = np.array([0.40, 0.20, 0.05, 0.008, 0.002, 0.30])
+    assert engagement_frame(d, touch_tol=0.01, reach_tol=0.06) == 3
+    stops_short = np.array([0.40, 0.10, 0.035, 0.04, 0.30])
+    assert engagement_frame(stops_short, touch_tol=0.01, reach_tol=0.06) == 2
+    assert engagement_frame(stops_short, touch_tol=0.01, reach_tol=0.03) is None
+
+
+def test_the_widened_distance_bound_adds_the_gap_to_the_default_one():
+    base = max_contact_distance(0.02, 0.6)
+    assert max_contact_distance(0.02, widened_tau_d(0.0)) == pytest.approx(base)
+    assert max_contact_distance(0.02, widened_tau_d(0.03)) == pytest.approx(base + 0.03)
+
+
+def test_a_pair_keeps_the_frame_it_was_found_at_through_contacts_json():
+    from anchorhoi_sim.contacts import ContactPair, ContactSet
+
+    pair = ContactPair("right_wrist", "right_hand", np.zeros(3), np.array([0, 0, 1.0]), np.ones(3),
+                       np.array([0, 0, -1.0]), 0.01, 0.01, 3, 7, frame=42)
+    cs = ContactSet((pair,), "carry", ("right_hand",), 0.02, 0.6, 0.35, 0, 512)
+    back = contacts_from_dict(json.loads(json.dumps(contacts_to_dict(cs))))
+    assert back.pairs[0].frame == 42
+    bad = contacts_to_dict(cs)
+    bad["pairs"][0]["frame"] = -1
+    with pytest.raises(Exception, match="frame must be a non-negative integer"):
+        contacts_from_dict(bad)
+
+
+def _box(half=(0.2, 0.15, 0.12)):
+    hx, hy, hz = half
+    return np.array([[x, y, z] for x in (-hx, hx) for y in (-hy, hy) for z in (-hz, hz)], float)
+
+
+def _masks_of(points, positions, cam, hidden=()):
+    """Mask outlines of the box at ``positions`` (identity rotation) seen by ``cam``; ``hidden`` frames unobserved."""
+    import cv2
+
+    polys = []
+    for t, p in enumerate(positions):
+        if t in hidden:
+            polys.append(None)
+            continue
+        xc = (points + p) @ np.asarray(cam.R).T + np.asarray(cam.t)
+        u = xc[:, :2] / xc[:, 2:] @ np.asarray(cam.K)[:2, :2].T + np.asarray(cam.K)[:2, 2]
+        hull = cv2.convexHull(u.astype(np.float32)).reshape(-1, 2).astype(float)
+        polys.append(positive_area(hull))
+    return ObjectMasks(tuple(polys))
+
+
+def test_the_masks_path_follows_a_moving_object_and_says_where_it_moved():
+    cam = look_at_camera([0.0, -3.5, 1.3], [0.0, 0.0, 0.5])
+    pts = _box()
+    T = 30
+    path = np.tile([0.0, 0.0, 0.12], (T, 1))
+    path[10:, 0] = np.linspace(0.0, 0.6, T - 10)          # slides 0.6 m to the side from frame 10 on
+    path[10:, 2] += np.linspace(0.0, 0.3, T - 10)         # and is lifted 0.3 m
+    masks = _masks_of(pts, path, cam, hidden={20})
+    mp = mask_object_path(pts, masks, path[0], np.array([1.0, 0, 0, 0]), np.asarray(cam.K), np.asarray(cam.R),
+                          np.asarray(cam.t))
+    err = np.linalg.norm(mp.position - path, axis=1)
+    assert err[masks.observed].max() < 0.01
+    np.testing.assert_allclose(mp.position[20], mp.position[19])     # an unobserved frame holds its pose
+    first = int(np.argmax(mp.moving))
+    assert 10 < first <= 16 and mp.moving[first:].all() and not mp.moving[:first].any()
+    motion = observed_in_motion(mp)
+    assert motion[12:28].all() and not motion[:8].any()
+
+
+def test_a_resting_object_is_never_called_moving_by_its_masks():
+    cam = look_at_camera([0.0, -3.5, 1.3], [0.0, 0.0, 0.5])
+    pts = _box()
+    T = 20
+    path = np.tile([0.1, 0.05, 0.12], (T, 1))
+    masks = _masks_of(pts, path, cam)
+    start = path[0] + [0.03, 0.03, 0.0]                   # the static pose a few cm off the masks
+    mp = mask_object_path(pts, masks, start, np.array([1.0, 0, 0, 0]), np.asarray(cam.K), np.asarray(cam.R),
+                          np.asarray(cam.t))
+    assert not mp.moving.any()
+    assert np.linalg.norm(mp.position - path, axis=1).max() < 0.01
