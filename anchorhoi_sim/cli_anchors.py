@@ -147,9 +147,9 @@ def _sequence_contacts(args: argparse.Namespace, model, avatar, mesh, options: d
     cam = read_camera(args.camera)
     seq = read_openpose_dir(args.keypoints, width=cam.width, height=cam.height)
     masks = read_object_masks(args.object_masks, len(seq.xy), cam) if args.object_masks else None
-    free = contact_free_motion(model, cam, seq, masks, progress=True)
+    free, grip = contact_free_motion(model, cam, seq, masks, progress=True)
     return sequence_contacts(model, free, avatar, mesh, interaction=args.interaction, regions=args.regions,
-                             touch_tol=args.touch_tol, reach_tol=args.reach_tol, **options)
+                             touch_tol=args.touch_tol, reach_tol=args.reach_tol, grip=grip, **options)
 
 
 # --------------------------------------------------------------------------- compose

@@ -59,10 +59,33 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             cols.insert(6, ("wrist_abs", "wrist (world) mm", "{:.1f}"))
             cols.insert(2, ("compose_mm", "frame-0 fit mm", "{:.2f}"))
             print("\nreal capture\n" + format_table([r], cols) + f"\nnotes: {r['notes']}")
+    if args.real_suite:
+        _bench_real_suite(args.real_suite, args.real_suite_masks)
     from anchorhoi_sim.track.worker import describe
 
     print(f"\n{describe()}")
     return 0
+
+
+def _bench_real_suite(root: str, masks: str) -> None:
+    """Every case under ``root`` through the user's commands (:mod:`anchorhoi_sim.bench.real_suite`)."""
+    import tempfile
+    from pathlib import Path
+
+    from anchorhoi_sim.bench.real_suite import COLUMNS, run_suite, suite_table
+    from anchorhoi_sim.errors import InputError
+
+    if not Path(root).is_dir():
+        raise InputError(root, "is not a directory of real cases")
+    print("\nreal suite (compose -> contacts -> track -> check per case)")
+    print("  ".join(h for _, h, _ in COLUMNS), flush=True)
+    with tempfile.TemporaryDirectory(prefix="real_suite_") as tmp:
+        try:
+            rows = run_suite(root, Path(tmp), masks={"yes": (True,), "no": (False,), "both": (True, False)}[masks],
+                             echo=lambda line: print(line, flush=True))
+        except FileNotFoundError as exc:
+            raise InputError(root, str(exc).split(": ", 1)[-1]) from None
+    print("\n" + suite_table(rows))
 
 
 def register(subparsers) -> None:
@@ -102,6 +125,12 @@ def register(subparsers) -> None:
     b.add_argument("--frames", type=bounded(int, 10, 3000), default=150, help="frames per scenario at 30 fps (default 150)")
     b.add_argument("--real", metavar="DIR", nargs="?", const="",
                    help="also score a real capture (default ../shared/real/plasticbox_000; skipped if absent)")
+    b.add_argument("--real-suite", metavar="DIR",
+                   help="also run every case directory under DIR (e.g. ../shared/real) through the commands a user "
+                        "runs (compose, contacts --keypoints, track, check) and score it against its gt.npz: one row "
+                        "per case and the medians (examples/real_suite.py is the same with more options)")
+    b.add_argument("--real-suite-masks", choices=("yes", "no", "both"), default="both",
+                   help="with --real-suite: track with the cases' object masks, without, or both (default both)")
     b.add_argument("--no-baselines", action="store_true",
                    help="skip the baselines on the final objective: Adam, scipy least_squares, and our LM started "
                         "at the ground truth (its loss ratio above 1: the objective, not the optimiser, prefers "

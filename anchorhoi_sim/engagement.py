@@ -11,7 +11,10 @@ with no ground truth:
    region's collision geoms to the object's hulls on every frame (``mj_geomDistance``);
 3. the region's engagement frame: the first frame it touches the object (within ``touch_tol``), else
    its closest approach if that is within ``reach_tol`` (a hand that stops short of the object by
-   the avatar's misfit, or reaches it only on frames the keypoints track loosely);
+   the avatar's misfit, or reaches it only on frames the keypoints track loosely); for a hand, earlier
+   where the image shows its wrist keypoint within a hand's reach of the object's outline for a few
+   frames in a row while the 3D fit has it within ``LOOSE_TOL`` (:mod:`~anchorhoi_sim.track.image_contact`:
+   single-view depth leaves a holding hand 10-20 cm off the object in 3D, never in the image);
 4. the region's pairs at that frame, as the static extraction makes them
    (:func:`~anchorhoi_sim.contacts.extract_contacts`, antiparallel normals), their distance bound
    widened by the region's gap at that frame, so a hand that is 3 cm off still gets the pairs a
@@ -38,6 +41,10 @@ from anchorhoi_sim.model.object import OBJECT_BODY
 TOUCH_TOL = 0.01
 #: m: a region whose closest approach is this close reaches the object (avatar misfit, loose tracking).
 REACH_TOL = 0.06
+#: m: with image evidence of a grip, the contact-free 3D fit may have the region this far off.
+LOOSE_TOL = 0.3
+#: frames: the image must show the grip this many frames in a row.
+GRIP_RUN = 3
 #: LM iterations of the contact-free pass (its hands only need to be near where the keypoints put them).
 FREE_PASS_ITERATIONS = 8
 
@@ -101,12 +108,30 @@ def widened_tau_d(gap: float, sigma: float = DEFAULT_SIGMA, tau_d: float = DEFAU
     return reach * reach / (reach * reach + sigma * sigma)
 
 
+def image_reach_frames(grip: NDArray[np.float64], dist: NDArray[np.float64], loose: float = LOOSE_TOL,
+                       run: int = GRIP_RUN) -> NDArray[np.bool_]:
+    """``(T,)`` frames where the image puts the region's keypoint within a hand's reach of the object
+    (``grip`` ``(T,)`` < 0, :func:`~anchorhoi_sim.track.image_contact.grip_score`) on ``run`` consecutive
+    frames, and the contact-free 3D fit has it within ``loose`` m (``dist`` ``(T,)``): the image has no
+    depth to get wrong, the 3D fit rules out a hand in front of or behind the object."""
+    near = (grip < 0) & (dist <= loose)
+    out = np.zeros(len(near), bool)
+    count = 0
+    for t in range(len(near)):
+        count = count + 1 if near[t] else 0
+        if count >= run:
+            out[t - run + 1:t + 1] = True
+    return out
+
+
 def sequence_contacts(model: mujoco.MjModel, qpos: NDArray[np.float64], avatar: RiggedAvatar,
                       object_mesh: trimesh.Trimesh, *, interaction: str | None = "hold",
                       regions: Sequence[str] | None = None, touch_tol: float = TOUCH_TOL,
-                      reach_tol: float = REACH_TOL, **extract) -> tuple[ContactSet, list[RegionEngagement]]:
+                      reach_tol: float = REACH_TOL, grip: dict[str, NDArray[np.float64]] | None = None,
+                      **extract) -> tuple[ContactSet, list[RegionEngagement]]:
     """Contact pairs of every region of the interaction at the frame it reaches the object in the
-    contact-free motion ``qpos`` ``(T, nq)`` (module docstring); ``extract``: options of
+    contact-free motion ``qpos`` ``(T, nq)`` (module docstring); ``grip``: per region the image's grip
+    score ``(T,)`` (:func:`image_reach_frames`); ``extract``: options of
     :func:`~anchorhoi_sim.contacts.extract_contacts` (``num_object_points``, ``seed``, ``sigma``, ``tau_n``)."""
     names = regions_for(interaction, regions)
     hulls = object_hull_geoms(model)
@@ -117,6 +142,10 @@ def sequence_contacts(model: mujoco.MjModel, qpos: NDArray[np.float64], avatar: 
     for r in names:
         dist = region_distances(model, qpos, region_geoms(model, r), hulls)
         t = engagement_frame(dist, touch_tol, reach_tol)
+        if grip is not None and r in grip:
+            seen = np.flatnonzero(image_reach_frames(grip[r], dist))
+            if len(seen) and (t is None or seen[0] < t):
+                t = int(seen[0])
         if t is None:
             found.append(RegionEngagement(r, None, float("nan"), float(dist.min()) if len(dist) else float("nan")))
             continue
@@ -155,7 +184,7 @@ def _first_pairs(model, qpos, dist, t0: int, region: str, avatar, mesh, sigma: f
                                 tau_d=widened_tau_d(float(max(dist[t], 0.0)), sigma, tau_d), **{**extract, **kw})
 
     for t in range(t0, min(t0 + PAIR_SEARCH_FRAMES, len(qpos))):
-        if dist[t] > reach_tol:
+        if dist[t] > max(reach_tol, dist[t0]):
             continue
         cs = at(t)
         if cs.pairs:
@@ -164,11 +193,30 @@ def _first_pairs(model, qpos, dist, t0: int, region: str, avatar, mesh, sigma: f
 
 
 def contact_free_motion(model: mujoco.MjModel, camera, keypoints, masks=None, *, weights=None,
-                        iterations: int = FREE_PASS_ITERATIONS, progress: bool = True) -> NDArray[np.float64]:
+                        iterations: int = FREE_PASS_ITERATIONS, progress: bool = True
+                        ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
     """``(T, nq)`` the contact-free track of a keypoint sequence (``keypoints``: an
-    :class:`~anchorhoi_sim.keypoints.openpose.OpenPoseSequence`), the object following its masks if given."""
+    :class:`~anchorhoi_sim.keypoints.openpose.OpenPoseSequence`), the object following its masks if
+    given, and per hand region the image's grip score ``(T,)`` against the masks (or, without masks,
+    the object's outline at its static pose, valid while it rests)."""
+    from anchorhoi_sim.track.image_contact import grip_score, keypoint_gaps, reach_pixels, static_outlines
     from anchorhoi_sim.track.run import build_problem, track
 
     problem = build_problem(model, camera, keypoints.format, keypoints.xy, keypoints.conf, [], weights,
                             object_masks=masks)
-    return track(problem, iterations=iterations, progress=progress).qpos
+    qpos = track(problem, iterations=iterations, progress=progress).qpos
+    lay = problem.layout
+    if masks is not None:
+        polygons = masks.polygons
+    else:
+        from anchorhoi_sim.track.mask_path import _quat_to_mat
+        from anchorhoi_sim.track.silhouette import convex_points
+
+        oq = problem.static_qpos[lay.object_qpos]
+        polygons = static_outlines(convex_points(model, lay.object_body), oq[:3], _quat_to_mat(oq[3:]),
+                                   problem.K, problem.R, problem.t, problem.T)
+    bodies = {"left_hand": "left_wrist", "right_hand": "right_wrist"}
+    groups = tuple(bodies.values())
+    gaps = keypoint_gaps(problem.kp_xy, problem.kp_conf, problem.keypoint_names, groups, polygons)
+    score = grip_score(gaps, reach_pixels(problem.K, problem.R, problem.t, qpos[:, lay.object_qpos[:3]]))
+    return qpos, {r: score[:, c] for c, r in enumerate(bodies)}

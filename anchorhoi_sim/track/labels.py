@@ -210,14 +210,37 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
     labels = np.ones((problem.T, len(problem.contact_groups)), np.uint8)
     held0 = static_contact_held(problem, start_tol)
     first = engage_frames(problem)
+    grip = image_grip(problem, q_engaged)
     for c in range(labels.shape[1]):
         can = resting if ev.grasp[c] else np.ones(problem.T, bool)
         diff = np.clip(ev.engaged_cost[:, c] - ev.released_cost[:, c] - margin, -margin, 1e12)
         diff = np.where(np.isfinite(diff), diff, 1e12)
+        if grip is not None and ev.grasp[c]:
+            seen = grip[:, c] != 0
+            diff = np.where(seen, np.clip(diff, -margin, margin) + IMAGE_WEIGHT * margin * grip[:, c], diff)
         diff[:first[c]] = 1e12                       # the region had not reached the object yet
         labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty,
                                     start_engaged=bool(held0[c]) and first[c] == 0)
     return labels, ev
+
+
+#: weight of the image's grip evidence against the 3D evidence (in units of ``margin``), where the
+#: object's masks are given: the 3D evidence is clipped to +-margin there, the image's is up to 3 margins.
+IMAGE_WEIGHT = 3.0
+
+
+def image_grip(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """``(T, C)`` grip scores in [-1, 1] (:func:`~anchorhoi_sim.track.image_contact.grip_score`) of the
+    grasping groups from their keypoints and the object's masks, the hand's reach taken at the object's
+    depth in ``qpos`` ``(T, nq)``; ``None`` without masks."""
+    from anchorhoi_sim.track.image_contact import grip_score, keypoint_gaps, reach_pixels
+
+    if problem.object_masks is None:
+        return None
+    gaps = keypoint_gaps(problem.kp_xy, problem.kp_conf, problem.keypoint_names, problem.contact_groups,
+                         problem.object_masks.polygons)
+    reach = reach_pixels(problem.K, problem.R, problem.t, qpos[:, problem.layout.object_qpos[:3]])
+    return grip_score(gaps, reach)
 
 
 def engage_frames(problem: TrackProblem) -> NDArray[np.int_]:

@@ -35,6 +35,18 @@ SWEEP_SIGMAS = (60.0, 20.0, 5.0)
 MOVE_TOL = 0.04
 #: frames: the departure must last this long (a mask corrupted on a frame or two does not move it).
 MIN_MOVE_FRAMES = 3
+#: px per m: the floor row below the floor (hard).
+FLOOR_PX_PER_M = 1e4
+#: px per m and m: the robust pull of the lowest hull point onto the floor above it. A single view
+#: leaves the object's depth along the camera rays, which slope down to the floor, nearly free; an
+#: object on the floor is the likely reading, and the Geman-McClure scale bounds what a lifted one
+#: pays (50 px^2 at most, against the hundreds its outline pays for the depth that would lower it).
+REST_PX_PER_M = 300.0
+REST_SIGMA = 0.05
+#: m per frame: the fastest an object is taken to move (4.5 m/s at 30 fps) when predicting the next frame.
+MAX_SPEED = 0.15
+#: px: a fit whose outline stays this far from its mask (RMS) is not trusted: the pose is held.
+BAD_FIT_PX = 12.0
 
 
 @dataclass(frozen=True)
@@ -87,7 +99,7 @@ def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int
     Gauss-Newton on the outline residuals (:func:`~anchorhoi_sim.track.silhouette.outline_terms`,
     scale 1) through :data:`SWEEP_SIGMAS`, with ``damping`` (px^2 per m^2 and per rad^2) toward the
     start pose (the prediction) and a soft floor row on the lowest of ``points`` (body frame, ``(N, 3)``)."""
-    single = ObjectMasks((masks.polygons[frame],))
+    single = ObjectMasks((masks.polygons[frame],), image_size=masks.image_size)
     p0, R0 = pos.copy(), R.copy()
     for sigma in SWEEP_SIGMAS:
         for _ in range(iterations):
@@ -105,14 +117,18 @@ def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int
             Js = [J, np.sqrt(damping) * np.eye(6)]
             world = points @ R.T + pos
             low = int(np.argmin(world[:, 2]))
-            below = floor_z - world[low, 2]
-            if below > 0:                                       # soft floor (px^2 per mm^2)
-                s = np.sqrt(1e6)
-                rows.append(np.array([s * below]))
-                jrow = np.zeros((1, 6))
-                jrow[0, 2] = -s
-                jrow[0, 3:] = -s * np.cross(world[low] - pos, np.array([0.0, 0.0, 1.0]))
-                Js.append(jrow)
+            clear = world[low, 2] - floor_z
+            jz = np.zeros(6)
+            jz[2] = 1.0
+            jz[3:] = np.cross(world[low] - pos, np.array([0.0, 0.0, 1.0]))
+            if clear < 0:                                       # the floor: hard below it
+                rows.append(np.array([FLOOR_PX_PER_M * clear]))
+                Js.append(FLOOR_PX_PER_M * jz[None])
+            else:                                               # resting on it is the likely depth
+                sig = REST_SIGMA
+                den = np.sqrt(clear * clear + sig * sig)
+                rows.append(np.array([REST_PX_PER_M * sig * clear / den]))
+                Js.append((REST_PX_PER_M * sig ** 3 / den ** 3) * jz[None])
             rr, JJ = np.concatenate(rows), np.concatenate(Js)
             H = JJ.T @ JJ + 1e-6 * np.eye(6)
             step = -np.linalg.solve(H, JJ.T @ rr)
@@ -121,6 +137,16 @@ def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int
             if np.linalg.norm(step[:3]) < 1e-4 and np.linalg.norm(step[3:]) < 1e-3:
                 break
     return pos, R
+
+
+def outline_rms(points: NDArray[np.float64], masks: ObjectMasks, frame: int, pos: NDArray[np.float64],
+                R: NDArray[np.float64], K: NDArray[np.float64], Rc: NDArray[np.float64],
+                tc: NDArray[np.float64]) -> float:
+    """px: RMS distance of the object's projected outline at a pose to frame ``frame``'s mask."""
+    terms = outline_terms(points, ObjectMasks((masks.polygons[frame],), image_size=masks.image_size), pos[None], R.reshape(1, 9), K, Rc, tc,
+                          1.0, 1e6, False)
+    n = len(terms.idx[0])
+    return float(np.sqrt(np.mean(terms.r[0, :n] ** 2))) if n else float("inf")
 
 
 def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos: NDArray[np.float64],
@@ -138,10 +164,16 @@ def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos:
     for t in range(T):
         if observed[t]:
             pred = pos + velocity * (t - last if last is not None else 0)
-            new, R = fit_pose_to_mask(points, masks, t, pred, R, K, Rc, tc, floor_z=floor_z)
-            if last is not None:
-                velocity = (new - pos) / (t - last)
-            pos, last = new, t
+            new, R_new = fit_pose_to_mask(points, masks, t, pred, R, K, Rc, tc, floor_z=floor_z)
+            if outline_rms(points, masks, t, new, R_new, K, Rc, tc) <= BAD_FIT_PX:
+                if last is not None:
+                    velocity = (new - pos) / (t - last)
+                    speed = float(np.linalg.norm(velocity))
+                    if speed > MAX_SPEED:
+                        velocity *= MAX_SPEED / speed
+                pos, R, last = new, R_new, t
+            else:
+                velocity = np.zeros(3)
         P[t], Q[t] = pos, _mat_to_quat(R)
     first = int(np.argmax(observed)) if observed.any() else 0
     away = observed & (np.linalg.norm(P - P[first], axis=1) > move_tol)

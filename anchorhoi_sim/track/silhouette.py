@@ -12,7 +12,8 @@ with ``J_i = jacp - [x_i - x_body]_x jacr`` from ``mj_jacBody`` of the object. T
 the object's image position and its apparent size, hence its depth; both directions are constrained
 (a too-small object has outline vertices inside the mask, pushed out; a too-large one, outside).
 Convex hulls on both sides keep the comparison consistent for non-convex objects and make a hand
-occluding part of the object move the mask outline only where the hand crosses it.
+occluding part of the object move the mask outline only where the hand crosses it. Outline vertices
+that project past the image's edge are not measured: there the mask is cut off by the frame.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ class ObjectMasks:
 
     polygons: tuple[NDArray[np.float64] | None, ...]
     source: str = ""
+    image_size: tuple[int, int] | None = None      # (width, height) px: outline vertices outside are unseen
 
     @property
     def observed(self) -> NDArray[np.bool_]:
@@ -147,7 +149,7 @@ def read_object_masks(directory: str | Path, frames: int, camera) -> ObjectMasks
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         for path, poly in zip(frame_of, pool.map(outline_of, frame_of)):
             polygons[frame_of[path]] = poly
-    return ObjectMasks(tuple(polygons), str(root))
+    return ObjectMasks(tuple(polygons), str(root), (int(camera.width), int(camera.height)))
 
 
 def batched_sdf(edges: PolygonEdges, pts: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -223,8 +225,12 @@ def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDA
         if masks.polygons[f] is None or len(keep) < 3:
             idx.append(np.zeros(0, dtype=int))
             continue
-        hull = cv2.convexHull(u[f, keep].astype(np.float32), returnPoints=False).reshape(-1)
-        idx.append(keep[hull])
+        hull = keep[cv2.convexHull(u[f, keep].astype(np.float32), returnPoints=False).reshape(-1)]
+        if masks.image_size is not None:     # past the image's edge the mask is cut off: not measured
+            W, H = masks.image_size
+            seen = (u[f, hull, 0] >= 0) & (u[f, hull, 0] <= W) & (u[f, hull, 1] >= 0) & (u[f, hull, 1] <= H)
+            hull = hull[seen]
+        idx.append(hull)
     M = max((len(i) for i in idx), default=0)
     sel = np.zeros((T, max(M, 1)), dtype=int)              # padding repeats point 0, never read
     for f, i in enumerate(idx):
