@@ -7,6 +7,9 @@
   viewer (needs a display), or an offscreen mp4.
 
 Bad input (malformed run, unknown threshold, bad target path) is one line and exit 2, with nothing written.
+Every path argument is made absolute against the working directory the command was started in, before
+anything is opened, and nothing changes the working directory afterwards: a relative ``RUN`` always
+means the run under the caller's directory.
 """
 
 from __future__ import annotations
@@ -16,6 +19,16 @@ import argparse
 from anchorhoi_sim.cli import bounded
 
 _positive_int = bounded(int, 1)
+
+
+def _absolute_paths(args: argparse.Namespace, *names: str) -> None:
+    """Replace the path arguments ``names`` of ``args`` (those given) by absolute paths."""
+    from anchorhoi_sim.run_dir import absolute
+
+    for name in names:
+        value = getattr(args, name, None)
+        if value:
+            setattr(args, name, absolute(value))
 
 
 def _summary(report: dict) -> str:
@@ -33,6 +46,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     from anchorhoi_sim.physics.checks import run_checks
     from anchorhoi_sim.run_dir import REPLAY_VIDEO, open_run
 
+    _absolute_paths(args, "run", "config")
     thresholds = load_thresholds(args.config)
     run = open_run(args.run)
     report = run_checks(run, thresholds, progress=True)
@@ -51,6 +65,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from anchorhoi_sim.export import check_target, export_run
     from anchorhoi_sim.run_dir import open_run
 
+    _absolute_paths(args, "run", "out")
     check_target(args.format, args.out, args.overwrite)
     run = open_run(args.run)
     path = export_run(run, args.format, args.out, overwrite=args.overwrite, progress=True)
@@ -63,6 +78,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from anchorhoi_sim.viewer.replay import has_display, launch_viewer, render_video
     from anchorhoi_sim.errors import InputError
 
+    _absolute_paths(args, "run", "video")
     run = open_run(args.run)
     if args.video:
         info = render_video(run, args.video, width=args.width, height=args.height, camera=args.camera,

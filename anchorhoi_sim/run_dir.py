@@ -73,19 +73,25 @@ class Run:
         return [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, b) for b in self.motion.body_names]
 
 
-def load_scene(scene_xml: Path) -> mujoco.MjModel:
-    """Compile ``scene_xml`` (from a neutral working directory); failures are one-line InputErrors."""
+def load_scene(scene_xml: str | os.PathLike[str]) -> mujoco.MjModel:
+    """Compile ``scene_xml``; failures are one-line InputErrors.
+
+    The path is made absolute against the current working directory first, and MuJoCo resolves
+    the scene's asset paths against the scene file's own directory, so neither depends on (nor
+    changes) the working directory.
+    """
+    scene_xml = absolute(scene_xml)
     if not scene_xml.is_file():
         raise InputError(scene_xml, "scene not found (expected RUN/scene/scene.xml)")
-    here = os.getcwd()
     try:
-        os.chdir(tempfile.gettempdir())
-        model = mujoco.MjModel.from_xml_path(str(scene_xml.resolve()))
+        return mujoco.MjModel.from_xml_path(str(scene_xml))
     except (ValueError, RuntimeError) as exc:
         raise InputError(scene_xml, f"MuJoCo cannot load it: {' '.join(str(exc).split())}") from None
-    finally:
-        os.chdir(here)
-    return model
+
+
+def absolute(path: str | os.PathLike[str]) -> Path:
+    """``path`` made absolute against the current working directory (``..`` folded, symlinks kept)."""
+    return Path(os.path.abspath(path))
 
 
 def _read_motion(path: Path) -> Motion:
@@ -126,8 +132,11 @@ def check_consistent(model: mujoco.MjModel, motion: Motion, motion_file: Path, s
 
 
 def open_run(path: str | os.PathLike[str]) -> Run:
-    """Open ``RUN/``: compile the scene, read the motion and check that they belong together."""
-    root = Path(path)
+    """Open ``RUN/``: compile the scene, read the motion and check that they belong together.
+
+    ``path`` is made absolute once, here; every path of the returned :class:`Run` is absolute.
+    """
+    root = absolute(path)
     if not root.is_dir():
         raise InputError(root, "run directory not found")
     scene_xml = root / SCENE_DIR / SCENE_FILE
@@ -137,7 +146,7 @@ def open_run(path: str | os.PathLike[str]) -> Run:
     motion = _read_motion(motion_file)
     model = load_scene(scene_xml)
     check_consistent(model, motion, motion_file, scene_xml)
-    return Run(root.absolute(), model, motion)
+    return Run(root, model, motion)
 
 
 def _umask() -> int:
