@@ -1,7 +1,8 @@
 """``anchorhoi-sim check | export | replay RUN``: commands that read a run directory.
 
 * ``check RUN [--config thresholds.json] [--video]``: physics report -> RUN/report.json, RUN/report.html
-  (and RUN/replay.mp4 with ``--video``). Exit 0 when every check passes, 1 when one fails.
+  (and RUN/replay.mp4 with ``--video``). Exit 0 when every evaluated check passes, 1 when one fails; a
+  check with nothing to measure on the run is printed NOT EVALUATED and counts neither way.
 * ``export RUN --format FMT --out PATH``: robotics / graphics formats (see :mod:`anchorhoi_sim.export`).
 * ``replay RUN [--video out.mp4] [--overlay] [--width W --height H] [--camera NAME]``: interactive
   viewer (needs a display), or an offscreen mp4.
@@ -31,19 +32,10 @@ def _absolute_paths(args: argparse.Namespace, *names: str) -> None:
             setattr(args, name, absolute(value))
 
 
-def _summary(report: dict) -> str:
-    lines = [f"{'check':<26} {'result':<6} {'value':>12}  limit"]
-    for name, c in report["checks"].items():
-        v = "n/a" if c["value"] is None else f"{c['value']:.4g}"
-        lines.append(f"{name:<26} {'PASS' if c['passed'] else 'FAIL':<6} {v:>12}  {c['comparison']} "
-                     f"{c['threshold']:g} {c['unit']}")
-    lines.append("PASS" if report["passed"] else "FAIL: " + ", ".join(report["failed"]))
-    return "\n".join(lines)
-
-
 def cmd_check(args: argparse.Namespace) -> int:
     from anchorhoi_sim.physics import load_thresholds, write_report
     from anchorhoi_sim.physics.checks import run_checks
+    from anchorhoi_sim.physics.report import summary_table
     from anchorhoi_sim.run_dir import REPLAY_VIDEO, open_run
 
     _absolute_paths(args, "run", "config")
@@ -56,7 +48,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         info = render_video(run, run.path / REPLAY_VIDEO, overlay=True, overwrite=True, progress=True)
         print(f"wrote {info.path} ({info.frames} frames, {info.width}x{info.height})")
     j, h = write_report(run.path, report)
-    print(_summary(report))
+    print(summary_table(report))
     print(f"wrote {j}\nwrote {h}")
     return 0 if report["passed"] else 1
 
@@ -97,7 +89,9 @@ def register(subparsers) -> None:
 
     c = subparsers.add_parser("check", help="physics report of a run (penetration, contact, skating, dynamics)",
                               description="Measure a run's physical plausibility and write RUN/report.json and "
-                              "RUN/report.html. Exit status 0 = all checks pass, 1 = a check fails, 2 = bad input.")
+                              "RUN/report.html. Exit status 0 = every evaluated check passes, 1 = a check fails, "
+                              "2 = bad input; a check with nothing to measure on the run is NOT EVALUATED and "
+                              "counts neither way.")
     c.add_argument("run", metavar="RUN", help="run directory (motion.npz + scene/)")
     c.add_argument("--config", metavar="THRESHOLDS.json",
                    help="JSON object overriding pass/fail thresholds (see anchorhoi_sim/physics/config.py)")

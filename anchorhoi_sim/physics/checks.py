@@ -1,19 +1,51 @@
 """Run every physics check on a run and collect a JSON-ready report (``RUN/report.json``).
 
-Report layout::
+Report layout (``version`` 2)::
 
-    {"format": "anchorhoi_sim.report", "version": 1, "run": ..., "frames": T, "fps": ..., "passed": bool,
-     "failed": [check names],
-     "checks": {name: {"passed", "value", "threshold", "comparison" ("<=" | ">="), "unit",
-                       "frame" (worst frame or null), "detail": {...}, "description"}},
+    {"format": "anchorhoi_sim.report", "version": 2, "run": ..., "frames": T, "fps": ..., "passed": bool,
+     "failed": [check names], "not_evaluated": [check names],
+     "checks": {name: {"status" ("pass" | "fail" | "not_evaluated"), "passed" (bool, null when not
+                       evaluated), "reason" (why not evaluated, else null), "value", "threshold",
+                       "comparison" ("<=" | ">="), "unit", "frame" (worst frame or null), "detail": {...},
+                       "description"}},
      "metrics": {...more numbers...}, "per_frame": {series name: [T values]},
      "sampled": {"volume_frames": [...], "penetration_volume_cm3": [...]},
      "definitions": {...}, "thresholds": {...}, "units": ..., "timings_s": {...}}
 
+Version 2 added ``status``, ``reason`` and ``not_evaluated``; version-1 readers of ``passed`` and
+``failed`` keep working (``passed`` is null only where the check was not evaluated).
+
 Check names: human_object_penetration, penetration_volume, human_floor_penetration,
-object_floor_penetration, self_penetration, contact_labels, anchor_contacts (only with
-RUN/contacts.json), foot_skating, joint_limits, human_jitter, object_jitter, root_residual,
-object_residual, object_drift.
+object_floor_penetration, self_penetration, contact_labels, anchor_contacts, foot_skating,
+joint_limits, human_jitter, object_jitter, root_residual, object_residual, object_drift. Every
+report holds all of them.
+
+**Not evaluated.** A check whose quantity is undefined on a run (nothing to measure) is reported
+``not_evaluated`` with its reason, never as a pass; a small value that was measured is a pass. Per
+check (the object body with a mesh and a free joint is guaranteed by :func:`anchorhoi_sim.run_dir.open_run`):
+
+* human_object_penetration, human_floor_penetration: the scene has no human skin (``*_vis``) mesh;
+* penetration_volume: no human skin mesh or no object collision hull;
+* object_floor_penetration: the object has no vertices;
+* self_penetration: no pair of human collision geoms is allowed to collide;
+* contact_labels: the motion has no contact group, none of its groups names a human body of the
+  scene, or no (frame, group) sample is labelled in contact or measured touching: agreement is then
+  about contact events of which there are none;
+* anchor_contacts: no ``RUN/contacts.json``, no pair on a body of the scene, or no frame where a
+  pair is engaged (its body's contact label is 1);
+* foot_skating: no ``left/right_foot`` joint, fewer than 2 frames, or no foot ever lower than
+  ``skate_height_m``: skating is the sliding of a planted foot, and no foot is ever planted;
+* joint_limits: no limited hinge or slide joint;
+* human_jitter, object_jitter: fewer than 3 frames (no second difference);
+* root_residual, object_residual: fewer than 3 frames (no acceleration), no free joint, or (object)
+  no mass;
+* object_drift: fewer than 2 frames (nothing is simulated). An untouched object that rests is
+  evaluated: the simulation then tests that its tracked pose is supported (a hovering box falls).
+
+**Verdict.** ``passed`` is true when every evaluated check passes and at least one was evaluated.
+A check that could not be evaluated neither passes nor fails the run: it depends on what the run
+holds (a run tracked without ``contacts.json`` has no anchor pairs), not on its physics; the
+summary line names it next to the verdict.
 """
 
 from __future__ import annotations
@@ -33,11 +65,11 @@ from anchorhoi_sim.physics.floor import floor_penetration
 from anchorhoi_sim.physics.penetration import human_object_distances, penetration_volume, self_penetration
 from anchorhoi_sim.physics.simulate import simulate_object
 from anchorhoi_sim.physics.skating import DEFINITION as SKATING_DEFINITION
-from anchorhoi_sim.physics.skating import foot_skating
+from anchorhoi_sim.physics.skating import TOES, foot_skating
 from anchorhoi_sim.physics.surfaces import HumanSurface, human_pieces, object_hulls, object_surface, trajectory
 
 FORMAT = "anchorhoi_sim.report"
-VERSION = 1
+VERSION = 2
 
 DEFINITIONS = {
     "human_object_penetration": "Deepest human skin vertex (visual pieces, full resolution, posed by the body "
@@ -69,19 +101,35 @@ DEFINITIONS = {
 
 @dataclass
 class Check:
+    """One check's outcome; ``passed`` is None when it was not evaluated (``reason`` says why)."""
+
     name: str
-    passed: bool
+    passed: bool | None
     value: float | None
     threshold: float
     unit: str
     comparison: str = "<="
     frame: int | None = None
     detail: dict = field(default_factory=dict)
+    reason: str | None = None
+
+    @property
+    def status(self) -> str:
+        """``"pass"``, ``"fail"`` or ``"not_evaluated"``."""
+        if self.passed is None:
+            return "not_evaluated"
+        return "pass" if self.passed else "fail"
 
     def as_dict(self) -> dict:
-        return {"passed": bool(self.passed), "value": _num(self.value), "threshold": _num(self.threshold),
+        return {"status": self.status, "passed": None if self.passed is None else bool(self.passed),
+                "reason": self.reason, "value": _num(self.value), "threshold": _num(self.threshold),
                 "comparison": self.comparison, "unit": self.unit, "frame": self.frame,
                 "detail": _clean(self.detail), "description": DEFINITIONS.get(self.name, "")}
+
+
+def not_evaluated(name: str, threshold: float, unit: str, reason: str, comparison: str = "<=", **detail) -> Check:
+    """A check with nothing to measure on this run (``reason``: why, one short clause)."""
+    return Check(name, None, None, threshold, unit, comparison, None, detail, reason)
 
 
 def _num(x: float | None, digits: int = 6) -> float | None:
@@ -123,7 +171,7 @@ def joint_limit_violation(model: mujoco.MjModel, qpos: NDArray[np.float64]) -> t
     worst = np.zeros(T)
     names = [""] * T
     for j in range(model.njnt):
-        if int(model.jnt_type[j]) not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE) or not model.jnt_limited[j]:
+        if not _limited(model, j):
             continue
         lo, hi = model.jnt_range[j]
         q = qpos[:, model.jnt_qposadr[j]]
@@ -160,38 +208,61 @@ def run_checks(run, thresholds: Thresholds, progress: bool = False) -> dict:
     checks: list[Check] = []
     per_frame: dict[str, list] = {}
     metrics: dict[str, object] = {}
+    skin = human.num_vertices > 0
+    no_skin = "the scene has no human skin mesh (<body>_vis geoms)"
 
     # --- penetration (full meshes)
     hod = human_object_distances(model, traj, human, obj, th.support_distance_m, progress)
     t_deep = int(np.argmax(hod.depth))
-    checks.append(_le("human_object_penetration", 1000 * hod.depth.max(), th.max_human_object_penetration_mm, "mm",
-                      t_deep, body=hod.deepest_body[t_deep], frames_penetrating=int((hod.depth > 0).sum())))
+    if skin:
+        checks.append(_le("human_object_penetration", 1000 * hod.depth.max(), th.max_human_object_penetration_mm,
+                          "mm", t_deep, body=hod.deepest_body[t_deep], frames_penetrating=int((hod.depth > 0).sum())))
+    else:
+        checks.append(not_evaluated("human_object_penetration", th.max_human_object_penetration_mm, "mm", no_skin))
     per_frame["human_object_penetration_mm"] = _series(hod.depth, 1000)
     per_frame["human_object_min_distance_mm"] = _series(hod.min_distance, 1000)
     lap("penetration_mesh")
 
     step = int(th.volume_every_n_frames)
     vframes = sorted(set(range(0, T, step)) | {t_deep})
-    vol = penetration_volume(traj, human, hulls, vframes, progress)
-    k = int(np.argmax(vol)) if len(vol) else 0
-    checks.append(_le("penetration_volume", 1e6 * float(vol.max()) if len(vol) else 0.0, th.max_penetration_volume_cm3,
-                      "cm3", vframes[k] if len(vol) else None, sampled_frames=len(vframes)))
+    if skin and hulls:
+        vol = penetration_volume(traj, human, hulls, vframes, progress)
+        k = int(np.argmax(vol))
+        checks.append(_le("penetration_volume", 1e6 * float(vol.max()), th.max_penetration_volume_cm3, "cm3",
+                          vframes[k], sampled_frames=len(vframes)))
+    else:
+        vframes, vol = [], np.zeros(0)
+        checks.append(not_evaluated("penetration_volume", th.max_penetration_volume_cm3, "cm3",
+                                    no_skin if not skin else "the object has no collision hulls (object_hull_NN)"))
     lap("penetration_volume")
 
     fl = floor_penetration(traj, human, obj, body_names)
     th_ = int(np.argmax(fl.human_depth))
-    checks.append(_le("human_floor_penetration", 1000 * fl.human_depth.max(), th.max_human_floor_penetration_mm, "mm",
-                      th_, body=fl.human_lowest_body[th_], lowest_height_mm=1000 * float(fl.human_lowest.min())))
+    if skin:
+        checks.append(_le("human_floor_penetration", 1000 * fl.human_depth.max(), th.max_human_floor_penetration_mm,
+                          "mm", th_, body=fl.human_lowest_body[th_],
+                          lowest_height_mm=1000 * float(fl.human_lowest.min())))
+    else:
+        checks.append(not_evaluated("human_floor_penetration", th.max_human_floor_penetration_mm, "mm", no_skin))
     to_ = int(np.argmax(fl.object_depth))
-    checks.append(_le("object_floor_penetration", 1000 * fl.object_depth.max(), th.max_object_floor_penetration_mm,
-                      "mm", to_, lowest_height_mm=1000 * float(fl.object_lowest.min())))
+    if len(obj.vertices):
+        checks.append(_le("object_floor_penetration", 1000 * fl.object_depth.max(),
+                          th.max_object_floor_penetration_mm, "mm", to_,
+                          lowest_height_mm=1000 * float(fl.object_lowest.min())))
+    else:
+        checks.append(not_evaluated("object_floor_penetration", th.max_object_floor_penetration_mm, "mm",
+                                    "the object has no mesh vertices"))
     per_frame["human_floor_penetration_mm"] = _series(fl.human_depth, 1000)
     per_frame["object_floor_penetration_mm"] = _series(fl.object_depth, 1000)
 
     sp = self_penetration(model, motion.qpos, human_ids, progress)
     ts = int(np.argmax(sp.depth))
-    checks.append(_le("self_penetration", 1000 * sp.depth.max(), th.max_self_penetration_mm, "mm", ts,
-                      pair=sp.pair[ts], pairs_tested=sp.num_pairs))
+    if sp.num_pairs:
+        checks.append(_le("self_penetration", 1000 * sp.depth.max(), th.max_self_penetration_mm, "mm", ts,
+                          pair=sp.pair[ts], pairs_tested=sp.num_pairs))
+    else:
+        checks.append(not_evaluated("self_penetration", th.max_self_penetration_mm, "mm",
+                                    "no pair of human collision geoms is allowed to collide"))
     per_frame["self_penetration_mm"] = _series(sp.depth, 1000)
     lap("floor_self")
 
@@ -199,26 +270,11 @@ def run_checks(run, thresholds: Thresholds, progress: bool = False) -> dict:
     cd = th.contact_distance_mm / 1000.0
     cs = contact_mod.contact_summary(hod, motion.contact_names, motion.contact_labels, cd)
     metrics["contact_ratio"] = cs.contact_ratio
-    if cs.label_agreement is None:
-        checks.append(Check("contact_labels", True, None, th.min_contact_label_agreement_frac, "fraction", ">=",
-                            None, {"note": "no contact groups in the motion"}))
-    else:
-        checks.append(Check("contact_labels", cs.label_agreement >= th.min_contact_label_agreement_frac,
-                            cs.label_agreement, th.min_contact_label_agreement_frac, "fraction", ">=", None,
-                            {"groups": list(motion.contact_names), "mismatched_frames": cs.mismatched_frames,
-                             "contact_ratio": cs.contact_ratio}))
+    checks.append(_contact_labels_check(cs, motion.contact_names, th.min_contact_label_agreement_frac))
     for c, g in enumerate(motion.contact_names):
         per_frame[f"contact_distance_mm/{g}"] = _series(cs.group_distance[:, c], 1000)
         per_frame[f"contact_label/{g}"] = [int(v) for v in motion.contact_labels[:, c]]
-    if run.contacts_file is not None:
-        from anchorhoi_sim.contacts import read_contacts
-
-        contacts = read_contacts(run.contacts_file)
-        ids = {name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name in motion.body_names}
-        ad = contact_mod.anchor_distances(traj, contacts, ids, obj_id, motion.contact_names, motion.contact_labels)
-        checks.append(_le("anchor_contacts", 1000 * ad.mean_engaged, th.max_anchor_distance_mm, "mm", None,
-                          pairs=len(ad.bodies), max_engaged_mm=1000 * ad.max_engaged))
-        per_frame["anchor_distance_mm"] = _series(ad.per_frame_mean, 1000)
+    checks.append(_anchor_check(run, traj, obj_id, th.max_anchor_distance_mm, per_frame))
     lap("contact")
 
     # --- skating, limits, jitter
@@ -226,31 +282,53 @@ def run_checks(run, thresholds: Thresholds, progress: bool = False) -> dict:
              for n in ("left_ankle", "right_ankle", "left_foot", "right_foot") if n in motion.body_names}
     sk = foot_skating(named, fps, ankle_height=th.skate_ankle_height_m, toe_height=th.skate_toe_height_m,
                       skate_height=th.skate_height_m, skate_speed=th.skate_speed_m_s)
-    checks.append(_le("foot_skating", sk.ratio, th.max_skate_ratio_frac, "fraction", None,
-                      omomo_foot_sliding_mm=sk.omomo_sliding_mm, per_joint_mm=sk.per_joint_mm,
-                      mean_skate_speed_m_s=sk.mean_speed))
+    feet = [named[n] for n in TOES if n in named]
+    planted = int(np.any([p[:, 2] < th.skate_height_m for p in feet], axis=0).sum()) if feet else 0
+    if not feet:
+        checks.append(not_evaluated("foot_skating", th.max_skate_ratio_frac, "fraction",
+                                    "the motion has no left_foot / right_foot joint"))
+    elif T < 2:
+        checks.append(not_evaluated("foot_skating", th.max_skate_ratio_frac, "fraction",
+                                    "fewer than 2 frames: no foot speed"))
+    elif not planted:
+        checks.append(not_evaluated("foot_skating", th.max_skate_ratio_frac, "fraction",
+                                    f"no foot is ever lower than skate_height_m ({th.skate_height_m:g} m): "
+                                    "no planted foot to skate",
+                                    lowest_foot_m=float(min(p[:, 2].min() for p in feet))))
+    else:
+        checks.append(_le("foot_skating", sk.ratio, th.max_skate_ratio_frac, "fraction", None,
+                          omomo_foot_sliding_mm=sk.omomo_sliding_mm, per_joint_mm=sk.per_joint_mm,
+                          mean_skate_speed_m_s=sk.mean_speed, planted_frames=planted))
     per_frame["foot_skating"] = [int(v) for v in sk.skating_frames]
 
     jl, jl_names = joint_limit_violation(model, motion.qpos)
     tj = int(np.argmax(jl))
-    checks.append(_le("joint_limits", float(np.rad2deg(jl.max())), th.max_joint_limit_violation_deg, "deg", tj,
-                      joint=jl_names[tj], frames_violating=int((jl > 1e-9).sum())))
+    if any(_limited(model, j) for j in range(model.njnt)):
+        checks.append(_le("joint_limits", float(np.rad2deg(jl.max())), th.max_joint_limit_violation_deg, "deg", tj,
+                          joint=jl_names[tj], frames_violating=int((jl > 1e-9).sum())))
+    else:
+        checks.append(not_evaluated("joint_limits", th.max_joint_limit_violation_deg, "deg",
+                                    "the scene has no limited hinge or slide joint"))
     per_frame["joint_limit_violation_deg"] = _series(np.rad2deg(jl))
 
     acc_h = accelerations(traj.xpos[:, human_ids], fps)
     acc_o = accelerations(traj.xpos[:, obj_id], fps)
+    few = "fewer than 3 frames: no second difference"
     if acc_h.size:
         th_i = np.unravel_index(int(np.argmax(acc_h)), acc_h.shape)
         checks.append(_le("human_jitter", float(acc_h.max()), th.max_human_acceleration_m_s2, "m/s^2",
                           int(th_i[0]) + 1, body=motion.body_names[int(th_i[1])], mean_m_s2=float(acc_h.mean())))
+        per_frame["human_max_acceleration_m_s2"] = [None] + _series(acc_h.max(axis=1)) + [None]
+    else:
+        checks.append(not_evaluated("human_jitter", th.max_human_acceleration_m_s2, "m/s^2",
+                                    few if T < 3 else "the motion has no human body"))
+    if acc_o.size:
         to_i = int(np.argmax(acc_o))
         checks.append(_le("object_jitter", float(acc_o.max()), th.max_object_acceleration_m_s2, "m/s^2", to_i + 1,
                           mean_m_s2=float(acc_o.mean())))
-        per_frame["human_max_acceleration_m_s2"] = [None] + _series(acc_h.max(axis=1)) + [None]
         per_frame["object_acceleration_m_s2"] = [None] + _series(acc_o) + [None]
     else:
-        for name, thr in (("human_jitter", th.max_human_acceleration_m_s2), ("object_jitter", th.max_object_acceleration_m_s2)):
-            checks.append(Check(name, True, None, thr, "m/s^2", "<=", None, {"note": "fewer than 3 frames"}))
+        checks.append(not_evaluated("object_jitter", th.max_object_acceleration_m_s2, "m/s^2", few))
     lap("skating_limits_jitter")
 
     # --- dynamics
@@ -258,24 +336,41 @@ def run_checks(run, thresholds: Thresholds, progress: bool = False) -> dict:
     res = residual_wrenches(model, traj, human, obj, hod, root, obj_id, mu=th.friction_coefficient,
                             support_distance=th.support_distance_m, progress=progress)
     rf = res.root_force_frac
-    checks.append(_le("root_residual", float(rf.mean()), th.max_root_residual_force_frac, "fraction of m g",
-                      int(np.argmax(rf)), max_frac=float(rf.max()), mean_torque_n_m=float(res.root_torque.mean()),
-                      max_torque_n_m=float(res.root_torque.max()), human_weight_n=res.human_weight,
-                      mean_required_root_force_frac=float((res.root_force_required / res.human_weight).mean())))
+    no_acc = "fewer than 3 frames: no acceleration" if T < 3 else None
+    if no_acc or not _has_free_joint(model, root):
+        checks.append(not_evaluated("root_residual", th.max_root_residual_force_frac, "fraction of m g",
+                                    no_acc or "the human root has no free joint"))
+    else:
+        checks.append(_le("root_residual", float(rf.mean()), th.max_root_residual_force_frac, "fraction of m g",
+                          int(np.argmax(rf)), max_frac=float(rf.max()), mean_torque_n_m=float(res.root_torque.mean()),
+                          max_torque_n_m=float(res.root_torque.max()), human_weight_n=res.human_weight,
+                          mean_required_root_force_frac=float((res.root_force_required / res.human_weight).mean())))
     of = res.object_force_frac
-    checks.append(_le("object_residual", float(of.mean()), th.max_object_residual_force_frac, "fraction of m g",
-                      int(np.argmax(of)), max_frac=float(of.max()), mean_torque_n_m=float(res.object_torque.mean()),
-                      object_weight_n=res.object_weight))
+    object_free = _has_free_joint(model, obj_id)
+    if no_acc or not object_free or res.object_weight <= 0:
+        checks.append(not_evaluated("object_residual", th.max_object_residual_force_frac, "fraction of m g",
+                                    no_acc or ("the object has no free joint" if not object_free
+                                               else "the object has no mass")))
+    else:
+        checks.append(_le("object_residual", float(of.mean()), th.max_object_residual_force_frac, "fraction of m g",
+                          int(np.argmax(of)), max_frac=float(of.max()), mean_torque_n_m=float(res.object_torque.mean()),
+                          object_weight_n=res.object_weight))
     per_frame["root_residual_force_frac"] = _series(rf)
     per_frame["object_residual_force_frac"] = _series(of)
     lap("dynamics")
 
-    drift = simulate_object(model, motion.qpos, fps, human_ids, obj_id, progress)
-    td = int(np.argmax(drift.position))
-    checks.append(_le("object_drift", 100 * drift.max_position, th.max_object_drift_cm, "cm", td,
-                      final_cm=100 * drift.final_position, max_angle_deg=float(np.rad2deg(drift.angle.max())),
-                      sim_timestep_s=drift.timestep, sim_steps=drift.steps))
-    per_frame["object_drift_cm"] = _series(drift.position, 100)
+    drift = None
+    if T < 2 or not object_free:
+        checks.append(not_evaluated("object_drift", th.max_object_drift_cm, "cm",
+                                    "fewer than 2 frames: nothing to simulate" if T < 2
+                                    else "the object has no free joint to simulate"))
+    else:
+        drift = simulate_object(model, motion.qpos, fps, human_ids, obj_id, progress)
+        td = int(np.argmax(drift.position))
+        checks.append(_le("object_drift", 100 * drift.max_position, th.max_object_drift_cm, "cm", td,
+                          final_cm=100 * drift.final_position, max_angle_deg=float(np.rad2deg(drift.angle.max())),
+                          sim_timestep_s=drift.timestep, sim_steps=drift.steps))
+        per_frame["object_drift_cm"] = _series(drift.position, 100)
     lap("simulation")
 
     metrics.update({
@@ -283,13 +378,13 @@ def run_checks(run, thresholds: Thresholds, progress: bool = False) -> dict:
         "human_vertices": human.num_vertices, "object_vertices": int(len(obj.vertices)),
         "object_faces": int(len(obj.faces)), "object_hulls": len(hulls),
         "omomo_foot_sliding_mm": sk.omomo_sliding_mm, "mean_skate_speed_m_s": sk.mean_speed,
-        "object_drift_final_cm": 100 * drift.final_position,
+        "object_drift_final_cm": 100 * drift.final_position if drift is not None else None,
         "mean_human_acceleration_m_s2": float(acc_h.mean()) if acc_h.size else None,
     })
-    failed = [c.name for c in checks if not c.passed]
+    passed, failed, skipped = verdict(checks)
     return {
         "format": FORMAT, "version": VERSION, "run": str(run.path), "frames": T, "fps": fps,
-        "passed": not failed, "failed": failed,
+        "passed": passed, "failed": failed, "not_evaluated": skipped,
         "checks": {c.name: c.as_dict() for c in checks},
         "metrics": _clean(metrics),
         "per_frame": per_frame,
@@ -298,3 +393,60 @@ def run_checks(run, thresholds: Thresholds, progress: bool = False) -> dict:
         "units": "lengths in the unit named by each key (mm, cm, cm3); world Z-up, floor z = 0; SI otherwise",
         "timings_s": timings,
     }
+
+
+def verdict(checks: list[Check]) -> tuple[bool, list[str], list[str]]:
+    """(passed, failed names, not-evaluated names): passed when no evaluated check fails and one was evaluated."""
+    failed = [c.name for c in checks if c.status == "fail"]
+    skipped = [c.name for c in checks if c.status == "not_evaluated"]
+    return not failed and len(skipped) < len(checks), failed, skipped
+
+
+def _limited(model: mujoco.MjModel, j: int) -> bool:
+    return (int(model.jnt_type[j]) in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
+            and bool(model.jnt_limited[j]))
+
+
+def _has_free_joint(model: mujoco.MjModel, body: int) -> bool:
+    j = int(model.body_jntadr[body]) if 0 <= body < model.nbody else -1
+    return j >= 0 and int(model.jnt_type[j]) == mujoco.mjtJoint.mjJNT_FREE
+
+
+def _contact_labels_check(cs: contact_mod.ContactSummary, groups: tuple[str, ...], threshold: float) -> Check:
+    """contact_labels: agreement of the measured touch state with the labels (not evaluated rules: module docstring)."""
+    name, unit = "contact_labels", "fraction"
+    if not groups:
+        return not_evaluated(name, threshold, unit, "the motion has no contact groups", ">=")
+    unknown = [g for g, ok in zip(groups, cs.measurable) if not ok]
+    if cs.label_agreement is None:
+        return not_evaluated(name, threshold, unit, "no contact group names a human body of the scene", ">=",
+                             groups=list(groups))
+    if cs.events == 0:
+        return not_evaluated(name, threshold, unit, "no frame is labelled in contact and none is measured touching",
+                             ">=", groups=list(groups), contact_ratio=cs.contact_ratio)
+    return Check(name, cs.label_agreement >= threshold, cs.label_agreement, threshold, unit, ">=", None,
+                 {"groups": list(groups), "mismatched_frames": cs.mismatched_frames, "contact_ratio": cs.contact_ratio,
+                  "contact_samples": cs.events, **({"unmeasured_groups": unknown} if unknown else {})})
+
+
+def _anchor_check(run, traj, obj_id: int, threshold: float, per_frame: dict[str, list]) -> Check:
+    """anchor_contacts from ``RUN/contacts.json`` (not evaluated rules: module docstring)."""
+    name, unit = "anchor_contacts", "mm"
+    if run.contacts_file is None:
+        return not_evaluated(name, threshold, unit, "no RUN/contacts.json")
+    from anchorhoi_sim.contacts import read_contacts
+
+    model, motion = run.model, run.motion
+    contacts = read_contacts(run.contacts_file)
+    ids = {b: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in motion.body_names}
+    ad = contact_mod.anchor_distances(traj, contacts, ids, obj_id, motion.contact_names, motion.contact_labels)
+    if not ad.bodies:
+        return not_evaluated(name, threshold, unit, "contacts.json has no pair on a body of the scene",
+                             pairs_in_file=len(contacts.pairs))
+    per_frame["anchor_distance_mm"] = _series(ad.per_frame_mean, 1000)
+    if not ad.engaged.any():
+        return not_evaluated(name, threshold, unit,
+                             "no frame engages a pair (its body's contact label is 0 throughout)", pairs=len(ad.bodies))
+    return _le(name, 1000 * ad.mean_engaged, threshold, unit, None, pairs=len(ad.bodies),
+               max_engaged_mm=1000 * ad.max_engaged,
+               engaged_frames=int(ad.engaged.any(axis=1).sum()))

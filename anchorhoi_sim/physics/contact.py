@@ -35,10 +35,16 @@ def group_distance(hod: HumanObjectDistances, groups: tuple[str, ...]) -> NDArra
     T = len(hod.depth)
     out = np.full((T, len(groups)), np.inf)
     for c, g in enumerate(groups):
-        cols = [i for i, b in enumerate(hod.body_names) if b in group_bodies(g, hod.body_names)]
+        cols = group_columns(hod, g)
         if cols:
             out[:, c] = hod.body_distance[:, cols].min(axis=1)
     return out
+
+
+def group_columns(hod: HumanObjectDistances, group: str) -> list[int]:
+    """Skin pieces (columns of ``hod.body_distance``) of contact group ``group`` (empty: not measurable)."""
+    bodies = group_bodies(group, hod.body_names)
+    return [i for i, b in enumerate(hod.body_names) if b in bodies]
 
 
 @dataclass(frozen=True)
@@ -46,21 +52,31 @@ class ContactSummary:
     contact_ratio: float                       # fraction of frames where any human skin touches the object
     touching: NDArray[np.bool_]                # (T, C) measured touch state per contact group
     group_distance: NDArray[np.float64]        # (T, C) m
-    label_agreement: float | None              # fraction of (t, c) with touching == label; None if C == 0
-    mismatched_frames: int                     # frames where any group disagrees
+    measurable: NDArray[np.bool_]              # (C,) the group has skin in the scene (its touch state is known)
+    label_agreement: float | None              # fraction of measurable (t, c) with touching == label; None if none
+    mismatched_frames: int                     # frames where any measurable group disagrees
+    events: int                                # measurable (t, c) samples labelled 1 or measured touching
 
 
 def contact_summary(hod: HumanObjectDistances, contact_names: tuple[str, ...], labels: NDArray[np.uint8],
                     contact_distance: float) -> ContactSummary:
-    """Touch states, contact ratio and label agreement (see the module docstring)."""
+    """Touch states, contact ratio and label agreement (see the module docstring).
+
+    A group without skin in the scene has no measured touch state; its samples are left out of the
+    agreement rather than counted as "not touching".
+    """
     dist = group_distance(hod, contact_names)
     touching = dist <= contact_distance
     any_touch = hod.min_distance <= contact_distance
     ratio = float(any_touch.mean()) if len(any_touch) else 0.0
-    if len(contact_names) == 0:
-        return ContactSummary(ratio, touching, dist, None, 0)
-    agree = touching == labels.astype(bool)
-    return ContactSummary(ratio, touching, dist, float(agree.mean()), int((~agree).any(axis=1).sum()))
+    measurable = np.array([bool(group_columns(hod, g)) for g in contact_names], dtype=bool)
+    if not measurable.any() or len(touching) == 0:
+        return ContactSummary(ratio, touching, dist, measurable, None, 0, 0)
+    lab = labels.astype(bool)[:, measurable]
+    got = touching[:, measurable]
+    agree = got == lab
+    return ContactSummary(ratio, touching, dist, measurable, float(agree.mean()), int((~agree).any(axis=1).sum()),
+                          int((got | lab).sum()))
 
 
 @dataclass(frozen=True)

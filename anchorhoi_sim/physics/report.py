@@ -1,5 +1,11 @@
-"""``RUN/report.json`` and a self-contained ``RUN/report.html`` (inline SVG plots, no external files
-except the optional ``replay.mp4`` next to it). Both are written atomically (temporary name + rename)."""
+"""``RUN/report.json``, a self-contained ``RUN/report.html`` (inline SVG plots, no external files
+except the optional ``replay.mp4`` next to it) and the plain-text table ``check`` prints. Both files
+are written atomically (temporary name + rename).
+
+A check that was not evaluated (``status`` ``"not_evaluated"``, see :mod:`.checks`) is shown as
+NOT EVALUATED with its reason in the table and the page, and the verdict line names those checks:
+it is never shown as PASS.
+"""
 
 from __future__ import annotations
 
@@ -92,6 +98,48 @@ def _fmt(v) -> str:
     return html.escape(str(v))
 
 
+RESULT = {"pass": "PASS", "fail": "FAIL", "not_evaluated": "NOT EVALUATED"}
+
+
+def check_status(check: dict) -> str:
+    """``"pass"``, ``"fail"`` or ``"not_evaluated"`` of one report check (``passed`` null = not evaluated)."""
+    if "status" in check:
+        return check["status"]
+    return "not_evaluated" if check.get("passed") is None else ("pass" if check["passed"] else "fail")
+
+
+def not_evaluated_checks(report: dict) -> list[str]:
+    """Names of the checks of ``report`` that were not evaluated."""
+    return [n for n, c in report["checks"].items() if check_status(c) == "not_evaluated"]
+
+
+def verdict(report: dict) -> str:
+    """``PASS``, ``FAIL: a, b`` or ``FAIL: no check could be evaluated``."""
+    if report["passed"]:
+        return "PASS"
+    return "FAIL: " + (", ".join(report["failed"]) or "no check could be evaluated")
+
+
+def verdict_line(report: dict) -> str:
+    """The verdict, then ``; not evaluated: c, d`` when some checks were not evaluated."""
+    skipped = not_evaluated_checks(report)
+    return verdict(report) + ("; not evaluated: " + ", ".join(skipped) if skipped else "")
+
+
+def summary_table(report: dict) -> str:
+    """The plain-text table of every check and the verdict line (what ``anchorhoi-sim check`` prints)."""
+    lines = [f"{'check':<26} {'result':<13} {'value':>12}  limit"]
+    for name, c in report["checks"].items():
+        status = check_status(c)
+        v = "n/a" if c["value"] is None else f"{c['value']:.4g}"
+        line = f"{name:<26} {RESULT[status]:<13} {v:>12}  {c['comparison']} {c['threshold']:g} {c['unit']}"
+        if status == "not_evaluated":
+            line += f"  ({c.get('reason') or 'nothing to measure'})"
+        lines.append(line)
+    lines.append(verdict_line(report))
+    return "\n".join(lines)
+
+
 def render_html(report: dict, video: str | None = None) -> str:
     """The self-contained HTML page of a report dict (``video``: relative link to the replay)."""
     fps = float(report["fps"])
@@ -100,9 +148,13 @@ def render_html(report: dict, video: str | None = None) -> str:
     ok = report["passed"]
     rows = []
     for name, c in report["checks"].items():
+        status = check_status(c)
         detail = ", ".join(f"{k}={_fmt(v)}" for k, v in c["detail"].items() if not isinstance(v, dict))
-        rows.append(f'<tr class="{"pass" if c["passed"] else "fail"}"><td>{html.escape(name)}</td>'
-                    f'<td>{"PASS" if c["passed"] else "FAIL"}</td><td>{_fmt(c["value"])}</td>'
+        if status == "not_evaluated":
+            detail = f'<span class="reason">{html.escape(c.get("reason") or "nothing to measure")}</span>' + \
+                     (f"; {detail}" if detail else "")
+        rows.append(f'<tr class="{status.replace("_", "-")}"><td>{html.escape(name)}</td>'
+                    f'<td>{RESULT[status]}</td><td>{_fmt(c["value"])}</td>'
                     f'<td>{html.escape(c["comparison"])} {_fmt(c["threshold"])}</td><td>{html.escape(c["unit"])}</td>'
                     f'<td>{_fmt(c["frame"])}</td><td>{detail}</td></tr>')
     plots = [
@@ -113,7 +165,7 @@ def render_html(report: dict, video: str | None = None) -> str:
         svg_plot({g.split("/", 1)[1]: v for g, v in pf.items() if g.startswith("contact_distance_mm/")} or
                  {"closest human-object": pf["human_object_min_distance_mm"]},
                  "Contact: closest skin-object distance per contact group", "mm", fps, th["contact_distance_mm"]),
-        svg_plot({"object drift": pf["object_drift_cm"]}, "Object drift: forward simulation vs track", "cm", fps,
+        svg_plot({"object drift": pf.get("object_drift_cm", [])}, "Object drift: forward simulation vs track", "cm", fps,
                  th["max_object_drift_cm"]),
         svg_plot({"human root": pf["root_residual_force_frac"], "object": pf["object_residual_force_frac"]},
                  "Residual force after contacts", "fraction of weight", fps, th["max_root_residual_force_frac"]),
@@ -131,6 +183,9 @@ def render_html(report: dict, video: str | None = None) -> str:
                               fps, th["max_anchor_distance_mm"]))
     video_html = (f'<h2>Replay</h2><video src="{html.escape(video)}" controls width="640"></video>'
                   f'<p><a href="{html.escape(video)}">{html.escape(video)}</a></p>') if video else ""
+    skipped = not_evaluated_checks(report)
+    skipped_html = (f'<p class="skipped">Not evaluated (nothing to measure on this run; neither pass nor fail): '
+                    f'{html.escape(", ".join(skipped))}</p>') if skipped else ""
     defs = "".join(f"<dt>{html.escape(k)}</dt><dd>{html.escape(v)}</dd>" for k, v in report["definitions"].items())
     metrics = "".join(f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>" for k, v in report["metrics"].items())
     return f"""<!DOCTYPE html>
@@ -141,13 +196,18 @@ table {{ border-collapse: collapse; margin: 8px 0 16px; }}
 td, th {{ border: 1px solid #ccc; padding: 3px 8px; font-size: 13px; vertical-align: top; }}
 tr.pass td:nth-child(2) {{ color: #1a7f37; font-weight: bold; }}
 tr.fail td:nth-child(2) {{ color: #c62828; font-weight: bold; }}
+tr.not-evaluated td {{ color: #666; background: #f3f3f3; }}
+tr.not-evaluated td:nth-child(2) {{ font-weight: bold; font-style: italic; }}
+.reason {{ font-style: italic; }}
+.skipped {{ font-size: 15px; color: #555; }}
 .verdict {{ font-size: 20px; font-weight: bold; color: {"#1a7f37" if ok else "#c62828"}; }}
 dt {{ font-weight: bold; margin-top: 6px; }} dd {{ margin-left: 16px; font-size: 13px; }}
 svg {{ display: block; margin: 10px 0; }}
 </style></head><body>
 <h1>Physics report</h1>
 <p>Run: <code>{html.escape(report["run"])}</code> &mdash; {report["frames"]} frames at {fps:g} fps</p>
-<p class="verdict">{"PASS" if ok else "FAIL: " + html.escape(", ".join(report["failed"]))}</p>
+<p class="verdict">{html.escape(verdict(report))}</p>
+{skipped_html}
 <table><tr><th>check</th><th>result</th><th>value</th><th>limit</th><th>unit</th><th>worst frame</th><th>detail</th></tr>
 {"".join(rows)}</table>
 <h2>Plots</h2>
