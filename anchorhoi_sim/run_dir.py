@@ -105,8 +105,14 @@ def _read_motion(path: Path) -> Motion:
 
 def check_consistent(model: mujoco.MjModel, motion: Motion, motion_file: Path, scene_xml: Path) -> None:
     """Raise :class:`InputError` unless ``motion`` belongs to ``model``."""
-    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY) < 0:
+    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    if obj < 0:
         raise InputError(scene_xml, f"has no body named {OBJECT_BODY!r}; not an anchorhoi-sim scene")
+    if not any(model.geom_bodyid[g] == obj and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+               and (model.geom(g).name == "object_visual" or model.geom(g).name.startswith("object_hull"))
+               for g in range(model.ngeom)):
+        raise InputError(scene_xml, f"body {OBJECT_BODY!r} has no object_visual or object_hull_NN mesh geom; "
+                                    "not an anchorhoi-sim scene")
     width = motion.qpos.shape[1]
     if width != model.nq:
         raise InputError(motion_file, f"qpos has {width} columns but the scene has nq={model.nq}; "

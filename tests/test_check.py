@@ -1,11 +1,14 @@
 """``anchorhoi-sim check``: a clean scripted run passes, deliberately broken runs fail for the right
-reason, thresholds are configurable, and malformed run directories are one-line errors with nothing written."""
+reason, a check with nothing to measure is "not evaluated" (never PASS), thresholds are configurable,
+and malformed run directories are one-line errors with nothing written."""
 
 from __future__ import annotations
 
 import json
 import re
+import shutil
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,6 +37,12 @@ def clean_report(clean_run):
 def test_clean_scripted_run_passes(clean_report):
     r = clean_report
     assert r["passed"], r["failed"]
+    assert r["version"] == 2
+    # everything is measured except the anchor pairs: the scripted run has no contacts.json
+    assert r["not_evaluated"] == ["anchor_contacts"]
+    assert {n: c["status"] for n, c in r["checks"].items() if n != "anchor_contacts"} == \
+        {n: "pass" for n in r["checks"] if n != "anchor_contacts"}
+    assert all(c["passed"] is True and c["reason"] is None for n, c in r["checks"].items() if n != "anchor_contacts")
     assert r["checks"]["human_object_penetration"]["value"] <= 5.0
     drift = r["checks"]["object_drift"]
     assert drift["value"] is not None and 0.0 <= drift["value"] < 10.0
@@ -69,8 +78,6 @@ def test_broken_motion_fails_for_the_right_reason(clean_run, tmp_path, kind, rea
 
 def test_anchor_contacts_from_contacts_json(clean_run, tmp_path):
     """Pairs extracted at frame 0 keep their distance in the rigid carry; a teleported box breaks them."""
-    import shutil
-
     from anchorhoi_sim.contacts import read_contacts
 
     run = tmp_path / "with_contacts"
@@ -79,10 +86,136 @@ def test_anchor_contacts_from_contacts_json(clean_run, tmp_path):
     assert len(pairs) >= 2 and {p.body for p in pairs} <= {"left_wrist", "right_wrist"}
     loose = thresholds_from_dict({"max_anchor_distance_mm": 50.0})
     c = check_run(run, loose)["checks"]["anchor_contacts"]
-    assert c["passed"] and c["detail"]["pairs"] == len(pairs)
+    assert c["status"] == "pass" and c["passed"] is True and c["detail"]["pairs"] == len(pairs)
     assert c["value"] == pytest.approx(1000 * np.mean([p.distance for p in pairs]), abs=1.0)
     broken = check_run(break_run(run, tmp_path / "teleport", "object_teleport"), loose)["checks"]["anchor_contacts"]
     assert broken["detail"]["max_engaged_mm"] > 150.0
+
+
+def _rewrite_motion(run_dir: Path, qpos=None, contact_names=None, labels=None) -> None:
+    """Replace ``run_dir/motion.npz`` by one with new qpos / contact groups / labels (others kept)."""
+    run = open_run(run_dir)
+    m = run.motion
+    names = m.contact_names if contact_names is None else contact_names
+    (run_dir / "motion.npz").unlink()
+    save_run(run_dir, run.model, m.qpos if qpos is None else qpos, m.fps, names,
+             m.contact_labels if labels is None else labels)
+
+
+@pytest.fixture(scope="module")
+def idle_run(clean_run, tmp_path_factory):
+    """Nothing happens: the box rests on the floor 1.5 m away, every contact label is 0, and
+    contacts.json holds the carry's anchor pairs (extracted before the box was moved)."""
+    from anchorhoi_sim.physics.surfaces import object_surface
+
+    dst = tmp_path_factory.mktemp("idle") / "run"
+    shutil.copytree(clean_run, dst)
+    for f in ("report.json", "report.html"):
+        (dst / f).unlink(missing_ok=True)
+    add_contacts(dst)
+    run = open_run(dst)
+    q = run.motion.qpos.copy()
+    a = run.model.joint("object_root").qposadr[0]
+    q[:, a:a + 3] = [1.2, 0.8, 0.0005 - object_surface(run.model).vertices[:, 2].min()]
+    q[:, a + 3:a + 7] = [1, 0, 0, 0]
+    _rewrite_motion(dst, q, labels=np.zeros_like(run.motion.contact_labels))
+    return dst
+
+
+def test_nothing_happened_is_not_evaluated_in_table_json_and_html(idle_run, capsys):
+    assert cli.main(["check", str(idle_run)]) == 0            # every evaluated check passes
+    out = capsys.readouterr().out
+    skipped = ("contact_labels", "anchor_contacts")
+    rows = {line.split()[0]: line for line in out.splitlines() if line.split() and line.split()[0] in skipped}
+    assert set(rows) == set(skipped)
+    for name in skipped:
+        assert "NOT EVALUATED" in rows[name] and "PASS" not in rows[name]
+    assert "no frame is labelled in contact and none is measured touching" in rows["contact_labels"]
+    assert "no frame engages a pair" in rows["anchor_contacts"]
+    assert "PASS; not evaluated: contact_labels, anchor_contacts" in out.splitlines()
+
+    report = json.loads((idle_run / "report.json").read_text())
+    assert report["passed"] and report["failed"] == [] and report["not_evaluated"] == list(skipped)
+    for name in skipped:
+        c = report["checks"][name]
+        assert c["status"] == "not_evaluated" and c["passed"] is None and c["value"] is None and c["reason"]
+    # the resting box is still simulated: being supported is measured, not assumed
+    assert report["checks"]["object_drift"]["status"] == "pass"
+    assert report["checks"]["object_drift"]["value"] < 1.0
+
+    page = (idle_run / "report.html").read_text()
+    for name in skipped:
+        row = re.search(rf'<tr class="([^"]+)"><td>{name}</td><td>([^<]+)</td>', page)
+        assert row.groups() == ("not-evaluated", "NOT EVALUATED")
+    assert "tr.not-evaluated" in page
+    assert re.search(r"Not evaluated[^<]*: contact_labels, anchor_contacts</p>", page)
+
+
+def test_contact_checks_are_evaluated_once_something_is_labelled(idle_run, tmp_path):
+    """The same idle run with the wrist labels at 1: the labels now claim contacts that never happen."""
+    dst = tmp_path / "claimed"
+    shutil.copytree(idle_run, dst)
+    m = open_run(dst).motion
+    labels = np.zeros_like(m.contact_labels)
+    labels[:, [m.contact_names.index("left_wrist"), m.contact_names.index("right_wrist")]] = 1
+    _rewrite_motion(dst, labels=labels)
+    r = check_run(dst)
+    assert r["checks"]["contact_labels"]["status"] == "fail"
+    assert r["checks"]["contact_labels"]["value"] == pytest.approx(0.5)
+    assert r["checks"]["anchor_contacts"]["status"] == "fail"
+    assert r["checks"]["anchor_contacts"]["value"] > 1000.0                 # the box is 1.5 m away
+    assert not r["passed"] and r["failed"] == ["contact_labels", "anchor_contacts"] and r["not_evaluated"] == []
+
+
+def test_no_contact_groups_and_no_planted_foot_are_not_evaluated(clean_run, tmp_path, capsys):
+    """Contact groups removed, and the whole interaction lifted 20 cm: no foot is ever near the floor."""
+    dst = tmp_path / "lifted"
+    shutil.copytree(clean_run, dst)
+    run = open_run(dst)
+    q = run.motion.qpos.copy()
+    q[:, run.model.joint("root").qposadr[0] + 2] += 0.2
+    q[:, run.model.joint("object_root").qposadr[0] + 2] += 0.2
+    _rewrite_motion(dst, q, (), np.zeros((len(q), 0), np.uint8))
+    assert cli.main(["check", str(dst)]) == 1
+    out = capsys.readouterr().out
+    r = json.loads((dst / "report.json").read_text())
+    assert r["not_evaluated"] == ["contact_labels", "anchor_contacts", "foot_skating"]
+    assert r["checks"]["contact_labels"]["reason"] == "the motion has no contact groups"
+    assert "no planted foot" in r["checks"]["foot_skating"]["reason"]
+    assert "root_residual" in r["failed"]                    # a floating human is measured, and fails
+    assert out.splitlines()[-3].startswith("FAIL: ") and \
+        out.splitlines()[-3].endswith("; not evaluated: contact_labels, anchor_contacts, foot_skating")
+
+
+def test_too_few_frames_for_differences_are_not_evaluated(clean_run, tmp_path):
+    """2 frames: no second difference (jitter) and no acceleration (residuals); 1 frame: nothing moves either."""
+    dst = tmp_path / "short"
+    shutil.copytree(clean_run, dst)
+    m = open_run(dst).motion
+    _rewrite_motion(dst, m.qpos[:2], labels=m.contact_labels[:2])
+    r = check_run(dst)
+    assert r["not_evaluated"] == ["anchor_contacts", "human_jitter", "object_jitter", "root_residual",
+                                  "object_residual"]
+    assert r["checks"]["object_drift"]["status"] == "pass" and r["checks"]["foot_skating"]["status"] == "pass"
+    _rewrite_motion(dst, m.qpos[:1], labels=m.contact_labels[:1])
+    r = check_run(dst)
+    assert {"foot_skating", "object_drift"} <= set(r["not_evaluated"])
+    assert r["checks"]["human_object_penetration"]["status"] == "pass"
+
+
+def test_unmeasurable_contact_group_is_left_out_of_the_agreement(clean_run, tmp_path):
+    """A group naming no body of the scene has no touch state; it is not counted as "not touching"."""
+    dst = tmp_path / "unknown_group"
+    shutil.copytree(clean_run, dst)
+    m = open_run(dst).motion
+    names = m.contact_names + ("tail",)
+    _rewrite_motion(dst, contact_names=names, labels=np.ones((m.num_frames, len(names)), np.uint8))
+    c = check_run(dst)["checks"]["contact_labels"]
+    assert c["status"] == "pass" and c["value"] == pytest.approx(1.0)
+    assert c["detail"]["unmeasured_groups"] == ["tail"]
+    _rewrite_motion(dst, contact_names=("tail",), labels=np.ones((m.num_frames, 1), np.uint8))
+    c = check_run(dst)["checks"]["contact_labels"]
+    assert c["status"] == "not_evaluated" and "names a human body" in c["reason"]
 
 
 def test_cli_check_writes_report_json_and_html(clean_run, capsys):
@@ -134,8 +267,6 @@ def test_malformed_run_is_one_line_error_and_nothing_written(clean_run, tmp_path
 
 
 def test_missing_run_directory_and_bad_quaternion(clean_run, tmp_path):
-    import shutil
-
     with pytest.raises(InputError, match="run directory not found"):
         open_run(tmp_path / "nope")
     dst = tmp_path / "badquat"
@@ -147,6 +278,20 @@ def test_missing_run_directory_and_bad_quaternion(clean_run, tmp_path):
     save_run(dst, run.model, q, run.motion.fps)
     with pytest.raises(InputError, match="object_root.*frame 3"):
         open_run(dst)
+
+
+def test_object_without_a_mesh_is_an_input_error(clean_run, tmp_path, capsys):
+    """Penetration, floor and contact checks measure the object's mesh: a scene whose object has none
+    is not a run, rather than a run on which they are quietly skipped."""
+    dst = tmp_path / "no_mesh"
+    shutil.copytree(clean_run, dst)
+    xml = dst / "scene" / "object.xml"
+    text, n = re.subn(r'<geom name="object_[^>]*/>', "", xml.read_text())
+    assert n >= 2
+    xml.write_text(text.replace("</body>", '<geom name="lump" type="box" size="0.1 0.1 0.1"/></body>', 1))
+    assert cli.main(["check", str(dst)]) == 2
+    err = capsys.readouterr().err
+    assert "scene.xml" in err and "no object_visual or object_hull_NN mesh geom" in err
 
 
 # --------------------------------------------------------------------------- units of the checks
@@ -201,8 +346,6 @@ def test_joint_limit_violation_names_the_joint(clean_run):
 def test_object_residual_is_its_weight_when_hovering_and_zero_in_free_fall(clean_run, tmp_path, flight):
     """Inverse dynamics of the object alone: a box hanging in the air needs its full weight from
     nowhere; a box falling at g needs nothing."""
-    import shutil
-
     import mujoco
 
     dst = tmp_path / flight

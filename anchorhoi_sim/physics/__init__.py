@@ -3,7 +3,8 @@
 :func:`check_run` opens ``RUN/``, measures penetration (human-object on the full meshes, floor, self,
 volume), contact (anchor pairs, ratio, labels), foot skating (OMOMO), joint limits, jitter and
 dynamics (inverse-dynamics residuals, forward simulation of the object), compares each with the
-thresholds of :mod:`.config` and returns the report dict; :func:`write_report` writes
+thresholds of :mod:`.config` (a check with nothing to measure on the run is "not evaluated", never a
+pass: rules in :mod:`.checks`) and returns the report dict; :func:`write_report` writes
 ``RUN/report.json`` and ``RUN/report.html``.
 
 Modules: :mod:`.surfaces` (kinematics, meshes), :mod:`.kernels` (warp signed distance),

@@ -446,7 +446,7 @@ def _anchor_check(run, traj, obj_id: int, threshold: float, per_frame: dict[str,
     per_frame["anchor_distance_mm"] = _series(ad.per_frame_mean, 1000)
     if not ad.engaged.any():
         return not_evaluated(name, threshold, unit,
-                             "no frame engages a pair (its body's contact label is 0 throughout)", pairs=len(ad.bodies))
+                             "no frame engages a pair: its body's contact label is 0 in every frame", pairs=len(ad.bodies))
     return _le(name, 1000 * ad.mean_engaged, threshold, unit, None, pairs=len(ad.bodies),
                max_engaged_mm=1000 * ad.max_engaged,
                engaged_frames=int(ad.engaged.any(axis=1).sum()))
