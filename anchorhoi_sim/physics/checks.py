@@ -22,7 +22,7 @@ report holds all of them.
 
 **Not evaluated.** A check whose quantity is undefined on a run (nothing to measure) is reported
 ``not_evaluated`` with its reason, never as a pass; a small value that was measured is a pass. Per
-check (the object body with a mesh and a free joint is guaranteed by :func:`anchorhoi_sim.run_dir.open_run`):
+check (an object body with a mesh is guaranteed by :func:`anchorhoi_sim.run_dir.open_run`):
 
 * human_object_penetration, human_floor_penetration: the scene has no human skin (``*_vis``) mesh;
 * penetration_volume: no human skin mesh or no object collision hull;
@@ -381,7 +381,7 @@ def run_checks(run, thresholds: Thresholds, progress: bool = False) -> dict:
         "object_drift_final_cm": 100 * drift.final_position if drift is not None else None,
         "mean_human_acceleration_m_s2": float(acc_h.mean()) if acc_h.size else None,
     })
-    passed, failed, skipped = verdict(checks)
+    passed, failed, skipped = outcome(checks)
     return {
         "format": FORMAT, "version": VERSION, "run": str(run.path), "frames": T, "fps": fps,
         "passed": passed, "failed": failed, "not_evaluated": skipped,
@@ -395,7 +395,7 @@ def run_checks(run, thresholds: Thresholds, progress: bool = False) -> dict:
     }
 
 
-def verdict(checks: list[Check]) -> tuple[bool, list[str], list[str]]:
+def outcome(checks: list[Check]) -> tuple[bool, list[str], list[str]]:
     """(passed, failed names, not-evaluated names): passed when no evaluated check fails and one was evaluated."""
     failed = [c.name for c in checks if c.status == "fail"]
     skipped = [c.name for c in checks if c.status == "not_evaluated"]

@@ -165,8 +165,8 @@ def render_html(report: dict, video: str | None = None) -> str:
         svg_plot({g.split("/", 1)[1]: v for g, v in pf.items() if g.startswith("contact_distance_mm/")} or
                  {"closest human-object": pf["human_object_min_distance_mm"]},
                  "Contact: closest skin-object distance per contact group", "mm", fps, th["contact_distance_mm"]),
-        svg_plot({"object drift": pf.get("object_drift_cm", [])}, "Object drift: forward simulation vs track", "cm", fps,
-                 th["max_object_drift_cm"]),
+        svg_plot({"object drift": pf.get("object_drift_cm", [])}, "Object drift: forward simulation vs track", "cm",
+                 fps, th["max_object_drift_cm"]),
         svg_plot({"human root": pf["root_residual_force_frac"], "object": pf["object_residual_force_frac"]},
                  "Residual force after contacts", "fraction of weight", fps, th["max_root_residual_force_frac"]),
         svg_plot({"human (max over bodies)": pf.get("human_max_acceleration_m_s2", []),
