@@ -8,9 +8,9 @@
   viewer (needs a display), or an offscreen mp4.
 
 Bad input (malformed run, unknown threshold, bad target path) is one line and exit 2, with nothing written.
-Every path argument is made absolute against the working directory the command was started in, before
-anything is opened, and nothing changes the working directory afterwards: a relative ``RUN`` always
-means the run under the caller's directory.
+A relative path means the same file for the whole command: ``RUN`` is made absolute once, by
+:func:`~anchorhoi_sim.run_dir.open_run`, output paths by the check of the target before any work, and
+nothing changes the working directory.
 """
 
 from __future__ import annotations
@@ -22,23 +22,12 @@ from anchorhoi_sim.cli import bounded
 _positive_int = bounded(int, 1)
 
 
-def _absolute_paths(args: argparse.Namespace, *names: str) -> None:
-    """Replace the path arguments ``names`` of ``args`` (those given) by absolute paths."""
-    from anchorhoi_sim.run_dir import absolute
-
-    for name in names:
-        value = getattr(args, name, None)
-        if value:
-            setattr(args, name, absolute(value))
-
-
 def cmd_check(args: argparse.Namespace) -> int:
     from anchorhoi_sim.physics import load_thresholds, write_report
     from anchorhoi_sim.physics.checks import run_checks
     from anchorhoi_sim.physics.report import summary_table
     from anchorhoi_sim.run_dir import REPLAY_VIDEO, open_run
 
-    _absolute_paths(args, "run", "config")
     thresholds = load_thresholds(args.config)
     run = open_run(args.run)
     report = run_checks(run, thresholds, progress=True)
@@ -57,7 +46,6 @@ def cmd_export(args: argparse.Namespace) -> int:
     from anchorhoi_sim.export import check_target, export_run
     from anchorhoi_sim.run_dir import open_run
 
-    _absolute_paths(args, "run", "out")
     check_target(args.format, args.out, args.overwrite)
     run = open_run(args.run)
     path = export_run(run, args.format, args.out, overwrite=args.overwrite, progress=True)
@@ -70,7 +58,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from anchorhoi_sim.viewer.replay import has_display, launch_viewer, render_video
     from anchorhoi_sim.errors import InputError
 
-    _absolute_paths(args, "run", "video")
     run = open_run(args.run)
     if args.video:
         info = render_video(run, args.video, width=args.width, height=args.height, camera=args.camera,

@@ -60,7 +60,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.physics import contact as contact_mod
 from anchorhoi_sim.physics.config import Thresholds
-from anchorhoi_sim.physics.dynamics import accelerations, residual_wrenches
+from anchorhoi_sim.physics.dynamics import accelerations, free_dofs, residual_wrenches
 from anchorhoi_sim.physics.floor import floor_penetration
 from anchorhoi_sim.physics.penetration import human_object_distances, penetration_volume, self_penetration
 from anchorhoi_sim.physics.simulate import simulate_object
@@ -337,7 +337,7 @@ def run_checks(run, thresholds: Thresholds, progress: bool = False) -> dict:
                             support_distance=th.support_distance_m, progress=progress)
     rf = res.root_force_frac
     no_acc = "fewer than 3 frames: no acceleration" if T < 3 else None
-    if no_acc or not _has_free_joint(model, root):
+    if no_acc or not len(free_dofs(model, root)):
         checks.append(not_evaluated("root_residual", th.max_root_residual_force_frac, "fraction of m g",
                                     no_acc or "the human root has no free joint"))
     else:
@@ -346,7 +346,7 @@ def run_checks(run, thresholds: Thresholds, progress: bool = False) -> dict:
                           max_torque_n_m=float(res.root_torque.max()), human_weight_n=res.human_weight,
                           mean_required_root_force_frac=float((res.root_force_required / res.human_weight).mean())))
     of = res.object_force_frac
-    object_free = _has_free_joint(model, obj_id)
+    object_free = len(free_dofs(model, obj_id)) > 0
     if no_acc or not object_free or res.object_weight <= 0:
         checks.append(not_evaluated("object_residual", th.max_object_residual_force_frac, "fraction of m g",
                                     no_acc or ("the object has no free joint" if not object_free
@@ -405,11 +405,6 @@ def outcome(checks: list[Check]) -> tuple[bool, list[str], list[str]]:
 def _limited(model: mujoco.MjModel, j: int) -> bool:
     return (int(model.jnt_type[j]) in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
             and bool(model.jnt_limited[j]))
-
-
-def _has_free_joint(model: mujoco.MjModel, body: int) -> bool:
-    j = int(model.body_jntadr[body]) if 0 <= body < model.nbody else -1
-    return j >= 0 and int(model.jnt_type[j]) == mujoco.mjtJoint.mjJNT_FREE
 
 
 def _contact_labels_check(cs: contact_mod.ContactSummary, groups: tuple[str, ...], threshold: float) -> Check:

@@ -69,7 +69,8 @@ def accelerations(positions: NDArray[np.float64], fps: float) -> NDArray[np.floa
     return np.linalg.norm(a, axis=-1)
 
 
-def _free_dofs(model: mujoco.MjModel, body: int) -> NDArray[np.int_]:
+def free_dofs(model: mujoco.MjModel, body: int) -> NDArray[np.int_]:
+    """The 6 dof indices of ``body``'s free joint (empty when its first joint is not free, or it has none)."""
     j = int(model.body_jntadr[body])
     if j < 0 or model.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE:
         return np.zeros(0, np.int64)
@@ -128,7 +129,7 @@ def residual_wrenches(model: mujoco.MjModel, traj: Trajectory, human: HumanSurfa
     """Inverse dynamics per frame and the contact-explained residual of the root and object rows."""
     qvel, qacc, _ = finite_differences(model, traj.qpos, traj.fps)
     data = mujoco.MjData(model)
-    root_dofs, obj_dofs = _free_dofs(model, human_root), _free_dofs(model, object_body)
+    root_dofs, obj_dofs = free_dofs(model, human_root), free_dofs(model, object_body)
     rows = np.concatenate([root_dofs, obj_dofs])
     m_h = float(model.body_subtreemass[human_root])
     m_o = float(model.body_subtreemass[object_body])

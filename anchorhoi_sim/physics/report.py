@@ -101,16 +101,9 @@ def _fmt(v) -> str:
 RESULT = {"pass": "PASS", "fail": "FAIL", "not_evaluated": "NOT EVALUATED"}
 
 
-def check_status(check: dict) -> str:
-    """``"pass"``, ``"fail"`` or ``"not_evaluated"`` of one report check (``passed`` null = not evaluated)."""
-    if "status" in check:
-        return check["status"]
-    return "not_evaluated" if check.get("passed") is None else ("pass" if check["passed"] else "fail")
-
-
 def not_evaluated_checks(report: dict) -> list[str]:
     """Names of the checks of ``report`` that were not evaluated."""
-    return [n for n, c in report["checks"].items() if check_status(c) == "not_evaluated"]
+    return [n for n, c in report["checks"].items() if c["status"] == "not_evaluated"]
 
 
 def verdict(report: dict) -> str:
@@ -130,7 +123,7 @@ def summary_table(report: dict) -> str:
     """The plain-text table of every check and the verdict line (what ``anchorhoi-sim check`` prints)."""
     lines = [f"{'check':<26} {'result':<13} {'value':>12}  limit"]
     for name, c in report["checks"].items():
-        status = check_status(c)
+        status = c["status"]
         v = "n/a" if c["value"] is None else f"{c['value']:.4g}"
         line = f"{name:<26} {RESULT[status]:<13} {v:>12}  {c['comparison']} {c['threshold']:g} {c['unit']}"
         if status == "not_evaluated":
@@ -148,7 +141,7 @@ def render_html(report: dict, video: str | None = None) -> str:
     ok = report["passed"]
     rows = []
     for name, c in report["checks"].items():
-        status = check_status(c)
+        status = c["status"]
         detail = ", ".join(f"{k}={_fmt(v)}" for k, v in c["detail"].items() if not isinstance(v, dict))
         if status == "not_evaluated":
             detail = f'<span class="reason">{html.escape(c.get("reason") or "nothing to measure")}</span>' + \
