@@ -141,10 +141,8 @@ def run_demo(out: str | Path, overwrite: bool = False, frames: int = DEMO_FRAMES
                       ("exports/", "exports: " + ", ".join(EXPORT_NAMES)),
                       ("inputs/", "what the pipeline read: static HOI, object mesh, keypoints, camera, contacts")):
         print(f"  {rel:<18} {what}")
-    print("\nphysics report:")
-    for name, c in report["checks"].items():
-        value = c.get("value")
-        shown = f"{value:.4g}" if isinstance(value, (int, float)) else str(value)
-        print(f"  {'PASS' if c['passed'] else 'FAIL'}  {name:<26} {shown:>10} {c.get('unit', '')}")
+    from anchorhoi_sim.physics.report import summary_table
+
+    print("\nphysics report:\n" + summary_table(report))
     print(f"\n{'PASS' if report['passed'] else 'FAIL'} in {time.perf_counter() - t_start:.0f} s")
     return 0 if report["passed"] else 1
