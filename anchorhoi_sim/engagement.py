@@ -6,7 +6,8 @@ object, and the static pose has no pair at all. This module finds the pairs from
 with no ground truth:
 
 1. a contact-free track of the sequence (keypoints, floor and smoothness; with object masks the
-   object follows them, :mod:`~anchorhoi_sim.track.mask_path`, else it rests at its static pose);
+   object follows them, :mod:`~anchorhoi_sim.track.mask_path`, else it rests at its static pose),
+   without human-object penetration (a carried object's pose is unknown here);
 2. per region of the interaction (left hand, right hand, buttocks, ...), the exact distance of the
    region's collision geoms to the object's hulls on every frame (``mj_geomDistance``);
 3. the region's engagement frame: the first frame it touches the object (within ``touch_tol``), else
@@ -200,10 +201,11 @@ def contact_free_motion(model: mujoco.MjModel, camera, keypoints, masks=None, *,
     given, and per hand region the image's grip score ``(T,)`` against the masks (or, without masks,
     the object's outline at its static pose, valid while it rests)."""
     from anchorhoi_sim.track.image_contact import grip_score, keypoint_gaps, reach_pixels, static_outlines
-    from anchorhoi_sim.track.run import build_problem, track
+    from anchorhoi_sim.track.run import build_problem, track, without_object_penetration
 
-    problem = build_problem(model, camera, keypoints.format, keypoints.xy, keypoints.conf, [], weights,
-                            object_masks=masks)
+    # the object's pose is unknown wherever something moves it: the pass lets the body pass through it
+    problem = without_object_penetration(build_problem(model, camera, keypoints.format, keypoints.xy,
+                                                       keypoints.conf, [], weights, object_masks=masks))
     qpos = track(problem, iterations=iterations, progress=progress).qpos
     lay = problem.layout
     if masks is not None:

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.track.silhouette import ObjectMasks, outline_terms
 
 #: px: the graduated Geman-McClure scales of the per-frame fit (the last is the solve's).
-SWEEP_SIGMAS = (60.0, 20.0, 5.0)
+SWEEP_SIGMAS = (30.0, 5.0)
 #: m: a fitted position this far from the frame-0 fit means the object moved.
 MOVE_TOL = 0.04
 #: frames: the departure must last this long (a mask corrupted on a frame or two does not move it).
@@ -93,7 +93,7 @@ def _mat_to_quat(R: NDArray[np.float64]) -> NDArray[np.float64]:
 def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int, pos: NDArray[np.float64],
                      R: NDArray[np.float64], K: NDArray[np.float64], Rc: NDArray[np.float64],
                      tc: NDArray[np.float64], *, floor_z: float = 0.0, damping: float = 1e3,
-                     iterations: int = 6) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                     iterations: int = 4) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Object pose ``(position (3,), rotation (3, 3))`` fitted to frame ``frame``'s mask from ``pos``, ``R``.
 
     Gauss-Newton on the outline residuals (:func:`~anchorhoi_sim.track.silhouette.outline_terms`,
@@ -134,7 +134,7 @@ def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int
             step = -np.linalg.solve(H, JJ.T @ rr)
             pos = pos + step[:3]
             R = _rotation(step[3:]) @ R
-            if np.linalg.norm(step[:3]) < 1e-4 and np.linalg.norm(step[3:]) < 1e-3:
+            if np.linalg.norm(step[:3]) < 5e-4 and np.linalg.norm(step[3:]) < 2e-3:
                 break
     return pos, R
 
