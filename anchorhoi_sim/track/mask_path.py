@@ -10,9 +10,14 @@ still pulled in, and a frame with no mask holds the previous pose.
 A single view fixes the outline's image position and size (hence depth) but only weakly: a depth
 error of 1 cm at 3.5 m changes a box's outline by a fraction of a pixel, and depth and rotation
 trade against each other. So each frame's fit starts from, and is damped toward, the pose the last
-two observed frames predict (constant velocity: damping toward the previous pose would make a moving
-object lag), and the object's lowest hull point is kept above the floor (a soft row: the mask alone
-would let it sink along the camera rays).
+two observed frames predict (constant velocity across the camera rays: damping toward the previous
+pose would make a moving object lag, and motion along the rays is what the outline measures worst,
+so predicting it would carry one frame's depth error on to the next). The object's lowest hull point
+is kept above the floor and, robustly, pulled onto it: of the depths the outline leaves open, the one
+that stands the object on the floor is the likely one. A lifted object's outline leaves its depth
+open too (its size trades against a turn), and the pull then slides it along the rays toward the
+floor: the masks place a lifted object across the rays; its depth comes from the hands holding it,
+in the whole-sequence solve.
 
 The sweep also says where the object *moves*: frames whose fitted pose has left the frame-0 fit by
 more than ``move_tol`` (m) for at least ``min_frames`` frames in a row. Comparing fits with fits
@@ -42,7 +47,7 @@ FLOOR_PX_PER_M = 1e4
 #: object on the floor is the likely reading, and the Geman-McClure scale bounds what a lifted one
 #: pays (50 px^2 at most, against the hundreds its outline pays for the depth that would lower it).
 REST_PX_PER_M = 300.0
-REST_SIGMA = 0.05
+REST_SIGMA = 0.02
 #: m per frame: the fastest an object is taken to move (4.5 m/s at 30 fps) when predicting the next frame.
 MAX_SPEED = 0.15
 #: px: a fit whose outline stays this far from its mask (RMS) is not trusted: the pose is held.
@@ -97,8 +102,8 @@ def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int
     """Object pose ``(position (3,), rotation (3, 3))`` fitted to frame ``frame``'s mask from ``pos``, ``R``.
 
     Gauss-Newton on the outline residuals (:func:`~anchorhoi_sim.track.silhouette.outline_terms`,
-    scale 1) through :data:`SWEEP_SIGMAS`, with ``damping`` (px^2 per m^2 and per rad^2) toward the
-    start pose (the prediction) and a soft floor row on the lowest of ``points`` (body frame, ``(N, 3)``)."""
+    scale 1) through :data:`SWEEP_SIGMAS`, damped toward the start pose (the prediction) by ``damping``
+    (px^2 per m^2 and per rad^2) and a soft floor row on the lowest of ``points`` (body frame, ``(N, 3)``)."""
     single = ObjectMasks((masks.polygons[frame],), image_size=masks.image_size)
     p0, R0 = pos.copy(), R.copy()
     for sigma in SWEEP_SIGMAS:
@@ -160,6 +165,7 @@ def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos:
     pos, R = np.asarray(start_pos, float).copy(), _quat_to_mat(np.asarray(start_quat, float))
     P, Q = np.zeros((T, 3)), np.zeros((T, 4))
     velocity = np.zeros(3)                       # m per frame, of the last two observed frames
+    eye = -np.asarray(Rc).T @ np.asarray(tc)      # the camera centre
     last = None
     for t in range(T):
         if observed[t]:
@@ -168,6 +174,9 @@ def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos:
             if outline_rms(points, masks, t, new, R_new, K, Rc, tc) <= BAD_FIT_PX:
                 if last is not None:
                     velocity = (new - pos) / (t - last)
+                    ray = new - eye
+                    ray /= np.linalg.norm(ray)
+                    velocity -= (velocity @ ray) * ray          # the image measures motion across the rays
                     speed = float(np.linalg.norm(velocity))
                     if speed > MAX_SPEED:
                         velocity *= MAX_SPEED / speed
