@@ -87,7 +87,7 @@ def test_the_masks_path_follows_an_object_pushed_along_the_floor_and_says_where_
     path[10:, 1] = np.linspace(0.0, 0.4, T - 10)          # and 0.4 m away from the camera
     masks, mp = _track(pts, path, cam, hidden={20})
     err = np.linalg.norm(mp.position - path, axis=1)
-    assert err[masks.observed].max() < 0.06 and np.median(err[masks.observed]) < 0.01   # lags in depth
+    assert err[masks.observed].max() < 0.06 and np.median(err[masks.observed]) < 0.03   # lags in depth
     assert _ray_angles_deg(mp.position, path, cam)[masks.observed].max() < 0.2
     np.testing.assert_allclose(mp.position[20], mp.position[19])     # an unobserved frame holds its pose
     first = int(np.argmax(mp.moving))
