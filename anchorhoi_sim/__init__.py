@@ -7,9 +7,5 @@ Conventions live in :mod:`anchorhoi_sim.conventions`: SI units, Z-up world, w,x,
 OpenCV pinhole cameras, SMPL-X joint names.
 """
 
-from anchorhoi_sim._compat import choose_gl_backend as _choose_gl_backend
-
-_choose_gl_backend()  # headless machines render offscreen with EGL/OSMesa unless MUJOCO_GL says otherwise
-
 __version__ = "0.1.0"
 __all__ = ["__version__"]

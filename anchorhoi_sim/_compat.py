@@ -61,10 +61,12 @@ def tetrahedralize(vertices, faces, **options):
 
 
 def choose_gl_backend() -> str | None:
-    """Pick MuJoCo's OpenGL backend before ``mujoco`` is imported, when the user has not.
+    """Pick MuJoCo's OpenGL backend for offscreen rendering, when the user has not.
 
     Without a display, MuJoCo's default (GLFW) cannot render offscreen; prefer EGL, then OSMesa, as
-    far as their libraries are installed. An explicit ``MUJOCO_GL`` is always respected. Returns the
+    far as their libraries are installed. An explicit ``MUJOCO_GL`` is always respected. Called by
+    :func:`anchorhoi_sim.viewer.replay.make_renderer` just before a GL context is made (never on
+    import), which then uses the backend whether or not ``mujoco`` was imported before. Returns the
     backend set, or ``None`` if nothing was changed.
     """
     import ctypes.util

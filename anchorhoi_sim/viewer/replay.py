@@ -25,14 +25,12 @@ import numpy as np
 from numpy.typing import NDArray
 from anchorhoi_sim.progress import progress_bar
 
+import mujoco
+
+from anchorhoi_sim._compat import choose_gl_backend
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.outputs import check_output_file
 from anchorhoi_sim.run_dir import file_mode
-
-if "mujoco" not in sys.modules and not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
-    os.environ.setdefault("MUJOCO_GL", "egl")   # headless: choose a CPU-capable offscreen backend
-
-import mujoco  # noqa: E402
 
 DEFAULT_CAMERA = "anchor_cam"
 FREE_CAMERA = "free"
@@ -107,10 +105,17 @@ def _gl_backend(name: str | None):
 
 
 def make_renderer(model: mujoco.MjModel, width: int, height: int) -> tuple[mujoco.Renderer, str]:
-    """An offscreen ``mujoco.Renderer``: the imported backend, else EGL, else OSMesa."""
+    """An offscreen ``mujoco.Renderer``: the backend ``MUJOCO_GL`` names, else the one ``mujoco`` was
+    imported with, else EGL, else OSMesa.
+
+    This is where rendering begins, so a headless machine's backend is chosen here
+    (:func:`~anchorhoi_sim._compat.choose_gl_backend`), before the first GL context: importing the
+    package or ``mujoco`` earlier does not need to have set ``MUJOCO_GL``."""
+    choose_gl_backend()
     errors = []
     current = os.environ.get("MUJOCO_GL", "") or "default"
-    for backend in (None, "egl", "osmesa"):
+    wanted = current.lower() if current.lower() in ("egl", "osmesa") else None
+    for backend in dict.fromkeys((wanted, None, "egl", "osmesa")):
         try:
             with _gl_backend(backend):
                 return mujoco.Renderer(model, height=height, width=width), backend or current
