@@ -255,6 +255,15 @@ class ContactSet:
                 "object_point": get("object_point"), "object_normal": get("object_normal"),
                 "distance": get("distance").reshape(P)}
 
+    def save(self, path: str | os.PathLike[str], overwrite: bool = False) -> Path:
+        """Write ``contacts.json`` (:func:`write_contacts`)."""
+        return write_contacts(self, path, overwrite=overwrite)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> ContactSet:
+        """Read and validate ``contacts.json`` (:func:`read_contacts`)."""
+        return read_contacts(path)
+
 
 def extract_contacts(model: mujoco.MjModel, qpos: ArrayLike, avatar: RiggedAvatar, object_mesh: trimesh.Trimesh,
                      *, interaction: str | None = "hold", regions: Sequence[str] | None = None,
