@@ -176,7 +176,7 @@ def make_object(args: argparse.Namespace, path: str | None = None, progress: boo
 # --------------------------------------------------------------------------- commands
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from anchorhoi_sim.model.scene import write_scene
+    from anchorhoi_sim.api import build_scene
     from anchorhoi_sim.outputs import check_writable_target
 
     check_writable_target(Path(args.out).absolute(), args.overwrite)  # refuse before any work
@@ -185,12 +185,12 @@ def cmd_build(args: argparse.Namespace) -> int:
         from anchorhoi_sim.keypoints.camera import read_camera
 
         camera = read_camera(args.camera)
-    avatar = make_avatar(args)
-    asset = make_object(args)
-    info = write_scene(avatar, asset, args.out, camera=camera, density=args.density,
-                       total_mass=args.human_mass, collision=args.collision, overwrite=args.overwrite)
-    print(f"wrote {info.scene_xml}  (human {info.human_mass:.1f} kg, object {info.object_mass:.2f} kg, "
-          f"nq={info.nq}, nbody={info.nbody})")
+    avatar = make_avatar(args)                    # avatar errors before the object's (slower) load
+    scene = build_scene(make_object(args), avatar=avatar, camera=camera, collision=args.collision,
+                        density=args.density, human_mass=args.human_mass)
+    out = scene.save(args.out, overwrite=args.overwrite)
+    print(f"wrote {out / 'scene.xml'}  (human {scene.human_mass_kg:.1f} kg, object {scene.object_mass_kg:.2f} kg, "
+          f"nq={scene.model.nq}, nbody={scene.model.nbody})")
     return 0
 
 
