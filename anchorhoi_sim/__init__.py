@@ -2,8 +2,8 @@
 
 Data flow (one way): avatar + object mesh -> ``build_scene`` (MuJoCo MJCF bundle) -> ``compose_hoi``
 (static HOI as frame 0) -> ``extract_contacts`` (anchor contact pairs) -> ``track_motion`` (keypoints ->
-motion) -> ``check`` (physics report) -> ``export_motion``; the CLI ``anchorhoi-sim`` runs the same
-stages on files. The Python API is :mod:`anchorhoi_sim.api`, re-exported here.
+motion) -> ``check`` (physics report) -> ``export_motion`` / ``render_video``; the CLI ``anchorhoi-sim``
+runs the same stages on files. The Python API is :mod:`anchorhoi_sim.api`, re-exported here.
 
 Importing the package has no side effects and loads nothing heavy: the names below are imported on
 first use (MuJoCo, warp and trimesh load then), and the OpenGL backend is chosen only when rendering
@@ -30,6 +30,7 @@ _EXPORTS: dict[str, str] = {
     "check": "anchorhoi_sim.api.run",
     "export_motion": "anchorhoi_sim.api.run",
     "export_formats": "anchorhoi_sim.api.run",
+    "render_video": "anchorhoi_sim.api.run",
     "demo_inputs": "anchorhoi_sim.api.demo",
     # results
     "Scene": "anchorhoi_sim.api.scene",
@@ -66,7 +67,7 @@ if TYPE_CHECKING:  # explicit re-exports for type checkers and IDEs; at run time
     from anchorhoi_sim.api.demo import DemoInputs as DemoInputs, demo_inputs as demo_inputs
     from anchorhoi_sim.api.run import (Report as Report, TrackResult as TrackResult, check as check,
                                        export_formats as export_formats, export_motion as export_motion,
-                                       track_motion as track_motion)
+                                       render_video as render_video, track_motion as track_motion)
     from anchorhoi_sim.api.scene import (ComposedHOI as ComposedHOI, Scene as Scene, build_scene as build_scene,
                                          compose_hoi as compose_hoi, extract_contacts as extract_contacts)
     from anchorhoi_sim.avatar.mannequin import mannequin as mannequin

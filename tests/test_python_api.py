@@ -140,6 +140,37 @@ def test_scene_save_load_and_contacts_round_trip(example_out, tmp_path):
         ahs.Scene.load(saved, avatar=ahs.mannequin(height=1.5))
 
 
+def test_render_video_picks_the_gl_backend_only_when_it_renders(example_out, tmp_path):
+    """A fresh headless process: loading and checking set no MUJOCO_GL; the first render picks a
+    working offscreen backend (after mujoco was imported) and writes every frame."""
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY",
+                                                            "WAYLAND_DISPLAY")}
+    out = tmp_path / "replay.mp4"
+    code = ("import os, sys, json, anchorhoi_sim as ahs\n"
+            f"result = ahs.TrackResult.load({str(example_out / 'run')!r})\n"
+            "before = os.environ.get('MUJOCO_GL'), 'mujoco' in sys.modules\n"
+            f"info = ahs.render_video(result, {str(out)!r}, width=96, height=64, overlay=True, fast=True)\n"
+            "print(json.dumps({'before': before, 'after': os.environ.get('MUJOCO_GL'), 'frames': info.frames,\n"
+            "                  'size': [info.width, info.height]}))\n")
+    proc = _run(["-c", code], env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    got = json.loads(proc.stdout.splitlines()[-1])
+    assert got["before"] == [None, True] and got["after"] in ("egl", "osmesa")
+    assert got["frames"] == FRAMES and got["size"] == [96, 64]
+    import cv2
+
+    video = cv2.VideoCapture(str(out))
+    frames = []
+    while True:
+        ok, frame = video.read()
+        if not ok:
+            break
+        frames.append(frame)
+    assert len(frames) == FRAMES and frames[0].shape[:2] == (64, 96) and float(frames[0].std()) > 5.0
+    with pytest.raises(ahs.InputError, match="already exists"):
+        ahs.render_video(example_out / "run", out)
+
+
 # --------------------------------------------------------------------------- bad input
 
 def test_bad_input_is_input_error(example_out, tmp_path):

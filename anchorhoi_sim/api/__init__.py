@@ -10,7 +10,7 @@
     export_motion(result, "npz", "motion_smplx.npz"); result.save("run"); report.save("run")
 
 Each function is a layer over the library functions the matching ``anchorhoi-sim`` command calls
-(``build``, ``compose``, ``contacts``, ``track``, ``check``, ``export``), and a saved result is the
+(``build``, ``compose``, ``contacts``, ``track``, ``check``, ``export``, ``replay --video``), and a saved result is the
 directory that command writes. Bad input raises :class:`~anchorhoi_sim.errors.InputError`.
 """
 
@@ -21,6 +21,7 @@ from anchorhoi_sim.api.run import (
     check as check,
     export_formats as export_formats,
     export_motion as export_motion,
+    render_video as render_video,
     track_motion as track_motion,
 )
 from anchorhoi_sim.api.scene import (
@@ -32,4 +33,4 @@ from anchorhoi_sim.api.scene import (
 )
 
 __all__ = ["DemoInputs", "demo_inputs", "Report", "TrackResult", "check", "export_formats", "export_motion",
-           "track_motion", "ComposedHOI", "Scene", "build_scene", "compose_hoi", "extract_contacts"]
+           "render_video", "track_motion", "ComposedHOI", "Scene", "build_scene", "compose_hoi", "extract_contacts"]

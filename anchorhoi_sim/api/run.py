@@ -328,3 +328,22 @@ def export_motion(result: TrackResult | PathLike, format: str, path: PathLike, *
     check_target(format, path, overwrite)
     with opened_run(result) as run:
         return export_run(run, format, path, overwrite=overwrite, progress=progress)
+
+
+# --------------------------------------------------------------------------- replay video
+
+def render_video(result: TrackResult | PathLike, path: PathLike, *, width: int | None = None,
+                 height: int | None = None, camera: str | None = None, overlay: bool = False, fast: bool = False,
+                 overwrite: bool = False, progress: bool = False):
+    """Render every frame offscreen (CPU: EGL, else OSMesa) to the mp4 ``path`` at the motion's fps
+    (``anchorhoi-sim replay --video``). ``width``/``height``: pixels (default the camera's, else 640x480);
+    ``camera``: a scene camera name (default ``anchor_cam``; ``"free"``); ``overlay``: keypoint sites,
+    contact points and anchor pairs; ``fast``: no shadows or reflections. Returns a ``VideoInfo``
+    (path, frames, width, height, fps, backend)."""
+    from anchorhoi_sim.outputs import check_output_file
+    from anchorhoi_sim.viewer.replay import render_video as _render_video
+
+    check_output_file(path, overwrite, (".mp4",))
+    with opened_run(result) as run:
+        return _render_video(run, path, width=width, height=height, camera=camera, overlay=overlay,
+                             overwrite=overwrite, progress=progress, fast=fast)
