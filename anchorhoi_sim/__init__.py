@@ -48,9 +48,11 @@ _EXPORTS: dict[str, str] = {
     "smplx_avatar": "anchorhoi_sim.avatar.smplx",
     "RiggedAvatar": "anchorhoi_sim.avatar.rig",
     "read_camera": "anchorhoi_sim.keypoints.camera",
+    "write_camera": "anchorhoi_sim.keypoints.camera",
     "look_at_camera": "anchorhoi_sim.keypoints.camera",
     "PinholeCamera": "anchorhoi_sim.keypoints.camera",
     "read_openpose_dir": "anchorhoi_sim.keypoints.openpose",
+    "write_openpose_dir": "anchorhoi_sim.keypoints.openpose",
     "KeypointSequence": "anchorhoi_sim.keypoints.openpose",
     "read_static_hoi": "anchorhoi_sim.compose.inputs",
     "static_hoi_from_dict": "anchorhoi_sim.compose.inputs",
@@ -80,9 +82,10 @@ if TYPE_CHECKING:  # explicit re-exports for type checkers and IDEs; at run time
     from anchorhoi_sim.contacts import ContactPair as ContactPair, ContactSet as ContactSet
     from anchorhoi_sim.errors import InputError as InputError
     from anchorhoi_sim.keypoints.camera import (PinholeCamera as PinholeCamera, look_at_camera as look_at_camera,
-                                                read_camera as read_camera)
+                                                read_camera as read_camera, write_camera as write_camera)
     from anchorhoi_sim.keypoints.openpose import (KeypointSequence as KeypointSequence,
-                                                  read_openpose_dir as read_openpose_dir)
+                                                  read_openpose_dir as read_openpose_dir,
+                                                  write_openpose_dir as write_openpose_dir)
     from anchorhoi_sim.motion import Motion as Motion
     from anchorhoi_sim.objects.load import ObjectAsset as ObjectAsset, load_object as load_object
     from anchorhoi_sim.physics.config import Thresholds as Thresholds

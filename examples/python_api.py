@@ -5,8 +5,9 @@
 Inputs are the demo's (``anchorhoi-sim demo``): the built-in mannequin seated on the bundled chair stands
 up and sits down again; its frame 0 is the static HOI and its rendered OpenPose keypoints are what is
 tracked. Everything stays in memory until the end, where the run directory (``OUT_DIR/run``: readable by
-``anchorhoi-sim check/export/replay``), its physics report and an export are saved. OUT_DIR defaults to
-a new temporary directory. Exit status 0 when the run was written (whether or not the checks pass).
+``anchorhoi-sim check/export/replay``), its physics report, an export and the tracked keypoints and
+camera (``OUT_DIR/inputs``) are saved. OUT_DIR defaults to a new temporary directory. Exit status 0 when
+the run was written (whether or not the checks pass).
 """
 
 from __future__ import annotations
@@ -57,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     report.save(run)
     exported = ahs.export_motion(result, "npz", os.path.join(out, "motion_smplx.npz"), overwrite=True)
     print(f"export   {exported}")
+    ahs.write_openpose_dir(inputs.keypoints, os.path.join(out, "inputs", "keypoints"))   # what was tracked,
+    ahs.write_camera(inputs.camera, os.path.join(out, "inputs", "camera.json"))         # for anchorhoi-sim track
     print(f"saved    {run} (anchorhoi-sim check/export/replay read it) in {time.perf_counter() - t0:.0f} s")
     return 0
 

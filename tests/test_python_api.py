@@ -92,6 +92,20 @@ def test_example_run_directory_is_what_the_cli_reads(example_out):
     assert proc.returncode == (0 if api_report["passed"] else 1)
 
 
+def test_cli_track_on_the_same_inputs_gives_the_same_motion(example_out, tmp_path):
+    """``anchorhoi-sim track`` on the example's scene, keypoints, camera and contacts (as files) solves
+    the same problem as ``ahs.track_motion`` did in memory."""
+    run, inputs = example_out / "run", example_out / "inputs"
+    proc = _run(["-m", "anchorhoi_sim.cli", "track", "--scene", str(run / "scene"), "--keypoints",
+                 str(inputs / "keypoints"), "--camera", str(inputs / "camera.json"), "--contacts",
+                 str(run / "contacts.json"), "--out", str(tmp_path / "cli_run")])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    cli, api = np.load(tmp_path / "cli_run" / "motion.npz"), np.load(run / "motion.npz")
+    assert cli["qpos"].shape == api["qpos"].shape == (FRAMES, 77)
+    np.testing.assert_allclose(cli["qpos"], api["qpos"], atol=1e-6)
+    np.testing.assert_array_equal(cli["contact_labels"], api["contact_labels"])
+
+
 def test_example_export_has_every_frame(example_out):
     from anchorhoi_sim.export import read_export
 
