@@ -77,10 +77,10 @@ def load_scene(scene_xml: Path) -> mujoco.MjModel:
     """Compile ``scene_xml`` (from a neutral working directory); failures are one-line InputErrors."""
     if not scene_xml.is_file():
         raise InputError(scene_xml, "scene not found (expected RUN/scene/scene.xml)")
-    here = os.getcwd()
+    here, absolute = os.getcwd(), str(scene_xml.resolve())     # resolved before the chdir below
     try:
         os.chdir(tempfile.gettempdir())
-        model = mujoco.MjModel.from_xml_path(str(scene_xml.resolve()))
+        model = mujoco.MjModel.from_xml_path(absolute)
     except (ValueError, RuntimeError) as exc:
         raise InputError(scene_xml, f"MuJoCo cannot load it: {' '.join(str(exc).split())}") from None
     finally:

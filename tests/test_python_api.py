@@ -115,9 +115,11 @@ def test_example_export_has_every_frame(example_out):
     np.testing.assert_allclose(data["qpos"], motion["qpos"])
 
 
-def test_saved_run_round_trips(example_out, tmp_path):
+def test_saved_run_round_trips(example_out, tmp_path, monkeypatch):
     run = example_out / "run"
-    result = ahs.TrackResult.load(run)
+    monkeypatch.chdir(example_out)
+    result = ahs.TrackResult.load("run")                    # a path relative to the working directory
+    assert result.scene.model.nq == 77
     np.testing.assert_array_equal(result.qpos, np.load(run / "motion.npz")["qpos"])
     assert result.contacts is not None and len(result.contacts.pairs) == len(
         json.loads((run / "contacts.json").read_text())["pairs"])
