@@ -275,10 +275,12 @@ def extract_contacts(model: mujoco.MjModel, qpos: ArrayLike, avatar: RiggedAvata
                      *, interaction: str | None = "hold", regions: Sequence[str] | None = None,
                      num_object_points: int = DEFAULT_NUM_OBJECT_POINTS, seed: int = 0,
                      sigma: float = DEFAULT_SIGMA, tau_d: float = DEFAULT_TAU_D,
-                     tau_n: float = DEFAULT_TAU_N) -> ContactSet:
+                     tau_n: float = DEFAULT_TAU_N, shift: ArrayLike | None = None) -> ContactSet:
     """Contact keypoints of the scene ``model`` at ``qpos`` (``(nq,)``, e.g. the static keyframe).
 
     ``object_mesh`` is the object's closed surface in its own frame (``ObjectAsset.mesh``).
+    ``shift`` ``(3,)`` m (world): the human surface is paired as if moved by it (a region that stops
+    a few centimetres short of the object, moved onto it); the human points stay on the skin.
     """
     from anchorhoi_sim.model.human import contact_region_vertices
 
@@ -307,7 +309,8 @@ def extract_contacts(model: mujoco.MjModel, qpos: ArrayLike, avatar: RiggedAvata
     pts_o, nrm_o = sample_object_surface(object_mesh, num_object_points, seed)
     R_o, t_o = data.xmat[obj].reshape(3, 3).copy(), data.xpos[obj].copy()
     pw, nw = pts_o @ R_o.T + t_o, nrm_o @ R_o.T
-    i, jj, dist = find_pairs(pw, nw, verts[cand], vnormals[cand], sigma, tau_d, tau_n)
+    moved = verts if shift is None else verts + np.asarray(shift, float).reshape(1, 3)
+    i, jj, dist = find_pairs(pw, nw, moved[cand], vnormals[cand], sigma, tau_d, tau_n)
     j = cand[jj]
 
     Rb, pb = human_body_frames(model, data, avatar)
@@ -315,7 +318,7 @@ def extract_contacts(model: mujoco.MjModel, qpos: ArrayLike, avatar: RiggedAvata
     pairs = []
     for a, b, d in zip(i, j, dist):
         k = int(owner[b])
-        gap = float((verts[b] - pw[a]) @ nw[a])
+        gap = float((moved[b] - pw[a]) @ nw[a])
         pairs.append(ContactPair(
             body=avatar.joint_names[k], region=names[int(cand_region[b])],
             human_point=Rb[k].T @ (verts[b] - pb[k]), human_normal=Rb[k].T @ vnormals[b],

@@ -17,9 +17,9 @@ with no ground truth:
    frames in a row while the 3D fit has it within ``LOOSE_TOL`` (:mod:`~anchorhoi_sim.track.image_contact`:
    single-view depth leaves a holding hand 10-20 cm off the object in 3D, never in the image);
 4. the region's pairs at that frame, as the static extraction makes them
-   (:func:`~anchorhoi_sim.contacts.extract_contacts`, antiparallel normals), their distance bound
-   widened by the region's gap at that frame, so a hand that is 3 cm off still gets the pairs a
-   touching hand would. Each pair carries its frame: the tracker keeps it released before then and
+   (:func:`~anchorhoi_sim.contacts.extract_contacts`, antiparallel normals, the same distance bound)
+   with the region moved onto the object by its gap there, so a hand that stops short of the object
+   gets the pairs a touching hand would, on the face it reaches for. Each pair carries its frame: the tracker keeps it released before then and
    its hypothesis test decides engagement from then on (several regions and phases in one run).
 """
 
@@ -35,8 +35,9 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar
 from anchorhoi_sim.contacts import (DEFAULT_SIGMA, DEFAULT_TAU_D, ContactSet, extract_contacts,
-                                    load_contact_table, max_contact_distance, regions_for)
+                                    max_contact_distance, regions_for)
 from anchorhoi_sim.model.object import OBJECT_BODY
+from anchorhoi_sim.model.proximity import closest_points, object_hull_geoms, region_distances, region_geoms
 
 #: m: a region this close to the object touches it.
 TOUCH_TOL = 0.01
@@ -61,37 +62,6 @@ class RegionEngagement:
     pairs: int = 0
 
 
-def region_geoms(model: mujoco.MjModel, region: str) -> list[int]:
-    """Collision geoms (contype or conaffinity set) of the bodies of a contact region."""
-    bodies = load_contact_table()["regions"][region]["bodies"]
-    ids = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies} - {-1}
-    return [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in ids
-            and (model.geom_contype[g] or model.geom_conaffinity[g])]
-
-
-def object_hull_geoms(model: mujoco.MjModel) -> list[int]:
-    """The object's collision geoms."""
-    obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
-    return [g for g in range(model.ngeom) if model.geom_bodyid[g] == obj
-            and (model.geom_contype[g] or model.geom_conaffinity[g])]
-
-
-def region_distances(model: mujoco.MjModel, qpos: NDArray[np.float64], geoms: Sequence[int],
-                     hulls: Sequence[int], distmax: float = 0.5) -> NDArray[np.float64]:
-    """``(T,)`` m: the smallest signed distance between ``geoms`` and ``hulls`` on each frame of ``qpos``
-    ``(T, nq)`` (``distmax`` where farther)."""
-    d = mujoco.MjData(model)
-    ft = np.zeros(6)
-    out = np.full(len(qpos), distmax)
-    for t, q in enumerate(qpos):
-        d.qpos[:] = q
-        mujoco.mj_kinematics(model, d)
-        for g in geoms:
-            for h in hulls:
-                out[t] = min(out[t], mujoco.mj_geomDistance(model, d, g, h, distmax, ft))
-    return out
-
-
 def engagement_frame(dist: NDArray[np.float64], touch_tol: float = TOUCH_TOL,
                      reach_tol: float = REACH_TOL) -> int | None:
     """The first frame ``dist`` ``(T,)`` is within ``touch_tol``, else the closest approach if within
@@ -101,12 +71,6 @@ def engagement_frame(dist: NDArray[np.float64], touch_tol: float = TOUCH_TOL,
         return int(touch[0])
     best = int(np.argmin(dist)) if len(dist) else 0
     return best if len(dist) and dist[best] <= reach_tol else None
-
-
-def widened_tau_d(gap: float, sigma: float = DEFAULT_SIGMA, tau_d: float = DEFAULT_TAU_D) -> float:
-    """The ``tau_d`` whose distance bound is the default's plus ``gap`` (m, >= 0)."""
-    reach = max_contact_distance(sigma, tau_d) + max(gap, 0.0)
-    return reach * reach / (reach * reach + sigma * sigma)
 
 
 def image_reach_frames(grip: NDArray[np.float64], dist: NDArray[np.float64], loose: float = LOOSE_TOL,
@@ -177,12 +141,12 @@ FALLBACK_TAU_N = 1.0
 
 def _first_pairs(model, qpos, dist, t0: int, region: str, avatar, mesh, sigma: float, tau_d: float,
                  reach_tol: float, extract: dict) -> tuple[int, ContactSet]:
-    """The first frame from ``t0`` on (within :data:`PAIR_SEARCH_FRAMES`, the region still within
-    ``reach_tol``) whose extraction finds pairs, else ``t0`` with the normal test relaxed to
-    :data:`FALLBACK_TAU_N`."""
+    """The first frame from ``t0`` on (within :data:`PAIR_SEARCH_FRAMES`, the region no farther than at
+    ``t0`` or ``reach_tol``) whose extraction finds pairs with the region moved onto the object by its
+    gap (:func:`region_shift`), else ``t0`` with the normal test relaxed to :data:`FALLBACK_TAU_N`."""
     def at(t: int, **kw) -> ContactSet:
-        return extract_contacts(model, qpos[t], avatar, mesh, regions=[region], sigma=sigma,
-                                tau_d=widened_tau_d(float(max(dist[t], 0.0)), sigma, tau_d), **{**extract, **kw})
+        return extract_contacts(model, qpos[t], avatar, mesh, regions=[region], sigma=sigma, tau_d=tau_d,
+                                shift=region_shift(model, qpos[t], region), **{**extract, **kw})
 
     for t in range(t0, min(t0 + PAIR_SEARCH_FRAMES, len(qpos))):
         if dist[t] > max(reach_tol, dist[t0]):
@@ -191,6 +155,16 @@ def _first_pairs(model, qpos, dist, t0: int, region: str, avatar, mesh, sigma: f
         if cs.pairs:
             return t, cs
     return t0, at(t0, tau_n=max(FALLBACK_TAU_N, float(extract.get("tau_n", 0.0))))
+
+
+def region_shift(model: mujoco.MjModel, qpos: NDArray[np.float64], region: str) -> NDArray[np.float64]:
+    """``(3,)`` m: the translation that brings the region's collision geoms onto the object at ``qpos``
+    (zero where they touch or overlap)."""
+    d = mujoco.MjData(model)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(model, d)
+    gap, p_region, p_object, _ = closest_points(model, d, region_geoms(model, region), object_hull_geoms(model))
+    return p_object - p_region if gap > 0 else np.zeros(3)
 
 
 def contact_free_motion(model: mujoco.MjModel, camera, keypoints, masks=None, *, weights=None,

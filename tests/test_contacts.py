@@ -149,6 +149,23 @@ def test_ten_centimetres_away_gives_no_pairs(sitting, holding, avatar, seat, box
     assert len(C.extract_contacts(model, far, avatar, box.mesh, interaction=None, regions=every).pairs) == 0
 
 
+def test_a_hand_short_of_the_object_gets_the_pairs_of_a_touching_hand_when_moved_onto_it(holding, avatar, box):
+    """``shift`` pairs the surface as if moved: with the box 30 cm beyond the hands they have no pairs;
+    moved the 30 cm onto it they get the touching hands' pairs, the human points still on the (unmoved) skin."""
+    model, q, s = holding
+    mesh = box.mesh.copy()
+    mesh.apply_scale(s)
+    touching = C.extract_contacts(model, q, avatar, mesh, interaction="hold")
+    short = q.copy()
+    short[-7] += 0.30                              # the box 30 cm farther forward: past the fingertips
+    assert len(C.extract_contacts(model, short, avatar, mesh, interaction="hold").pairs) == 0
+    moved = C.extract_contacts(model, short, avatar, mesh, interaction="hold", shift=[0.30, 0.0, 0.0])
+    assert [p.object_index for p in moved.pairs] == [p.object_index for p in touching.pairs]
+    for a, b in zip(moved.pairs, touching.pairs):
+        np.testing.assert_allclose(a.human_point, b.human_point, atol=1e-12)
+        assert a.distance == pytest.approx(b.distance, abs=1e-9)
+
+
 def test_geman_mcclure_thresholds_are_documented():
     d = C.max_contact_distance()
     assert 0.02 <= d <= 0.03

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from anchorhoi_sim.contacts import contacts_from_dict, contacts_to_dict, max_contact_distance
-from anchorhoi_sim.engagement import engagement_frame, widened_tau_d
+from anchorhoi_sim.contacts import contacts_from_dict, contacts_to_dict
+from anchorhoi_sim.engagement import engagement_frame
 from anchorhoi_sim.keypoints.camera import look_at_camera
 from anchorhoi_sim.track.mask_path import mask_object_path, observed_in_motion
 from anchorhoi_sim.track.silhouette import ObjectMasks, positive_area
@@ -20,12 +20,6 @@ def test_a_region_engages_where_it_first_touches_else_at_its_closest_approach_wi
     stops_short = np.array([0.40, 0.10, 0.035, 0.04, 0.30])
     assert engagement_frame(stops_short, touch_tol=0.01, reach_tol=0.06) == 2
     assert engagement_frame(stops_short, touch_tol=0.01, reach_tol=0.03) is None
-
-
-def test_the_widened_distance_bound_adds_the_gap_to_the_default_one():
-    base = max_contact_distance(0.02, 0.6)
-    assert max_contact_distance(0.02, widened_tau_d(0.0)) == pytest.approx(base)
-    assert max_contact_distance(0.02, widened_tau_d(0.03)) == pytest.approx(base + 0.03)
 
 
 def test_a_pair_keeps_the_frame_it_was_found_at_through_contacts_json():
