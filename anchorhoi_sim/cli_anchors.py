@@ -219,6 +219,11 @@ def cmd_compose(args: argparse.Namespace) -> int:
         clipped = result.metrics["clipped_hinges"]
         line = f"{len(clipped)} hinge angle(s) clipped to the joint limits" + (f" ({', '.join(clipped)})"
                                                                                if clipped else "")
+    if args.interaction:
+        from anchorhoi_sim.compose.gaps import close_contact_gaps
+        from anchorhoi_sim.contacts import regions_for
+
+        result = close_contact_gaps(result, asset, regions_for(args.interaction))
     info = C.write_composed_scene(result, asset, args.out, camera=camera, density=args.density,
                                   total_mass=args.human_mass, overwrite=args.overwrite)
     pen = result.metrics["penetration_mm"]
@@ -226,6 +231,11 @@ def cmd_compose(args: argparse.Namespace) -> int:
               if "raised_mm" in result.metrics else "")
     print(f"wrote {info.scene_xml}: {line}; penetration {pen['object']:.1f} mm into the object, "
           f"{pen['floor']:.1f} mm into the floor{raised}; object pose {result.metrics['object_pose_from']}")
+    for region, g in result.metrics.get("gaps_closed", {}).items():
+        print(f"  {region}: {g['gap_before_mm']:.0f} mm short of the object, moved onto it ({g['body']} moved "
+              f"{g['moved_mm']:.0f} mm, gap now {g['gap_after_mm']:.1f} mm)")
+    for region, gap in result.metrics.get("gaps_left", {}).items():
+        print(f"  {region}: {gap:.0f} mm from the object, beyond reach: left as fitted")
     return 0
 
 
@@ -312,6 +322,9 @@ def register(sub) -> None:
     o = p.add_argument_group("object placement")
     o.add_argument("--object-pose", type=_pose7, metavar="X,Y,Z,QW,QX,QY,QZ",
                    help="object position (m) and w,x,y,z quaternion (overrides the static HOI's)")
+    o.add_argument("--interaction", metavar="VERB",
+                   help="the static HOI's interaction (as for contacts): each of its regions that stops 1-6 cm "
+                        "short of the object is moved onto it, and how far is reported")
     o.add_argument("--contacts", metavar="JSON",
                    help="contacts.json: with no object pose, place the object by fitting its contact points to "
                         "the composed human's (then push it out of the human)")

@@ -4,7 +4,8 @@ A case directory (``../shared/real/NAME``) holds ``camera.json``, ``keypoints/``
 ``masks/`` (object masks), ``static_hoi.json``, ``object.obj`` and ``gt.npz``. Each case runs as a
 user runs it, each command a separate ``python -m anchorhoi_sim`` process::
 
-    compose  --static-hoi static_hoi.json --object object.obj --camera camera.json --out scene/
+    compose  --static-hoi static_hoi.json --object object.obj --camera camera.json --interaction VERB
+             --out scene/
     contacts --scene scene/ --interaction VERB --keypoints keypoints/ --camera camera.json
              [--object-masks masks/] --out contacts.json
     track    --scene scene/ --keypoints keypoints/ --camera camera.json --contacts contacts.json
@@ -96,7 +97,7 @@ def case_commands(case: Path, work: Path, masks: bool, interaction: str) -> dict
     run = str(work / f"run_{tag}")
     return {
         "compose": ["compose", "--static-hoi", str(case / "static_hoi.json"), "--object", str(case / "object.obj"),
-                    "--camera", cam, "--out", str(work / "scene")],
+                    "--camera", cam, "--interaction", interaction, "--out", str(work / "scene")],
         "contacts": ["contacts", "--scene", str(work / "scene"), "--interaction", interaction, "--keypoints", kp,
                      "--camera", cam, *mask_args, "--out", contacts],
         "track": ["track", "--scene", str(work / "scene"), "--keypoints", kp, "--camera", cam,
