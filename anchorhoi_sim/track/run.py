@@ -436,7 +436,10 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     problem.object_support = object_support(labels, groups, on_floor)
     problem.stance = stance_weights(problem.model, q, still)
     if problem.contacts and problem.weights.get("drag_heading", 0.0) > 0:
-        problem.drag_heading = drag_heading_targets(problem, q, drag_frames(labels, groups, on_floor))
+        drag = drag_frames(labels, groups, on_floor)
+        if observed is not None:                          # the masks show how the object turns there
+            drag = drag & ~observed.observed
+        problem.drag_heading = drag_heading_targets(problem, q, drag)
         q = turn_with_heading(problem, q)
     if problem.contacts and problem.weights.get("object_level", 0.0) > 0:
         problem.object_level = level_frames(problem.fixed[:, problem.layout.object_dofs].all(axis=1), on_floor)
