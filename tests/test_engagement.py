@@ -115,3 +115,19 @@ def test_a_resting_object_is_never_called_moving_by_its_masks():
                           np.asarray(cam.t))
     assert not mp.moving.any()
     assert np.linalg.norm(mp.position - path, axis=1).max() < 0.01
+
+
+def test_the_grip_score_reads_a_wrist_on_the_outline_as_holding_and_one_far_off_as_let_go():
+    from anchorhoi_sim.track.image_contact import grip_score, keypoint_gaps
+
+    square = np.array([[100.0, 100.0], [200.0, 100.0], [200.0, 200.0], [100.0, 200.0]])
+    polys = (positive_area(square), positive_area(square), None, positive_area(square))
+    xy = np.zeros((4, 2, 2))
+    xy[:, 0] = [[150, 150], [210, 150], [210, 150], [400, 150]]     # left wrist: inside, 10 px out, -, far
+    conf = np.ones((4, 2))
+    conf[:, 1] = 0.0                                                  # right wrist unseen
+    gaps = keypoint_gaps(xy, conf, ("lwrist", "rwrist"), ("left_wrist", "right_wrist"), polys)
+    np.testing.assert_allclose(gaps[[0, 1, 3], 0], [-50.0, 10.0, 200.0])
+    assert np.isnan(gaps[2, 0]) and np.isnan(gaps[:, 1]).all()
+    s = grip_score(gaps, np.full(4, 40.0))
+    assert s[0, 0] == -1.0 and s[1, 0] < 0 and s[3, 0] == 1.0 and s[2, 0] == 0.0 and (s[:, 1] == 0).all()

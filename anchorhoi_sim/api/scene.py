@@ -286,14 +286,16 @@ def _static_input(hoi: object) -> StaticHOI | SMPLXParams:
 def compose_hoi(static_hoi: StaticHOI | SMPLXParams | dict | PathLike, base: Scene | ObjectAsset | PathLike, *,
                 avatar: RiggedAvatar | None = None, camera: PinholeCamera | PathLike | None = None,
                 contacts: ContactSet | None = None, collision: str | None = None, density: float | None = None,
-                human_mass: float | None = None) -> ComposedHOI:
+                human_mass: float | None = None, interaction: str | None = None) -> ComposedHOI:
     """Fit frame 0 to a static HOI and return the composed scene (``anchorhoi-sim compose``).
 
     ``static_hoi``: 3D joints by SMPL-X name (m, Z-up) and the object pose (a ``StaticHOI``, its dict or
     ``static_hoi.json``), or SMPL-X parameters (``SMPLXParams``). ``base``: a :class:`Scene` (its object,
     avatar, camera and build options are used, each unless given here) or the object (``ObjectAsset`` or
     mesh path; the avatar is then the mannequin with bone lengths from the joints). ``contacts``: with no
-    object pose in ``static_hoi``, place the object by fitting these contact pairs.
+    object pose in ``static_hoi``, place the object by fitting these contact pairs. ``interaction``: the
+    static HOI's interaction verb; its regions 1-6 cm short of the object are moved onto it
+    (:mod:`anchorhoi_sim.compose.gaps`, reported in ``metrics["gaps_closed"]``).
     """
     from anchorhoi_sim.compose.inputs import SMPLXParams
     from anchorhoi_sim.compose.pipelines import compose_from_joints, compose_from_smplx
@@ -323,6 +325,11 @@ def compose_hoi(static_hoi: StaticHOI | SMPLXParams | dict | PathLike, base: Sce
     else:
         comp = compose_from_joints(hoi.joints3d, asset, object_pose=hoi.object_pose, avatar=avatar,
                                    contacts=contacts)
+    if interaction is not None:
+        from anchorhoi_sim.compose.gaps import close_contact_gaps
+        from anchorhoi_sim.contacts import regions_for
+
+        comp = close_contact_gaps(comp, asset, regions_for(interaction))
     scene = _written_scene(comp.avatar, asset, cam, collision, density, human_mass,
                            object_pose=comp.object_pose, human_qpos=comp.human_qpos,
                            provenance={"compose": jsonable(comp.metrics)})
@@ -332,8 +339,14 @@ def compose_hoi(static_hoi: StaticHOI | SMPLXParams | dict | PathLike, base: Sce
 def extract_contacts(scene: Scene | ComposedHOI, interaction: str | None = None, *,
                      regions: list[str] | tuple[str, ...] | None = None, num_object_points: int | None = None,
                      seed: int = 0, sigma: float | None = None, tau_d: float | None = None,
-                     tau_n: float | None = None) -> ContactSet:
+                     tau_n: float | None = None, keypoints=None, camera: PinholeCamera | PathLike | None = None,
+                     object_masks: PathLike | None = None) -> ContactSet:
     """Anchor contact pairs of the scene's static HOI (``anchorhoi-sim contacts``).
+
+    With ``keypoints`` (a ``KeypointSequence`` or an OpenPose directory; ``camera`` defaults to the
+    scene's) the pairs are found over the whole sequence (``contacts --keypoints``,
+    :mod:`anchorhoi_sim.engagement`): each region's pairs at the frame it reaches the object in a
+    contact-free track, the object following ``object_masks`` (a mask directory) if given.
 
     ``interaction``: a verb choosing the human regions (``hold``, ``carry``, ``sit``, ...; see
     ``anchorhoi_sim/data/contact_regions.json``) and/or explicit ``regions``. ``sigma`` (m), ``tau_d``,
@@ -356,8 +369,24 @@ def extract_contacts(scene: Scene | ComposedHOI, interaction: str | None = None,
         with private_directory("contacts") as tmp:
             write_tree({k: v for k, v in scene.files.items() if k.startswith("assets/")}, tmp)
             mesh = C.scene_object_mesh(tmp)
-    return C.extract_contacts(
-        scene.model, scene.static_qpos, scene.avatar, mesh, interaction=interaction, regions=regions,
+    options = dict(
         num_object_points=C.DEFAULT_NUM_OBJECT_POINTS if num_object_points is None else num_object_points,
         seed=seed, sigma=C.DEFAULT_SIGMA if sigma is None else sigma, tau_d=C.DEFAULT_TAU_D if tau_d is None else tau_d,
         tau_n=C.DEFAULT_TAU_N if tau_n is None else tau_n)
+    if keypoints is None:
+        if camera is not None or object_masks is not None:
+            raise InputError("camera" if camera is not None else "object_masks", "goes with keypoints")
+        return C.extract_contacts(scene.model, scene.static_qpos, scene.avatar, mesh, interaction=interaction,
+                                  regions=regions, **options)
+    from anchorhoi_sim.api.run import _keypoints
+    from anchorhoi_sim.engagement import contact_free_motion, sequence_contacts
+    from anchorhoi_sim.track.silhouette import read_object_masks
+
+    cam = as_camera(camera) if camera is not None else scene.camera
+    if cam is None:
+        raise InputError("camera", "the scene has no camera; pass the camera the keypoints were seen by")
+    seq = _keypoints(keypoints, cam)
+    masks = read_object_masks(object_masks, len(seq.xy), cam) if object_masks is not None else None
+    free, grip = contact_free_motion(scene.model, cam, seq, masks, progress=False)
+    return sequence_contacts(scene.model, free, scene.avatar, mesh, interaction=interaction, regions=regions,
+                             grip=grip, **options)[0]

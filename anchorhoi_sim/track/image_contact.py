@@ -34,7 +34,7 @@ def keypoint_gaps(kp_xy: NDArray[np.float64], kp_conf: NDArray[np.float64], keyp
     have = np.array([p is not None for p in polygons[:T]], bool)
     if not have.any():
         return out
-    edges = polygon_edges([p if p is not None else np.zeros((3, 2)) for p in polygons[:T]])
+    edges = polygon_edges(list(polygons[:T]))         # frames without an outline: placeholder edges
     for c, g in enumerate(groups):
         kp = GRASP_KEYPOINT.get(g)
         if kp not in keypoint_names:
