@@ -147,7 +147,10 @@ def _sequence_contacts(args: argparse.Namespace, model, avatar, mesh, options: d
     cam = read_camera(args.camera)
     seq = read_openpose_dir(args.keypoints, width=cam.width, height=cam.height)
     masks = read_object_masks(args.object_masks, len(seq.xy), cam) if args.object_masks else None
-    free, grip = contact_free_motion(model, cam, seq, masks, progress=True)
+    if not 0 <= args.static_frame < len(seq.xy):
+        raise InputError("--static-frame", f"must be a frame of the keypoints (0..{len(seq.xy) - 1}), "
+                                           f"got {args.static_frame}")
+    free, grip = contact_free_motion(model, cam, seq, masks, progress=True, static_frame=args.static_frame)
     return sequence_contacts(model, free, avatar, mesh, interaction=args.interaction, regions=args.regions,
                              touch_tol=args.touch_tol, reach_tol=args.reach_tol, grip=grip, **options)
 
@@ -287,6 +290,8 @@ def register(sub) -> None:
     c.add_argument("--object-masks", metavar="DIR",
                    help="per-frame object masks (as for track): with --keypoints the object follows them in the "
                         "contact-free track, so a region that reaches a moving object is found")
+    c.add_argument("--static-frame", type=_nonneg_int, default=0, metavar="K",
+                   help="with --keypoints: the frame of the clip the scene's static HOI shows (as for track)")
     c.add_argument("--touch-tol", type=_positive, default=TOUCH_TOL, metavar="M",
                    help=f"with --keypoints: a region this close to the object touches it (default {TOUCH_TOL} m)")
     c.add_argument("--reach-tol", type=_positive, default=REACH_TOL, metavar="M",

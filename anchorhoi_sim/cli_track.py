@@ -11,7 +11,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
 
     res = run_track(args.scene, args.keypoints, args.camera, args.out, contacts=args.contacts,
                     weights=args.weights, fps=args.fps, iterations=args.iterations, overwrite=args.overwrite,
-                    object_masks=args.object_masks)
+                    object_masks=args.object_masks, static_frame=args.static_frame)
     for w in res.warnings:
         print(f"anchorhoi-sim: warning: {w}", file=sys.stderr)
     last = res.passes[-1]
@@ -113,6 +113,9 @@ def register(subparsers) -> None:
                         "adds the silhouette term, the object's projected outline on the mask's")
     t.add_argument("--weights", metavar="k=v,...", help="objective weights over the defaults, e.g. keypoints=1,contact=1e5 (names and units: "
                    "DEFAULT_WEIGHTS in anchorhoi_sim/track/problem.py)")
+    t.add_argument("--static-frame", type=bounded(int, 0), default=0, metavar="K",
+                   help="the frame of the clip the scene's static HOI shows (default 0, the first): frames K.. are "
+                        "tracked forward from it and K..0 backward")
     t.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
     t.add_argument("--iterations", type=int, default=25, help="maximum whole-sequence LM iterations of the final solve (default 25; "
                    "stops earlier on a relative cost decrease < 5e-3 by a well-predicted step or one the "

@@ -168,19 +168,23 @@ def region_shift(model: mujoco.MjModel, qpos: NDArray[np.float64], region: str) 
 
 
 def contact_free_motion(model: mujoco.MjModel, camera, keypoints, masks=None, *, weights=None,
-                        iterations: int = FREE_PASS_ITERATIONS, progress: bool = True
+                        iterations: int = FREE_PASS_ITERATIONS, progress: bool = True, static_frame: int = 0
                         ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
     """``(T, nq)`` the contact-free track of a keypoint sequence (``keypoints``: an
     :class:`~anchorhoi_sim.keypoints.openpose.OpenPoseSequence`), the object following its masks if
     given, and per hand region the image's grip score ``(T,)`` against the masks (or, without masks,
     the object's outline at its static pose, valid while it rests)."""
     from anchorhoi_sim.track.image_contact import grip_score, keypoint_gaps, reach_pixels, static_outlines
-    from anchorhoi_sim.track.run import build_problem, track, without_object_penetration
+    from anchorhoi_sim.track.run import build_problem, track, track_from_frame, without_object_penetration
 
     # the object's pose is unknown wherever something moves it: the pass lets the body pass through it
     problem = without_object_penetration(build_problem(model, camera, keypoints.format, keypoints.xy,
                                                        keypoints.conf, [], weights, object_masks=masks))
-    qpos = track(problem, iterations=iterations, progress=progress).qpos
+    if static_frame:
+        qpos = track_from_frame(model, camera, keypoints.format, keypoints.xy, keypoints.conf, [], weights, masks,
+                                static_frame, iterations=iterations, progress=progress, free=True).qpos
+    else:
+        qpos = track(problem, iterations=iterations, progress=progress).qpos
     lay = problem.layout
     if masks is not None:
         polygons = masks.polygons

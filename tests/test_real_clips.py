@@ -39,3 +39,40 @@ def test_a_seed_setting_clip_tracks_through_the_users_commands(tmp_path):
     assert scores["obj_pos"] < 80.0 and scores["f1"] > 0.85
     report = json.loads((run / "report.json").read_text())
     assert report["checks"]["anchor_contacts"]["status"] != "not_evaluated"
+
+
+@pytest.mark.slow
+def test_a_static_hoi_from_the_middle_of_the_clip_is_its_frame_k(tmp_path):
+    """The seed-setting clip's static HOI is frame 17 of the open clip: composed from it, contacts and
+    track with --static-frame 17 on the open clip pin frame 17 to it and track both ways from there."""
+    seed, case = _case("plasticbox_001_seed"), _case("plasticbox_001")
+    k = len(np.load(case / "gt.npz")["joints"]) - len(np.load(seed / "gt.npz")["joints"])
+    assert k == 17
+    scene, contacts, run = tmp_path / "scene", tmp_path / "contacts.json", tmp_path / "run"
+    kp, cam = str(case / "keypoints"), str(case / "camera.json")
+    steps = [["compose", "--static-hoi", str(seed / "static_hoi.json"), "--object", str(seed / "object.obj"),
+              "--camera", cam, "--out", str(scene)],
+             ["contacts", "--scene", str(scene), "--interaction", "carry", "--keypoints", kp, "--camera", cam,
+              "--static-frame", str(k), "--out", str(contacts)],
+             ["track", "--scene", str(scene), "--keypoints", kp, "--camera", cam, "--contacts", str(contacts),
+              "--static-frame", str(k), "--out", str(run)]]
+    for args in steps:
+        r = run_command(args)
+        assert r.code == 0 and not r.traceback, r.stderr
+    m = np.load(run / "motion.npz")
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_path(str(scene / "scene.xml"))
+    static = model.key_qpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "static")]
+    assert len(m["qpos"]) == len(np.load(case / "gt.npz")["joints"])
+    assert np.abs(m["qpos"][k, :3] - static[:3]).max() < 0.01           # frame K is the static HOI
+    gt = np.load(case / "gt.npz")
+    pelvis = gt["joints"][:, [str(n) for n in gt["joint_names"]].index("pelvis")]
+    walked = np.linalg.norm(pelvis[0] - pelvis[k])                       # the person walks up: 0.19 m
+    assert walked > 0.15
+    assert np.linalg.norm(m["qpos"][0, :3] - pelvis[0]) < 0.75 * walked  # tracked back toward where they started
+    scores = score_run(case, run)
+    assert scores["mpjpe"] < 120.0
+    r = run_command(["track", "--scene", str(scene), "--keypoints", kp, "--camera", cam, "--static-frame", "999",
+                     "--out", str(tmp_path / "bad")])
+    assert r.code == 2 and "--static-frame" in r.stderr and not (tmp_path / "bad").exists()

@@ -458,6 +458,45 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q, problem)
 
 
+def _frames_of(camera, kp_format: str, kp_xy, kp_conf, contacts: list[ContactPair], masks: ObjectMasks | None,
+               order: NDArray[np.int_], start: int) -> tuple:
+    """The inputs of :func:`build_problem` on the frames ``order`` (a slice of the sequence, maybe
+    reversed), the pairs' first engageable frames counted from ``start`` (0 when reversed: the labels
+    decide how long each stays engaged going back in time)."""
+    reverse = len(order) > 1 and order[1] < order[0]
+    pairs = [dataclasses.replace(p, engage_from=0 if reverse else max(0, p.engage_from - start)) for p in contacts]
+    sub = None if masks is None else dataclasses.replace(masks, polygons=tuple(masks.polygons[i] for i in order))
+    return camera, kp_format, kp_xy[order], kp_conf[order], pairs, sub
+
+
+def track_from_frame(model: mujoco.MjModel, camera, kp_format: str, kp_xy, kp_conf, contacts: list[ContactPair],
+                     weights: dict[str, float] | None, masks: ObjectMasks | None, static_frame: int, *,
+                     iterations: int = 25, progress: bool = True, free: bool = False) -> TrackResult:
+    """Track a sequence whose static HOI is frame ``static_frame`` (``K``): frames ``K..T-1`` forward and
+    ``K..0`` backward in time, each a sequence that starts at the static HOI (the objective is the same
+    either way in time: reprojection, contacts, penetration and smoothness do not know its direction),
+    joined at frame ``K``, which both pin to the static HOI. ``free``: without human-object penetration
+    (the contact-free pass of :mod:`anchorhoi_sim.engagement`)."""
+    T = len(kp_xy)
+    parts = []
+    for order in (np.arange(static_frame, T), np.arange(static_frame, -1, -1)):
+        args = _frames_of(camera, kp_format, np.asarray(kp_xy), np.asarray(kp_conf), contacts, masks, order,
+                          static_frame)
+        problem = build_problem(model, *args[:5], weights, object_masks=args[5])
+        if free:
+            problem = without_object_penetration(problem)
+        parts.append(track(problem, iterations=iterations, progress=progress))
+    fwd, back = parts
+    qpos = np.concatenate([back.qpos[::-1][:-1], fwd.qpos])
+    labels = np.concatenate([back.labels[::-1][:-1], fwd.labels])
+    start = np.concatenate([back.final_start[::-1][:-1], fwd.final_start])
+    stages = {k: fwd.stages.get(k, 0.0) + back.stages.get(k, 0.0) for k in {**fwd.stages, **back.stages}}
+    notes = [f"static HOI at frame {static_frame}: frames {static_frame}..{T - 1} tracked forward, "
+             f"{static_frame}..0 backward"] + fwd.warnings + [w for w in back.warnings if w not in fwd.warnings]
+    return TrackResult(qpos, labels, fwd.groups, back.passes + fwd.passes, notes, fwd.seconds + back.seconds,
+                       stages, start, fwd.problem)
+
+
 def solver_log(result: TrackResult) -> dict:
     """The ``solver_log.json`` content."""
     return {"seconds": result.seconds, "stages": result.stages, "warnings": result.warnings,
@@ -468,7 +507,7 @@ def solver_log(result: TrackResult) -> dict:
 def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path, out: str | Path, *,
               contacts: str | Path | None = None, weights: str | dict | None = None, fps: float = 30.0,
               iterations: int = 25, overwrite: bool = False, progress: bool = True,
-              object_masks: str | Path | None = None) -> TrackResult:
+              object_masks: str | Path | None = None, static_frame: int = 0) -> TrackResult:
     """Read the inputs, track, and write ``out`` (complete or absent); ``contacts`` is copied to
     ``out/contacts.json``; ``object_masks``: a directory of per-frame object masks
     (:func:`~anchorhoi_sim.track.silhouette.read_object_masks`)."""
@@ -495,15 +534,21 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
     w = parse_weights(weights) if isinstance(weights, (str, type(None))) else {**DEFAULT_WEIGHTS, **weights}
     pairs = read_contact_pairs(contacts, model) if contacts else []
     masks = read_object_masks(object_masks, len(seq.xy), cam) if object_masks else None
-    problem = build_problem(model, cam, seq.format, seq.xy, seq.conf, pairs, w, object_masks=masks)
-    result = track(problem, iterations=iterations, progress=progress)
+    if not 0 <= static_frame < len(seq.xy):
+        raise InputError("--static-frame", f"must be a frame of the keypoints (0..{len(seq.xy) - 1}), got {static_frame}")
+    if static_frame:
+        result = track_from_frame(model, cam, seq.format, seq.xy, seq.conf, pairs, w, masks, static_frame,
+                                  iterations=iterations, progress=progress)
+    else:
+        problem = build_problem(model, cam, seq.format, seq.xy, seq.conf, pairs, w, object_masks=masks)
+        result = track(problem, iterations=iterations, progress=progress)
     result.warnings[:0] = list(seq.warnings)
     motion = motion_from_qpos(model, result.qpos, fps, result.groups, result.labels)
     with staged_directory(out, kind="run", overwrite=overwrite,
                           manifest={"scene": str(scene_xml), "keypoints": str(keypoints),
                                     "camera": str(camera_path), "contacts": str(contacts) if contacts else None,
                                     "object_masks": str(object_masks) if object_masks else None,
-                                    "weights": w, "fps": fps}) as stage:
+                                    "weights": w, "fps": fps, "static_frame": static_frame}) as stage:
         save_motion(motion, stage / "motion.npz")
         shutil.copytree(scene_xml.parent, stage / "scene", ignore=shutil.ignore_patterns("anchorhoi_sim.json"))
         if contacts:                  # the physics check reads RUN/contacts.json
