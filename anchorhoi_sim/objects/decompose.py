@@ -34,7 +34,7 @@ SIMPLIFY_TOLERANCE = 0.0025
 COACD_THRESHOLD = 0.05
 COACD_SEED = 0
 #: CoACD tree-search iterations: its default (150) for small meshes, fewer for big ones (the search
-#: dominates the run time: 35 s -> 23 s on the simplified 3.7k-face box scan, 2 cores).
+#: dominates the run time: on the simplified 3.7k-face box scan, 2 cores, 100 take 23 s, 150 take 35 s).
 COACD_MCTS_ITERATIONS = 150
 COACD_MCTS_ITERATIONS_LARGE = 100
 COACD_LARGE_FACES = 2000
