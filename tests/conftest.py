@@ -26,3 +26,27 @@ def real_dir() -> Path:
 def hull_cache(tmp_path_factory) -> Path:
     """One convex-decomposition cache for the whole session (keeps the user's ~/.cache untouched)."""
     return tmp_path_factory.mktemp("hull_cache")
+
+
+@pytest.fixture(scope="session")
+def scenario(tmp_path_factory, hull_cache):
+    """``scenario(name, frames)``: the scripted benchmark scenario (:func:`make_scenario`), built once
+    per session and shared by every test that asks for the same name and length. Scripting a
+    150-frame scenario solves its ground truth by IK, so building it once per test would dominate
+    those tests. Its ground-truth qpos and labels are read-only, so no test can change what another
+    one sees."""
+    from anchorhoi_sim.bench.scenarios import make_scenario
+
+    built = {}
+
+    def get(name: str, frames: int = 150):
+        key = (name, int(frames))
+        if key not in built:
+            out = tmp_path_factory.mktemp(f"scenario_{name}_{frames}") / "scene"
+            sc = make_scenario(name, out, frames=frames, cache_dir=hull_cache)
+            sc.qpos.flags.writeable = False
+            sc.labels.flags.writeable = False
+            built[key] = sc
+        return built[key]
+
+    return get

@@ -8,14 +8,13 @@ import pytest
 from anchorhoi_sim.bench.report import f1, macro_f1, pose_errors, procrustes, rotation_error_deg
 
 
-def _tracked_draw(name, seed, tmp_path, hull_cache):
-    """Scenario ``name`` (150 frames), its keypoints rendered with noise draw ``seed``, and the track:
-    ``(scenario, keypoints, TrackResult)``."""
+def _tracked_draw(name, seed, scenario):
+    """Scenario ``name`` (150 frames, the session's shared one), its keypoints rendered with noise draw
+    ``seed``, and the track: ``(scenario, keypoints, TrackResult)``."""
     from anchorhoi_sim.bench.render import render_keypoints
-    from anchorhoi_sim.bench.scenarios import make_scenario
     from anchorhoi_sim.track.run import build_problem, track
 
-    sc = make_scenario(name, tmp_path / "scene", frames=150, cache_dir=hull_cache)
+    sc = scenario(name, 150)
     seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera, seed=seed)
     return sc, seq, track(build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts), progress=False)
 
@@ -38,13 +37,13 @@ def test_metrics_on_known_values():
     assert rotation_error_deg(q, qz)[0] == pytest.approx(45.0)
 
 
-def test_push_scenario_ground_truth_and_rendering(tmp_path, hull_cache):
+@pytest.mark.slow
+def test_push_scenario_ground_truth_and_rendering(scenario):
     from anchorhoi_sim.bench.render import render_keypoints
-    from anchorhoi_sim.bench.scenarios import make_scenario
     from anchorhoi_sim.track.run import build_problem
     from anchorhoi_sim.track.residuals import evaluate
 
-    sc = make_scenario("push", tmp_path / "scene", frames=20, cache_dir=hull_cache)
+    sc = scenario("push", 20)
     assert sc.qpos.shape == (20, sc.model.nq)
     assert sc.labels[0].all() and not sc.labels[-1].any()       # engages then releases
     a, info = render_keypoints(sc.model, sc.qpos, sc.camera, seed=3)
@@ -67,16 +66,15 @@ def test_real_capture_inputs_present(real_dir):
     assert seq.num_frames == gt["joints"].shape[0]
 
 
+@pytest.mark.slow
 def test_real_capture_is_tracked_and_the_box_follows_the_hand(real_dir, tmp_path, hull_cache):
     """The real capture: root-aligned MPJPE <= 60 mm (the acceptance limit), and the box, which is
     never observed, follows the hand that drags it about 1.2 m and turns it ~105 degrees with the
-    person (drag-heading rows; without them it was 362 mm and 63 degrees off; left where it stood it
-    would be 784 mm off on average).
+    person (the drag-heading rows; left where it stood it would be 784 mm off on average).
 
     The acceptance's 50 mm on the box is not asserted: rounding-level noise on the static HOI moves
-    the box error between 28.5 and 49.5 mm (10 of 10 draws within 50 mm, ``examples/real_sensitivity.py``;
-    37.2-60.1 mm with a 5 mm first touch, 35-149 mm before the composed ankle stopped twisting and the
-    carried box was kept level), so one run meeting it proves little. 100 mm bounds that spread."""
+    the box error by tens of millimetres (``examples/real_sensitivity.py`` measures the spread), so one
+    run meeting it proves little. 100 mm bounds that spread."""
     from anchorhoi_sim.bench.real import bench_real
 
     row = bench_real(real_dir, workdir=tmp_path, cache_dir=hull_cache, progress=False)
@@ -85,12 +83,12 @@ def test_real_capture_is_tracked_and_the_box_follows_the_hand(real_dir, tmp_path
     assert row["obj_rot"] <= 20.0
 
 
-def test_carry_ground_truth_keeps_contacts_on_engaged_frames(tmp_path, hull_cache):
-    from anchorhoi_sim.bench.scenarios import make_scenario
+@pytest.mark.slow
+def test_carry_ground_truth_keeps_contacts_on_engaged_frames(scenario):
     from anchorhoi_sim.track.residuals import evaluate
     from anchorhoi_sim.track.run import build_problem
 
-    sc = make_scenario("carry", tmp_path / "scene", frames=40, cache_dir=hull_cache)
+    sc = scenario("carry", 40)
     assert sc.labels[0].all() and not sc.labels[-1].any()       # engages then releases
     T = len(sc.qpos)
     prob = build_problem(sc.model, sc.camera, "COCO18", np.zeros((T, 18, 2)), np.zeros((T, 18)), sc.contacts)
@@ -103,13 +101,13 @@ def test_carry_ground_truth_keeps_contacts_on_engaged_frames(tmp_path, hull_cach
     assert lifted > 0.5                                          # the box is lifted off the floor
 
 
-def test_carry_ground_truth_holds_each_hand_rigidly_to_the_box(tmp_path, hull_cache):
+@pytest.mark.slow
+def test_carry_ground_truth_holds_each_hand_rigidly_to_the_box(scenario):
     """While a hand holds the box its whole pose stays fixed in the box frame (no pivoting about the
     contact point, which no body keypoint would see)."""
     import mujoco
-    from anchorhoi_sim.bench.scenarios import make_scenario
 
-    sc = make_scenario("carry", tmp_path / "scene", frames=40, cache_dir=hull_cache)
+    sc = scenario("carry", 40)
     m, d = sc.model, mujoco.MjData(sc.model)
     ob = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
     for g, body in enumerate(sc.groups):
@@ -128,14 +126,14 @@ def test_carry_ground_truth_holds_each_hand_rigidly_to_the_box(tmp_path, hull_ca
         assert np.degrees(np.arccos(np.clip(min(cos), -1, 1))) < 1.0          # degrees
 
 
-def test_tracking_the_same_problem_twice_gives_the_same_motion(tmp_path, hull_cache):
+@pytest.mark.slow
+def test_tracking_the_same_problem_twice_gives_the_same_motion(scenario):
     """Rows set up for the final solve (balance, drag heading, object level) do not leak into the
     next track of the same problem object."""
     from anchorhoi_sim.bench.render import render_keypoints
-    from anchorhoi_sim.bench.scenarios import make_scenario
     from anchorhoi_sim.track.run import build_problem, track
 
-    sc = make_scenario("carry", tmp_path / "scene", frames=40, cache_dir=hull_cache)
+    sc = scenario("carry", 40)
     seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera)
     prob = build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts)
     first = track(prob, progress=False).qpos
@@ -143,13 +141,14 @@ def test_tracking_the_same_problem_twice_gives_the_same_motion(tmp_path, hull_ca
     assert np.array_equal(track(prob, progress=False).qpos, first)
 
 
-def test_a_carried_box_is_tracked_level(tmp_path, hull_cache):
+@pytest.mark.slow
+def test_a_carried_box_is_tracked_level(scenario):
     """Two hands at a box's sides leave its swing about the line through them unobserved: the box is
     carried upright (level rows on every frame after it is first moved; without them it pitched by up
     to 8.5 degrees while held)."""
     import mujoco
 
-    sc, _, res = _tracked_draw("carry", 0, tmp_path, hull_cache)
+    sc, _, res = _tracked_draw("carry", 0, scenario)
     m, d = sc.model, mujoco.MjData(sc.model)
     ob = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
     held = np.flatnonzero(res.labels.any(axis=1) & (sc.qpos[:, -5] > sc.qpos[0, -5] + 0.1))    # lifted
@@ -162,15 +161,17 @@ def test_a_carried_box_is_tracked_level(tmp_path, hull_cache):
     assert max(tilt) < 2.0
 
 
-def test_sitting_back_down_is_tracked_and_labelled_seated(tmp_path, hull_cache):
-    """Sit, stand up, sit back down, on a keypoint noise draw where two things went wrong: the
-    per-frame sweep froze on a hyperextended-knee prediction for 35 frames (MPJPE 94 mm, the left hip
-    never seated again: contact on 44% of engaged frames), and with that mended, the engaged
-    hypothesis, dominated by the hips pulled 35 cm down onto the seat while standing, was still too
-    unconverged where the person sits back down (contact on 94.9%)."""
+@pytest.mark.slow
+@pytest.mark.regression
+def test_sitting_back_down_is_tracked_and_labelled_seated(scenario):
+    """Sit, stand up, sit back down, on a keypoint noise draw that exposes two traps: a straightening
+    knee extrapolated past its bound, where a sweep that takes no step from the infeasible prediction
+    would freeze on it (the hip then never seated again), and an engaged hypothesis dominated by the
+    hips pulled 35 cm down onto the seat while standing, which stays unconverged where the person
+    sits back down unless support contacts plainly apart are let go."""
     from anchorhoi_sim.bench.runner import score
 
-    sc, _, res = _tracked_draw("sit", 2, tmp_path, hull_cache)
+    sc, _, res = _tracked_draw("sit", 2, scenario)
     seated_again = np.flatnonzero(sc.labels.all(axis=1))[-20:]
     assert seated_again[0] > 100
     assert res.labels[seated_again].all()
@@ -178,6 +179,7 @@ def test_sitting_back_down_is_tracked_and_labelled_seated(tmp_path, hull_cache):
     assert s["mpjpe"] < 50.0 and s["label_f1"] > 0.9 and s["contact_ok"] > 95.0
 
 
+@pytest.mark.slow
 def test_bench_scenario_takes_the_noise_draw_and_leaves_no_scratch_behind(tmp_path, monkeypatch, hull_cache):
     import tempfile
 
@@ -194,6 +196,7 @@ def test_bench_scenario_takes_the_noise_draw_and_leaves_no_scratch_behind(tmp_pa
     assert (kept / "run" / "motion.npz").is_file()        # a directory the caller names is kept
 
 
+@pytest.mark.slow
 def test_bench_baselines_run_on_the_final_objective_and_report_where_they_end(hull_cache):
     from anchorhoi_sim.bench.runner import bench_scenario
 
@@ -210,31 +213,33 @@ def test_bench_baselines_run_on_the_final_objective_and_report_where_they_end(hu
         assert np.isfinite([b["mpjpe"], b["obj_pos"], b["cost"], b["seconds"]]).all() and b["seconds"] > 0
 
 
-def test_carry_with_dropped_frames_during_the_lift_keeps_its_contact_labels(tmp_path, hull_cache):
-    """Carry on a noise draw whose frames 36, 38 and 39 are dropped while the box is lifted: the
-    sweep used to take frame 40 minus the held frame 39 (three frames of motion) as one frame's
-    velocity, a hand ran off, and the contact labels let go of the box for good at frame 25 (label F1
-    0.34, contact on 20 % of engaged frames, the box 0.64 m off)."""
+@pytest.mark.slow
+@pytest.mark.regression
+def test_carry_with_dropped_frames_during_the_lift_keeps_its_contact_labels(scenario):
+    """Carry on a noise draw whose frames 36, 38 and 39 are dropped while the box is lifted: frame 40
+    minus the held frame 39 is three frames of motion, and a sweep that took it as one frame's
+    velocity would send a hand off and the contact labels would let go of the box for good."""
     from anchorhoi_sim.bench.runner import score
 
-    sc, seq, res = _tracked_draw("carry", 10, tmp_path, hull_cache)
+    sc, seq, res = _tracked_draw("carry", 10, scenario)
     assert not seq.conf[[36, 38, 39]].any()
     s = score(res.problem, sc.model, res.qpos, sc.qpos, res.labels, sc.labels)
     assert s["label_f1"] > 0.9 and s["contact_ok"] > 95.0 and s["obj_pos"] < 100.0
 
 
-def test_carry_put_down_does_not_lean_the_body_along_the_camera_rays(tmp_path, hull_cache):
-    """Carry on a noise draw where the per-frame sweep let the body lean toward the camera while the
-    box is put down (every frame's keypoints fit to 3-5 px either way, and each frame's lean went on
-    to the next through the prediction): the pelvis ended 0.55 m off along the rays with the feet
-    planted, MPJPE 79 mm. Standing on both feet, the sweep keeps the centre of mass over them (the
-    pelvis now ends at most 0.26 m off there, MPJPE 47 mm)."""
+@pytest.mark.slow
+@pytest.mark.regression
+def test_carry_put_down_does_not_lean_the_body_along_the_camera_rays(scenario):
+    """Carry on a noise draw where a per-frame sweep can let the body lean toward the camera while the
+    box is put down (every frame's keypoints fit to 3-5 px either way, and each frame's lean goes on
+    to the next through the prediction), half a metre along the rays with the feet planted. Standing
+    on both feet, the sweep keeps the centre of mass over them."""
     import mujoco
 
     from anchorhoi_sim.bench.report import body_positions
     from anchorhoi_sim.bench.runner import score
 
-    sc, _, res = _tracked_draw("carry", 14, tmp_path, hull_cache)
+    sc, _, res = _tracked_draw("carry", 14, scenario)
     m = sc.model
     pelvis = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pelvis")]
     off = np.linalg.norm(body_positions(m, res.qpos, pelvis)[0] - body_positions(m, sc.qpos, pelvis)[0], axis=2)
@@ -242,16 +247,17 @@ def test_carry_put_down_does_not_lean_the_body_along_the_camera_rays(tmp_path, h
     assert score(res.problem, m, res.qpos, sc.qpos, res.labels, sc.labels)["mpjpe"] < 60.0
 
 
-def test_a_box_at_rest_is_not_released_by_keypoint_noise_before_it_is_lifted(tmp_path, hull_cache):
-    """The box rests until frame 23. Where the hands' keypoints wobbled by 3 px noise alone, the rest
-    used to end on frames 11, 14 and 4 of these draws, and the box rose early with the hands' depth
-    error (150 mm off along the camera rays)."""
+@pytest.mark.slow
+@pytest.mark.regression
+def test_a_box_at_rest_is_not_released_by_keypoint_noise_before_it_is_lifted(scenario):
+    """The box rests until frame 23. On these draws the hands' keypoints wobble by 3 px noise alone
+    enough to end a too-eager rest detection well before the lift, and the box would then rise early
+    with the hands' depth error."""
     from anchorhoi_sim.bench.render import render_keypoints
-    from anchorhoi_sim.bench.scenarios import make_scenario
     from anchorhoi_sim.track.labels import object_rest_frames
     from anchorhoi_sim.track.run import build_problem
 
-    sc = make_scenario("carry", tmp_path / "scene", frames=150, cache_dir=hull_cache)
+    sc = scenario("carry", 150)
     a = int(sc.model.jnt_qposadr[sc.model.body_jntadr[sc.model.body("object").id]])
     lifted = int(np.argmax(np.linalg.norm(sc.qpos[:, a:a + 3] - sc.qpos[0, a:a + 3], axis=1) > 1e-3))
     for seed in (3, 8, 14):

@@ -91,6 +91,7 @@ def from_views(views, box, base):
                                 object_pose=(np.array([2.0, 1.5, 0.14]), np.array([1.0, 0, 0, 0])))
 
 
+@pytest.mark.slow
 def test_multiview_recovers_joints_and_scale(from_views, truth, box):
     avatar, model, q = truth
     res = from_views
@@ -143,6 +144,7 @@ def _joints_of(model, q, names):
     return {n: p.tolist() for n, p in zip(names, C.body_positions(model, q, names))}
 
 
+@pytest.mark.slow
 def test_joints3d_fit_is_near_exact_and_removes_penetration(truth, box):
     avatar, model, q = truth
     joints = _joints_of(model, q, avatar.joint_names)
@@ -180,6 +182,7 @@ def test_joints3d_fit_is_near_exact_and_removes_penetration(truth, box):
     assert np.abs(sunk.qpos[ankles] - hit.qpos[ankles]).max() < 0.02
 
 
+@pytest.mark.slow
 def test_joints3d_mannequin_keeps_the_skeleton_hip_width_and_collars(box):
     """A person whose hips sit closer together (and whose collars sit lower) than the nominal
     skeleton: the mannequin built from the posed joints takes those offsets, so the fit is exact
@@ -200,6 +203,7 @@ def test_joints3d_mannequin_keeps_the_skeleton_hip_width_and_collars(box):
     assert np.allclose(twice.joints - twice.joints[0], 2.0 * (res.avatar.joints - res.avatar.joints[0]), atol=1e-9)
 
 
+@pytest.mark.slow
 def test_real_static_hoi(real_dir, hull_cache):
     hoi = C.read_static_hoi(real_dir / "static_hoi.json")
     asset = load_object(real_dir / "object.obj", cache_dir=hull_cache)
@@ -234,6 +238,7 @@ def _smplx_params(model, q):
     return R_YUP_FROM_ZUP @ quat_to_mat(q[3:7]) @ R_ZUP_FROM_YUP, np.array(rots)
 
 
+@pytest.mark.slow
 def test_smplx_parameters_convert_exactly_and_clip(truth, box):
     avatar, model, q = truth
     root, rots = _smplx_params(model, q)
@@ -278,6 +283,7 @@ def test_smplx_parameters_convert_exactly_and_clip(truth, box):
     assert np.abs(C.body_positions(fitted, res.qpos, others) - ref).max() < 0.02
 
 
+@pytest.mark.slow
 def test_object_placed_from_contacts_and_pushed_out(truth, box):
     from anchorhoi_sim import contacts as K
     from anchorhoi_sim.model.human import contact_region_vertices

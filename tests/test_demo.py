@@ -13,6 +13,9 @@ from anchorhoi_sim.export import read_export
 from anchorhoi_sim.physics import check_run
 from runs import break_run, read_video
 
+#: The demo tracks 150 frames, checks, exports and renders them: the whole module is the slow lane.
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory, hull_cache):

@@ -444,6 +444,7 @@ def test_asset_is_frozen_and_progress_goes_to_stderr(box_file: Path, tmp_path: P
     assert set(asset.source["timings"]) >= {"load", "repair", "decompose", "total"}
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not REAL_SCAN.is_file(), reason="real scan ../shared/real is not present")
 def test_real_scan_is_made_watertight() -> None:
     """The 68k-face scan (double-sided, non-manifold) comes out watertight with plausible mass.
