@@ -53,12 +53,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if not args.real and not (real / "camera.json").is_file():
             print(f"real capture: {real} is absent, skipped")
         else:
-            r = bench_real(real)
-            cols = [c for c in TRACK_COLUMNS if c[0] in ("scenario", "frames", "mpjpe", "pa_mpjpe", "obj_pos",
-                                                            "obj_rot", "seconds", "fps")]
-            cols.insert(6, ("wrist_abs", "wrist (world) mm", "{:.1f}"))
-            cols.insert(2, ("compose_mm", "frame-0 fit mm", "{:.2f}"))
-            print("\nreal capture\n" + format_table([r], cols) + f"\nnotes: {r['notes']}")
+            from anchorhoi_sim.bench.real_suite import COLUMNS
+
+            rows = [bench_real(real, masks=m) for m in (False, True) if m is False or (real / "masks").is_dir()]
+            print("\nreal capture (compose -> contacts -> track -> check)\n" + format_table(rows, COLUMNS)
+                  + "".join(f"\nnotes ({'with' if r['masks'] == 'yes' else 'without'} masks): {r['notes']}"
+                            for r in rows))
     if args.real_suite:
         _bench_real_suite(args.real_suite, args.real_suite_masks)
     from anchorhoi_sim.track.worker import describe
@@ -127,7 +127,8 @@ def register(subparsers) -> None:
                    help="synthetic scenario(s) to run ('none' with --real: only the capture)")
     b.add_argument("--frames", type=bounded(int, 10, 3000), default=150, help="frames per scenario at 30 fps (default 150)")
     b.add_argument("--real", metavar="DIR", nargs="?", const="",
-                   help="also score a real capture (default ../shared/real/plasticbox_000; skipped if absent)")
+                   help="also score a real capture through the user's commands, without and (if it has masks/) with "
+                        "its object masks (default ../shared/real/plasticbox_000; skipped if absent)")
     b.add_argument("--real-suite", metavar="DIR",
                    help="also run every case directory under DIR (e.g. ../shared/real) through the commands a user "
                         "runs (compose, contacts --keypoints, track, check) and score it against its gt.npz: one row "

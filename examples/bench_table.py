@@ -38,9 +38,30 @@ BASELINES = [("scenario", "scenario", "{}"), ("frames", "frames", "{:d}"), ("met
              ("cost", "final cost", "{:.1f}"), ("seconds", "s", "{:.2f}"), ("speedup", "time / LM time", "{:.1f}"),
              ("loss_ratio", "cost / LM cost", "{:.3f}"), ("mpjpe", "MPJPE mm", "{:.1f}"),
              ("obj_pos", "object mm", "{:.1f}")]
-REAL = [("scenario", "capture", "{}"), ("frames", "frames", "{:d}"), ("compose_mm", "frame-0 fit mm", "{:.2f}"),
-        ("mpjpe", "MPJPE mm", "{:.1f}"), ("pa_mpjpe", "PA-MPJPE mm", "{:.1f}"), ("obj_pos", "object mm", "{:.1f}"),
-        ("obj_rot", "object deg", "{:.2f}"), ("wrist_abs", "wrist (world) mm", "{:.1f}"), ("seconds", "wall s", "{:.2f}")]
+REAL = [("scenario", "capture", "{}"), ("masks", "masks", "{}"), ("frames", "frames", "{:d}"),
+        ("mpjpe", "MPJPE mm", "{:.1f}"), ("pa_mpjpe", "PA-MPJPE mm", "{:.1f}"), ("g_mpjpe", "global mm", "{:.1f}"),
+        ("obj_pos", "object mm", "{:.1f}"), ("obj_rot", "object deg", "{:.2f}"), ("f1", "contact F1", "{:.3f}"),
+        ("pen", "max pen. mm", "{:.1f}"), ("seconds", "track s", "{:.2f}")]
+
+
+def real_suite_section(path: Path) -> list[str]:
+    """The real-clip suite's rows (``examples/real_suite.py --json``) and medians as Markdown lines."""
+    import json
+
+    from anchorhoi_sim.bench.real_suite import COLUMNS, medians
+
+    rows = json.loads(path.read_text())
+    out = list(rows)
+    for masks in ("yes", "no"):
+        for setting, seed in (("seed", True), ("open", False)):
+            sel = [r for r in rows if r["masks"] == masks and r["case"].endswith("_seed") == seed]
+            if sel:
+                out.append(medians(sel, f"median {setting} ({len(sel)})"))
+    return ["", "## Real clips", "",
+            "Every case of `../shared/real` through the commands a user runs (`compose --interaction`, "
+            "`contacts --keypoints`, `track`, `check`), with and without the object masks; `gt.npz` is read only "
+            f"to score (`python examples/real_suite.py --json {path.name}`, rows read from that file).", "",
+            markdown_table(out, COLUMNS)]
 
 
 def markdown_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
@@ -121,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--masks", action="store_true", help="also track each scenario with rendered object masks")
     p.add_argument("--real", metavar="DIR", nargs="?", const="",
                    help="also score a real capture (default ../shared/real/plasticbox_000; skipped if absent)")
+    p.add_argument("--real-suite-json", type=Path, metavar="FILE",
+                   help="add the real-clip suite's table from the rows examples/real_suite.py --json FILE wrote")
     p.add_argument("--out", type=Path, default=REPO / "docs" / "benchmarks.md", help="page to write")
     p.add_argument("--readme", type=Path, default=REPO / "README.md", help="README whose marked table is replaced")
     p.add_argument("--no-readme", action="store_true", help="leave the README alone")
@@ -177,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
                  "first frames (reduced).", "", markdown_table(base, BASELINES)]
     if real_row is not None:
         page += ["", "## Real capture", "", markdown_table([real_row], REAL), "", f"Notes: {real_row.get('notes', '')}"]
+    if args.real_suite_json is not None:
+        page += real_suite_section(args.real_suite_json)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(page) + "\n")
     print(f"wrote {args.out}")

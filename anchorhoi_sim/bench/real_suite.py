@@ -15,6 +15,7 @@ user runs it, each command a separate ``python -m anchorhoi_sim`` process::
 ``gt.npz`` is read only afterwards, to score ``run/motion.npz`` and ``run/report.json``:
 
 * ``mpjpe``: root-aligned MPJPE over the 22 SMPL-X joints (mm; pelvis subtracted per frame);
+  ``pa_mpjpe`` after a per-frame similarity Procrustes fit;
 * ``g_mpjpe``: global MPJPE (mm, no alignment);
 * ``obj_pos`` / ``obj_rot``: mean object position (mm) and rotation (deg) error; ``obj_far``: % of
   frames with the object more than 100 mm off;
@@ -37,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from anchorhoi_sim.bench.report import format_table, rotation_error_deg
+from anchorhoi_sim.bench.report import format_table, pose_errors, rotation_error_deg
 
 #: Interaction verb per object kind (every captured case is a two-hand interaction).
 INTERACTIONS = {"plasticbox": "carry", "largebox": "carry", "largetable": "lift", "woodchair": "lift"}
@@ -46,11 +47,12 @@ CASE_FILES = ("camera.json", "keypoints", "static_hoi.json", "object.obj", "gt.n
 FAR_MM = 100.0
 
 COLUMNS = [("case", "case", "{}"), ("masks", "masks", "{}"), ("frames", "frames", "{:d}"),
-           ("pairs", "pairs", "{}"), ("mpjpe", "MPJPE mm", "{:.1f}"), ("g_mpjpe", "global mm", "{:.1f}"),
+           ("pairs", "pairs", "{}"), ("mpjpe", "MPJPE mm", "{:.1f}"), ("pa_mpjpe", "PA mm", "{:.1f}"),
+           ("g_mpjpe", "global mm", "{:.1f}"),
            ("obj_pos", "object mm", "{:.1f}"), ("obj_rot", "object deg", "{:.1f}"),
            ("obj_far", "obj >100mm %", "{:.0f}"), ("f1", "contact F1", "{:.3f}"), ("pen", "max pen mm", "{:.1f}"),
            ("track_s", "track s", "{:.2f}"), ("status", "status", "{}")]
-SUMMARY_KEYS = ("mpjpe", "g_mpjpe", "obj_pos", "obj_rot", "obj_far", "f1", "pen", "track_s")
+SUMMARY_KEYS = ("mpjpe", "pa_mpjpe", "g_mpjpe", "obj_pos", "obj_rot", "obj_far", "f1", "pen", "track_s")
 
 
 def find_cases(root: str | Path) -> list[Path]:
@@ -135,7 +137,9 @@ def score_run(case: Path, run: Path) -> dict:
     rot = rotation_error_deg(m["object_quat"][:T], np.asarray(gt["obj_quat_wxyz"][:T], float))
     report = json.loads((run / "report.json").read_text()) if (run / "report.json").is_file() else {}
     pen = report.get("checks", {}).get("human_object_penetration", {}).get("value", math.nan)
-    return {"frames": T, "mpjpe": 1000 * float(root_aligned),
+    order = [pel] + [i for i in range(len(names)) if i != pel]       # pose_errors aligns on column 0
+    _, pa = pose_errors(P[:, order], G[:, order])
+    return {"frames": T, "mpjpe": 1000 * float(root_aligned), "pa_mpjpe": pa,
             "g_mpjpe": 1000 * float(np.linalg.norm(P - G, axis=2).mean()),
             "obj_pos": 1000 * float(obj.mean()), "obj_rot": float(rot.mean()),
             "obj_far": 100 * float((obj > FAR_MM / 1000).mean()),
