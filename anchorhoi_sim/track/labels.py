@@ -217,15 +217,16 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
         diff = np.where(np.isfinite(diff), diff, 1e12)
         if grip is not None and ev.grasp[c]:
             seen = grip[:, c] != 0
-            diff = np.where(seen, np.clip(diff, -margin, margin) + IMAGE_WEIGHT * margin * grip[:, c], diff)
+            diff = np.where(seen, IMAGE_WEIGHT * margin * grip[:, c], diff)
         diff[:first[c]] = 1e12                       # the region had not reached the object yet
         labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty,
                                     start_engaged=bool(held0[c]) and first[c] == 0)
     return labels, ev
 
 
-#: weight of the image's grip evidence against the 3D evidence (in units of ``margin``), where the
-#: object's masks are given: the 3D evidence is clipped to +-margin there, the image's is up to 3 margins.
+#: weight of the image's grip evidence (in units of ``margin``) where the object's masks are given and
+#: the wrist is seen: it replaces the 3D evidence there (single-view depth leaves a holding hand 10-20 cm
+#: off the object in 3D, so forcing the contact bends the arm by more than the keypoints' noise).
 IMAGE_WEIGHT = 3.0
 
 
