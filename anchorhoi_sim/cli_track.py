@@ -10,7 +10,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
 
     res = run_track(args.scene, args.keypoints, args.camera, args.out, contacts=args.contacts,
                     weights=args.weights, fps=args.fps, iterations=args.iterations, overwrite=args.overwrite,
-                    object_masks=args.object_masks)
+                    object_masks=args.object_masks, config=args.config)
     for w in res.warnings:
         print(f"warning: {w}")
     last = res.passes[-1]
@@ -87,10 +87,14 @@ def register(subparsers) -> None:
                    help="per-frame object masks (8-bit PNG, nonzero = object, frame index = the last number in "
                         "the file name, e.g. frame_000000000012_mask.png; frames without a file are unobserved): "
                         "adds the silhouette term, the object's projected outline on the mask's")
-    t.add_argument("--weights", metavar="k=v,...", help="objective weights over the defaults, e.g. keypoints=1,contact=1e5 (names and units: "
-                   "DEFAULT_WEIGHTS in anchorhoi_sim/track/problem.py)")
+    t.add_argument("--config", metavar="track.json",
+                   help="settings over the defaults: term weights and scales, label thresholds, solver stopping "
+                        "rules (sections terms, labels, solver; anchorhoi_sim/track/settings.py)")
+    t.add_argument("--weights", metavar="k=v,...", help="term weights and scales over the defaults (and --config), e.g. "
+                   "keypoints=1,contact=1e5,held_sigma=0.02 (names and units: WEIGHT_KEYS in "
+                   "anchorhoi_sim/track/settings.py)")
     t.add_argument("--fps", type=float, default=30.0, help="frames per second (default 30)")
-    t.add_argument("--iterations", type=int, default=25, help="maximum whole-sequence LM iterations of the final solve (default 25; "
+    t.add_argument("--iterations", type=int, help="maximum whole-sequence LM iterations of the final solve (default 25; "
                    "stops earlier on a relative cost decrease < 5e-3 by a well-predicted step or one the "
                    "model itself said would gain < 5e-3)")
     t.add_argument("--overwrite", action="store_true", help="replace RUN if it is an earlier anchorhoi-sim run")

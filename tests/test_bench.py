@@ -138,9 +138,10 @@ def test_tracking_the_same_problem_twice_gives_the_same_motion(tmp_path, hull_ca
     sc = make_scenario("carry", tmp_path / "scene", frames=40, cache_dir=hull_cache)
     seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera)
     prob = build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts)
-    first = track(prob, progress=False).qpos
-    assert prob.balance is not None and prob.balance.any()      # the final solve had balance rows
-    assert np.array_equal(track(prob, progress=False).qpos, first)
+    res = track(prob, progress=False)
+    assert res.problem.balance is not None and res.problem.balance.any()   # the final solve had balance rows
+    assert prob.balance is None and prob.stance is None                     # on its copy, not on prob
+    assert np.array_equal(track(prob, progress=False).qpos, res.qpos)
 
 
 def test_a_carried_box_is_tracked_level(tmp_path, hull_cache):

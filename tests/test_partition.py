@@ -60,7 +60,7 @@ def _long_problem(model, cam, T=34):
     prob.foot_ground = np.ones((T, 2))
     prob.balance = np.zeros(T)
     prob.balance[5:9] = 1.0
-    prob.weights["balance_radius"] = 0.0
+    prob.settings = prob.settings.with_weights(balance_radius=0.0)
     return prob, q
 
 

@@ -50,10 +50,10 @@ def _problem(model, cam, T=3, seed=0, conf=None):
     return prob, q
 
 
-@pytest.mark.parametrize("block", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
-                                   "ground", "stance", "object_support", "foot_flat", "drag_heading",
-                                   "object_level", "balance", "held"])
-def test_block_jacobian_matches_finite_differences(scene, block):
+@pytest.mark.parametrize("term", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
+                                  "ground", "stance", "object_support", "foot_flat", "drag_heading",
+                                  "object_level", "balance", "held"])
+def test_term_jacobian_matches_finite_differences(scene, term):
     _, model, cam = scene
     prob, q = _problem(model, cam)
     prob.stance = np.array([[1.0, 0.5], [0.0, 1.0]])
@@ -63,13 +63,13 @@ def test_block_jacobian_matches_finite_differences(scene, block):
     prob.object_level = np.array([1.0, 0.0, 0.6])
     prob.balance = np.array([1.0, 0.0, 0.8])
     prob.balance_object = np.array([False, False, True])      # frame 2: the held box's mass counts
-    prob.weights["balance_radius"] = 0.0                       # every balance row active
+    prob.settings = prob.settings.with_weights(balance_radius=0.0)   # every balance row active
     prob.held = np.array([1.0, 0.4])                          # the box held in both hands throughout
-    if block == "object_support":
+    if term == "object_support":
         q[:, -5] -= 1.25                 # the box down near the floor (the distance query is capped at 1 m)
-    ev = evaluate(prob, q, jac=False, blocks=(block,))
-    assert ev.costs[block] > 0, f"{block} rows must be active in the test configuration"
-    assert jacobian_fd_error(prob, q, (block,)) < 1e-5
+    ev = evaluate(prob, q, jac=False, terms=(term,))
+    assert ev.costs[term] > 0, f"{term} rows must be active in the test configuration"
+    assert jacobian_fd_error(prob, q, (term,)) < 1e-5
 
 
 def test_balance_rows_pull_a_lean_over_planted_feet_only_where_they_apply(scene):
@@ -79,13 +79,13 @@ def test_balance_rows_pull_a_lean_over_planted_feet_only_where_they_apply(scene)
     prob, _ = _problem(model, cam, T=2)
     q = np.tile(static_qpos(model), (2, 1))
     prob.balance, prob.balance_object = np.ones(2), np.zeros(2, bool)
-    assert evaluate(prob, q, jac=False, blocks=("balance",)).costs["balance"] == 0.0   # upright: free
+    assert evaluate(prob, q, jac=False, terms=("balance",)).costs["balance"] == 0.0   # upright: free
     for name, v in (("spine1_y", 0.5), ("spine2_y", 0.4), ("left_shoulder_z", -1.3), ("right_shoulder_z", 1.3)):
         q[:, model.joint(name).qposadr[0]] = v                  # bent forward, arms out
-    lean = evaluate(prob, q, jac=False, blocks=("balance",)).costs["balance"]
+    lean = evaluate(prob, q, jac=False, terms=("balance",)).costs["balance"]
     assert lean > 1.0
     prob.balance = np.array([1.0, 0.0])
-    assert evaluate(prob, q, jac=False, blocks=("balance",)).costs["balance"] == pytest.approx(lean / 2)
+    assert evaluate(prob, q, jac=False, terms=("balance",)).costs["balance"] == pytest.approx(lean / 2)
     # frames: both feet planted on both sides, no other support, not within 15 frames of a change
     stance = np.ones((59, 2))
     stance[40, 1] = 0.0                                          # the right foot steps over [40, 41]
@@ -100,21 +100,21 @@ def test_a_still_foot_is_pulled_flat_and_a_swinging_one_is_left_alone(scene):
     q = np.tile(static_qpos(model), (2, 1))
     q[:, model.joint("left_ankle_x").qposadr[0]] += 0.4          # left sole tilted ~23 degrees
     prob.foot_ground = np.array([[1.0, 1.0], [0.0, 1.0]])        # frame 1: the left foot swings
-    ev = evaluate(prob, q, jac=False, blocks=("foot_flat",))
-    flat = evaluate(prob, np.tile(static_qpos(model), (2, 1)), jac=False, blocks=("foot_flat",))
+    ev = evaluate(prob, q, jac=False, terms=("foot_flat",))
+    flat = evaluate(prob, np.tile(static_qpos(model), (2, 1)), jac=False, terms=("foot_flat",))
     assert flat.costs["foot_flat"] < 1e-12 < ev.costs["foot_flat"]   # the rest stance is flat
     swing = dataclasses.replace(prob, foot_ground=np.array([[0.0, 1.0], [0.0, 1.0]]))
-    assert evaluate(swing, q, jac=False, blocks=("foot_flat",)).costs["foot_flat"] < 1e-12
-    only_flat = {**prob.weights, "keypoints": 0.0, "contact": 0.0, "prior": 0.0, "prior_ends": 0.0, "static": 0.0}
-    sol = levenberg_marquardt(dataclasses.replace(prob, weights=only_flat), q, max_iterations=10, progress=False)
-    tilt = evaluate(prob, sol.qpos, jac=False, blocks=("foot_flat",)).costs["foot_flat"]
+    assert evaluate(swing, q, jac=False, terms=("foot_flat",)).costs["foot_flat"] < 1e-12
+    only_flat = prob.settings.with_weights(keypoints=0.0, contact=0.0, prior=0.0, prior_ends=0.0, static=0.0)
+    sol = levenberg_marquardt(dataclasses.replace(prob, settings=only_flat), q, max_iterations=10, progress=False)
+    tilt = evaluate(prob, sol.qpos, jac=False, terms=("foot_flat",)).costs["foot_flat"]
     assert tilt < 0.05 * ev.costs["foot_flat"]
 
 
 def test_a_still_foot_seen_only_as_occluded_is_still_and_a_moving_one_is_not(scene):
     """Occluded ankle keypoints (low confidence, 3x the pixel noise) are fitted over a wider window:
     over the narrow one their noise alone makes a still foot look like a moving one."""
-    from anchorhoi_sim.track.residuals import STANCE_KEYPOINTS, still_in_image
+    from anchorhoi_sim.track.feet import STANCE_KEYPOINTS, still_in_image
 
     _, model, cam = scene
     T = 60
@@ -289,9 +289,9 @@ def test_object_velocity_weight_follows_rest_flags(scene):
     prob, q = _problem(model, cam, T=4)
     prob.object_rest = np.array([1.0, 0.0, 1.0])
     assert jacobian_fd_error(prob, q, ("velocity",)) < 1e-5
-    held = evaluate(prob, q, jac=False, blocks=("velocity",)).costs["velocity"]
+    held = evaluate(prob, q, jac=False, terms=("velocity",)).costs["velocity"]
     prob.object_rest = np.ones(3)
-    rest = evaluate(prob, q, jac=False, blocks=("velocity",)).costs["velocity"]
+    rest = evaluate(prob, q, jac=False, terms=("velocity",)).costs["velocity"]
     assert rest > held                                           # released frames hold the object still
 
 
@@ -312,16 +312,16 @@ def test_a_held_object_is_pulled_along_with_the_shoulders_and_a_released_one_is_
     q[:, 0] += [0.0, 0.03, 0.06]                  # the person walks 3 cm per frame
     q[:, -7] += [0.0, 0.03, 0.06]                 # carrying the box along
     prob.held = np.array([1.0, 0.0])              # held in both hands over [0, 1], let go over [1, 2]
-    lam, sig = prob.weights["held"], prob.weights["held_sigma"]
+    lam, sig = prob.settings.terms.held.weight, prob.settings.terms.held.sigma
 
     def held(qpos):
-        return evaluate(prob, qpos, jac=False, blocks=("held",)).costs["held"]
+        return evaluate(prob, qpos, jac=False, terms=("held",)).costs["held"]
 
     assert held(q) < 1e-12
     lag = q.copy()
     lag[1, -7] -= 0.01                            # the box lags 1 cm behind at frame 1
     assert held(lag) > 0
-    g = gradient(prob, evaluate(prob, lag, jac=True, blocks=("held",)))
+    g = gradient(prob, evaluate(prob, lag, jac=True, terms=("held",)))
     assert g[1, prob.layout.object_dofs[0]] < 0   # descent moves it forward, after the shoulders
     far = q.copy()
     far[1, -7] += 1.0                             # a 1 m move in one frame: bounded by the robust scale
@@ -422,7 +422,7 @@ def test_warm_start_prediction_after_dropped_frames_is_one_frame_ahead(scene):
     7 at that motion's velocity per frame (constant for the root translation), not the three frames'
     difference taken as one frame's velocity."""
     from anchorhoi_sim.track.problem import make_layout
-    from anchorhoi_sim.track.residuals import root_linear_dofs
+    from anchorhoi_sim.track.tangent import root_linear_dofs
     from anchorhoi_sim.track.warmstart import _predict
 
     _, model, _ = scene
@@ -442,9 +442,9 @@ def test_grounding_pulls_floating_feet_down(scene):
     # grounding in isolation (the fixture's box overlaps the hand: its penetration would dominate)
     prob = build_problem(model, cam, "COCO18", np.zeros((T, 18, 2)), np.zeros((T, 18)), [],
                          {"static": 0.0, "penetration": 0.0})
-    on_floor = evaluate(prob, q, jac=False, blocks=("ground",)).costs["ground"]
+    on_floor = evaluate(prob, q, jac=False, terms=("ground",)).costs["ground"]
     q[:, 2] += 0.03                                              # lift the whole body 3 cm
-    lifted = evaluate(prob, q, jac=False, blocks=("ground",)).costs["ground"]
+    lifted = evaluate(prob, q, jac=False, terms=("ground",)).costs["ground"]
     assert on_floor < 1e-3 * lifted
     res = levenberg_marquardt(prob, q, max_iterations=5, progress=False)
     assert res.costs["ground"] < 1e-3 * lifted                  # the lowest foot is back on the floor
@@ -538,8 +538,7 @@ def test_object_rest_frames_end_when_the_gripping_wrist_moves_in_the_image(scene
 def test_banded_normal_equations_equal_the_dense_product(scene):
     """The banded blocks are the dense ``J^T J`` of the model rows (the stance and held-object rows
     reweighted) and the gradient is the exact one of the cost."""
-    from anchorhoi_sim.track.held import held_block
-    from anchorhoi_sim.track.residuals import dense_jacobian, dense_residual, stance_block
+    from anchorhoi_sim.track.residuals import dense_jacobian, dense_residual
     from anchorhoi_sim.track.normal import normal_equations
 
     _, model, cam = scene
@@ -551,13 +550,11 @@ def test_banded_normal_equations_equal_the_dense_product(scene):
     ev = evaluate(prob, q, jac=True)
     assert ev.costs["held"] > 0
     J, r = dense_jacobian(prob, ev), dense_residual(ev)
-    model_ev = dataclasses.replace(ev, pair=stance_block(prob, ev.stance_pos, ev.stance_J, reweighted=True),
-                                   held=held_block(prob, ev.held_offset, ev.held_J, reweighted=True))
-    J_model, r_model = dense_jacobian(prob, model_ev), dense_residual(model_ev)
+    J_model, r_model = dense_jacobian(prob, ev, normal_model=True), dense_residual(ev, normal_model=True)
     H, g = J_model.T @ J_model, J.T @ r
     np.testing.assert_allclose(J_model.T @ r_model, g, rtol=1e-9, atol=1e-6)
-    slip = np.linalg.norm(np.diff(ev.stance_pos, axis=0), axis=-1)
-    assert slip.max() > 2 * prob.weights["stance_sigma"]     # the two models differ on these feet
+    slip = np.linalg.norm(np.diff(ev.quantities["stance"].values["pos"], axis=0), axis=-1)
+    assert slip.max() > 2 * prob.settings.terms.stance.sigma     # the two models differ on these feet
     assert not np.allclose(J.T @ J, H)
     ne = normal_equations(prob, ev)
     nv = prob.nv
@@ -614,10 +611,10 @@ def test_mask_block_jacobian_and_pull_toward_the_mask(scene):
     prob, q = _problem(model, cam, T=3)
     prob.object_masks = _masks_of(model, cam, q, np.array([0.02, -0.03, 0.01]))
     prob.object_outline = convex_points(model, model.body("object").id)
-    assert evaluate(prob, q, jac=False, blocks=("mask",)).costs["mask"] > 0
+    assert evaluate(prob, q, jac=False, terms=("mask",)).costs["mask"] > 0
     assert jacobian_fd_error(prob, q, ("mask",)) < 1e-4
     masked = dataclasses.replace(prob, object_masks=_masks_of(model, cam, q, np.zeros(3)))
-    assert evaluate(masked, q, jac=False, blocks=("mask",)).costs["mask"] < 1e-6   # on its own outline
+    assert evaluate(masked, q, jac=False, terms=("mask",)).costs["mask"] < 1e-6   # on its own outline
 
 
 def test_cli_track_with_object_masks_and_a_bad_mask_directory(scene, tmp_path):
@@ -687,8 +684,8 @@ def test_a_dragged_object_turns_with_the_heading(scene):
         return relative_yaw(prob, d.xmat), hand, grip
 
     before = [rel_and_gap(qt) for qt in q]
-    prob.weights["drag_heading"] = 1e4
-    held = evaluate(prob, q, jac=False, blocks=("drag_heading",)).costs["drag_heading"]
+    prob.settings = prob.settings.with_weights(drag_heading=1e4)
+    held = evaluate(prob, q, jac=False, terms=("drag_heading",)).costs["drag_heading"]
     turned = turn_with_heading(prob, q)
     after = [rel_and_gap(qt) for qt in turned]
     for t in range(T - 2):
@@ -696,7 +693,7 @@ def test_a_dragged_object_turns_with_the_heading(scene):
         gap_a, gap_b = after[t][1] - after[t][2], before[t][1] - before[t][2]   # turned about the hand:
         assert np.linalg.norm(gap_a) == pytest.approx(np.linalg.norm(gap_b)) and gap_a[2] == pytest.approx(gap_b[2])
     assert np.allclose(turned[-1, -7:], turned[-3, -7:]) and np.allclose(turned[-2, -7:], turned[-3, -7:])
-    assert held > 1.0 > evaluate(prob, turned, jac=False, blocks=("drag_heading",)).costs["drag_heading"]
+    assert held > 1.0 > evaluate(prob, turned, jac=False, terms=("drag_heading",)).costs["drag_heading"]
 
 
 def test_a_moved_object_is_kept_level_on_the_face_it_stood_on(scene):
@@ -719,7 +716,7 @@ def test_a_moved_object_is_kept_level_on_the_face_it_stood_on(scene):
     q = np.tile(prob.static_qpos, (2, 1))
 
     def cost(qq):
-        return evaluate(prob, qq, jac=False, blocks=("object_level",)).costs["object_level"]
+        return evaluate(prob, qq, jac=False, terms=("object_level",)).costs["object_level"]
 
     def tilt_deg(qq):
         R = np.zeros(9)
@@ -744,7 +741,7 @@ def test_a_moved_object_is_kept_level_on_the_face_it_stood_on(scene):
     assert cost(np.stack([q[0], tipped[1]])) == pytest.approx(0.0, abs=1e-12)
     x = tipped.copy()
     for _ in range(30):                                # Gauss-Newton with backtracking, level rows alone
-        ev = evaluate(prob, x, blocks=("object_level",))
+        ev = evaluate(prob, x, terms=("object_level",))
         J, r = dense_jacobian(prob, ev), dense_residual(ev)
         step = -np.linalg.lstsq(J, r, rcond=None)[0].reshape(2, model.nv)
         while cost(integrate(model, x, step)) >= ev.cost and np.abs(step).max() > 1e-12:

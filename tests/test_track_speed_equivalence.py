@@ -82,12 +82,13 @@ def test_temporal_normal_equations_equal_the_sparse_product_bit_for_bit(scene):
     for T in (2, 3, 6):
         prob, q = _problem(model, cam, T=T, seed=T)
         prob.object_rest = np.linspace(0.0, 1.0, T - 1)
-        ev = evaluate(prob, q, jac=True, blocks=("accel", "velocity"))
+        ev = evaluate(prob, q, jac=True, terms=("accel", "velocity"))
         nv = prob.nv
         D, B1, B2 = np.zeros((T, nv, nv)), np.zeros((T - 1, nv, nv)), np.zeros((max(T - 2, 0), nv, nv))
         g = np.zeros((T, nv))
-        ev.temporal.add_normal_equations(ev.temporal_r, D, B1, B2, g)
-        J = ev.temporal_J
+        rows = ev.pending["temporal"]
+        rows.add_to(D, B1, B2, g)
+        J = rows.terms.jacobian
         H = sp.coo_matrix(J.T @ J)
         ref = {0: np.zeros_like(D), 1: np.zeros_like(B1), 2: np.zeros_like(B2)}
         ti, tj = H.row // nv, H.col // nv
@@ -95,7 +96,7 @@ def test_temporal_normal_equations_equal_the_sparse_product_bit_for_bit(scene):
             sel = tj - ti == off
             target[ti[sel], H.row[sel] % nv, H.col[sel] % nv] += H.data[sel]
         assert np.array_equal(D, ref[0]) and np.array_equal(B1, ref[1]) and np.array_equal(B2, ref[2])
-        assert np.array_equal(g, (J.T @ ev.temporal_r).reshape(T, nv))
+        assert np.array_equal(g, (J.T @ rows.r).reshape(T, nv))
 
 
 def test_broad_phase_keeps_every_pair_closer_than_its_limit(scene):

@@ -9,29 +9,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.track.problem import TrackProblem, clamp_hinges, integrate
-from anchorhoi_sim.track.residuals import Evaluation, dense_residual, evaluate
-from anchorhoi_sim.track.normal import pair_gradient
-
-
-def gradient(problem: TrackProblem, ev: Evaluation) -> NDArray[np.float64]:
-    """``J^T r`` ``(T, nv)`` of an evaluation with Jacobians (the gradient of the cost)."""
-    T, nv = ev.kp_r.shape[0], problem.nv
-    g = np.matmul(ev.kp_J.transpose(0, 2, 1), ev.kp_r[:, :, None])[:, :, 0]
-    for t in range(T):
-        if len(ev.frame_r[t]):
-            g[t] += ev.frame_J[t].T @ ev.frame_r[t]
-    sw, lin = ev.prior_sqrt_w, problem.layout.linear_dofs
-    g[:, lin] += sw[lin] * ev.prior_r[:, lin]
-    if ev.prior_rot:
-        for t, rot in enumerate(ev.prior_rot):
-            for dofs, _, Db in rot:
-                g[t, dofs] += (sw[dofs][:, None] * Db).T @ ev.prior_r[t, dofs]
-    if ev.temporal_J is not None and ev.temporal_J.shape[0]:
-        g += (ev.temporal_J.T @ ev.temporal_r).reshape(T, nv)
-    for pair in (ev.pair, ev.held):
-        if pair is not None and pair[2] is not None:
-            g += pair_gradient(pair, T, nv)
-    return g
+from anchorhoi_sim.track.normal import gradient
+from anchorhoi_sim.track.residuals import dense_residual, evaluate
 
 
 def adam(problem: TrackProblem, qpos0: NDArray[np.float64], *, lr: float = 0.01, iterations: int = 1000,

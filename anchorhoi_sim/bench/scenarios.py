@@ -123,7 +123,7 @@ def solve_ground_truth(model: mujoco.MjModel, script: NDArray[np.float64], pairs
         stance = np.full((max(T - 1, 0), 2), float(stance))
     if np.any(stance):
         prob.stance = np.asarray(stance, float)
-        prob.weights.update(stance=1e8, stance_sigma=1.0)
+        prob.settings = prob.settings.with_weights(stance=1e8, stance_sigma=1.0)
     return levenberg_marquardt(prob, script if start is None else start, max_iterations=iterations, ftol=1e-6,
                                good_fit=0.0, mu0=1e-4, max_step=1.0, progress=False).qpos
 

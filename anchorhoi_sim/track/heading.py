@@ -19,13 +19,13 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.track.labels import grasp_mask
+from anchorhoi_sim.track.groups import grasp_mask
 from anchorhoi_sim.track.problem import TrackProblem
-from anchorhoi_sim.track.robust import gmof_vector
+from anchorhoi_sim.track.settings import LabelSettings
 
 #: The human body whose forward axis (+X in the canonical rest pose) is the person's heading.
 HEADING_BODY = "pelvis"
-_FORWARD = np.array([1.0, 0.0, 0.0])
+FORWARD = np.array([1.0, 0.0, 0.0])
 
 
 def wrap_angle(a: NDArray[np.float64] | float) -> NDArray[np.float64] | float:
@@ -45,7 +45,7 @@ def horizontal_yaw(xmat: NDArray[np.float64], axis: NDArray[np.float64]) -> tupl
 def object_axis(problem: TrackProblem) -> NDArray[np.float64]:
     """``(3,)`` the object-frame direction that points along world +X at the static pose (horizontal
     there, and it stays so while the object slides on the floor)."""
-    return problem.static_object_direction(_FORWARD)
+    return problem.static_object_direction(FORWARD)
 
 
 def _yaw_pair(problem: TrackProblem, xmat: NDArray[np.float64], pel: int, axis: NDArray[np.float64]
@@ -54,7 +54,7 @@ def _yaw_pair(problem: TrackProblem, xmat: NDArray[np.float64], pel: int, axis: 
     heading body id ``pel`` and the object axis ``axis`` (:func:`object_axis`), with the two yaws'
     angular-velocity gradients."""
     psi_o, g_o = horizontal_yaw(xmat[problem.layout.object_body], axis)
-    psi_h, g_h = horizontal_yaw(xmat[pel], _FORWARD)
+    psi_h, g_h = horizontal_yaw(xmat[pel], FORWARD)
     return psi_o - psi_h, g_o, g_h
 
 
@@ -65,7 +65,7 @@ def relative_yaw(problem: TrackProblem, xmat: NDArray[np.float64]) -> float:
 
 
 #: Frames: a run of one-hand frames shorter than this is no drag (two hands letting go a few frames apart).
-DRAG_MIN_FRAMES = 15
+DRAG_MIN_FRAMES = LabelSettings.drag_min_frames
 
 
 def drag_frames(labels: NDArray[np.uint8], groups: tuple[str, ...], object_on_floor: bool,
@@ -137,30 +137,3 @@ def turn_with_heading(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArr
         out[t, oq[3:7]] = quat / np.linalg.norm(quat)
         last = out[t, oq].copy()
     return out
-
-
-def heading_rows(problem: TrackProblem, t: int, jac: bool, scratch: dict
-                 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """Row of frame ``t`` (kinematics done): ``sqrt(lambda) sigma e / sqrt(sigma^2 + e^2)`` with ``e``
-    the wrapped difference between the relative yaw and ``problem.drag_heading[t]`` (none where that
-    is NaN). Returns ``(r (0|1,), J (0|1, nv))``."""
-    m, d = problem.model, problem.data
-    targets = problem.drag_heading
-    lam = problem.weights.get("drag_heading", 0.0)
-    if targets is None or lam <= 0.0 or not np.isfinite(targets[t]):
-        return np.zeros(0), (np.zeros((0, m.nv)) if jac else None)
-    ctx = scratch.get("heading")
-    if ctx is None:
-        pel = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, HEADING_BODY)
-        ctx = scratch["heading"] = (pel, object_axis(problem), np.zeros((3, m.nv)))
-    pel, axis, jacr = ctx
-    rel, g_o, g_h = _yaw_pair(problem, d.xmat, pel, axis)
-    e = float(wrap_angle(rel - targets[t]))
-    r, dr = gmof_vector(np.array([e]), problem.weights.get("drag_heading_sigma", 0.5), np.sqrt(lam))
-    if not jac:
-        return r, None
-    mujoco.mj_jacBody(m, d, None, jacr, problem.layout.object_body)
-    row = g_o @ jacr
-    mujoco.mj_jacBody(m, d, None, jacr, pel)
-    row = row - g_h @ jacr
-    return r, dr @ row[None, :]

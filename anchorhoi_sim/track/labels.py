@@ -34,6 +34,7 @@ a change point model, not a per-frame threshold.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import mujoco
@@ -41,18 +42,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.model.object import floor_clearance
+from anchorhoi_sim.track.groups import GRASP_BODIES, grasp_mask
 from anchorhoi_sim.track.problem import TrackProblem
+from anchorhoi_sim.track.residuals import evaluate
+from anchorhoi_sim.track.settings import LabelSettings
 
-#: Bodies that can grasp (hold an object off its support).
-GRASP_BODIES = frozenset({"left_wrist", "right_wrist", "left_elbow", "right_elbow"})
 #: m: a contact group whose pairs meet this closely in the static HOI holds the object at frame 0.
-STATIC_CONTACT_TOL = 0.03
-
-
-def grasp_mask(groups: tuple[str, ...]) -> NDArray[np.bool_]:
-    """``(C,)`` whether each contact group can move the object (hands and forearms grasp; thighs,
-    buttocks, back and feet only rest on it: a chair being sat on stays where it stands)."""
-    return np.array([g in GRASP_BODIES for g in groups], dtype=bool)
+STATIC_CONTACT_TOL = LabelSettings.static_contact_tol
 
 #: OpenPose keypoints of each contact body's kinematic chain (fallback: every keypoint).
 CHAIN_KEYPOINTS: dict[str, tuple[str, ...]] = {
@@ -104,41 +100,30 @@ def _chain_columns(problem: TrackProblem, group: str) -> NDArray[np.int_]:
     return np.array([c for k in ks for c in (2 * k, 2 * k + 1)], dtype=int)
 
 
-#: m: a support contact (not a hand) this far apart in the warm start is plainly not in contact on
-#: that frame (a person standing away from the seat). Forced on, its pull dominates the engaged
-#: hypothesis' few iterations, which then leave the frames that are in contact unconverged (sitting
-#: back down, a hip 1-3 cm off the seat looks released); so the hypothesis lets it go.
-FAR_CONTACT = 0.05
-
-
-def far_contacts(problem: TrackProblem, qpos: NDArray[np.float64], far: float = FAR_CONTACT
-                 ) -> NDArray[np.bool_]:
-    """``(T, P)`` support contact pairs (not of a grasping body) more than ``far`` m apart in ``qpos``
-    ``(T, nq)``. Hands are left alone: an object they are forced to hold follows them."""
-    from anchorhoi_sim.track.residuals import evaluate
-
+def far_contacts(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``(T, P)`` support contact pairs (not of a grasping body) more than ``labels.far_contact`` m
+    apart in ``qpos`` ``(T, nq)``: plainly not in contact on that frame (a person standing away from
+    the seat). Forced on, such a pair's pull would dominate the engaged hypothesis' few iterations and
+    leave the frames that are in contact unconverged, so the hypothesis lets it go. Hands are left
+    alone: an object they are forced to hold follows them."""
+    far = problem.settings.labels.far_contact
     support = np.array([pc.body not in GRASP_BODIES for pc in problem.contacts], bool)
     if not support.any():
         return np.zeros((len(qpos), len(problem.contacts)), bool)
-    return (evaluate(problem, qpos, jac=False, blocks=("contact",)).contact_dist > far) & support
+    return (evaluate(problem, qpos, jac=False, terms=("contact",)).contact_dist > far) & support
 
 
 def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
-                        q_released: NDArray[np.float64], *, lift_tol: float = 0.04) -> LabelEvidence:
+                        q_released: NDArray[np.float64]) -> LabelEvidence:
     """Evidence (see module docstring) from the all-engaged solution and the contact-free one.
 
     ``problem.contact_weight`` is ignored (all pairs count under hypothesis E)."""
-    from anchorhoi_sim.track.residuals import evaluate
-
     groups = problem.contact_groups
-    saved = problem.contact_weight
-    problem.contact_weight = np.ones((problem.T, len(problem.contacts)))
-    try:
-        ev_e = evaluate(problem, q_engaged, jac=False, blocks=("keypoints", "contact"))
-    finally:
-        problem.contact_weight = saved
-    ev_r = evaluate(problem, q_released, jac=False, blocks=("keypoints",))
-    w = problem.weights
+    lift_tol = problem.settings.labels.lift_tol
+    engaged = dataclasses.replace(problem, contact_weight=np.ones((problem.T, len(problem.contacts))))
+    ev_e = evaluate(engaged, q_engaged, jac=False, terms=("keypoints", "contact"))
+    ev_r = evaluate(problem, q_released, jac=False, terms=("keypoints",))
+    w = problem.settings.terms
     C = len(groups)
     E = np.zeros((problem.T, C))
     Rc = np.zeros((problem.T, C))
@@ -147,12 +132,12 @@ def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
         cols = _chain_columns(problem, g)
         members = [p for p, pc in enumerate(problem.contacts) if pc.body == g]
         E[:, c] = 0.5 * (ev_e.kp_r[:, cols] ** 2).sum(axis=1) \
-            + 0.5 * w["contact"] * (ev_e.contact_dist[:, members] ** 2).mean(axis=1)
+            + 0.5 * w.contact.weight * (ev_e.contact_dist[:, members] ** 2).mean(axis=1)
         Rc[:, c] = 0.5 * (ev_r.kp_r[:, cols] ** 2).sum(axis=1)
     clear = object_clearance(problem, q_engaged)
     lifted = clear > lift_tol
     if problem.object_support is not None and grasp.any():   # one hand cannot hold the object up
-        lam = w.get("object_support", 0.0) * problem.object_support[:problem.T]
+        lam = w.object_support.weight * problem.object_support[:problem.T]
         E[:, grasp] += (0.5 * lam * np.maximum(clear - lift_tol, 0.0) ** 2)[:, None]
     if (~grasp).any():                         # support contacts cannot hold a lifted object
         E[:, ~grasp] = np.where(lifted[:, None], np.inf, E[:, ~grasp])
@@ -193,22 +178,23 @@ def fit_switches(engaged_cost: NDArray[np.float64], released_cost: NDArray[np.fl
 
 
 def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64],
-                            q_released: NDArray[np.float64], *, switch_penalty: float = 3000.0,
-                            margin: float = 300.0, lift_tol: float = 0.04, start_tol: float = STATIC_CONTACT_TOL
-                            ) -> tuple[NDArray[np.uint8], LabelEvidence]:
+                            q_released: NDArray[np.float64]) -> tuple[NDArray[np.uint8], LabelEvidence]:
     """Labels ``(T, C)`` (1 = engaged) per contact group and the evidence (see module docstring).
 
     The per-frame cost of staying engaged is ``clip(E - R - margin, -margin, inf)`` (released: 0):
-    forcing a contact must cost clearly more than the keypoint noise (``margin``, cost units) before
+    forcing a contact must cost clearly more than the keypoint noise (``margin``, cost units; the
+    thresholds are ``problem.settings.labels``) before
     it counts against the contact, so an unconverged hypothesis solve does not release it.
     ``switch_penalty`` (cost units) is about 20-40 frames of keypoint noise: a grip is not let go and
     retaken for a few frames on noisy evidence, while a real release (a contact stretched by 5 cm costs
     ~1250 per frame) pays it within a few frames.
     """
-    ev = hypothesis_evidence(problem, q_engaged, q_released, lift_tol=lift_tol)
-    resting = ev.clearance <= lift_tol
+    lab = problem.settings.labels
+    margin, switch_penalty = lab.label_margin, lab.switch_penalty
+    ev = hypothesis_evidence(problem, q_engaged, q_released)
+    resting = ev.clearance <= lab.lift_tol
     labels = np.ones((problem.T, len(problem.contact_groups)), np.uint8)
-    held0 = static_contact_held(problem, start_tol)
+    held0 = static_contact_held(problem, lab.static_contact_tol)
     for c in range(labels.shape[1]):
         can = resting if ev.grasp[c] else np.ones(problem.T, bool)
         diff = np.clip(ev.engaged_cost[:, c] - ev.released_cost[:, c] - margin, -margin, 1e12)
@@ -221,9 +207,7 @@ def static_contact_held(problem: TrackProblem, tol: float) -> NDArray[np.bool_]:
     """``(C,)`` whether each contact group's pairs meet (within ``tol`` m) in the static HOI: then the
     group is engaged at frame 0 (the contacts were taken from it); otherwise frame 0 is left to the
     evidence (contacts taken from a later frame)."""
-    from anchorhoi_sim.track.residuals import evaluate
-
-    ev = evaluate(problem.first_frames(1), problem.static_qpos[None], jac=False, blocks=("contact",))
+    ev = evaluate(problem.first_frames(1), problem.static_qpos[None], jac=False, terms=("contact",))
     groups = problem.contact_groups
     return np.array([bool((ev.contact_dist[0, [p for p, pc in enumerate(problem.contacts) if pc.body == g]]
                            <= tol).all()) for g in groups], dtype=bool)
@@ -233,26 +217,22 @@ def static_contact_held(problem: TrackProblem, tol: float) -> NDArray[np.bool_]:
 GRASP_KEYPOINT = {"left_wrist": "lwrist", "right_wrist": "rwrist", "left_elbow": "lelbow", "right_elbow": "relbow"}
 
 
-def object_rest_frames(problem: TrackProblem, tol_px: float = 9.0, window: int = 7) -> int:
+def object_rest_frames(problem: TrackProblem) -> int:
     """Number of frames from frame 0 during which the image shows the grasped object still at its
     static pose (0 when no grasping group holds it in the static HOI).
 
     For every grasping contact pair engaged in the static HOI, the wrist (or elbow) keypoint keeps a
     fixed image offset from the projection of the pair's object point at the static pose while the
     object rests (hands settle on a box before lifting it); the rest ends at the first frame where that
-    offset has moved by more than ``tol_px`` (median over ``window`` frames, so keypoint noise and
-    dropped frames do not end it). A resting object cannot slide with the hands' depth uncertainty.
-
-    With 3 px of keypoint noise an offset's deviation is about 3.4 px (Rayleigh): a median of 5 frames
-    above 7 px ended the rest 5-19 frames before the box was lifted on 5 of carry's 15 noise draws
-    (frame 4-18 against 23), and the box then rose early with the hands' depth error (150 mm off
-    along the camera rays). A median of 7 above 9 px (four frames out of seven at 2.6 sigma) ends it
-    on frames 24-26 on all 15, and push's 31-36 (it was 26-34 on the draws it did not end early; the
-    chair starts at frame 25 but slowly): carry's box 48.2 -> 43.1 mm on average over the 15 draws,
-    push 22.5 -> 22.8 mm.
+    offset has moved by more than ``rest_tol_px`` (median over ``rest_window`` frames, so keypoint
+    noise and dropped frames do not end it; ``problem.settings.labels``). A resting object cannot
+    slide with the hands' depth uncertainty. With 3 px of keypoint noise an offset's deviation is
+    about 3.4 px (Rayleigh): a median of 7 above 9 px is four frames out of seven at 2.6 sigma.
     """
+    lab = problem.settings.labels
+    tol_px, window = lab.rest_tol_px, lab.rest_window
     groups = problem.contact_groups
-    held0 = static_contact_held(problem, STATIC_CONTACT_TOL)
+    held0 = static_contact_held(problem, lab.static_contact_tol)
     names = problem.keypoint_names
     d = mujoco.MjData(problem.model)
     d.qpos[:] = problem.static_qpos

@@ -4,8 +4,9 @@ A whole-sequence Levenberg-Marquardt trial is: evaluate every frame (MuJoCo kine
 distance queries: independent per frame), form the normal equations (per-frame blocks, plus the
 rows that couple neighbouring frames), and solve the banded system. :class:`SplitSequence` gives
 frames ``[0, h)`` and ``[h, T)`` a :class:`SequenceHalf` each: its frames' per-frame work and its
-side of :class:`~anchorhoi_sim.track.banded.SplitCholesky`'s solve. It adds the coupling rows
-(velocity, acceleration, planted feet, a held object: cheap, vectorised) itself.
+side of :class:`~anchorhoi_sim.track.banded.SplitCholesky`'s solve. It adds the rows of the coupling
+terms (cheap, vectorised) itself, from both halves' per-frame quantities: a coupling term is present
+in both halves or in neither, whichever half its rows fall in.
 
 The first half runs in this process, the second here or in a worker process
 (:mod:`~anchorhoi_sim.track.worker`); both work on the arrays of an :class:`ArrayBundle`, which a
@@ -22,19 +23,29 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.track.banded import (MIN_SPLIT_FRAMES, BlockCholesky, Half, NormalEquations, assemble,
                                         separator_frame, separator_solve, separator_substitute)
-from anchorhoi_sim.track.held import held_block, held_cost
 from anchorhoi_sim.track.normal import add_couplings, frame_normal_equations, normal_equations
 from anchorhoi_sim.track.problem import TrackProblem
-from anchorhoi_sim.track.residuals import evaluate, stance_block, temporal_block
+from anchorhoi_sim.track.residuals import evaluate
+from anchorhoi_sim.track.terms import build_terms
+from anchorhoi_sim.track.terms.base import CouplingTerm
 from anchorhoi_sim.track.worker import WorkerGone, placement
 
 
-def array_specs(T: int, nv: int, nq: int) -> dict[str, tuple[tuple[int, ...], str]]:
-    """Shapes and dtypes of the arrays both halves read and write (:class:`ArrayBundle`)."""
-    return {"qpos": ((T, nq), "f8"), "D": ((T, nv, nv), "f8"), "B1": ((max(T - 1, 0), nv, nv), "f8"),
-            "B2": ((max(T - 2, 0), nv, nv), "f8"), "g": ((T, nv), "f8"), "b": ((T, nv), "f8"),
-            "damping": ((T, nv), "f8"), "frozen": ((T, nv), "u1"), "stance_J": ((T, 2, 2, 3, nv), "f8"),
-            "held_J": ((T, 3, nv), "f8")}
+def jacobian_name(term: str, key: str) -> str:
+    """The :class:`ArrayBundle` name of a coupling term's per-frame Jacobian ``key``."""
+    return f"{term}.{key}"
+
+
+def array_specs(T: int, nv: int, nq: int, coupling: list[CouplingTerm] = ()) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Shapes and dtypes of the arrays both halves read and write (:class:`ArrayBundle`): the
+    banded system, and the per-frame Jacobians of the ``coupling`` terms."""
+    specs = {"qpos": ((T, nq), "f8"), "D": ((T, nv, nv), "f8"), "B1": ((max(T - 1, 0), nv, nv), "f8"),
+             "B2": ((max(T - 2, 0), nv, nv), "f8"), "g": ((T, nv), "f8"), "b": ((T, nv), "f8"),
+             "damping": ((T, nv), "f8"), "frozen": ((T, nv), "u1")}
+    for term in coupling:
+        for key, shape in term.jacobian_shapes(T, nv).items():
+            specs[jacobian_name(term.name, key)] = (shape, "f8")
+    return specs
 
 
 def array_layout(specs: dict[str, tuple[tuple[int, ...], str]]) -> tuple[dict[str, int], int]:
@@ -74,21 +85,20 @@ class SequenceHalf:
         self.half = Half(T, problem.nv, separator_frame(T), "left" if lo == 0 else "right")
         self._ev = None
 
-    def evaluate(self) -> tuple[dict[str, float], NDArray[np.float64] | None, NDArray[np.float64] | None]:
-        """Evaluate the frames at ``arrays['qpos']``; returns their costs, stance joint positions and
-        held-object offsets (``None``: no such rows)."""
+    def evaluate(self) -> tuple[dict[str, float], dict[str, dict[str, NDArray[np.float64]]]]:
+        """Evaluate the frames at ``arrays['qpos']``; returns their costs and, per coupling term, its
+        per-frame values (:class:`~anchorhoi_sim.track.terms.base.Quantities`)."""
         self._ev = evaluate(self.problem, np.array(self.arrays["qpos"][self.frames]), jac=True, coupled=False)
-        return self._ev.costs, self._ev.stance_pos, self._ev.held_offset
+        return self._ev.costs, {name: q.values for name, q in self._ev.quantities.items()}
 
     def accept(self) -> None:
-        """Write the last evaluation's per-frame normal equations, stance and held-object Jacobians
-        into the arrays."""
+        """Write the last evaluation's per-frame normal equations and the coupling terms' per-frame
+        Jacobians into the arrays."""
         D, g = frame_normal_equations(self.problem, self._ev)
         self.arrays["D"][self.frames], self.arrays["g"][self.frames] = D, g
-        if self._ev.stance_J is not None:
-            self.arrays["stance_J"][self.frames] = self._ev.stance_J
-        if self._ev.held_J is not None:
-            self.arrays["held_J"][self.frames] = self._ev.held_J
+        for name, q in self._ev.quantities.items():
+            for key, J in (q.jacobians or {}).items():
+                self.arrays[jacobian_name(name, key)][self.frames] = J
 
     def factor(self) -> tuple[tuple[NDArray[np.float64], ...], NDArray[np.float64]]:
         """Factor this half of the loaded system and substitute ``arrays['b']`` forward; returns its
@@ -191,7 +201,8 @@ class SplitSequence:
         self.s = separator_frame(T)
         self.h = self.s + 1
         second = problem.frames(self.h, T)
-        specs = array_specs(T, nv, nq)
+        self.coupling = [t for t in build_terms(problem) if isinstance(t, CouplingTerm)]
+        specs = array_specs(T, nv, nq, self.coupling)
         self._second, self._specs, self._later = second, specs, later
         self.runner = None
         if place is not None:
@@ -243,18 +254,17 @@ class SplitSequence:
         self._move_when_placed()
         self.arrays["qpos"][...] = qpos
         job = self.runner.submit("evaluate")
-        costs_1, stance_1, held_1 = self.first.evaluate()
-        costs_2, stance_2, held_2 = self._finish(job, "evaluate")
-        temporal_r, temporal, c_acc, c_vel = temporal_block(self.problem, qpos, jac=True)
-        stance_pos = (np.concatenate([stance_1, stance_2]) if stance_1 is not None else None)
-        held_offset = (np.concatenate([held_1, held_2]) if held_1 is not None else None)
+        costs_1, values_1 = self.first.evaluate()
+        costs_2, values_2 = self._finish(job, "evaluate")
         costs = {k: v + costs_2[k] for k, v in costs_1.items()}
-        costs["accel"], costs["velocity"] = c_acc, c_vel
-        if stance_pos is not None:
-            costs["stance"] = 0.5 * float((stance_block(self.problem, stance_pos, None)[1] ** 2).sum())
-        if held_offset is not None:
-            costs["held"] = held_cost(self.problem, held_offset)
-        self._pending = (temporal_r, temporal, stance_pos, held_offset)
+        pending = []
+        for term in self.coupling:
+            first, second = values_1[term.name], values_2[term.name]
+            values = {k: np.concatenate([first[k], second[k]]) for k in first}
+            c, p = term.coupled(qpos, values, True)
+            costs.update(c)
+            pending.append((term, p))
+        self._pending = pending
         return Costs(costs)
 
     def accept(self) -> NormalEquations:
@@ -263,14 +273,11 @@ class SplitSequence:
         self.first.accept()
         self._finish(job, "accept")
         a = self.arrays
-        temporal_r, temporal, stance_pos, held_offset = self._pending
         a["B1"][...] = 0.0
         a["B2"][...] = 0.0
-        pair = (stance_block(self.problem, stance_pos, a["stance_J"], reweighted=True)
-                if stance_pos is not None else None)
-        held = (held_block(self.problem, held_offset, a["held_J"], reweighted=True)
-                if held_offset is not None else None)
-        add_couplings(self.nv, temporal, temporal_r, [pair, held], a["D"], a["B1"], a["B2"], a["g"])
+        rows = [term.normal_rows(p, {k: a[jacobian_name(term.name, k)] for k in term.jacobian_shapes(self.T, self.nv)})
+                for term, p in self._pending]
+        add_couplings(rows, a["D"], a["B1"], a["B2"], a["g"])
         return NormalEquations(a["D"], a["B1"], a["B2"], a["g"])
 
     def solve(self, b: NDArray[np.float64], damping: NDArray[np.float64],

@@ -19,47 +19,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.model.object import OBJECT_BODY
+from anchorhoi_sim.track.settings import TrackSettings
 
 if TYPE_CHECKING:
     from anchorhoi_sim.track.silhouette import ObjectMasks
 
-#: Default weights of the objective (see :mod:`anchorhoi_sim.track.residuals` for units).
-DEFAULT_WEIGHTS: dict[str, float] = {
-    "keypoints": 1.0,        # 1 / px^2, times confidence
-    "gmof_sigma": 100.0,     # px, Geman-McClure scale
-    "contact": 1.0e6,        # 1 / m^2 (engaged frames only: a carried object follows its contacts)
-    "penetration": 1.0e7,    # 1 / m^2
-    "pen_margin": 0.0,       # m: residual max(0, margin - d)
-    "self_margin": 0.0,      # m, self-collision pairs
-    "accel": 1.0e4,          # 1 / (rad or m per frame^2)^2, human
-    "accel_object": 1.0e5,   # same, object
-    "velocity": 10.0,        # 1 / (rad or m per frame)^2, human
-    "velocity_object": 1.0e6,  # object velocity on frames where it is released (stays where it was put)
-    "velocity_object_engaged": 1.0e5,  # object velocity while a contact group holds it (smooth, no jitter)
-    "prior": 1.0,            # 1 / rad^2, human hinges toward the static pose, every frame
-    "prior_ends": 3.0,       # 1 / rad^2, the same for the wrist hinges (unseen by body keypoints)
-    "static": 1.0e6,         # 1 / (rad or m)^2, frame 0 toward the static HOI
-    "ground": 1.0e6,         # 1 / m^2: lowest foot (and each still foot) on the floor (robust, ``ground_sigma``)
-    "ground_sigma": 0.05,    # m, Geman-McClure scale of the grounding residual
-    "accel_root": 1.0e6,     # 1 / (m per frame^2)^2, human root translation (single-view depth)
-    "object_support": 1.0e6,  # 1 / m^2: an object one hand drags stays on the floor
-    "stance": 1.0e6,         # 1 / (m per frame)^2: a planted foot's ankle and toe joints stay put
-    "stance_sigma": 0.01,    # m per frame, Geman-McClure scale of the stance residual (0.3 m/s at 30 fps)
-    "foot_flat": 1.0e3,      # 1 / rad^2: a planted foot's sole flat on the floor (as in the rest stance)
-    "foot_flat_sigma": 0.3,  # rad, Geman-McClure scale of the sole tilt (tiptoe costs a bounded amount)
-    "drag_heading": 1.0e4,   # 1 / rad^2: an object one hand drags keeps its yaw relative to the heading
-    "drag_heading_sigma": 0.5,  # rad, Geman-McClure scale of that yaw (a deliberate turn costs a bounded amount)
-    "object_level": 1.0e4,   # 1 / sin^2: a moved object stays level (carried upright, rests on the face it stood on)
-    "object_level_sigma": 0.25,  # Geman-McClure scale of that tilt's sine (tipped or put down on another face: bounded)
-    "balance": 1.0e5,        # 1 / m^2: standing on both feet, the centre of mass stays over them
-    "balance_sigma": 0.05,   # m, Geman-McClure scale of that distance (a real lean costs a bounded amount)
-    "balance_radius": 0.07,  # m, free radius about the middle of the feet (half the support's)
-    "held": 1.0e6,           # 1 / (m per frame)^2: an object held in both hands moves with the shoulders' midpoint
-    "held_sigma": 0.01,      # m per frame, Geman-McClure scale of that (a lift or a put down: bounded)
-    "mask": 10.0,            # 1 / px^2: the object's outline on its mask (frames with a mask)
-    "mask_sigma": 5.0,       # px, Geman-McClure scale of the outline residual (occluding hands)
-}
-
+#: Field metadata of :class:`TrackProblem`: per-frame arrays ``(T, ...)`` and per-interval arrays
+#: ``(T-1, ...)``, which :meth:`TrackProblem.frames` cuts.
+PER_FRAME = {"per": "frame"}
+PER_INTERVAL = {"per": "interval"}
 
 #: Joints whose rotation body keypoints do not observe (the wrist keypoint sits at the joint itself).
 END_JOINTS = frozenset({"left_wrist", "right_wrist"})
@@ -139,7 +107,8 @@ class TrackProblem:
         K, dist, R, t: OpenCV camera (``dist`` padded to 5: k1, k2, p1, p2, k3).
         site_ids: ``(K,)`` MuJoCo site ids of the keypoints; kp_xy ``(T, K, 2)`` px; kp_conf ``(T, K)``.
         contacts: anchor contact pairs; contact_weight ``(T, P)`` in [0, 1] (0 on released frames).
-        weights: objective weights (defaults :data:`DEFAULT_WEIGHTS`).
+        settings: the objective's weights and scales, the label thresholds and the solver's stopping
+            rules (:class:`~anchorhoi_sim.track.settings.TrackSettings`).
         prior_qpos / prior_weight: optional per-frame prior targets and per-dof weights (the
             benchmark uses them as IK targets when scripting ground truth).
         pen_pairs: ``(G, 2)`` geom id pairs checked for penetration, with per-pair margins.
@@ -156,7 +125,7 @@ class TrackProblem:
             toe joints are pulled still); ``None`` = no stance rows.
         held: ``(T-1,)`` in [0, 1] per frame interval: 1 where two grasping groups hold the object on
             either end (carried, or pushed with both hands), so it moves with the shoulders
-            (:mod:`~anchorhoi_sim.track.held`); ``None`` = no rows.
+            (:mod:`~anchorhoi_sim.track.terms.held`); ``None`` = no rows.
         object_masks / object_outline: per-frame object mask outlines and the object's convex hull
             vertices for the silhouette term (:mod:`~anchorhoi_sim.track.silhouette`); ``None`` = no term.
         drag_heading: ``(T,)`` rad: where one grasping group drags the object along the floor, its yaw
@@ -183,30 +152,30 @@ class TrackProblem:
     R: NDArray[np.float64]
     t: NDArray[np.float64]
     site_ids: NDArray[np.int_]
-    kp_xy: NDArray[np.float64]
-    kp_conf: NDArray[np.float64]
+    kp_xy: NDArray[np.float64] = field(metadata=PER_FRAME)
+    kp_conf: NDArray[np.float64] = field(metadata=PER_FRAME)
     contacts: list[ContactPair]
-    contact_weight: NDArray[np.float64]
+    contact_weight: NDArray[np.float64] = field(metadata=PER_FRAME)
     pen_pairs: NDArray[np.int_]
     pen_margin: NDArray[np.float64]
-    weights: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
+    settings: TrackSettings = field(default_factory=TrackSettings)
     pen_kind: NDArray[np.int_] | None = None           # (G,) 0 human-object, 1 floor, 2 self
-    prior_qpos: NDArray[np.float64] | None = None      # (T, nq) prior targets; default static_qpos
+    prior_qpos: NDArray[np.float64] | None = field(default=None, metadata=PER_FRAME)     # (T, nq)
     prior_weight: NDArray[np.float64] | None = None    # (nv,) 1/unit^2 per dof; default lambda_p on hinges
-    object_rest: NDArray[np.float64] | None = None     # (T-1,) 1 = object released over [t, t+1]; default 1
+    object_rest: NDArray[np.float64] | None = field(default=None, metadata=PER_INTERVAL)  # (T-1,)
     ground_geoms: NDArray[np.int_] | None = None       # foot collision geoms of the grounding term
-    ground_weight: NDArray[np.float64] | None = None   # (T,) in [0, 1] per frame (0 = airborne); default 1
-    fixed: NDArray[np.bool_] | None = None             # (T, nv) dofs held at their starting value
-    foot_ground: NDArray[np.float64] | None = None     # (T, 2) weight of each foot's own grounding row
-    object_support: NDArray[np.float64] | None = None  # (T,) 1 where the object must rest on the floor
-    stance: NDArray[np.float64] | None = None          # (T-1, 2) planted left/right foot per interval
-    held: NDArray[np.float64] | None = None            # (T-1,) 1 = held in both hands over [t, t+1]
+    ground_weight: NDArray[np.float64] | None = field(default=None, metadata=PER_FRAME)  # (T,)
+    fixed: NDArray[np.bool_] | None = field(default=None, metadata=PER_FRAME)            # (T, nv)
+    foot_ground: NDArray[np.float64] | None = field(default=None, metadata=PER_FRAME)    # (T, 2)
+    object_support: NDArray[np.float64] | None = field(default=None, metadata=PER_FRAME)  # (T,)
+    stance: NDArray[np.float64] | None = field(default=None, metadata=PER_INTERVAL)      # (T-1, 2)
+    held: NDArray[np.float64] | None = field(default=None, metadata=PER_INTERVAL)        # (T-1,)
     object_masks: ObjectMasks | None = None            # per-frame object mask outlines (silhouette term)
     object_outline: NDArray[np.float64] | None = None  # (N, 3) m object-frame convex hull vertices
-    drag_heading: NDArray[np.float64] | None = None    # (T,) rad relative yaw target of a dragged object
-    object_level: NDArray[np.float64] | None = None    # (T,) 1 where a moved object stays level
-    balance: NDArray[np.float64] | None = None         # (T,) 1 where standing on both feet (COM over them)
-    balance_object: NDArray[np.bool_] | None = None    # (T,) the COM includes the (held, lifted) object
+    drag_heading: NDArray[np.float64] | None = field(default=None, metadata=PER_FRAME)   # (T,) rad
+    object_level: NDArray[np.float64] | None = field(default=None, metadata=PER_FRAME)   # (T,)
+    balance: NDArray[np.float64] | None = field(default=None, metadata=PER_FRAME)        # (T,)
+    balance_object: NDArray[np.bool_] | None = field(default=None, metadata=PER_FRAME)   # (T,)
     first_frame: int = 0                                # index of frame 0 in the whole sequence (see frames)
 
     def first_frames(self, n: int) -> "TrackProblem":
@@ -219,22 +188,15 @@ class TrackProblem:
         to the static HOI)."""
         if not 0 <= lo < hi <= self.T:
             raise ValueError(f"frames [{lo}, {hi}) of a {self.T}-frame problem")
-
-        def cut(a, k=0):
-            return None if a is None else a[lo:hi - k]
-
+        cut = {}
+        for f in dataclasses.fields(self):
+            value, per = getattr(self, f.name), f.metadata.get("per")
+            if value is not None and per is not None:
+                cut[f.name] = value[lo:hi - (per == "interval")]
+        masks = self.object_masks
         return dataclasses.replace(
-            self, data=mujoco.MjData(self.model), kp_xy=cut(self.kp_xy), kp_conf=cut(self.kp_conf),
-            contact_weight=cut(self.contact_weight), prior_qpos=cut(self.prior_qpos),
-            object_rest=cut(self.object_rest, 1), ground_weight=cut(self.ground_weight),
-            fixed=cut(self.fixed), stance=cut(self.stance, 1), held=cut(self.held, 1),
-            foot_ground=cut(self.foot_ground),
-            object_support=cut(self.object_support), drag_heading=cut(self.drag_heading),
-            object_level=cut(self.object_level), balance=cut(self.balance),
-            balance_object=cut(self.balance_object), weights=dict(self.weights),
-            first_frame=self.first_frame + lo,
-            object_masks=None if self.object_masks is None else dataclasses.replace(
-                self.object_masks, polygons=self.object_masks.polygons[lo:hi]))
+            self, data=mujoco.MjData(self.model), first_frame=self.first_frame + lo, **cut,
+            object_masks=None if masks is None else dataclasses.replace(masks, polygons=masks.polygons[lo:hi]))
 
     def prior_targets(self) -> NDArray[np.float64]:
         """``(T, nq)`` per-frame prior targets (the static pose unless set)."""
@@ -243,16 +205,17 @@ class TrackProblem:
         return np.broadcast_to(self.static_qpos, (self.T, len(self.static_qpos)))
 
     def prior_weights(self) -> NDArray[np.float64]:
-        """``(nv,)`` prior weight per dof, unless set: ``weights['prior']`` on hinges,
-        ``weights['prior_ends']`` on the wrist hinges (body keypoints do not see a hand turn about its
+        """``(nv,)`` prior weight per dof, unless set: the prior's ``weight`` on hinges, its
+        ``ends`` on the wrist hinges (body keypoints do not see a hand turn about its
         joint: only contacts and penetration would move it), 0 elsewhere."""
         if self.prior_weight is not None:
             return self.prior_weight
+        prior = self.settings.terms.prior
         w = np.zeros(self.model.nv)
-        w[self.layout.hinge_dofs] = self.weights["prior"]
+        w[self.layout.hinge_dofs] = prior.weight
         ends = [d for d in self.layout.hinge_dofs
                 if self.model.joint(int(self.model.dof_jntid[d])).name.rsplit("_", 1)[0] in END_JOINTS]
-        w[ends] = self.weights.get("prior_ends", self.weights["prior"])
+        w[ends] = prior.ends
         return w
 
     @property

@@ -25,17 +25,18 @@ from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.model.object import OBJECT_BODY
 from anchorhoi_sim.track.balance import balance_frames
 from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
+from anchorhoi_sim.track.feet import stance_weights, still_in_image
 from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, estimate_contact_labels, far_contacts, grasp_mask,
                                         object_clearance, object_rest_frames)
 from anchorhoi_sim.track.level import level_frames
-from anchorhoi_sim.track.problem import DEFAULT_WEIGHTS, ContactPair, TrackProblem, make_layout
-from anchorhoi_sim.track.residuals import penetration_pairs, root_linear_dofs, stance_weights, still_in_image
+from anchorhoi_sim.track.problem import ContactPair, TrackProblem, make_layout
+from anchorhoi_sim.track.settings import TrackSettings, load_settings, parse_weights
+from anchorhoi_sim.track.tangent import root_linear_dofs
+from anchorhoi_sim.track.terms.penetration import penetration_pairs
 from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
 
 STATIC_KEY = "static"
-#: m: an object whose lowest point is this far above the floor is off it (held up, not leant on)
-LIFTED_CLEARANCE = 0.02
 
 
 # --------------------------------------------------------------------------- contacts file
@@ -107,24 +108,6 @@ def anchor_to_static_pose(pairs: list[ContactPair], model: mujoco.MjModel, qpos:
 
 # --------------------------------------------------------------------------- problem
 
-def parse_weights(text: str | None) -> dict[str, float]:
-    """``"k=v,k=v"`` -> weights over :data:`DEFAULT_WEIGHTS` (unknown keys are an error)."""
-    w = dict(DEFAULT_WEIGHTS)
-    for item in filter(None, (text or "").split(",")):
-        key, eq, value = item.partition("=")
-        key = key.strip()
-        if not eq or key not in w:
-            raise InputError("--weights", f"unknown weight {item!r}; known: {', '.join(sorted(w))}")
-        try:
-            v = float(value)
-        except ValueError:
-            raise InputError("--weights", f"weight {key} must be a number, got {value!r}") from None
-        if not np.isfinite(v) or v < 0:
-            raise InputError("--weights", f"weight {key} must be finite and >= 0, got {v!r}")
-        w[key] = v
-    return w
-
-
 def static_qpos(model: mujoco.MjModel) -> NDArray[np.float64]:
     """The scene's ``static`` keyframe qpos (else ``qpos0``)."""
     k = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, STATIC_KEY)
@@ -133,10 +116,12 @@ def static_qpos(model: mujoco.MjModel) -> NDArray[np.float64]:
 
 def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[np.float64],
                   kp_conf: NDArray[np.float64], contacts: list[ContactPair] | None = None,
-                  weights: dict[str, float] | None = None, static: NDArray[np.float64] | None = None,
+                  weights: TrackSettings | dict[str, float] | None = None, static: NDArray[np.float64] | None = None,
                   object_masks: ObjectMasks | None = None) -> TrackProblem:
     """A :class:`TrackProblem` for a scene model, an OpenCV camera and keypoints ``(T, K, 2)`` px
-    (``object_masks``: per-frame object mask outlines for the silhouette term)."""
+    (``object_masks``: per-frame object mask outlines for the silhouette term); ``weights``: the
+    settings, or term weights by flat name over the defaults
+    (:data:`~anchorhoi_sim.track.settings.WEIGHT_KEYS`)."""
     from anchorhoi_sim.keypoints.mapping import site_names
 
     dist = np.asarray(camera.dist, float)
@@ -148,10 +133,9 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
         if sid < 0:
             raise InputError("scene", f"scene has no keypoint site {name!r}")
         ids.append(sid)
-    w = dict(DEFAULT_WEIGHTS)
-    w.update(weights or {})
+    w = weights if isinstance(weights, TrackSettings) else TrackSettings().with_weights(**(weights or {}))
     pairs, kind = penetration_pairs(model)
-    margin = np.where(kind == 2, w["self_margin"], w["pen_margin"])
+    margin = np.where(kind == 2, w.terms.penetration.self_margin, w.terms.penetration.margin)
     contacts = list(contacts or [])
     T = len(kp_xy)
     layout = make_layout(model)
@@ -217,7 +201,7 @@ def object_support(labels: NDArray[np.uint8], groups: tuple[str, ...], object_on
 
 def held_in_both_hands(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.float64]:
     """``(T-1,)`` 1 where two or more grasping groups are engaged on either end of the interval [t, t+1]
-    (the object then moves with the shoulders, :mod:`~anchorhoi_sim.track.held`)."""
+    (the object then moves with the shoulders, :mod:`~anchorhoi_sim.track.terms.held`)."""
     both = grasping_groups(labels, groups) >= 2
     return (both[:-1] | both[1:]).astype(float)
 
@@ -303,17 +287,19 @@ def balance_targets(problem: TrackProblem, qpos: NDArray[np.float64], labels: ND
     (:func:`~anchorhoi_sim.track.balance.balance_frames`)."""
     T = problem.T
     groups = problem.contact_groups
-    lifted = (object_clearance(problem, qpos) > LIFTED_CLEARANCE if problem.layout.object_body >= 0
-              else np.zeros(T, bool))
+    lifted = (object_clearance(problem, qpos) > problem.settings.labels.lifted_clearance
+              if problem.layout.object_body >= 0 else np.zeros(T, bool))
     grasp = grasp_mask(groups)
     bearing = labels.astype(bool) & ~(grasp[None, :] & lifted[:, None])     # (T, C); C may be 0
     stance = problem.stance if problem.stance is not None else np.zeros((max(T - 1, 0), 2))
-    return balance_frames(stance, bearing.any(axis=1)), object_held(labels, groups) & lifted
+    return (balance_frames(stance, bearing.any(axis=1), problem.settings.labels.settle_frames),
+            object_held(labels, groups) & lifted)
 
 
-def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations: int = 3,
+def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_iterations: int | None = None,
           estimate_labels: bool = True, progress: bool = True) -> TrackResult:
-    """Track the whole sequence.
+    """Track the whole sequence (``problem`` is left as it is: the solves work on a copy, which the
+    result holds). Iterations default to ``problem.settings.solver``.
 
     1. per-frame warm start (:func:`~anchorhoi_sim.track.warmstart.sequential_warm_start`): keypoints
        only, object at rest (hypothesis "released");
@@ -340,6 +326,10 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
 
     t0 = time.perf_counter()
+    problem = dataclasses.replace(problem, data=mujoco.MjData(problem.model))   # the caller's stays as it is
+    lab, solver = problem.settings.labels, problem.settings.solver
+    iterations = solver.iterations if iterations is None else iterations
+    hypothesis_iterations = solver.hypothesis_iterations if hypothesis_iterations is None else hypothesis_iterations
     if problem.T >= MIN_SPLIT_FRAMES:
         worker.start()                                    # boots during the warm start
     stages: dict[str, float] = {}
@@ -360,11 +350,11 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
     stages["warm start"] = time.perf_counter() - t0
     still = still_in_image(problem, q)
     problem.foot_ground = still.astype(float)
-    problem.stance = stance_weights(problem.model, q, still)
+    problem.stance = stance_weights(problem.model, q, still, lab)
     passes = []
     labels = np.ones((T, len(groups)), np.uint8)
     rest = 0
-    on_floor = bool(object_clearance(problem, problem.static_qpos[None])[0] <= 0.01)
+    on_floor = bool(object_clearance(problem, problem.static_qpos[None])[0] <= lab.on_floor)
     problem.object_support = object_support(labels, groups, on_floor)
     if problem.contacts:
         problem.contact_weight = _pair_weights(problem, labels)
@@ -395,13 +385,15 @@ def track(problem: TrackProblem, *, iterations: int = 25, hypothesis_iterations:
         problem.held = held_in_both_hands(labels, groups)
     problem.fixed = fixed_object(problem, labels, rest)
     problem.object_support = object_support(labels, groups, on_floor)
-    problem.stance = stance_weights(problem.model, q, still)
-    if problem.contacts and problem.weights.get("drag_heading", 0.0) > 0:
-        problem.drag_heading = drag_heading_targets(problem, q, drag_frames(labels, groups, on_floor))
+    problem.stance = stance_weights(problem.model, q, still, lab)
+    w = problem.settings.terms
+    if problem.contacts and w.drag_heading.weight > 0:
+        drag = drag_frames(labels, groups, on_floor, lab.drag_min_frames)
+        problem.drag_heading = drag_heading_targets(problem, q, drag)
         q = turn_with_heading(problem, q)
-    if problem.contacts and problem.weights.get("object_level", 0.0) > 0:
+    if problem.contacts and w.object_level.weight > 0:
         problem.object_level = level_frames(problem.fixed[:, problem.layout.object_dofs].all(axis=1), on_floor)
-    if problem.weights.get("balance", 0.0) > 0:
+    if w.balance.weight > 0:
         problem.balance, problem.balance_object = balance_targets(problem, q, labels)
     t1 = time.perf_counter()
     res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
@@ -419,11 +411,13 @@ def solver_log(result: TrackResult) -> dict:
 
 def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path, out: str | Path, *,
               contacts: str | Path | None = None, weights: str | dict | None = None, fps: float = 30.0,
-              iterations: int = 25, overwrite: bool = False, progress: bool = True,
-              object_masks: str | Path | None = None) -> TrackResult:
+              iterations: int | None = None, overwrite: bool = False, progress: bool = True,
+              object_masks: str | Path | None = None, config: str | Path | None = None) -> TrackResult:
     """Read the inputs, track, and write ``out`` (complete or absent); ``contacts`` is copied to
     ``out/contacts.json``; ``object_masks``: a directory of per-frame object masks
-    (:func:`~anchorhoi_sim.track.silhouette.read_object_masks`)."""
+    (:func:`~anchorhoi_sim.track.silhouette.read_object_masks`); ``config``: a ``track.json`` of
+    settings (:mod:`~anchorhoi_sim.track.settings`), ``weights`` (``"k=v,..."`` or a dict of flat
+    names) over it; ``iterations`` over both (default the settings')."""
     from anchorhoi_sim.keypoints.camera import read_camera
     from anchorhoi_sim.keypoints.openpose import read_openpose_dir
     from anchorhoi_sim.motion import motion_from_qpos, save_motion
@@ -435,7 +429,7 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
         raise InputError(scene, "no scene.xml (build one with 'anchorhoi-sim build')")
     if not (np.isfinite(fps) and fps > 0):
         raise InputError("--fps", f"must be positive, got {fps!r}")
-    if iterations < 1:
+    if iterations is not None and iterations < 1:
         raise InputError("--iterations", f"must be at least 1, got {iterations!r}")
     check_writable_target(Path(out).absolute(), overwrite)
     try:
@@ -444,7 +438,8 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
         raise InputError(scene_xml, f"MuJoCo cannot load the scene ({' '.join(str(exc).split())})") from None
     cam = read_camera(camera_path)
     seq = read_openpose_dir(keypoints, width=cam.width, height=cam.height)
-    w = parse_weights(weights) if isinstance(weights, (str, type(None))) else {**DEFAULT_WEIGHTS, **weights}
+    base = load_settings(config)
+    w = parse_weights(weights, base) if isinstance(weights, (str, type(None))) else base.with_weights(**weights)
     pairs = read_contact_pairs(contacts, model) if contacts else []
     masks = read_object_masks(object_masks, len(seq.xy), cam) if object_masks else None
     problem = build_problem(model, cam, seq.format, seq.xy, seq.conf, pairs, w, object_masks=masks)
@@ -455,7 +450,8 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
                           manifest={"scene": str(scene_xml), "keypoints": str(keypoints),
                                     "camera": str(camera_path), "contacts": str(contacts) if contacts else None,
                                     "object_masks": str(object_masks) if object_masks else None,
-                                    "weights": w, "fps": fps}) as stage:
+                                    "config": str(config) if config else None,
+                                    "weights": w.flat_weights(), "fps": fps}) as stage:
         save_motion(motion, stage / "motion.npz")
         shutil.copytree(scene_xml.parent, stage / "scene", ignore=shutil.ignore_patterns("anchorhoi_sim.json"))
         if contacts:                  # the physics check reads RUN/contacts.json

@@ -14,21 +14,19 @@ Dofs in ``problem.fixed`` are frozen the same way on every iteration (held at th
 
 Each step is scaled down so that no dof moves more than ``max_step`` (rad or m) per iteration.
 
-Stopping: relative cost decrease below ``ftol`` on a step the quadratic model predicted well (gain
-ratio above ``good_fit``) or for which the model itself predicted a relative decrease below ``ptol``
-(its minimum is near; a small decrease after a poorly predicted step that promised much more says the
-model is off, not that the minimum is near), ``slow_iterations`` accepted steps in a row each lowering
-the cost by less than ``ftol`` however well predicted (a poorly modelled tail: with the robust stance
-rows as the Geman-McClure square root, iterations 8-18 of push's final solve lowered the cost by
-0.1-0.8 % each at gain ratios 0.01-0.37, and on its keypoint draws 0-7 this stop took 14.0
-iterations instead of 15.1 on average with MPJPE and object error unchanged to 0.1 mm; those rows
-now enter reweighted, :func:`~anchorhoi_sim.track.residuals.stance_block`), step norm below ``xtol``
-(tangent units), damping above ``mu_max`` (no descent possible), or ``max_iterations``; the reason is
-reported.
+Stopping (:class:`~anchorhoi_sim.track.settings.SolverSettings`): relative cost decrease below
+``ftol`` on a step the quadratic model predicted well (gain ratio above ``good_fit``) or for which
+the model itself predicted a relative decrease below ``ptol`` (its minimum is near; a small decrease
+after a poorly predicted step that promised much more says the model is off, not that the minimum is
+near), ``slow_iterations`` accepted steps in a row each lowering the cost by less than ``ftol``
+however well predicted (a poorly modelled tail gains little per iteration), step norm below ``xtol``
+(tangent units), damping above ``mu_max`` (no descent possible), or ``max_iterations``; the reason
+is reported.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -39,6 +37,7 @@ from anchorhoi_sim.track.banded import NotPositiveDefinite
 from anchorhoi_sim.track.partition import sequence_solver
 from anchorhoi_sim.track.problem import TrackProblem, clamp_hinges, integrate
 from anchorhoi_sim.track.residuals import Evaluation
+from anchorhoi_sim.track.settings import SolverSettings
 
 
 @dataclass
@@ -68,19 +67,24 @@ def _active_bounds(problem: TrackProblem, qpos: NDArray[np.float64], g: NDArray[
     return mask
 
 
-def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_iterations: int = 30,
-                        ftol: float = 5e-3, good_fit: float = 0.25, ptol: float = 5e-3, xtol: float = 1e-6,
-                        mu0: float = 1e-3, mu_max: float = 1e8, max_step: float = 0.5,
+def levenberg_marquardt(problem: TrackProblem, qpos0: NDArray[np.float64], *, max_iterations: int | None = None,
                         progress: bool = True, desc: str = "track", place="auto",
-                        slow_iterations: int = 3) -> SolveResult:
+                        settings: SolverSettings | None = None, **rules: float) -> SolveResult:
     """Minimise the tracking cost from ``qpos0`` ``(T, nq)``; deterministic for a given input.
 
-    Sequences of :data:`~anchorhoi_sim.track.banded.MIN_SPLIT_FRAMES` frames or more are solved in
-    two halves (:class:`~anchorhoi_sim.track.partition.SplitSequence`; ``place`` says where the second
-    half runs: ``None`` in this process, ``"auto"`` in a worker process once one runs), shorter ones
-    whole; the result is the same wherever the second half runs. ``slow_iterations`` 0: no stop on
-    slow progress alone (module docstring)."""
+    Stopping rules: ``settings`` (default ``problem.settings.solver``; module docstring) with the
+    fields named in ``rules`` replaced (e.g. ``ftol=1e-6``), and at most ``max_iterations``
+    iterations (default its ``iterations``). Sequences of
+    :data:`~anchorhoi_sim.track.banded.MIN_SPLIT_FRAMES` frames or more are solved in two halves
+    (:class:`~anchorhoi_sim.track.partition.SplitSequence`; ``place`` says where the second half runs:
+    ``None`` in this process, ``"auto"`` in a worker process once one runs), shorter ones whole; the
+    result is the same wherever the second half runs."""
     from anchorhoi_sim.progress import progress_bar
+
+    st = dataclasses.replace(settings if settings is not None else problem.settings.solver, **rules)
+    max_iterations = st.iterations if max_iterations is None else max_iterations
+    ftol, good_fit, ptol, xtol, mu0, mu_max = st.ftol, st.good_fit, st.ptol, st.xtol, st.mu0, st.mu_max
+    max_step, slow_iterations = st.max_step, st.slow_iterations
 
     t_start = time.perf_counter()
     q = clamp_hinges(problem.layout, qpos0)

@@ -33,28 +33,25 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.track.balance import balance_rows
+from anchorhoi_sim.track.feet import foot_planted, rest_foot_heights, stance_body_ids
+from anchorhoi_sim.track.groups import GRASP_BODIES
 from anchorhoi_sim.track.kernels import Reprojector, camera_intrinsics
-from anchorhoi_sim.track.labels import GRASP_BODIES
 from anchorhoi_sim.track.problem import Layout, TrackProblem
-from anchorhoi_sim.track.residuals import (foot_planted, ground_rows, penetration_rows, rest_foot_heights,
-                                           root_linear_dofs, stance_body_ids)
+from anchorhoi_sim.track.tangent import linear_qpos_index, quat_address, root_linear_dofs
+from anchorhoi_sim.track.terms.balance import balance
+from anchorhoi_sim.track.terms.ground import ground
+from anchorhoi_sim.track.terms.penetration import penetration
 
 
-#: Scale of the root-translation acceleration pull in the sweep relative to ``weights['accel_root']``
-#: (the other dofs use ``temporal_scale``): single-view depth is weakly observed, but a stiffer root
-#: lags a root that really moves in depth.
+#: Scale of the root-translation acceleration pull in the sweep relative to the accel term's ``root``
+#: weight (the other dofs use ``temporal_scale``): single-view depth is weakly observed, but a stiffer
+#: root lags a root that really moves in depth.
 ROOT_SCALE = 0.1
 
-#: Scale of the balance rows in the sweep relative to ``weights['balance']``: a frame's keypoints leave
-#: the body's lean along the camera rays nearly free, and the sweep carries each frame's lean on to
-#: the next one through its prediction, so a lean the final solve's balance rows would pull back
-#: grows there instead (carry, keypoint noise draw 14: the pelvis 0.55 m off along the rays as the
-#: box is put down). x1 / x3 / x10 / x30: carry's box 51.1 / 48.6 / 47.8 / 49.6 mm on average over
-#: draws 0-13 (57.0 without), push 23.9 / 24.1 / 22.6 / 23.4 mm over draws 0-14 (24.2 without); the
-#: real capture (examples/real_sensitivity.py, 10 draws) 9 / 3 / 4 of 10 within 50 mm at x1 / x3 /
-#: x10 (8 without); measured before the wider window of ``still_in_image`` and the rest detection of
-#: ``object_rest_frames`` (README).
+#: Scale of the balance rows in the sweep relative to the balance term's weight: a frame's keypoints
+#: leave the body's lean along the camera rays nearly free, and the sweep carries each frame's lean on
+#: to the next one through its prediction, so a lean the final solve's balance rows would pull back
+#: could grow there instead.
 BALANCE_SCALE = 1.0
 
 
@@ -96,16 +93,14 @@ class _Blend:
 def _blend(problem: TrackProblem, scale: float = 1.0, root_scale: float = ROOT_SCALE) -> _Blend:
     """The :class:`_Blend` of ``problem``: accel and velocity weights scaled by ``scale``, the root
     translation's accel weight by ``root_scale``."""
-    from anchorhoi_sim.track.residuals import _linear_qpos_index, _quat_address
-
-    m, lay, w = problem.model, problem.layout, problem.weights
+    m, lay, w = problem.model, problem.layout, problem.settings.terms
     wp_ = problem.prior_weights()
-    wa = np.full(m.nv, scale * w["accel"])
-    wa[root_linear_dofs(m, lay)] = root_scale * w.get("accel_root", w["accel"])
-    wv = scale * w["velocity"]
-    quats = tuple((int(dofs[0]), _quat_address(m, dofs)) for dofs in lay.rot_dofs)
-    return _Blend(problem.static_qpos, wp_, wa, wv, wp_ + wa + wv, np.full(m.nv, w["static"]) + wp_,
-                  lay.linear_dofs, _linear_qpos_index(m, lay.linear_dofs), quats)
+    wa = np.full(m.nv, scale * w.accel.weight)
+    wa[root_linear_dofs(m, lay)] = root_scale * w.accel.root
+    wv = scale * w.velocity.weight
+    quats = tuple((int(dofs[0]), quat_address(m, dofs)) for dofs in lay.rot_dofs)
+    return _Blend(problem.static_qpos, wp_, wa, wv, wp_ + wa + wv, np.full(m.nv, w.static.weight) + wp_,
+                  lay.linear_dofs, linear_qpos_index(m, lay.linear_dofs), quats)
 
 
 def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float = 1e-3, momentum: float = 0.8,
@@ -119,10 +114,10 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     frame 0 on instead of drifting into it along the camera rays.
 
     ``still``: ``(T, 2)`` image evidence that the left / right foot is still on each frame (see
-    :func:`~anchorhoi_sim.track.residuals.still_in_image`); a foot is pulled to its previous position
+    :func:`~anchorhoi_sim.track.feet.still_in_image`); a foot is pulled to its previous position
     only when it was planted on the previous frame and is still on this one (default: always still).
 
-    ``balance_scale``: weight of the balance rows relative to ``weights['balance']`` (0: none); they
+    ``balance_scale``: weight of the balance rows relative to the balance term's (0: none); they
     hold on frames where both feet were planted on the previous frame, with the body's mass only (the
     sweep does not know whether the object is held), and not with ``static_object``.
 
@@ -130,36 +125,36 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     cost by less than ``ftol`` (relative).
 
     ``sigma_scale``: graduated non-convexity, the keypoint Geman-McClure scale of the sweep is
-    ``sigma_scale * weights['gmof_sigma']`` (a frame that starts far off is still pulled back; the
+    ``sigma_scale`` times the keypoint term's ``sigma`` (a frame that starts far off is still pulled back; the
     whole-sequence solves use the final scale). Hinges on a bound whose gradient points outward are
     frozen for the step (active set), so a limb on a joint limit does not stall the other dofs.
     """
     m, d, lay = problem.model, problem.data, problem.layout
-    w = {**problem.weights, "gmof_sigma": sigma_scale * problem.weights["gmof_sigma"]}
+    w = problem.settings.terms
+    sigma = sigma_scale * w.keypoints.sigma
     T, nv, K = problem.T, m.nv, len(problem.site_ids)
     hum = lay.human_dofs
     kind = problem.pen_kind if problem.pen_kind is not None else np.zeros(len(problem.pen_pairs), int)
     human_geom = np.isin(problem.pen_pairs[:, 1], np.flatnonzero(
         ~np.isin(m.geom_bodyid, [lay.object_body])))
     sel = ((kind == 1) & human_geom) | ((kind == 0) & static_object)   # (floor, human) | (human, object)
-    floor = dataclasses.replace(problem, pen_pairs=problem.pen_pairs[sel], pen_margin=problem.pen_margin[sel],
-                                pen_kind=kind[sel])
-    reproject = Reprojector(K, camera_intrinsics(problem.K, problem.dist), problem.R, problem.t, w["gmof_sigma"])
+    floor = penetration(w.penetration.weight, problem.pen_pairs[sel], problem.pen_margin[sel], kind[sel], m)
+    grounding = ground(w.ground, m, problem.ground_geoms, problem.ground_weight, problem.foot_ground)
+    reproject = Reprojector(K, camera_intrinsics(problem.K, problem.dist), problem.R, problem.t, sigma)
     site_J = np.zeros((K, 3, nv))
     out = np.tile(problem.static_qpos, (T, 1))
-    scratch: dict = {}
     tmp = np.zeros(nv)
     feet = stance_body_ids(m)
-    use_stance = w.get("stance", 0.0) > 0 and not (feet < 0).any()
+    use_stance = w.stance.weight > 0 and not (feet < 0).any()
     rest = rest_foot_heights(m) if use_stance else None
-    s_st, sig_st = np.sqrt(w.get("stance", 0.0)), w.get("stance_sigma", 0.01)
+    s_st, sig_st = np.sqrt(w.stance.weight), w.stance.sigma
     anchor = np.zeros((2, 2, 3))                 # previous frame's stance joint positions
     planted = np.zeros(2, bool)                  # left / right foot planted on the previous frame
     jb = np.zeros((4, 3, nv))                    # Jacobians of the planted stance joints
     eye3 = np.eye(3)
-    use_balance = use_stance and not static_object and balance_scale * w.get("balance", 0.0) > 0
-    standing = dataclasses.replace(problem, balance=np.ones(T), balance_object=None,
-                                   weights={**w, "balance": balance_scale * w.get("balance", 0.0)})
+    use_balance = use_stance and not static_object and balance_scale * w.balance.weight > 0
+    standing = balance(dataclasses.replace(w.balance, weight=balance_scale * w.balance.weight), m, lay.object_body,
+                       np.ones(T), None)
     diag_hum = np.diag_indices(len(hum))
 
     def stance_terms(jac: bool):
@@ -186,15 +181,15 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
         if jac:
             mujoco.mj_comPos(m, d)
         pts = d.site_xpos[problem.site_ids]
-        r_kp, J_kp = reproject(pts, problem.kp_xy[t], w["keypoints"] * problem.kp_conf[t])
+        r_kp, J_kp = reproject(pts, problem.kp_xy[t], w.keypoints.weight * problem.kp_conf[t])
         mujoco.mj_differentiatePos(m, tmp, 1.0, target, q)
         r_pr = sW * tmp
         # physical rows (r, J), in row order: floor penetration, grounding, stance, balance
-        blocks = [penetration_rows(floor, jac, scratch)[:2], ground_rows(problem, t, jac, scratch)[:2]]
+        blocks = [floor.rows(m, d, floor.sphere_near(m, d), jac)[:2], grounding.rows(m, d, t, jac)]
         if use_stance and planted.any():
             blocks.append(stance_terms(jac))
         if use_balance and planted.all():
-            blocks.append(balance_rows(standing, t, jac, scratch))
+            blocks.append(standing.rows(m, d, t, jac))
         r_pen = np.concatenate([r for r, _ in blocks])
         J_pen = np.concatenate([J.reshape(-1, nv) for _, J in blocks]) if jac else None
         cost = 0.5 * (float((r_kp ** 2).sum()) + float(r_pr @ r_pr) + float(r_pen @ r_pen))

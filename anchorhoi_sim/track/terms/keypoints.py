@@ -1,0 +1,61 @@
+"""Keypoint reprojection: each keypoint site projected through the OpenCV camera onto its 2D
+observation, robust (Geman-McClure square root, scale ``sigma`` px), weighted by ``weight`` (1 / px^2)
+times the observation's confidence.
+
+Rows ``(T, 2K)`` px; Jacobian: the projection's derivative (one Warp launch over all frames and
+keypoints, :mod:`~anchorhoi_sim.track.kernels`) times ``mj_jacSite``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.track.kernels import camera_intrinsics, reproject
+from anchorhoi_sim.track.settings import Robust
+from anchorhoi_sim.track.terms.base import FrameBatch, Needs, Sweep, Term
+
+
+@dataclass(frozen=True)
+class Keypoints(Term):
+    """Rows of every frame and keypoint site ``site_ids`` ``(K,)`` against ``xy`` ``(T, K, 2)`` px
+    with confidences ``conf`` ``(T, K)``; camera ``K``, ``dist`` (5), ``R``, ``t`` (world -> camera)."""
+
+    name = "keypoints"
+    needs = Needs(sites=True, per_frame=False)
+    robust = "gmof"
+
+    settings: Robust
+    site_ids: NDArray[np.int_]
+    xy: NDArray[np.float64]
+    conf: NDArray[np.float64]
+    K: NDArray[np.float64]
+    dist: NDArray[np.float64]
+    R: NDArray[np.float64]
+    t: NDArray[np.float64]
+
+    def begin(self, sweep: Sweep) -> NDArray[np.float64] | None:
+        return np.zeros((sweep.T, len(self.site_ids), 3, sweep.nv)) if sweep.jac else None
+
+    def frame(self, site_J, sweep: Sweep, t: int) -> list:
+        if site_J is not None:
+            m, d = sweep.model, sweep.data
+            for k, sid in enumerate(self.site_ids.tolist()):
+                mujoco.mj_jacSite(m, d, site_J[t, k], None, int(sid))
+        return []
+
+    def finish(self, site_J, sweep: Sweep) -> FrameBatch:
+        T, nv, K = sweep.T, sweep.nv, len(self.site_ids)
+        if not K:
+            return FrameBatch(np.zeros((T, 0)), np.zeros((T, 0, nv)) if sweep.jac else None)
+        site_pos = sweep.poses.site_xpos[:, self.site_ids]
+        wts = self.settings.weight * self.conf[:T]
+        res, dres = reproject(site_pos.reshape(-1, 3), self.xy[:T].reshape(-1, 2), wts.ravel(),
+                              camera_intrinsics(self.K, self.dist), self.R, self.t, self.settings.sigma)
+        r = res.reshape(T, 2 * K)
+        J = (np.matmul(dres.reshape(T * K, 2, 3), site_J.reshape(T * K, 3, nv)).reshape(T, 2 * K, nv)
+             if sweep.jac else None)
+        return FrameBatch(r, J, 0.5 * float((r ** 2).sum()))
