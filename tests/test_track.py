@@ -50,12 +50,17 @@ def _problem(model, cam, T=3, seed=0, conf=None):
     return prob, q
 
 
-@pytest.mark.parametrize("term", ["keypoints", "contact", "penetration", "accel", "velocity", "prior", "static",
-                                  "ground", "stance", "object_support", "foot_flat", "drag_heading",
-                                  "object_level", "balance", "held"])
+#: Every term id, with the weights (flat names) that switch its rows on where the defaults leave them off.
+JACOBIAN_TERMS = {"keypoints": {}, "contact": {}, "penetration": {}, "accel": {}, "velocity": {}, "prior": {},
+                  "static": {}, "ground": {}, "stance": {}, "object_support": {}, "foot_flat": {},
+                  "drag_heading": {}, "object_level": {}, "balance": {"balance_radius": 0.0}, "held": {}}
+
+
+@pytest.mark.parametrize("term", list(JACOBIAN_TERMS))
 def test_term_jacobian_matches_finite_differences(scene, term):
     _, model, cam = scene
     prob, q = _problem(model, cam)
+    prob.settings = prob.settings.with_weights(**JACOBIAN_TERMS[term])
     prob.stance = np.array([[1.0, 0.5], [0.0, 1.0]])
     prob.foot_ground = np.array([[1.0, 0.0], [0.5, 1.0], [1.0, 1.0]])
     prob.object_support = np.array([1.0, 0.0, 0.7])
@@ -63,7 +68,6 @@ def test_term_jacobian_matches_finite_differences(scene, term):
     prob.object_level = np.array([1.0, 0.0, 0.6])
     prob.balance = np.array([1.0, 0.0, 0.8])
     prob.balance_object = np.array([False, False, True])      # frame 2: the held box's mass counts
-    prob.settings = prob.settings.with_weights(balance_radius=0.0)   # every balance row active
     prob.held = np.array([1.0, 0.4])                          # the box held in both hands throughout
     if term == "object_support":
         q[:, -5] -= 1.25                 # the box down near the floor (the distance query is capped at 1 m)
@@ -265,7 +269,9 @@ def _write_static_inputs(model, cam, out, frames: int) -> None:
     write_camera(cam, out / "cam.json")
 
 
-def test_cli_track_writes_a_complete_run(scene, tmp_path, monkeypatch):
+def test_cli_track_writes_a_complete_run(scene, tmp_path, monkeypatch, capsys):
+    import json
+
     from anchorhoi_sim import cli
     from anchorhoi_sim.motion import load_motion
 
@@ -282,6 +288,39 @@ def test_cli_track_writes_a_complete_run(scene, tmp_path, monkeypatch):
     rc = cli.main(["track", "--scene", str(scene_dir), "--keypoints", str(tmp_path / "kp"), "--camera",
                    str(tmp_path / "cam.json"), "--out", str(tmp_path / "run2"), "--weights", "nope=1"])
     assert rc == 2 and not (tmp_path / "run2").exists()
+    # so is a bad --config, named in the message; a good one is used (its iteration limit: 2)
+    capsys.readouterr()
+    (tmp_path / "bad.json").write_text('{"terms": {"held": {"weight": -1}}}')
+    rc = cli.main(["track", "--scene", str(scene_dir), "--keypoints", str(tmp_path / "kp"), "--camera",
+                   str(tmp_path / "cam.json"), "--out", str(tmp_path / "run2"), "--config", str(tmp_path / "bad.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and not (tmp_path / "run2").exists()
+    assert len(err) == 1 and "bad.json" in err[0] and "terms.held.weight must be >= 0" in err[0]
+    (tmp_path / "good.json").write_text('{"solver": {"iterations": 2}}')
+    rc = cli.main(["track", "--scene", str(scene_dir), "--keypoints", str(tmp_path / "kp"), "--camera",
+                   str(tmp_path / "cam.json"), "--out", str(tmp_path / "run3"), "--config", str(tmp_path / "good.json")])
+    log = json.loads((tmp_path / "run3" / "solver_log.json").read_text())
+    assert rc == 0 and log["passes"][-1]["iterations"] <= 2
+
+
+def test_track_and_evaluate_leave_the_callers_problem_as_it_is(scene):
+    """The solves work on a copy: the schedule track() sets (still feet, stance, labels, heading
+    targets) lands in the result's problem, never in the caller's; evaluating a subset of the terms
+    changes no setting."""
+    from anchorhoi_sim.track.run import track
+
+    _, model, cam = scene
+    T = 6
+    prob, q = _problem(model, cam, T=T)
+    before = {f.name: getattr(prob, f.name) for f in dataclasses.fields(prob)}
+    res = track(prob, iterations=2, hypothesis_iterations=1, progress=False)
+    for name, value in before.items():
+        assert getattr(prob, name) is value, name
+    assert prob.foot_ground is None and prob.stance is None and res.problem.stance is not None
+    assert res.problem is not prob
+    settings = prob.settings
+    evaluate(prob, q, jac=False, terms=("velocity",))
+    assert prob.settings is settings
 
 
 def test_object_velocity_weight_follows_rest_flags(scene):

@@ -213,8 +213,8 @@ def block_cholesky_solve(D: NDArray[np.float64], B1: NDArray[np.float64], B2: ND
     return BlockCholesky(*D.shape[:2]).solve(D, B1, B2, b)
 
 
-#: Fewest frames the solver splits in two halves (at 32 frames the worker already makes the push
-#: scenario's track 1.09x faster: ``examples/split_speed.py --frames 32``); shorter ones are solved whole.
+#: Fewest frames the solver splits in two halves (from about this length a second process pays for
+#: its messages: ``examples/split_speed.py``); shorter ones are solved whole.
 MIN_SPLIT_FRAMES = 32
 
 

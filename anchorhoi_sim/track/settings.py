@@ -212,21 +212,21 @@ class TrackSettings:
         return {key: float(getattr(getattr(self.terms, term), attr)) for key, (term, attr) in WEIGHT_KEYS.items()}
 
 
+#: Flat names that differ from the rule of :func:`_flat_name`.
+_FLAT_ALIASES = {("keypoints", "sigma"): "gmof_sigma", ("penetration", "margin"): "pen_margin",
+                 ("penetration", "self_margin"): "self_margin"}
+
+
+def _flat_name(term: str, attr: str) -> str:
+    """A term setting's flat name (``--weights``): the term's name for its weight, else
+    ``<term>_<attribute>``."""
+    return _FLAT_ALIASES.get((term, attr), term if attr == "weight" else f"{term}_{attr}")
+
+
 #: Flat names of the term weights and scales (``--weights``): name -> (term, attribute).
 WEIGHT_KEYS: dict[str, tuple[str, str]] = {
-    "keypoints": ("keypoints", "weight"), "gmof_sigma": ("keypoints", "sigma"),
-    "contact": ("contact", "weight"), "penetration": ("penetration", "weight"),
-    "pen_margin": ("penetration", "margin"), "self_margin": ("penetration", "self_margin"),
-    "accel": ("accel", "weight"), "accel_object": ("accel", "object"), "accel_root": ("accel", "root"),
-    "velocity": ("velocity", "weight"), "velocity_object": ("velocity", "object"),
-    "velocity_object_engaged": ("velocity", "object_engaged"),
-    "prior": ("prior", "weight"), "prior_ends": ("prior", "ends"), "static": ("static", "weight"),
-    **{name: (name, "weight") for name in ("ground", "object_support", "stance", "foot_flat", "drag_heading",
-                                           "object_level", "balance", "held", "mask")},
-    **{f"{name}_sigma": (name, "sigma") for name in ("ground", "stance", "foot_flat", "drag_heading",
-                                                     "object_level", "balance", "held", "mask")},
-    "balance_radius": ("balance", "radius"),
-}
+    _flat_name(term.name, attr.name): (term.name, attr.name)
+    for term in fields(TermSettings) for attr in fields(getattr(TermSettings(), term.name))}
 
 
 def parse_weights(text: str | None, base: TrackSettings | None = None) -> TrackSettings:
