@@ -53,7 +53,8 @@ def _problem(model, cam, T=3, seed=0, conf=None):
 #: Every term id, with the weights (flat names) that switch its rows on where the defaults leave them off.
 JACOBIAN_TERMS = {"keypoints": {}, "contact": {}, "penetration": {}, "accel": {}, "velocity": {}, "prior": {},
                   "static": {}, "ground": {}, "stance": {}, "object_support": {}, "foot_flat": {},
-                  "drag_heading": {}, "object_level": {}, "balance": {"balance_radius": 0.0}, "held": {}}
+                  "drag_heading": {}, "object_level": {}, "balance": {"balance_radius": 0.0}, "held": {},
+                  "pelvis_roll": {"pelvis_roll": 1e3}}
 
 
 @pytest.mark.parametrize("term", list(JACOBIAN_TERMS))

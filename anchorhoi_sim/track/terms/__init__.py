@@ -28,6 +28,7 @@ from anchorhoi_sim.track.terms.keypoints import Keypoints
 from anchorhoi_sim.track.terms.mask import Mask
 from anchorhoi_sim.track.terms.object_level import ObjectLevel
 from anchorhoi_sim.track.terms.object_support import ObjectSupport, object_support
+from anchorhoi_sim.track.terms.pelvis_roll import PelvisRoll
 from anchorhoi_sim.track.terms.penetration import Penetration, penetration
 from anchorhoi_sim.track.terms.prior import Prior
 from anchorhoi_sim.track.terms.stance import Stance
@@ -70,6 +71,7 @@ def build_terms(problem: TrackProblem, only: Collection[str] | None = None,
          lambda: FootFlat(w.foot_flat, feet[:, 0], problem.foot_ground)),
         (Mask, masks, lambda: Mask(w.mask, lay.object_body, problem.object_outline, problem.object_masks,
                                      problem.K, problem.R, problem.t)),
+        (PelvisRoll, w.pelvis_roll.weight > 0, lambda: PelvisRoll(w.pelvis_roll, m.body(HEADING_BODY).id)),
         (Static, True, lambda: Static(w.static.weight, problem.static_qpos, lay, problem.first_frame)),
         (Prior, True, lambda: Prior(problem.prior_weights(), problem.prior_targets(), lay)),
         (Temporal, True, lambda: Temporal(m, w.accel, w.velocity, lay, root_linear_dofs(m, lay),
