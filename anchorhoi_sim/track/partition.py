@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from anchorhoi_sim.track.arrays import ArrayBundle
 from anchorhoi_sim.track.banded import (MIN_SPLIT_FRAMES, BlockCholesky, Half, NormalEquations, assemble,
                                         separator_frame, separator_solve, separator_substitute)
 from anchorhoi_sim.track.normal import add_couplings, frame_normal_equations, normal_equations
@@ -46,30 +47,6 @@ def array_specs(T: int, nv: int, nq: int, coupling: list[CouplingTerm] = ()) -> 
         for key, shape in term.jacobian_shapes(T, nv).items():
             specs[jacobian_name(term.name, key)] = (shape, "f8")
     return specs
-
-
-def array_layout(specs: dict[str, tuple[tuple[int, ...], str]]) -> tuple[dict[str, int], int]:
-    """Byte offsets of the ``specs`` arrays in one buffer (64-byte aligned) and its size."""
-    offsets, size = {}, 0
-    for name, (shape, dtype) in specs.items():
-        offsets[name] = size
-        size += -(-int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize // 64) * 64
-    return offsets, max(size, 64)
-
-
-class ArrayBundle:
-    """Named arrays laid out in one buffer (a fresh ``bytearray``, or shared memory) by
-    :func:`array_layout`."""
-
-    def __init__(self, specs: dict[str, tuple[tuple[int, ...], str]], buffer=None) -> None:
-        self.specs = specs
-        self.offsets, self.nbytes = array_layout(specs)
-        self.buffer = bytearray(self.nbytes) if buffer is None else buffer
-        self.arrays = {name: np.ndarray(shape, dtype, self.buffer, self.offsets[name])
-                       for name, (shape, dtype) in specs.items()}
-
-    def __getitem__(self, name: str) -> NDArray:
-        return self.arrays[name]
 
 
 class SequenceHalf:

@@ -2,7 +2,8 @@
 
 The solver's work per trial is per-frame MuJoCo queries and a banded factorisation, both split in
 two halves (:class:`~anchorhoi_sim.track.partition.SplitSequence`); with a second core, this process
-takes the second half. It is started as a fresh interpreter that runs :func:`main` on a socket
+takes the second half. It is started as a fresh interpreter that runs
+:func:`~anchorhoi_sim.track.worker_main.main` on a socket
 (:data:`WORKER_COMMAND`: nothing of the caller's script runs in it), talks over that socket, and shares the
 halves' arrays through one memory-mapped file (unlinked as soon as both sides have mapped it).
 
@@ -26,12 +27,14 @@ import tempfile
 import threading
 from multiprocessing.connection import Connection
 
+from anchorhoi_sim.track.arrays import ArrayBundle, array_layout
+
 #: Environment variable: ``0`` keeps every solve in one process.
 WORKERS_ENV = "ANCHORHOI_WORKERS"
 
 #: What the worker's interpreter runs (``python -c WORKER_COMMAND FD``). Not ``-m``: running a module of
 #: this package as ``__main__`` imports it twice (the package imports it first) and Python warns so.
-WORKER_COMMAND = "import sys; from anchorhoi_sim.track.worker import main; main(int(sys.argv[1]))"
+WORKER_COMMAND = "import sys; from anchorhoi_sim.track.worker_main import main; main(int(sys.argv[1]))"
 
 
 def _usable_cpus() -> int:
@@ -207,8 +210,6 @@ class Worker:
         """Put a :class:`~anchorhoi_sim.track.partition.SequenceHalf` of ``second_problem`` in the worker
         (reserved with :meth:`reserve`): returns ``(runner, ArrayBundle)`` over shared memory; raises
         :class:`WorkerGone` if the worker cannot take it."""
-        from anchorhoi_sim.track.partition import ArrayBundle, array_layout
-
         try:
             nbytes = array_layout(specs)[1]
             if self._file is None or self._file.size < nbytes:
@@ -298,42 +299,3 @@ def describe() -> str:
     if _worker is not None and _worker.alive() and _worker.ready():
         return f"split solves: second half in worker process {_worker.process.pid}"
     return "split solves: both halves in this process (the worker process has not started)"
-
-
-def main(fd: int) -> None:
-    """The worker's loop: answer :class:`Worker` messages on the socket ``fd`` until told to quit."""
-    import mujoco
-
-    from anchorhoi_sim.track.partition import ArrayBundle, SequenceHalf
-
-    conn = Connection(fd)
-    conn.send(("ok", "ready"))
-    shared, model, second = None, None, None
-    while True:
-        try:
-            message = conn.recv()
-        except EOFError:
-            return
-        op = message[0]
-        try:
-            if op == "quit":
-                return
-            if op == "map":
-                with open(message[1], "r+b") as f:
-                    shared = mmap.mmap(f.fileno(), message[2])
-                reply = None
-            elif op == "model":
-                model = pickle.loads(message[1])
-                reply = None
-            elif op == "session":
-                state, T, specs = pickle.loads(message[1]), message[2], message[3]
-                problem = dataclasses.replace(state, model=model, data=mujoco.MjData(model))
-                second = SequenceHalf(problem, T, ArrayBundle(specs, buffer=shared))
-                reply = None
-            elif op == "call":
-                reply = getattr(second, message[1])(*message[2])
-            else:
-                raise ValueError(f"unknown message {op!r}")
-            conn.send(("ok", reply))
-        except Exception as e:                  # the caller re-raises it
-            conn.send(("error", e))
