@@ -81,6 +81,25 @@ def test_halves_give_the_whole_sequence_costs_and_normal_equations(scene):
                                    atol=1e-9 * np.abs(getattr(ne, name)).max(), err_msg=name)
 
 
+@pytest.mark.parametrize("held", [slice(20, 30), slice(2, 10), slice(16, 18)])
+def test_coupling_rows_in_one_half_only_give_the_whole_sequence_costs_and_normal_equations(scene, held):
+    """Held-object rows on the second half only, the first half only, and on the intervals next to
+    the cut: a coupling term's quantities come from both halves whichever half its rows fall in."""
+    _, model, cam = scene
+    prob, q = _long_problem(model, cam)
+    prob.held = np.zeros(prob.T - 1)
+    prob.held[held] = 1.0
+    ev = evaluate(prob, q, jac=True)
+    ne = normal_equations(prob, ev)
+    split = SplitSequence(prob, place=None)
+    costs = split.evaluate(q).costs
+    assert ev.costs["held"] > 0 and costs["held"] == pytest.approx(ev.costs["held"], rel=1e-12)
+    blocks = split.accept()
+    for name in ("D", "B1", "g"):
+        np.testing.assert_allclose(getattr(blocks, name), getattr(ne, name), rtol=1e-10,
+                                   atol=1e-9 * np.abs(getattr(ne, name)).max(), err_msg=name)
+
+
 def test_frames_hold_only_the_sequence_frame_0_to_the_static_pose(scene):
     _, model, cam = scene
     prob, q = _long_problem(model, cam)
