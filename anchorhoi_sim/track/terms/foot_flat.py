@@ -26,12 +26,13 @@ from anchorhoi_sim.track.terms.base import Needs, Sweep, Term
 @dataclass
 class FootFlatState:
     """Rows of every frame: r ``(T, 2, 2)``; v ``(T, 2, 3)``; dr ``(T, 2, 2, 2)`` ``d r / d e``;
-    sides: per frame, the feet with rows."""
+    sides: per frame, the feet with rows; jacr ``(3, nv)`` a Jacobian buffer."""
 
     r: NDArray[np.float64]
     v: NDArray[np.float64]
     dr: NDArray[np.float64]
     sides: list[list[int]]
+    jacr: NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -53,11 +54,12 @@ class FootFlat(Term):
         w = self.settings.weight * np.asarray(self.foot_ground[:T], float)
         v = np.einsum("tsij,sj->tsi", xmat[:, self.ankles].reshape(T, 2, 3, 3), up)
         r, dr = gmof_vector(v[..., :2], self.settings.sigma, np.sqrt(w)[..., None])
-        return FootFlatState(r, v, dr, [[k for k in (0, 1) if wk[k] > 0] for wk in w.tolist()])
+        return FootFlatState(r, v, dr, [[k for k in (0, 1) if wk[k] > 0] for wk in w.tolist()],
+                             np.zeros((3, sweep.nv)))
 
     def frame(self, s: FootFlatState, sweep: Sweep, t: int) -> list:
         out = []
-        jacr = np.zeros((3, sweep.nv)) if sweep.jac else None
+        jacr = s.jacr if sweep.jac else None
         for side in s.sides[t]:
             r, J = s.r[t, side], None
             if jacr is not None:

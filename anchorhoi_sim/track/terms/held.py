@@ -56,11 +56,21 @@ class Held(CouplingTerm):
     def jacobian_shapes(self, T: int, nv: int) -> dict[str, tuple[int, ...]]:
         return {"J": (T, 3, nv)}
 
-    def begin(self, sweep: Sweep) -> NDArray[np.float64] | None:
-        return np.zeros((sweep.T, 3, sweep.nv)) if sweep.jac else None
+    def begin(self, sweep: Sweep) -> tuple[NDArray[np.float64], NDArray[np.bool_]] | None:
+        """Jacobian buffers and the frames whose Jacobians a row can read: those next to a held
+        interval, and the first and last (their other interval lies beyond this range of frames)."""
+        if not sweep.jac:
+            return None
+        T = sweep.T
+        near = np.ones(T, bool)
+        if T > 2:
+            held = np.asarray(self.held[:T - 1]) > 0
+            near[1:-1] = held[:-1] | held[1:]
+        return np.zeros((T, 3, sweep.nv)), near
 
-    def frame(self, J, sweep: Sweep, t: int) -> list:
-        if J is not None:
+    def frame(self, state, sweep: Sweep, t: int) -> list:
+        if state is not None and state[1][t]:
+            J = state[0]
             jacp = np.zeros((3, sweep.nv))
             for b in self.anchors:
                 mujoco.mj_jacBody(sweep.model, sweep.data, jacp, None, int(b))
@@ -68,13 +78,13 @@ class Held(CouplingTerm):
             J[t] /= len(self.anchors)
         return []
 
-    def finish(self, J, sweep: Sweep) -> Quantities:
+    def finish(self, state, sweep: Sweep) -> Quantities:
         """The object's offset from the shoulders' midpoint ``(T, 3)`` m and its Jacobian ``(T, 3, nv)``
         (the object's position dofs move it one to one in world axes)."""
         offset = sweep.qpos[:, self.object_qpos] - sweep.poses.xpos[:, self.anchors].mean(axis=1)
-        if J is None:
+        if state is None:
             return Quantities({"offset": offset})
-        J = -J
+        J = -state[0]
         J[:, np.arange(3), self.object_dofs] += 1.0
         return Quantities({"offset": offset}, {"J": J})
 

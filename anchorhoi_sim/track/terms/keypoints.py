@@ -37,17 +37,18 @@ class Keypoints(Term):
     R: NDArray[np.float64]
     t: NDArray[np.float64]
 
-    def begin(self, sweep: Sweep) -> NDArray[np.float64] | None:
-        return np.zeros((sweep.T, len(self.site_ids), 3, sweep.nv)) if sweep.jac else None
+    def begin(self, sweep: Sweep) -> tuple[NDArray[np.float64], list[int]] | None:
+        return (np.zeros((sweep.T, len(self.site_ids), 3, sweep.nv)), self.site_ids.tolist()) if sweep.jac else None
 
-    def frame(self, site_J, sweep: Sweep, t: int) -> list:
-        if site_J is not None:
-            m, d = sweep.model, sweep.data
-            for k, sid in enumerate(self.site_ids.tolist()):
-                mujoco.mj_jacSite(m, d, site_J[t, k], None, int(sid))
+    def frame(self, state, sweep: Sweep, t: int) -> list:
+        if state is not None:
+            site_J, sites = state
+            m, d, J = sweep.model, sweep.data, site_J[t]
+            for k, sid in enumerate(sites):
+                mujoco.mj_jacSite(m, d, J[k], None, sid)
         return []
 
-    def finish(self, site_J, sweep: Sweep) -> FrameBatch:
+    def finish(self, state, sweep: Sweep) -> FrameBatch:
         T, nv, K = sweep.T, sweep.nv, len(self.site_ids)
         if not K:
             return FrameBatch(np.zeros((T, 0)), np.zeros((T, 0, nv)) if sweep.jac else None)
@@ -56,6 +57,6 @@ class Keypoints(Term):
         res, dres = reproject(site_pos.reshape(-1, 3), self.xy[:T].reshape(-1, 2), wts.ravel(),
                               camera_intrinsics(self.K, self.dist), self.R, self.t, self.settings.sigma)
         r = res.reshape(T, 2 * K)
-        J = (np.matmul(dres.reshape(T * K, 2, 3), site_J.reshape(T * K, 3, nv)).reshape(T, 2 * K, nv)
+        J = (np.matmul(dres.reshape(T * K, 2, 3), state[0].reshape(T * K, 3, nv)).reshape(T, 2 * K, nv)
              if sweep.jac else None)
         return FrameBatch(r, J, 0.5 * float((r ** 2).sum()))

@@ -51,6 +51,9 @@ class Penetration(Term):
     geoms: tuple[tuple[int, ...], tuple[int, ...]] = ((), ())
     margins: tuple[float, ...] = ()
     human_object: frozenset[int] = frozenset()
+    # the single-frame broad phase's constants: plane-vs-geom pairs, sum of the bounding radii,
+    # geom 2's radius, the distance limit
+    spheres: tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None = None
 
     def begin(self, sweep: Sweep) -> PenetrationState:
         p = sweep.poses
@@ -69,12 +72,10 @@ class Penetration(Term):
         minus its radius) are closer than ``margin + BROADPHASE_SLACK`` in ``data`` (kinematics done):
         the broad phase of a single frame."""
         g1, g2 = self.pairs[:, 0], self.pairs[:, 1]
-        plane1 = model.geom_type[g1] == int(mujoco.mjtGeom.mjGEOM_PLANE)
-        x1, x2 = data.geom_xpos[g1], data.geom_xpos[g2]
-        dx = x2 - x1
-        gap = np.where(plane1, dx[:, 2] - model.geom_rbound[g2],
-                       np.sqrt(np.einsum("ij,ij->i", dx, dx)) - (model.geom_rbound[g1] + model.geom_rbound[g2]))
-        return np.flatnonzero(gap < self.margin + BROADPHASE_SLACK).tolist()
+        plane1, rsum, rb2, limit = self.spheres
+        dx = data.geom_xpos[g2] - data.geom_xpos[g1]
+        gap = np.where(plane1, dx[:, 2] - rb2, np.sqrt(np.einsum("ij,ij->i", dx, dx)) - rsum)
+        return np.flatnonzero(gap < limit).tolist()
 
     def rows(self, model: mujoco.MjModel, data: mujoco.MjData, near: list[int], jac: bool
              ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
@@ -120,9 +121,12 @@ def penetration(weight: float, pairs: NDArray[np.int_], margin: NDArray[np.float
     kind = np.full(len(pairs), -1) if kind is None else np.asarray(kind, int)
     pairs = np.asarray(pairs, int).reshape(-1, 2)
     margin = np.asarray(margin, float)
+    g1, g2 = pairs[:, 0], pairs[:, 1]
+    spheres = (model.geom_type[g1] == int(mujoco.mjtGeom.mjGEOM_PLANE), model.geom_rbound[g1] + model.geom_rbound[g2],
+               model.geom_rbound[g2], margin + BROADPHASE_SLACK)
     return Penetration(weight, pairs, margin, kind, tuple(model.geom_bodyid.tolist()), dense,
-                       (tuple(pairs[:, 0].tolist()), tuple(pairs[:, 1].tolist())), tuple(margin.tolist()),
-                       frozenset(np.flatnonzero(kind == 0).tolist()))
+                       (tuple(g1.tolist()), tuple(g2.tolist())), tuple(margin.tolist()),
+                       frozenset(np.flatnonzero(kind == 0).tolist()), spheres)
 
 
 def penetration_pairs(model: mujoco.MjModel) -> tuple[NDArray[np.int_], NDArray[np.int_]]:
