@@ -71,14 +71,15 @@ class Contact(Term):
         if not e:
             return []
         cost = 0.5 * float(sum(s.sq[t, p] for p in e))
+        pick = slice(None) if len(e) == len(self.bodies) else e        # every pair engaged: no copy
         J = None
         if sweep.jac:
             m, d = sweep.model, sweep.data
             for p in e:
                 mujoco.mj_jac(m, d, s.J_human[p], None, s.human[t, p], self.bodies[p])
                 mujoco.mj_jac(m, d, s.J_object[p], None, s.object[t, p], self.object_body)
-            J = (s.scale[t, e][:, None, None] * (s.J_human[e] - s.J_object[e])).reshape(-1, sweep.nv)
-        return [(s.rows[t, e].ravel(), J, cost)]
+            J = (s.scale[t, pick][:, None, None] * (s.J_human[pick] - s.J_object[pick])).reshape(-1, sweep.nv)
+        return [(s.rows[t, pick].ravel(), J, cost)]
 
     def measures(self, s: ContactState) -> dict[str, NDArray[np.float64]]:
         return {"contact_dist": s.dist}
