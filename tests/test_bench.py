@@ -135,9 +135,10 @@ def test_tracking_the_same_problem_twice_gives_the_same_motion(scenario):
     sc = scenario("carry", 40)
     seq, _ = render_keypoints(sc.model, sc.qpos, sc.camera)
     prob = build_problem(sc.model, sc.camera, "COCO18", seq.xy, seq.conf, sc.contacts)
-    first = track(prob, progress=False).qpos
-    assert prob.balance is not None and prob.balance.any()      # the final solve had balance rows
-    assert np.array_equal(track(prob, progress=False).qpos, first)
+    res = track(prob, progress=False)
+    assert res.problem.balance is not None and res.problem.balance.any()   # the final solve had balance rows
+    assert prob.balance is None and prob.stance is None                     # on its copy, not on prob
+    assert np.array_equal(track(prob, progress=False).qpos, res.qpos)
 
 
 @pytest.mark.slow

@@ -133,22 +133,11 @@ def _json_or_empty(path: Path) -> dict:
 # --------------------------------------------------------------------------- track
 
 def tracker_pairs(contacts: ContactSet, model: mujoco.MjModel) -> list:
-    """The tracker's pairs (``anchorhoi_sim.track.problem.ContactPair``: body, human point in the body
-    frame, object point in the object frame, m) of ``contacts``, anchored to the scene's static HOI,
-    exactly as ``track`` reads ``contacts.json``."""
-    import mujoco
+    """The tracker's pairs of ``contacts``, exactly as ``track`` reads ``contacts.json``
+    (:func:`anchorhoi_sim.track.run.tracker_pairs`)."""
+    from anchorhoi_sim.track.run import tracker_pairs as pairs_of
 
-    from anchorhoi_sim.track.problem import ContactPair as TrackerPair
-    from anchorhoi_sim.track.run import anchor_to_static_pose, static_qpos
-
-    pairs = [TrackerPair(str(c.body), np.asarray(c.human_point, float).reshape(3),
-                         np.asarray(c.object_point, float).reshape(3)) for c in contacts.pairs]
-    for p in pairs:
-        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p.body) < 0:
-            raise InputError("contacts", f"contact body {p.body!r} is not a body of the scene")
-        if not (np.isfinite(p.human_point).all() and np.isfinite(p.object_point).all()):
-            raise InputError("contacts", f"contact on {p.body!r} has non-finite coordinates")
-    return anchor_to_static_pose(pairs, model, static_qpos(model))
+    return pairs_of(contacts, model)
 
 
 def _keypoints(keypoints: KeypointSequence | PathLike, camera: PinholeCamera) -> KeypointSequence:
@@ -172,8 +161,9 @@ def _keypoints(keypoints: KeypointSequence | PathLike, camera: PinholeCamera) ->
                                   f"{type(keypoints).__name__}")
 
 
-def _weights(weights: Mapping[str, float] | str | None) -> dict[str, float]:
-    from anchorhoi_sim.track.run import parse_weights
+def _weights(weights: Mapping[str, float] | str | None):
+    """The :class:`~anchorhoi_sim.track.settings.TrackSettings` of ``weights`` (flat names)."""
+    from anchorhoi_sim.track.settings import parse_weights
 
     if weights is None or isinstance(weights, str):
         return parse_weights(weights)
@@ -191,7 +181,7 @@ def track_motion(scene: Scene, keypoints: KeypointSequence | PathLike, camera: P
     ``keypoints``: a :class:`~anchorhoi_sim.keypoints.openpose.KeypointSequence` (``xy`` ``(T, K, 2)`` px,
     ``conf`` ``(T, K)``) or an OpenPose JSON directory; ``camera``: the OpenCV camera that saw them
     (default the scene's); ``contacts``: anchor pairs (:func:`extract_contacts`, or a ``contacts.json``);
-    ``weights``: objective weights over ``anchorhoi_sim.track.problem.DEFAULT_WEIGHTS``; ``fps``: frames/s;
+    ``weights``: term weights by flat name over the defaults (``WEIGHT_KEYS`` in ``anchorhoi_sim.track.settings``); ``fps``: frames/s;
     ``iterations``: cap on the final solve's LM iterations; ``object_masks``: a directory of per-frame
     object masks (adds the silhouette term).
     """
@@ -220,7 +210,7 @@ def track_motion(scene: Scene, keypoints: KeypointSequence | PathLike, camera: P
     result = track(problem, iterations=int(iterations), progress=progress)
     result.warnings[:0] = list(seq.warnings)
     motion = motion_from_qpos(model, result.qpos, float(fps), result.groups, result.labels)
-    manifest = {"source": "anchorhoi_sim Python API", "weights": w, "fps": float(fps),
+    manifest = {"source": "anchorhoi_sim Python API", "weights": w.flat_weights(), "fps": float(fps),
                 "object_masks": str(object_masks) if object_masks else None}
     return TrackResult(scene, motion, cs, solver_log(result), manifest)
 
