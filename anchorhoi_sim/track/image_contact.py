@@ -14,10 +14,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from anchorhoi_sim.track.settings import LabelSettings
 from anchorhoi_sim.track.silhouette import batched_sdf, polygon_edges
 
-#: m: how far past its wrist joint a hand holds an object (palm and fingers).
-HAND_REACH = 0.15
+#: m: how far past its wrist joint a hand holds an object (palm and fingers; settings: ``hand_reach``).
+HAND_REACH = LabelSettings.hand_reach
 #: keypoints below this confidence say nothing about the hand.
 MIN_CONFIDENCE = 0.2
 #: OpenPose keypoint of each grasping body.

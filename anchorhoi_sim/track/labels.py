@@ -203,17 +203,11 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
         diff = np.where(np.isfinite(diff), diff, 1e12)
         if grip is not None and ev.grasp[c]:
             seen = grip[:, c] != 0
-            diff = np.where(seen, IMAGE_WEIGHT * margin * grip[:, c], diff)
+            diff = np.where(seen, lab.image_grip_weight * margin * grip[:, c], diff)
         diff[:first[c]] = 1e12                       # the region had not reached the object yet
         labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty,
                                     start_engaged=bool(held0[c]) and first[c] == 0)
     return labels, ev
-
-
-#: weight of the image's grip evidence (in units of ``margin``) where the object's masks are given and
-#: the wrist is seen: it replaces the 3D evidence there (single-view depth leaves a holding hand 10-20 cm
-#: off the object in 3D, so forcing the contact bends the arm by more than the keypoints' noise).
-IMAGE_WEIGHT = 3.0
 
 
 def image_grip(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np.float64] | None:
@@ -226,7 +220,8 @@ def image_grip(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np.f
         return None
     gaps = keypoint_gaps(problem.kp_xy, problem.kp_conf, problem.keypoint_names, problem.contact_groups,
                          problem.object_masks.polygons)
-    reach = reach_pixels(problem.K, problem.R, problem.t, qpos[:, problem.layout.object_qpos[:3]])
+    reach = reach_pixels(problem.K, problem.R, problem.t, qpos[:, problem.layout.object_qpos[:3]],
+                         problem.settings.labels.hand_reach)
     return grip_score(gaps, reach)
 
 

@@ -32,14 +32,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from anchorhoi_sim.track.settings import LabelSettings
 from anchorhoi_sim.track.silhouette import ObjectMasks, outline_terms
 
 #: px: the graduated Geman-McClure scales of the per-frame fit (the last is the solve's).
 SWEEP_SIGMAS = (30.0, 5.0)
-#: m: a fitted position this far from the frame-0 fit means the object moved.
-MOVE_TOL = 0.04
-#: frames: the departure must last this long (a mask corrupted on a frame or two does not move it).
-MIN_MOVE_FRAMES = 3
+#: m: a fitted position this far from the frame-0 fit means the object moved (settings: ``move_tol``).
+MOVE_TOL = LabelSettings.move_tol
+#: frames: the departure must last this long (settings: ``move_frames``).
+MIN_MOVE_FRAMES = LabelSettings.move_frames
 #: px per m: the floor row below the floor (hard).
 FLOOR_PX_PER_M = 1e4
 #: px per m and m: the robust pull of the lowest hull point onto the floor above it. A single view
@@ -211,8 +212,10 @@ def observed_object_path(problem) -> MaskPath | None:
 
     oq = problem.layout.object_qpos
     start = problem.static_qpos[oq]
+    lab = problem.settings.labels
     return mask_object_path(problem.object_outline, problem.object_masks, start[:3], start[3:], problem.K,
-                            problem.R, problem.t, floor_z=floor_height(problem.model))
+                            problem.R, problem.t, floor_z=floor_height(problem.model), move_tol=lab.move_tol,
+                            min_frames=lab.move_frames)
 
 
 def observed_in_motion(observed: MaskPath | None, speed: float = MOTION_SPEED) -> NDArray[np.bool_] | None:

@@ -163,6 +163,17 @@ class LabelSettings:
     #: frames on either side of a change of support without balance rows (rising or sitting down
     #: passes through poses only momentum holds up).
     settle_frames: int = 15
+    #: m: how far past its wrist joint a hand holds an object (palm and fingers): the image's grip
+    #: evidence compares the wrist keypoint's distance to the object's outline with it.
+    hand_reach: float = 0.15
+    #: label margins: the weight of that evidence where the object's masks are given and the wrist is
+    #: seen (it replaces the 3D evidence there: single-view depth leaves a holding hand 10-20 cm off
+    #: the object in 3D, so forcing the contact bends the arm by more than the keypoints' noise).
+    image_grip_weight: float = 3.0
+    #: m: the masks' path this far from its first fit for ``move_frames`` frames: the object moved.
+    move_tol: float = 0.04
+    #: frames: see ``move_tol`` (a mask corrupted on a frame or two does not move the object).
+    move_frames: int = 3
 
 
 @dataclass(frozen=True)
