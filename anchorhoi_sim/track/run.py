@@ -287,25 +287,18 @@ def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free
                    labels: NDArray[np.uint8], object_on_floor: bool = False,
                    observed: MaskPath | None = None) -> NDArray[np.float64]:
     """Start of the final solve ``(T, nq)``: the all-engaged solution on frames where every group is
-    engaged, the contact-free one elsewhere; the object follows the engaged solution while a grasping
-    group holds it, its masks' path (``observed``) where they show it moved and nothing holds it, and
-    stays where it was last held (at rest) otherwise. Where both hold, the object takes the masks' ray
-    and turn and the engaged solution's depth along that ray: the masks place it in the image to a few
-    pixels (hands a few centimetres off would turn a large object about its grip), the hands' depth is
-    better than the outline's, which leaves a lifted object's depth open. An object that started on the floor
-    (``object_on_floor``) is lowered onto it where it was let go."""
+    engaged, the contact-free one elsewhere; the object follows its masks' path (``observed``) on the
+    frames they show it moved, held or not, else the engaged solution while a grasping group holds it,
+    and stays where it was last held (at rest) otherwise: the masks place the object in the image to a
+    few pixels, where the hands, a few centimetres off in depth, would turn a large object about its
+    grip. An object that started on the floor (``object_on_floor``) is lowered onto it where it was
+    let go."""
     out = np.where(labels.all(axis=1)[:, None], q_engaged, q_free)
     oq = problem.layout.object_qpos
     held = object_held(labels, problem.contact_groups)
     pose = problem.static_qpos[oq]
-    eye = -problem.R.T @ problem.t                         # the camera centre
     for t in range(len(out)):
-        seen = observed is not None and observed.moving[t] and observed.observed[t]
-        if seen and held[t]:              # the masks' ray and turn, the holding hands' depth along it
-            ray = observed.position[t] - eye
-            ray /= np.linalg.norm(ray)
-            pose = np.concatenate([eye + ray * float((q_engaged[t, oq[:3]] - eye) @ ray), observed.quat[t]])
-        elif seen:
+        if observed is not None and observed.moving[t] and observed.observed[t]:
             pose = np.concatenate([observed.position[t], observed.quat[t]])
         elif held[t]:
             pose = q_engaged[t, oq]
