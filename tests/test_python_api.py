@@ -15,6 +15,9 @@ import pytest
 
 import anchorhoi_sim as ahs
 
+# the example runs the whole pipeline (about 90 s on 2 cores): in the full suite, not the fast lane
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "examples" / "python_api.py"
 FRAMES = 24
