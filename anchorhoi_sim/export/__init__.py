@@ -5,8 +5,8 @@ format              output      module / contents
 ==================  ==========  ===================================================================
 ``npz``             ``.npz``    :mod:`.npz` canonical motion: qpos/qvel, body poses, SMPL-X params (Y-up)
 ``mjcf-keyframes``  ``.xml``    :mod:`.mjcf` ``<key>`` per frame, ``<include>``-able after scene.xml
-``csv``             ``.csv``    :mod:`.beyondmimic` root pos, root quat x,y,z,w, hinges (MJCF order)
-``phc``             ``.pkl``    :mod:`.phc` PHC motion dict (root_trans_offset, pose_aa, dof, fps, ...)
+``csv``             ``.csv``    :mod:`.beyondmimic` root pos, root quat x,y,z,w, hinges; sidecar ``.csv.json``
+``phc``             ``.pkl``    :mod:`.phc` PHC / SMPLSim motion dict (root_trans_offset, pose_aa, ...)
 ``intermimic``      ``.npz``    :mod:`.intermimic` InterMimic-style HOI tensor with column names
 ``obj``             directory   :mod:`.meshes` one OBJ per frame (human + object), Z-up world
 ``gltf``            ``.glb``    :mod:`.gltf` animated glTF (rigid parts, Y-up root node)
@@ -36,8 +36,8 @@ class Format:
 FORMATS: dict[str, Format] = {
     "npz": Format("npz", npz.SUFFIXES, "canonical motion .npz (MuJoCo + SMPL-X parameters)", npz.read),
     "mjcf-keyframes": Format("mjcf-keyframes", mjcf.SUFFIXES, "MJCF <keyframe> file to <include>", mjcf.read),
-    "csv": Format("csv", beyondmimic.SUFFIXES, "BeyondMimic-style CSV", beyondmimic.read),
-    "phc": Format("phc", phc.SUFFIXES, "PHC-style motion dict (pickle)", phc.read),
+    "csv": Format("csv", beyondmimic.SUFFIXES, "BeyondMimic CSV (+ .csv.json sidecar)", beyondmimic.read),
+    "phc": Format("phc", phc.SUFFIXES, "PHC / SMPLSim motion dict (pickle)", phc.read),
     "intermimic": Format("intermimic", intermimic.SUFFIXES, "InterMimic-style HOI tensor (.npz)", intermimic.read),
     "obj": Format("obj", (), "per-frame OBJ meshes (directory)", meshes.read),
     "gltf": Format("gltf", gltf.SUFFIXES, "animated glTF binary (.glb)", gltf.read),
@@ -55,7 +55,12 @@ def check_target(fmt: str, out: str | Path, overwrite: bool = False) -> Path:
         target = Path(out).absolute()
         check_writable_target(target, overwrite)
         return target
-    return check_output_file(out, overwrite, spec.suffixes)
+    target = check_output_file(out, overwrite, spec.suffixes)
+    if fmt == "csv":                                  # the CSV's description goes beside it
+        check_output_file(beyondmimic.sidecar_path(target), overwrite, (".json",))
+    if fmt == "phc":
+        phc.motion_key(target)
+    return target
 
 
 def export_run(run, fmt: str, out: str | Path, overwrite: bool = False, progress: bool = False) -> Path:

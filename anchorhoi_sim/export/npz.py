@@ -22,6 +22,22 @@ contact_names         (C,)          contact groups
 contact_labels        (T,C)         1 engaged / 0 released
 units, quat_order, up_axis, smplx_frame, conventions   () str
 ===================== ============= ===========================================================
+
+AMASS-style keys (SMPL-X layout, **Z-up world** as AMASS has it), read as they are by AMASS
+converters (``trans``, ``poses``, ``betas``, ``gender``, ``mocap_framerate``):
+
+===================== ============= ===========================================================
+trans                 (T,3)         pelvis world position minus ``trans_j0``, m, Z-up world: a
+                                    body model puts its pelvis at ``trans + J0`` (the SMPL rule)
+trans_j0              (3,)          the J0 used: the neutral SMPL body's pelvis joint (betas 0),
+                                    SMPL's Y-up template frame
+poses                 (T,165)       55 SMPL-X joints x axis-angle (rad): root maps the Y-up body
+                                    into the Z-up world, 21 body joints local (Y-up frame), jaw,
+                                    eyes and 30 hand joints zero
+root_orient, pose_body, pose_hand, pose_jaw, pose_eye   the same, split as AMASS's SMPL-X files
+betas                 (16,)         zeros; ``gender`` "neutral"; ``surface_model_type`` "smplx"
+mocap_framerate       ()            fps (also ``mocap_frame_rate``, AMASS's SMPL-X spelling)
+===================== ============= ===========================================================
 """
 
 from __future__ import annotations
@@ -31,16 +47,33 @@ from pathlib import Path
 import numpy as np
 
 from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES
-from anchorhoi_sim.conventions import R_YUP_FROM_ZUP, mat_to_quat, quat_to_mat
+from anchorhoi_sim.conventions import R_YUP_FROM_ZUP, R_ZUP_FROM_YUP, mat_to_axis_angle, mat_to_quat, quat_to_mat
 from anchorhoi_sim.errors import InputError, read_npz_file
-from anchorhoi_sim.export.common import ExportData, smplx_parameters, text_array, write_file_atomic
+from anchorhoi_sim.export.common import ExportData, smplx_parameters, text_array, world_rotations, write_file_atomic
+from anchorhoi_sim.export.phc import SMPL_NEUTRAL_J0
 
 SUFFIXES = (".npz",)
 FORMAT = "anchorhoi_sim.motion_export"
 CONVENTIONS = ("MuJoCo world Z-up, metres, human faces +X with left +Y; quaternions w,x,y,z; SMPL-X keys "
                "(transl, global_orient, body_pose, *_yup) in SMPL-X's Y-up frame (x left, y up, z forward) "
                "obtained with conventions.R_YUP_FROM_ZUP: R_yup = R_YUP_FROM_ZUP R R_ZUP_FROM_YUP, "
-               "p_yup = R_YUP_FROM_ZUP p")
+               "p_yup = R_YUP_FROM_ZUP p; AMASS keys (trans, poses, root_orient, ...) in the Z-up world, "
+               "pelvis = trans + trans_j0")
+
+
+def amass_arrays(data: ExportData, smplx: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The AMASS-style keys (see the module docstring), from the SMPL-X parameters ``smplx``."""
+    T = len(data.qpos)
+    root = mat_to_axis_angle(world_rotations(data)[:, 0] @ R_ZUP_FROM_YUP)   # Y-up body -> Z-up world
+    poses = np.zeros((T, 55, 3))
+    poses[:, 0], poses[:, 1:22] = root, smplx["body_pose"].reshape(T, 21, 3)
+    j0 = np.asarray(SMPL_NEUTRAL_J0, float)
+    flat = poses.reshape(T, 165)
+    return {"trans": data.root_pos - j0, "trans_j0": j0, "poses": flat, "root_orient": flat[:, :3],
+            "pose_body": flat[:, 3:66], "pose_jaw": flat[:, 66:69], "pose_eye": flat[:, 69:75],
+            "pose_hand": flat[:, 75:165], "betas": np.zeros(16), "gender": np.array("neutral"),
+            "surface_model_type": np.array("smplx"), "mocap_framerate": np.array(float(data.fps)),
+            "mocap_frame_rate": np.array(float(data.fps))}
 
 
 def arrays(data: ExportData) -> dict[str, np.ndarray]:
@@ -58,6 +91,7 @@ def arrays(data: ExportData) -> dict[str, np.ndarray]:
         "contact_names": text_array(data.contact_names), "contact_labels": data.contact_labels,
         "units": np.array("SI: m, kg, s, rad"), "quat_order": np.array("wxyz"), "up_axis": np.array("z"),
         "smplx_frame": np.array("y-up (x left, y up, z forward)"), "conventions": np.array(CONVENTIONS),
+        **amass_arrays(data, smplx),
     }
 
 
