@@ -50,6 +50,10 @@ def cmd_export(args: argparse.Namespace) -> int:
     run = open_run(args.run)
     path = export_run(run, args.format, args.out, overwrite=args.overwrite, progress=True)
     print(f"wrote {path} ({args.format}, {run.motion.num_frames} frames at {run.motion.fps:g} fps)")
+    if args.format == "csv":
+        from anchorhoi_sim.export.beyondmimic import sidecar_path
+
+        print(f"wrote {sidecar_path(path)} (the CSV's fps, columns and csv_to_npz arguments)")
     return 0
 
 
@@ -63,7 +67,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         info = render_video(run, args.video, width=args.width, height=args.height, camera=args.camera,
                             overlay=args.overlay, overwrite=args.overwrite, progress=True, fast=args.fast)
         print(f"wrote {info.path} ({info.frames} frames, {info.width}x{info.height}, {info.fps:g} fps, "
-              f"{info.backend})")
+              f"{info.codec}, {info.backend})")
         return 0
     if not has_display():
         raise InputError("$DISPLAY", "no display for the interactive viewer; pass --video OUT.mp4 to render offscreen")

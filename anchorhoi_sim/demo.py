@@ -110,7 +110,7 @@ def run_demo(out: str | Path, overwrite: bool = False, frames: int = DEMO_FRAMES
         print(f"      {time.perf_counter() - t:.1f} s")
 
         t = _stage(6, n, "checking the physics")
-        report = check_run(opened, progress=True)
+        report = dict(check_run(opened, progress=True), run=str(out))   # where the run is once complete
         write_report(run, report)
         print(f"      {time.perf_counter() - t:.1f} s")
 

@@ -4,7 +4,8 @@ Interactive (needs a display): ``mujoco.viewer.launch_passive`` plays the motion
 space toggles play/pause, left/right arrows step one frame back/forward (pausing), Home rewinds.
 
 Offscreen: ``mujoco.Renderer`` renders each frame from a scene camera (``anchor_cam`` by default)
-and ``cv2.VideoWriter`` ('mp4v') writes it. With ``overlay`` the keypoint sites (``kp_*``, site
+and :class:`~anchorhoi_sim.viewer.video_writer.Mp4Writer` writes it as H.264 (imageio-ffmpeg's ffmpeg;
+OpenCV's mp4v with a warning when that is missing). With ``overlay`` the keypoint sites (``kp_*``, site
 group 4) are shown, MuJoCo's contact points are drawn, the
 anchor contact pairs of ``RUN/contacts.json`` are added as scene geoms (green = human point,
 blue = object point, joined by a line), and a caption (frame, time) is drawn with cv2. The video
@@ -31,6 +32,7 @@ from anchorhoi_sim._compat import choose_gl_backend
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.outputs import check_output_file
 from anchorhoi_sim.run_dir import file_mode
+from anchorhoi_sim.viewer.video_writer import Mp4Writer
 
 DEFAULT_CAMERA = "anchor_cam"
 FREE_CAMERA = "free"
@@ -47,6 +49,7 @@ class VideoInfo:
     height: int
     fps: float
     backend: str
+    codec: str = "h264"
 
 
 def has_display() -> bool:
@@ -192,10 +195,12 @@ def render_video(run, out: str | os.PathLike[str], *, width: int | None = None, 
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.stem}.partial-", suffix=".mp4", dir=out.parent)
     os.close(fd)
     tmp = Path(tmp_name)
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(motion.fps), (w, h))
     try:
-        if not writer.isOpened():
-            raise InputError(out, "cv2.VideoWriter could not open an mp4 ('mp4v') writer")
+        writer = Mp4Writer(tmp, w, h, float(motion.fps))
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise InputError(out, str(exc)) from None
+    try:
         for t in progress_bar(range(motion.num_frames), desc="rendering", unit="frame", enabled=progress):
             data.qpos[:] = motion.qpos[t]
             mujoco.mj_forward(model, data)
@@ -209,22 +214,23 @@ def render_video(run, out: str | os.PathLike[str], *, width: int | None = None, 
                 _add_marker(renderer.scene, a, [0.1, 0.9, 0.2, 1.0], 0.008)
                 _add_marker(renderer.scene, o, [0.2, 0.4, 1.0, 1.0], 0.008)
                 _add_line(renderer.scene, a, o, [1.0, 1.0, 0.2, 1.0])
-            frame = np.ascontiguousarray(renderer.render()[:, :, ::-1])
+            frame = np.ascontiguousarray(renderer.render())
             if overlay:
                 scale = max(0.35, h / 960.0)
                 cv2.putText(frame, f"frame {t}  t={t / motion.fps:.2f}s", (8, int(8 + 24 * scale)),
                             cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), max(1, int(round(2 * scale))), cv2.LINE_AA)
             writer.write(frame)
-        writer.release()
+        writer.close()
         os.chmod(tmp, file_mode())
         os.replace(tmp, out)
     except BaseException:
-        writer.release()
+        with contextlib.suppress(Exception):
+            writer.close()
         tmp.unlink(missing_ok=True)
         raise
     finally:
         renderer.close()
-    return VideoInfo(out, motion.num_frames, w, h, float(motion.fps), backend)
+    return VideoInfo(out, motion.num_frames, w, h, float(motion.fps), backend, writer.codec)
 
 
 class _Player:
