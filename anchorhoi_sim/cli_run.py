@@ -5,7 +5,8 @@
   check with nothing to measure on the run is printed NOT EVALUATED and counts neither way.
 * ``export RUN --format FMT --out PATH``: robotics / graphics formats (see :mod:`anchorhoi_sim.export`).
 * ``replay RUN [--video out.mp4] [--overlay] [--width W --height H] [--camera NAME]``: interactive
-  viewer (needs a display), or an offscreen mp4.
+  viewer (needs a display), or an offscreen mp4; ``replay RUN --web [--port P] [--host H]``: a browser
+  viewer served from this machine (:mod:`anchorhoi_sim.viewer.web`).
 
 Bad input (malformed run, unknown threshold, bad target path) is one line and exit 2, with nothing written.
 A relative path means the same file for the whole command: ``RUN`` is made absolute once, by
@@ -20,6 +21,7 @@ import argparse
 from anchorhoi_sim.cli import bounded
 
 _positive_int = bounded(int, 1)
+_port = bounded(int, 0, 65535)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -62,6 +64,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from anchorhoi_sim.viewer.replay import has_display, launch_viewer, render_video
     from anchorhoi_sim.errors import InputError
 
+    if args.web and args.video:
+        raise InputError("--web", "give --web or --video, not both")
+    if args.web:
+        from anchorhoi_sim.viewer.web import require_viser, serve
+
+        require_viser()                                  # the one-line error before reading the run
+        serve(open_run(args.run), host=args.host, port=args.port, camera=args.camera)
+        return 0
     run = open_run(args.run)
     if args.video:
         info = render_video(run, args.video, width=args.width, height=args.height, camera=args.camera,
@@ -97,9 +107,12 @@ def register(subparsers) -> None:
     e.add_argument("--overwrite", action="store_true", help="replace PATH if it exists (our outputs only)")
     e.set_defaults(func=cmd_export)
 
-    r = subparsers.add_parser("replay", help="play a run in the MuJoCo viewer or render it to mp4",
-                              description="Interactive viewer (space: play/pause, left/right: step, Home: rewind) "
-                              "or, with --video, an offscreen mp4 rendered on the CPU (EGL, else OSMesa).")
+    r = subparsers.add_parser("replay", help="play a run in the MuJoCo viewer, a web browser, or render it to mp4",
+                              description="Interactive viewer (space: play/pause, left/right: step, Home: rewind); "
+                              "with --web, a browser viewer served from this machine (for headless servers: open "
+                              "http://localhost:PORT, through 'ssh -L PORT:localhost:PORT HOST' when remote; needs "
+                              "the web extra, viser); with --video, an offscreen H.264 mp4 rendered on the CPU "
+                              "(EGL, else OSMesa).")
     r.add_argument("run", metavar="RUN", help="run directory (motion.npz + scene/)")
     r.add_argument("--video", metavar="OUT.mp4", help="render offscreen to this mp4 instead of opening a window")
     r.add_argument("--overlay", action="store_true", help="show keypoint sites, contact points and anchor pairs")
@@ -109,4 +122,9 @@ def register(subparsers) -> None:
     r.add_argument("--height", type=_positive_int, help="video height in pixels (default 480 or the camera's)")
     r.add_argument("--camera", metavar="NAME", help="scene camera (default anchor_cam; 'free' = MuJoCo's default free camera)")
     r.add_argument("--overwrite", action="store_true", help="replace OUT.mp4 if it exists")
+    r.add_argument("--web", action="store_true",
+                   help="serve a browser viewer (human, object, floor, contact pairs, keypoint rays, timeline)")
+    r.add_argument("--port", type=_port, default=8080, help="--web: TCP port (default 8080; 0 = any free port)")
+    r.add_argument("--host", default="127.0.0.1",
+                   help="--web: address to listen on (default 127.0.0.1, this machine only; 0.0.0.0 = every interface)")
     r.set_defaults(func=cmd_replay)

@@ -50,3 +50,27 @@ def scenario(tmp_path_factory, hull_cache):
         return built[key]
 
     return get
+
+
+@pytest.fixture(scope="session")
+def scripted_run_dir(tmp_path_factory, hull_cache) -> Path:
+    """The clean scripted carry (:func:`runs.make_scripted_run`, 12 frames at 30 fps, with anchor
+    contacts), built once per session for tests that read a run; copy it before writing into it."""
+    from runs import add_contacts, make_scripted_run
+
+    run = make_scripted_run(tmp_path_factory.mktemp("scripted_run") / "run", hull_cache=hull_cache, frames=12)
+    add_contacts(run)
+    return run
+
+
+@pytest.fixture(scope="session")
+def checked_run_dir(tmp_path_factory, scripted_run_dir) -> tuple[Path, int]:
+    """A copy of :func:`scripted_run_dir` after ``anchorhoi-sim check RUN --video`` (report.json,
+    report.html, replay.mp4), and that command's exit status. Read it, do not write into it."""
+    import shutil
+
+    import anchorhoi_sim.cli as cli
+
+    run = tmp_path_factory.mktemp("checked_run") / "run"
+    shutil.copytree(scripted_run_dir, run)
+    return run, cli.main(["check", str(run), "--video"])

@@ -3,21 +3,23 @@ no-display error, viewer key handling, ``check --video`` linking the replay, and
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
 import anchorhoi_sim.cli as cli
 from anchorhoi_sim.viewer.replay import KEY_LEFT, KEY_RIGHT, KEY_SPACE, _Player
-from runs import MALFORMED, add_contacts, make_scripted_run, malformed_run, read_video, tree_state
+from runs import MALFORMED, malformed_run, read_video, tree_state
 
 W, H = 160, 120
 
 
 
 @pytest.fixture(scope="module")
-def run_path(tmp_path_factory, hull_cache):
-    run = make_scripted_run(tmp_path_factory.mktemp("replay") / "run", hull_cache=hull_cache, frames=12)
-    add_contacts(run)                                          # the overlay draws the anchor pairs
+def run_path(tmp_path_factory, scripted_run_dir):
+    run = tmp_path_factory.mktemp("replay") / "run"
+    shutil.copytree(scripted_run_dir, run)                     # 12 frames, with the anchor pairs the overlay draws
     return run
 
 
@@ -78,10 +80,10 @@ def test_viewer_keys_play_pause_and_scrub():
     assert p.playing
 
 
-def test_check_video_is_linked_from_the_report(run_path, capsys):
+def test_check_video_is_linked_from_the_report(checked_run_dir):
     import json
 
-    rc = cli.main(["check", str(run_path), "--video"])
+    run_path, rc = checked_run_dir                             # after `check RUN --video` (conftest)
     assert rc == (0 if json.loads((run_path / "report.json").read_text())["passed"] else 1)
     frames = read_video(run_path / "replay.mp4")
     assert len(frames) == 12 and skin_pixels(frames[0]) > 100

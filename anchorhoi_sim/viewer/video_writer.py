@@ -14,8 +14,8 @@ from numpy.typing import NDArray
 
 H264 = "h264"
 MP4V = "mp4v"
-FALLBACK_NOTE = ("writing MPEG-4 Part 2 (mp4v), which web browsers do not play: install the video extra "
-                 "(pip install 'anchorhoi-sim[video]') for H.264")
+FALLBACK_NOTE = ("no ffmpeg with libx264 (imageio-ffmpeg is missing: pip install imageio-ffmpeg); writing "
+                 "MPEG-4 Part 2 (mp4v), which web browsers do not play")
 
 
 class VideoCodecWarning(UserWarning):
