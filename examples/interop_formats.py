@@ -33,7 +33,7 @@ from trainer_checks import amass_consumer, beyondmimic_consumer, move_whole_body
 
 
 def mm(x: float) -> str:
-    return f"{1000 * x:.4f} mm"
+    return f"{x:.1e} m"
 
 
 def main() -> int:

@@ -18,7 +18,8 @@ from pathlib import Path
 
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--disable-dev-shm-usage", "--enable-unsafe-swiftshader", "--mute-audio", "--hide-scrollbars")
+         "--disable-dev-shm-usage", "--enable-unsafe-swiftshader", "--mute-audio", "--hide-scrollbars",
+         "--disable-crash-reporter")
 
 
 def find_chromium() -> str | None:

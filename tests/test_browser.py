@@ -92,3 +92,10 @@ def test_without_h264_the_video_falls_back_to_mp4v_with_a_warning(tmp_path, monk
         writer.write(np.full((64, 96, 3), 40 * k, np.uint8))
     writer.close()
     assert writer.codec == "mp4v" and len(read_video(tmp_path / "old.mp4")) == 5
+
+
+def test_web_without_viser_is_a_one_line_error_naming_the_extra(checked_run, monkeypatch, capsys):
+    monkeypatch.setitem(__import__("sys").modules, "viser", None)          # as if the extra were not installed
+    assert cli.main(["replay", str(checked_run), "--web"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "anchorhoi-sim[web]" in err[0], err
