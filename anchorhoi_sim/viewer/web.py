@@ -148,7 +148,10 @@ class WebReplay:
         self._lines_at(0)
         gui = self.server.gui
         T = self.motion.num_frames
-        gui.add_markdown(f"**{run.path.name}**: {T} frames at {self.motion.fps:g} fps")
+        rays = "observed keypoints" if self.observed is not None else "the model's keypoint sites"
+        gui.add_markdown(f"**{run.path.name}**: {T} frames at {self.motion.fps:g} fps  \n"
+                         f"yellow: anchor contact pairs ({len(self.anchors)}); green: rays from the camera "
+                         f"through {rays}")
         self.slider = gui.add_slider("frame", min=0, max=max(T - 1, 1), step=1, initial_value=0,
                                      disabled=T < 2)
         self.play = gui.add_checkbox("play", initial_value=False)
