@@ -1,6 +1,7 @@
 """An mp4 writer every browser plays: H.264 (yuv420p, ``+faststart``) through the ffmpeg binary that
 ``imageio-ffmpeg`` ships, else OpenCV's MPEG-4 Part 2 (``mp4v``) with a warning, since Chromium and
-Firefox refuse mp4v (``DEMUXER_ERROR_NO_SUPPORTED_STREAMS``).
+Firefox refuse mp4v (``DEMUXER_ERROR_NO_SUPPORTED_STREAMS``). H.264 in yuv420p needs even sizes: an
+odd width or height is padded by one pixel (black) on the right / bottom.
 """
 
 from __future__ import annotations
