@@ -532,6 +532,8 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
         raise InputError(scene_xml, f"MuJoCo cannot load the scene ({' '.join(str(exc).split())})") from None
     cam = read_camera(camera_path)
     seq = read_openpose_dir(keypoints, width=cam.width, height=cam.height)
+    from anchorhoi_sim.keypoints.detector_sites import adapt_to_detector   # detected keypoints: sites, filter
+    seq, detector_notes = adapt_to_detector(model, keypoints, seq)
     base = load_settings(config)
     w = parse_weights(weights, base) if isinstance(weights, (str, type(None))) else base.with_weights(**weights)
     pairs = read_contact_pairs(contacts, model) if contacts else []
@@ -544,7 +546,7 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
     else:
         problem = build_problem(model, cam, seq.format, seq.xy, seq.conf, pairs, w, object_masks=masks)
         result = track(problem, iterations=iterations, progress=progress)
-    result.warnings[:0] = list(seq.warnings)
+    result.warnings[:0] = list(seq.warnings) + detector_notes
     motion = motion_from_qpos(model, result.qpos, fps, result.groups, result.labels)
     with staged_directory(out, kind="run", overwrite=overwrite,
                           manifest={"scene": str(scene_xml), "keypoints": str(keypoints),
