@@ -9,8 +9,9 @@ scaled by the avatar's torso length. They are fitted on renders where the truth 
 
 ``track`` reads the detector's name from the keypoints directory's ``anchorhoi_sim.json``
 (:func:`~anchorhoi_sim.keypoints.detect.keypoints_detector`), moves the scene's sites by the offsets
-(:func:`apply_detector_sites`) and passes the keypoints through the consistency filter
-(:mod:`~anchorhoi_sim.keypoints.consistency`): :func:`adapt_to_detector`. Keypoints without metadata
+(:func:`apply_detector_sites`), passes the keypoints through the consistency filter
+(:mod:`~anchorhoi_sim.keypoints.consistency`) and weighs each keypoint by the detector's measured noise
+(:func:`noise_weights`): :func:`adapt_to_detector`. Keypoints without metadata
 (OpenPose's own output) are used as they are.
 """
 
@@ -29,7 +30,7 @@ from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.keypoints.mapping import site_prefix
 from anchorhoi_sim.keypoints.openpose import KeypointSequence
 
-__all__ = ["detector_offsets", "known_detectors", "apply_detector_sites", "adapt_to_detector", "torso_length",
+__all__ = ["detector_offsets", "known_detectors", "noise_weights", "apply_detector_sites", "adapt_to_detector", "torso_length",
            "nominal_torso"]
 
 
@@ -55,6 +56,20 @@ def detector_offsets(detector: str) -> dict[str, NDArray[np.float64]]:
     if detector not in table:
         raise KeyError(f"no site table for detector {detector!r} (known: {', '.join(table)})")
     return {k: np.asarray(v, float).reshape(3) for k, v in table[detector]["offsets"].items()}
+
+
+def noise_weights(detector: str, names: tuple[str, ...]) -> NDArray[np.float64]:
+    """``(K,)`` confidence factors of ``detector``'s keypoints ``names``: ``(reference / noise)^2``, at most 1,
+    where ``noise`` is the keypoint's measured error (torso lengths) and ``reference`` the keypoint noise the
+    tracker's weights are set for; 1 where the table has no noise (a weighted least-squares fit weighs each
+    measurement by its inverse variance)."""
+    entry = _table()["detectors"][detector]
+    noise, ref = entry.get("noise_torso") or {}, entry.get("reference_noise_torso")
+    out = np.ones(len(names))
+    for k, n in enumerate(names):
+        if ref and noise.get(n):
+            out[k] = min(1.0, (float(ref) / float(noise[n])) ** 2)
+    return out
 
 
 def torso_length(model: mujoco.MjModel) -> float:
@@ -112,5 +127,8 @@ def adapt_to_detector(model: mujoco.MjModel, keypoints: str | PathLike[str], seq
                                     f"(known: {', '.join(known_detectors())})")
     moved = apply_detector_sites(model, detector)
     res = filter_keypoints(seq)
-    return res.seq, [f"keypoints from {detector}: {moved} keypoint sites moved to where it puts its joints",
-                     res.note()]
+    w = noise_weights(detector, tuple(seq.names))
+    out = KeypointSequence(seq.format, seq.names, res.seq.xy, res.seq.conf * w[None, :], seq.frame_names,
+                           list(res.seq.warnings))
+    return out, [f"keypoints from {detector}: {moved} keypoint sites moved to where it puts its joints, "
+                 f"confidences scaled by its measured noise (x{w.min():.2f}-{w.max():.2f})", res.note()]
