@@ -170,6 +170,7 @@ def main() -> None:
             w = work / name
             w.mkdir(exist_ok=True)
             c = scripted_case(name, args.frames, w) if kind == "scripted" else real_case(REAL / name, args.frames, w)
+            np.save(w / "truth_qpos.npy", c["qpos"])
             p, d, r = bench_case(c, w)
             limit = 1.5 if kind == "scripted" else 2.0
             r.update(mpjpe_p=p["mpjpe"], mpjpe_d=d["mpjpe"], obj_p=p["obj_pos"], obj_d=d["obj_pos"])

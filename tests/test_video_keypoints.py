@@ -154,15 +154,23 @@ def test_detector_sites_move_the_scene_sites(scenario):
     moved = apply_detector_sites(m, DETECTOR)
     assert moved == sum(bool(np.any(v)) for v in offsets.values()) > 0
     sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "kp_lhip")
+    from anchorhoi_sim.keypoints.detector_sites import noise_weights
+
+    w = noise_weights(DETECTOR, keypoint_names("BODY25"))
+    assert ((w > 0) & (w <= 1)).all() and w.min() < 1       # noisier keypoints than the projected ones weigh less
     assert np.linalg.norm(m.site_pos[sid] - before[sid]) == pytest.approx(np.linalg.norm(offsets["lhip"]), rel=0.2)
 
 
 # -- the command ------------------------------------------------------------------------------------
 def test_unreadable_video_is_one_line_exit_2_nothing_written(tmp_path, capsys):
     pytest.importorskip("mediapipe")
+    import cv2
+
     fake = tmp_path / "clip.mp4"
     fake.write_text("not a video")
-    for video in (fake, tmp_path / "missing.mp4"):
+    empty = tmp_path / "no_frames.mp4"                  # a container with no frame in it
+    cv2.VideoWriter(str(empty), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (64, 48)).release()
+    for video in (fake, empty, tmp_path / "missing.mp4"):
         out = tmp_path / "kp"
         assert main(["keypoints", str(video), "--out", str(out)]) == 2
         err = capsys.readouterr().err.strip()
@@ -234,3 +242,4 @@ def test_detection_on_a_rendered_clip(scenario, tmp_path, monkeypatch):
     m = mujoco.MjModel.from_xml_path(str(Path(sc.scene_dir) / "scene.xml"))
     seq2, notes = adapt_to_detector(m, tmp_path / "kp", seq)
     assert seq2.num_frames == 12 and any("keypoint consistency" in n for n in notes)
+    assert (seq2.conf <= seq.conf).all() and not (seq2.conf[9] > 0).any()
