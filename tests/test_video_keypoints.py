@@ -144,7 +144,9 @@ def test_consistency_filter_catches_a_long_wrong_stretch():
     assert res.dropped[20:40, k].mean() >= 0.9
 
 
+@pytest.mark.slow
 def test_detector_sites_move_the_scene_sites(scenario):
+    """(slow lane: shares the scripted push scenario with tests/test_bench.py)"""
     from anchorhoi_sim.keypoints.detector_sites import apply_detector_sites, detector_offsets, known_detectors
 
     assert DETECTOR in known_detectors()
