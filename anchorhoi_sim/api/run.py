@@ -316,6 +316,9 @@ def export_motion(result: TrackResult | PathLike, format: str, path: PathLike, *
     from anchorhoi_sim.export import check_target, export_run
 
     check_target(format, path, overwrite)
+    if format == "mjcf-keyframes" and isinstance(result, TrackResult):
+        raise InputError(path, "mjcf-keyframes refers to the run's scene/assets: save the run first "
+                               "(TrackResult.save) and export the run directory")
     with opened_run(result) as run:
         return export_run(run, format, path, overwrite=overwrite, progress=progress)
 

@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike
 from anchorhoi_sim.compose.constants import STATIC_KEY
 from anchorhoi_sim.compose.pipelines import ComposeResult
 from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.model.keyframes import actuator_targets, format_vector
 
 
 def jsonable(v):
@@ -61,8 +62,8 @@ def compose_static_hoi(hoi, asset, out: str | os.PathLike[str], *, interaction: 
 
 
 def set_static_keyframe(scene_dir: str | os.PathLike[str], qpos: ArrayLike) -> Path:
-    """Rewrite ``<key name="static" qpos=...>`` of an existing ``scene_dir/scene.xml`` in place
-    (validated by loading the edited scene; written to a temporary file and renamed)."""
+    """Rewrite ``<key name="static" qpos=... ctrl=...>`` of an existing ``scene_dir/scene.xml`` in place
+    (``ctrl``: the actuated hinge angles, :func:`~anchorhoi_sim.model.keyframes.actuator_targets`; validated by loading the edited scene; written to a temporary file and renamed)."""
     scene_xml = Path(scene_dir) / "scene.xml"
     if not scene_xml.is_file():
         raise InputError(scene_dir, "is not a scene directory (no scene.xml)")
@@ -73,7 +74,14 @@ def set_static_keyframe(scene_dir: str | os.PathLike[str], qpos: ArrayLike) -> P
     key = tree.getroot().find(f"./keyframe/key[@name='{STATIC_KEY}']")
     if key is None:
         raise InputError(scene_xml, f"has no keyframe {STATIC_KEY!r}")
-    key.set("qpos", " ".join(f"{v:.9g}" for v in q))
+    key.set("qpos", format_vector(q))
+    try:
+        current = mujoco.MjModel.from_xml_path(str(scene_xml))
+    except ValueError as exc:
+        raise InputError(scene_xml, f"MuJoCo cannot load it: {' '.join(str(exc).split())}") from None
+    if current.nq != q.size:
+        raise InputError(scene_xml, f"the scene has nq = {current.nq}, the keyframe has {q.size} values")
+    key.set("ctrl", format_vector(actuator_targets(current, q)))          # the servos hold the new pose
     fd, tmp = tempfile.mkstemp(prefix=".scene.xml.partial-", suffix=".xml", dir=scene_xml.parent)
     os.close(fd)
     try:

@@ -4,7 +4,7 @@
 format              output      module / contents
 ==================  ==========  ===================================================================
 ``npz``             ``.npz``    :mod:`.npz` canonical motion: qpos/qvel, body poses, SMPL-X params (Y-up)
-``mjcf-keyframes``  ``.xml``    :mod:`.mjcf` ``<key>`` per frame, ``<include>``-able after scene.xml
+``mjcf-keyframes``  ``.xml``    :mod:`.mjcf` the scene as one model file + a ``<key>`` per frame (ctrl)
 ``csv``             ``.csv``    :mod:`.beyondmimic` root pos, root quat x,y,z,w, hinges (MJCF order)
 ``phc``             ``.pkl``    :mod:`.phc` PHC motion dict (root_trans_offset, pose_aa, dof, fps, ...)
 ``intermimic``      ``.npz``    :mod:`.intermimic` InterMimic-style HOI tensor with column names
@@ -35,7 +35,7 @@ class Format:
 
 FORMATS: dict[str, Format] = {
     "npz": Format("npz", npz.SUFFIXES, "canonical motion .npz (MuJoCo + SMPL-X parameters)", npz.read),
-    "mjcf-keyframes": Format("mjcf-keyframes", mjcf.SUFFIXES, "MJCF <keyframe> file to <include>", mjcf.read),
+    "mjcf-keyframes": Format("mjcf-keyframes", mjcf.SUFFIXES, "MJCF model: the scene + one <key> per frame", mjcf.read),
     "csv": Format("csv", beyondmimic.SUFFIXES, "BeyondMimic-style CSV", beyondmimic.read),
     "phc": Format("phc", phc.SUFFIXES, "PHC-style motion dict (pickle)", phc.read),
     "intermimic": Format("intermimic", intermimic.SUFFIXES, "InterMimic-style HOI tensor (.npz)", intermimic.read),
@@ -66,7 +66,9 @@ def export_run(run, fmt: str, out: str | Path, overwrite: bool = False, progress
     if fmt == "gltf":
         return gltf.write(run, target)
     data = export_data(run)
-    writer = {"npz": npz.write, "mjcf-keyframes": mjcf.write, "csv": beyondmimic.write, "phc": phc.write,
+    if fmt == "mjcf-keyframes":
+        return mjcf.write(run, data, target)
+    writer = {"npz": npz.write, "csv": beyondmimic.write, "phc": phc.write,
               "intermimic": intermimic.write}[fmt]
     return writer(data, target)
 

@@ -1,51 +1,74 @@
-"""MJCF keyframes (format ``mjcf-keyframes``): one ``<key>`` per frame, usable with ``<include>``.
+"""MJCF keyframes (format ``mjcf-keyframes``): the run's scene as one model file with a key per frame.
 
-The file is a complete MJCF fragment ``<mujoco><keyframe><key name="frame_00000" time=... qpos=...
-qvel=.../>...</keyframe></mujoco>``. Put it next to ``scene.xml`` and load both, e.g. with a
-wrapper ``<mujoco><include file="scene.xml"/><include file="keyframes.xml"/></mujoco>`` (the
-wrapper's directory must be the scene directory). Keys hold qpos (MuJoCo order; quaternions
-w,x,y,z; metres/radians) and qvel (finite differences), and ``time`` = frame / fps seconds.
-Numbers are written with 17 significant digits (exact round trip).
+The file is a complete MJCF model: the run's ``scene/scene.xml`` (human, object, floor, camera,
+actuators) flattened into one file whose ``<compiler meshdir=...>`` points at the run's
+``scene/assets`` relative to the file, followed by ``<keyframe>`` with one ``<key name="frame_00000"
+time qpos qvel ctrl>`` per frame. Load it from anywhere with ``MjModel.from_xml_path`` (the relative
+path to the scene's assets must stay as exported: keep it inside the run directory, or export it where
+it should live). Keys hold qpos (MuJoCo order; quaternions w,x,y,z; metres/radians), qvel (finite
+differences), ``ctrl`` = the frame's actuated hinge angles (the position servos' setpoints, so a reset
+to a key holds the pose) and ``time`` = frame / fps seconds. Numbers are written with 17 significant
+digits (exact round trip). The scene's own ``static`` key is not repeated here.
 """
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.export.common import ExportData, write_file_atomic
+from anchorhoi_sim.model.keyframes import actuator_targets, format_vector
+from anchorhoi_sim.model.mjcf_xml import spec_xml
 
 SUFFIXES = (".xml",)
 KEY_PREFIX = "frame_"
+MODEL_NAME = "anchorhoi_motion"
 
 
-def _vec(v: np.ndarray) -> str:
-    return " ".join(f"{x:.17g}" for x in v)
+def _relative_dir(target: Path, start: Path) -> str:
+    """``target`` relative to ``start`` with forward slashes (MJCF paths)."""
+    return Path(os.path.relpath(target, start)).as_posix()
 
 
-def keyframes_xml(data: ExportData) -> str:
-    """The keyframe file text."""
-    lines = ["<!-- anchorhoi-sim motion keyframes: qpos/qvel of scene.xml, one key per frame.",
-             f"     fps={data.fps:.17g}; quaternions w,x,y,z; SI units. Include after scene.xml:",
-             '     <mujoco><include file="scene.xml"/><include file="keyframes.xml"/></mujoco> -->',
-             '<mujoco model="anchorhoi_keyframes">', "  <keyframe>"]
+def keyframes_xml(data: ExportData, scene_xml: Path, model: mujoco.MjModel, out_dir: Path) -> str:
+    """The keyframe model text for a file written into ``out_dir`` (its asset paths are relative to it)."""
+    spec = mujoco.MjSpec.from_file(str(scene_xml))
+    for key in list(spec.keys):
+        spec.delete(key)
+    scene_dir = scene_xml.parent
+    spec.meshdir = _relative_dir(scene_dir / spec.meshdir, out_dir)          # "" = the scene's directory
+    spec.texturedir = _relative_dir(scene_dir / spec.texturedir, out_dir)
+    spec.modelname = MODEL_NAME
+    root = ET.fromstring(spec_xml(spec))
+    for old in root.findall("keyframe"):
+        root.remove(old)
+    root.insert(0, ET.Comment(f" anchorhoi-sim motion keyframes: the run's scene with one key per frame; "
+                              f"fps={data.fps:.17g}; qpos/qvel in MuJoCo order, quaternions w,x,y,z, SI units; "
+                              "ctrl = the frame's hinge angles (position setpoints). "))
+    ctrl = actuator_targets(model, data.qpos)
+    keyframe = ET.SubElement(root, "keyframe")
     for t in range(len(data.qpos)):
-        lines.append(f'    <key name="{KEY_PREFIX}{t:05d}" time="{t / data.fps:.17g}" qpos="{_vec(data.qpos[t])}" '
-                     f'qvel="{_vec(data.qvel[t])}"/>')
-    lines += ["  </keyframe>", "</mujoco>", ""]
-    return "\n".join(lines)
+        ET.SubElement(keyframe, "key", name=f"{KEY_PREFIX}{t:05d}", time=f"{t / data.fps:.17g}",
+                      qpos=format_vector(data.qpos[t], 17), qvel=format_vector(data.qvel[t], 17),
+                      ctrl=format_vector(ctrl[t], 17))
+    ET.indent(root, "  ")
+    return ET.tostring(root, encoding="unicode") + "\n"
 
 
-def write(data: ExportData, out: Path) -> Path:
-    text = keyframes_xml(data)
+def write(run, data: ExportData, out: Path) -> Path:
+    """Write the keyframe model of ``run`` (an :class:`~anchorhoi_sim.run_dir.Run`) to ``out``."""
+    text = keyframes_xml(data, run.scene_xml, run.model, out.parent.absolute())
     return write_file_atomic(out, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def read(path: str | Path) -> dict[str, np.ndarray]:
-    """``names`` (T,), ``time`` (T,), ``qpos`` (T, nq), ``qvel`` (T, nv) of a keyframe file."""
+    """``names`` (T,), ``time`` (T,), ``qpos`` (T, nq), ``qvel`` (T, nv), ``ctrl`` (T, nu) of a keyframe file
+    (``ctrl`` is empty ``(T, 0)`` for keys without one)."""
     p = Path(path)
     try:
         root = ET.parse(p).getroot()
@@ -54,10 +77,15 @@ def read(path: str | Path) -> dict[str, np.ndarray]:
     keys = root.findall("./keyframe/key")
     if not keys:
         raise InputError(p, "holds no <keyframe><key> elements")
+
+    def values(k: ET.Element, name: str) -> list[float]:
+        return [float(x) for x in k.get(name, "").split()]
+
     try:
         return {"names": np.array([k.get("name", "") for k in keys]),
                 "time": np.array([float(k.get("time", "0")) for k in keys]),
-                "qpos": np.array([[float(x) for x in k.get("qpos", "").split()] for k in keys]),
-                "qvel": np.array([[float(x) for x in k.get("qvel", "").split()] for k in keys])}
+                "qpos": np.array([values(k, "qpos") for k in keys]),
+                "qvel": np.array([values(k, "qvel") for k in keys]),
+                "ctrl": np.array([values(k, "ctrl") for k in keys]).reshape(len(keys), -1)}
     except ValueError as exc:
         raise InputError(p, f"bad key values ({exc})") from None

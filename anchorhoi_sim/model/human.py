@@ -61,6 +61,7 @@ class HumanBuild:
     excluded_pairs: list[tuple[str, str]]
     meshes: dict[str, trimesh.Trimesh]          # asset file name -> mesh in its body frame
     rest_qpos: NDArray[np.float64]              # (7 + n_hinges,) root at the rest pelvis, hinges 0
+    primitives: list[CollisionShape]            # capsules/boxes per body (the GPU-simulator scene's colliders)
 
 
 def _lowest_point(shape: CollisionShape) -> float:
@@ -128,6 +129,25 @@ def contact_region_vertices(avatar: RiggedAvatar) -> dict[str, NDArray[np.int_]]
     return out
 
 
+def add_collision_geom(body: mujoco.MjsBody, name: str, shape: CollisionShape, origin: NDArray[np.float64],
+                       default: mujoco.MjsDefault, meshname: str | None = None) -> mujoco.MjsGeom:
+    """Add ``shape`` (world rest coordinates) to ``body`` whose frame sits at ``origin`` (3,) m, world-aligned:
+    a capsule (a sphere when shorter than :data:`MIN_CAPSULE_HALF_LENGTH`), a box, or a hull (the mesh
+    ``meshname``)."""
+    if isinstance(shape, Hull):
+        if meshname is None:
+            raise ValueError(f"{name}: a hull needs its mesh name")
+        return body.add_geom(name=name, default=default, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=meshname)
+    if isinstance(shape, Capsule) and shape.half_length < MIN_CAPSULE_HALF_LENGTH:
+        return body.add_geom(name=name, default=default, type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                             pos=shape.center - origin, size=[shape.radius, 0, 0])
+    if isinstance(shape, Capsule):
+        return body.add_geom(name=name, default=default, type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                             fromto=np.concatenate([shape.a - origin, shape.b - origin]), size=[shape.radius, 0, 0])
+    return body.add_geom(name=name, default=default, type=mujoco.mjtGeom.mjGEOM_BOX, pos=shape.center - origin,
+                         quat=mat_to_quat(shape.axes), size=shape.half_sizes)
+
+
 def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
                      total_mass: float | None = None, collision: str = DEFAULT_COLLISION) -> HumanBuild:
     """Build the human ``MjSpec`` from ``avatar`` (starts from the ``mjcf/human.xml`` template).
@@ -171,19 +191,7 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
                 body.add_joint(name=f"{name}_{axis}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=vec,
                                range=js.range_rad(axis), damping=js.damping)
         cap, inert = capsules[j], inertials[j]
-        if isinstance(cap, Hull):
-            body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_MESH,
-                          meshname=f"human_{name}_col")
-        elif isinstance(cap, Capsule) and cap.half_length < MIN_CAPSULE_HALF_LENGTH:
-            body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                          pos=cap.center - avatar.joints[j], size=[cap.radius, 0, 0])
-        elif isinstance(cap, Capsule):
-            body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                          fromto=np.concatenate([cap.a - avatar.joints[j], cap.b - avatar.joints[j]]),
-                          size=[cap.radius, 0, 0])
-        else:
-            body.add_geom(name=f"{name}_col", default=collision_cls, type=mujoco.mjtGeom.mjGEOM_BOX,
-                          pos=cap.center - avatar.joints[j], quat=mat_to_quat(cap.axes), size=cap.half_sizes)
+        add_collision_geom(body, f"{name}_col", cap, avatar.joints[j], collision_cls, meshname=f"human_{name}_col")
         if f"human_{name}.obj" in visuals:
             body.add_geom(name=f"{name}_vis", default=visual_cls, type=mujoco.mjtGeom.mjGEOM_MESH,
                           meshname=f"human_{name}")
@@ -225,4 +233,5 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
     lowest = min(_lowest_point(c) for c in capsules)
     root = avatar.joints[0] + np.array([0.0, 0.0, max(0.0, -lowest)])
     rest_qpos = np.concatenate([root, [1.0, 0, 0, 0], np.zeros(n_hinges)])
-    return HumanBuild(spec, capsules, inertials, excluded, {**visuals, **hull_meshes}, rest_qpos)
+    primitives = capsules if collision == "primitive" else fit_capsules(avatar, "primitive")
+    return HumanBuild(spec, capsules, inertials, excluded, {**visuals, **hull_meshes}, rest_qpos, primitives)

@@ -4,10 +4,12 @@
 
     scene/
       scene.xml        includes human.xml and object.xml; floor, lights, camera, keyframe "static"
-      human.xml        the human (kinematic tree, capsules, sites, actuators, excludes)
-      object.xml       the object (free body, visual mesh, convex hulls)
-      scene_mjx.xml    the same scene flattened for MJX / MuJoCo Warp: contype/conaffinity 0 and
-                       explicit <pair>s only (primitives and small convex hulls)
+                       (qpos, and ctrl = its hinge angles so the position servos hold it)
+      human.xml        the human (kinematic tree, colliders, sites, actuators, excludes); attachable
+      object.xml       the object (free body, visual mesh, convex hulls); attachable
+      scene_mjx.xml    the same scene flattened for MJX / MuJoCo Warp: primitive colliders (human
+                       capsules/boxes, one box per object hull), explicit <pair>s only, <size> hints
+                       (anchorhoi_sim.model.mjx_scene)
       assets/          meshes (OBJ)
       anchorhoi_sim.json   manifest: what was built from what
 
@@ -27,11 +29,15 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar
 from anchorhoi_sim.model.bodyfit import DEFAULT_COLLISION
-from anchorhoi_sim.model.human import HumanBuild, build_human_spec, template_path
+from anchorhoi_sim.model.human import build_human_spec, template_path
+from anchorhoi_sim.model.keyframes import actuator_targets, format_vector
+from anchorhoi_sim.model.mjcf_xml import write_spec
+from anchorhoi_sim.model.mjx_scene import write_mjx_scene
 from anchorhoi_sim.model.object import OBJECT_BODY, ObjectBuild, build_object_spec
 from anchorhoi_sim.outputs import staged_directory
 
 STATIC_KEY = "static"
+MJX_SCENE = "scene_mjx.xml"
 DEFAULT_CAMERA = "anchor_cam"
 #: Gap between the human's rest bounding box and a default-placed object, metres.
 DEFAULT_OBJECT_GAP = 0.35
@@ -80,7 +86,9 @@ def _default_camera_element(name: str) -> ET.Element:
 
 
 def _write_scene_xml(path: Path, camera_el: ET.Element, qpos: NDArray[np.float64],
-                     offscreen: tuple[int, int]) -> None:
+                     offscreen: tuple[int, int], ctrl: NDArray[np.float64] | None = None) -> None:
+    """``scene.xml`` from the template: camera, offscreen size, keyframe ``static`` (``qpos`` and,
+    when given, ``ctrl``: the actuator setpoints that hold it)."""
     tree = ET.parse(template_path("scene.xml"))
     root = tree.getroot()
     root.find("worldbody").append(camera_el)
@@ -88,36 +96,11 @@ def _write_scene_xml(path: Path, camera_el: ET.Element, qpos: NDArray[np.float64
     glob.set("offwidth", str(max(int(glob.get("offwidth")), offscreen[0])))
     glob.set("offheight", str(max(int(glob.get("offheight")), offscreen[1])))
     keyframe = ET.SubElement(root, "keyframe")
-    ET.SubElement(keyframe, "key", name=STATIC_KEY, qpos=" ".join(f"{v:.9g}" for v in qpos))
+    key = ET.SubElement(keyframe, "key", name=STATIC_KEY, qpos=format_vector(qpos))
+    if ctrl is not None:
+        key.set("ctrl", format_vector(ctrl))
     ET.indent(tree, "  ")
     tree.write(path, encoding="unicode", xml_declaration=False)
-
-
-def _write_mjx_variant(scene_xml: Path, out: Path, human: HumanBuild, n_hulls: int) -> None:
-    """Flattened scene with explicit contact pairs only (MJX / MuJoCo Warp friendly)."""
-    spec = mujoco.MjSpec.from_file(str(scene_xml))
-    spec.compiler.degree = False
-    for geom in spec.geoms:
-        geom.contype = 0
-        geom.conaffinity = 0
-    for ex in list(spec.excludes):
-        spec.delete(ex)
-    excluded = set(human.excluded_pairs) | {(b, a) for a, b in human.excluded_pairs}
-    names = [g.name for g in spec.geoms if g.name.endswith("_col")]
-    body_of = {n: n[:-4] for n in names}
-    hulls = [f"object_hull_{i:02d}" for i in range(n_hulls)]
-    for g in names:
-        spec.add_pair(name=f"floor__{g}", geomname1="floor", geomname2=g)
-        for h in hulls:
-            spec.add_pair(name=f"{h}__{g}", geomname1=h, geomname2=g)
-    for h in hulls:
-        spec.add_pair(name=f"floor__{h}", geomname1="floor", geomname2=h)
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            if (body_of[a], body_of[b]) not in excluded:
-                spec.add_pair(name=f"{a}__{b}", geomname1=a, geomname2=b)
-    spec.modelname = "anchorhoi_scene_mjx"
-    out.write_text(spec.to_xml())
 
 
 def write_scene(avatar: RiggedAvatar, asset, out_dir: str | Path, *, camera=None, density: float | None = 1000.0,
@@ -165,11 +148,15 @@ def write_scene(avatar: RiggedAvatar, asset, out_dir: str | Path, *, camera=None
             mesh.export(assets / fname)
         for spec, name in ((human.spec, "human.xml"), (obj.spec, "object.xml")):
             spec.modelfiledir = str(stage)
-            (stage / name).write_text(spec.to_xml())
+            write_spec(spec, stage / name)
         scene_xml = stage / "scene.xml"
         _write_scene_xml(scene_xml, camera_el, qpos, offscreen)
         model = mujoco.MjModel.from_xml_path(str(scene_xml))
-        _write_mjx_variant(scene_xml, stage / "scene_mjx.xml", human, len(asset.hulls))
+        # the key's ctrl needs the compiled actuators: write the scene again with it
+        _write_scene_xml(scene_xml, camera_el, qpos, offscreen, actuator_targets(model, qpos))
+        model = mujoco.MjModel.from_xml_path(str(scene_xml))
+        origins = {name: avatar.joints[j] for j, name in enumerate(avatar.joint_names)}
+        write_mjx_scene(scene_xml, stage / MJX_SCENE, human, origins, list(asset.hulls))
         obj_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
         human_mass = float(model.body_subtreemass[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "pelvis")])
         info = SceneInfo(Path(out_dir).absolute(), Path(out_dir).absolute() / "scene.xml", model.nq, model.nv,

@@ -1,0 +1,132 @@
+"""``scene_mjx.xml``: the scene for the GPU simulators MJX (``mujoco.mjx``) and MuJoCo Warp.
+
+MJX computes every candidate contact of every collision pair at every step, and its mesh-mesh
+collision is costly in memory (the default scene's 340 hull-hull pairs exhaust a 24 GB machine
+under ``jax.jit``); MuJoCo Warp allocates contacts and constraint rows up front. So this variant keeps
+the bodies, joints, inertials, actuators, visuals, camera and keyframes of ``scene.xml`` and changes
+only what collides:
+
+* the human collides through primitives, one per body: capsules (spheres for short parts) and boxes
+  for flat parts (:func:`anchorhoi_sim.model.bodyfit.fit_capsules` ``"primitive"``), whatever
+  ``scene.xml`` uses;
+* the object collides through one box per convex hull: the hull's oriented bounding box, in the
+  object frame (at most the decomposition's hull count, 16);
+* no geom collides by ``contype``/``conaffinity``; the contact pairs are an explicit ``<pair>`` list:
+  floor x human, floor x object, human x object, and the human's self pairs the scene does not exclude.
+  Each pair has the friction, solref and solimp MuJoCo would mix from its two geoms;
+* ``<size nconmax njmax>`` hold allocation hints for MuJoCo Warp (:func:`size_hints`); pass them to
+  ``mujoco_warp.put_data(m, d, nconmax=m.nconmax, njmax=m.njmax)``.
+
+Inertials are explicit on every body, so the collider swap leaves masses unchanged.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.conventions import mat_to_quat
+from anchorhoi_sim.model.human import HumanBuild, add_collision_geom
+from anchorhoi_sim.model.mjcf_xml import write_spec
+from anchorhoi_sim.model.object import OBJECT_BODY
+
+if TYPE_CHECKING:
+    import trimesh
+
+MJX_MODEL_NAME = "anchorhoi_scene_mjx"
+FLOOR = "floor"
+OBJECT_COLLIDER = "object_box_{:02d}"
+#: Contact points budgeted per colliding geom for MuJoCo Warp's ``nconmax`` (a foot box flat on the
+#: floor makes 4, a capsule lying on a seat 2, a chair leg on the floor up to 4).
+CONTACTS_PER_GEOM = 4
+#: Constraint rows of one pyramidal condim-3 contact.
+ROWS_PER_CONTACT = 4
+
+
+def object_boxes(hulls: list[trimesh.Trimesh]) -> list[tuple[NDArray[np.float64], NDArray[np.float64],
+                                                               NDArray[np.float64]]]:
+    """``(pos (3,), quat w,x,y,z (4,), half sizes (3,))`` in the object frame: each hull's oriented
+    bounding box."""
+    out = []
+    for hull in hulls:
+        box = hull.bounding_box_oriented.primitive
+        T = np.asarray(box.transform, dtype=float)
+        R = T[:3, :3]
+        if np.linalg.det(R) < 0:
+            R = R @ np.diag([1.0, 1.0, -1.0])
+        out.append((T[:3, 3].copy(), mat_to_quat(R), 0.5 * np.asarray(box.extents, dtype=float)))
+    return out
+
+
+def _mixed(g1: mujoco.MjsGeom, g2: mujoco.MjsGeom) -> dict:
+    """Pair parameters as MuJoCo mixes them for a dynamic contact of ``g1`` and ``g2`` (equal solmix):
+    max condim and friction, mean solref and solimp."""
+    f = np.maximum(np.asarray(g1.friction), np.asarray(g2.friction))
+    return {"condim": max(int(g1.condim), int(g2.condim)),
+            "friction": [f[0], f[0], f[1], f[2], f[2]],
+            "solref": 0.5 * (np.asarray(g1.solref) + np.asarray(g2.solref)),
+            "solimp": 0.5 * (np.asarray(g1.solimp) + np.asarray(g2.solimp))}
+
+
+def size_hints(n_colliding_geoms: int, n_limited_dofs: int) -> tuple[int, int]:
+    """``(nconmax, njmax)`` for MuJoCo Warp: :data:`CONTACTS_PER_GEOM` contacts per colliding geom,
+    :data:`ROWS_PER_CONTACT` rows per contact plus one row per limited dof."""
+    nconmax = CONTACTS_PER_GEOM * n_colliding_geoms
+    return nconmax, ROWS_PER_CONTACT * nconmax + n_limited_dofs
+
+
+def write_mjx_scene(scene_xml: Path, out: Path, human: HumanBuild, joint_origins: dict[str, NDArray[np.float64]],
+                    hulls: list[trimesh.Trimesh]) -> Path:
+    """Write ``out`` from the bundle's ``scene_xml`` (see the module docstring). ``joint_origins``: each
+    human body's rest position (3,) m (body frames are world-aligned at rest); ``hulls``: the object's
+    convex hulls in the object frame."""
+    spec = mujoco.MjSpec.from_file(str(scene_xml))
+    spec.compiler.degree = False
+    for geom in spec.geoms:
+        geom.contype = 0
+        geom.conaffinity = 0
+    for ex in list(spec.excludes):
+        spec.delete(ex)
+    dropped_meshes = set()
+    collision_cls = spec.find_default("collision")
+    human_geoms = []
+    for body, shape in zip(joint_origins, human.primitives):
+        name = f"{body}_col"
+        old = spec.geom(name)
+        if old is not None:
+            if old.type == mujoco.mjtGeom.mjGEOM_MESH:
+                dropped_meshes.add(old.meshname)
+            spec.delete(old)
+        geom = add_collision_geom(spec.body(body), name, shape, joint_origins[body], collision_cls)
+        geom.contype = geom.conaffinity = 0
+        human_geoms.append(geom)
+    obj_body = spec.body(OBJECT_BODY)
+    obj_cls = spec.find_default("object_collision")
+    for g in [g for g in spec.geoms if g.name.startswith("object_hull_")]:
+        dropped_meshes.add(g.meshname)
+        spec.delete(g)
+    obj_geoms = []
+    for i, (pos, quat, half) in enumerate(object_boxes(hulls)):
+        geom = obj_body.add_geom(name=OBJECT_COLLIDER.format(i), default=obj_cls, type=mujoco.mjtGeom.mjGEOM_BOX,
+                                 pos=pos, quat=quat, size=half)
+        geom.contype = geom.conaffinity = 0
+        obj_geoms.append(geom)
+    for mesh in [m for m in spec.meshes if m.name in dropped_meshes]:
+        spec.delete(mesh)
+
+    floor = spec.geom(FLOOR)
+    excluded = set(human.excluded_pairs) | {(b, a) for a, b in human.excluded_pairs}
+    pairs = [(floor, g) for g in human_geoms + obj_geoms]
+    pairs += [(h, o) for o in obj_geoms for h in human_geoms]
+    pairs += [(a, b) for i, a in enumerate(human_geoms) for b in human_geoms[i + 1:]
+              if (a.name[:-4], b.name[:-4]) not in excluded]
+    for g1, g2 in pairs:
+        spec.add_pair(name=f"{g1.name}__{g2.name}", geomname1=g1.name, geomname2=g2.name, **_mixed(g1, g2))
+    n_limited = sum(1 for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_HINGE and j.range[1] > j.range[0])
+    spec.nconmax, spec.njmax = size_hints(1 + len(human_geoms) + len(obj_geoms), n_limited)
+    spec.modelname = MJX_MODEL_NAME
+    return write_spec(spec, out)
