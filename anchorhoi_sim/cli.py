@@ -213,7 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("build", help="avatar + object mesh -> MuJoCo MJCF scene bundle",
                        description="Build a MuJoCo scene bundle (scene.xml including human.xml and "
-                       "object.xml, assets/, an MJX-friendly scene_mjx.xml and a keyframe 'static').")
+                       "object.xml, assets/, scene_mjx.xml for MJX / MuJoCo Warp (primitive colliders, explicit "
+                       "pairs, size hints) and a keyframe 'static' whose ctrl holds its pose).")
     add_avatar_options(b)
     add_object_options(b, required=True)
     b.add_argument("--camera", metavar="CAM.json",

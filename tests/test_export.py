@@ -3,7 +3,6 @@ parameters reproduce the body poses, the MJCF keyframes load in MuJoCo, and bad 
 
 from __future__ import annotations
 
-import shutil
 
 import mujoco
 import numpy as np
@@ -149,15 +148,13 @@ def test_phc_pose_aa_reproduces_the_body_poses(run, tmp_path):
     assert np.all(aa[:, 22:] == 0)
 
 
-def test_mjcf_keyframes_load_with_the_scene(run_path, run, tmp_path):
-    scene = tmp_path / "scene"
-    shutil.copytree(run_path / "scene", scene)
-    export_run(run, "mjcf-keyframes", scene / "keyframes.xml")
-    wrapper = scene / "scene_motion.xml"
-    wrapper.write_text('<mujoco><include file="scene.xml"/><include file="keyframes.xml"/></mujoco>')
-    model = mujoco.MjModel.from_xml_path(str(wrapper))
+def test_mjcf_keyframes_are_a_model_file_that_loads_where_it_is_written(run, tmp_path):
+    out = tmp_path / "elsewhere" / "keyframes.xml"
+    out.parent.mkdir()
+    export_run(run, "mjcf-keyframes", out)
+    model = mujoco.MjModel.from_xml_path(str(out))                   # the scene's meshes found from there
     T = run.motion.num_frames
-    assert model.nkey == T + 1                                       # the scene's "static" key + one per frame
+    assert model.nkey == T and (model.nq, model.nu, model.nbody) == (run.model.nq, run.model.nu, run.model.nbody)
     k = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "frame_00005")
     np.testing.assert_allclose(model.key_qpos[k], run.motion.qpos[5], atol=TOL)
     data = mujoco.MjData(model)

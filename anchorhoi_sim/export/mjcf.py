@@ -41,10 +41,14 @@ def keyframes_xml(data: ExportData, scene_xml: Path, model: mujoco.MjModel, out_
     for key in list(spec.keys):
         spec.delete(key)
     scene_dir = scene_xml.parent
-    spec.meshdir = _relative_dir(scene_dir / spec.meshdir, out_dir)          # "" = the scene's directory
-    spec.texturedir = _relative_dir(scene_dir / spec.texturedir, out_dir)
     spec.modelname = MODEL_NAME
-    root = ET.fromstring(spec_xml(spec))
+    root = ET.fromstring(spec_xml(spec))            # written first: to_xml compiles against the scene's paths
+    compiler = root.find("compiler")
+    if compiler is None:
+        compiler = ET.Element("compiler")
+        root.insert(0, compiler)
+    compiler.set("meshdir", _relative_dir(scene_dir / spec.meshdir, out_dir))          # "" = the scene's directory
+    compiler.set("texturedir", _relative_dir(scene_dir / spec.texturedir, out_dir))
     for old in root.findall("keyframe"):
         root.remove(old)
     root.insert(0, ET.Comment(f" anchorhoi-sim motion keyframes: the run's scene with one key per frame; "

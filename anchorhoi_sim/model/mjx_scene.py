@@ -22,6 +22,7 @@ Inertials are explicit on every body, so the collider swap leaves masses unchang
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -31,7 +32,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.conventions import mat_to_quat
 from anchorhoi_sim.model.human import HumanBuild, add_collision_geom
-from anchorhoi_sim.model.mjcf_xml import write_spec
+from anchorhoi_sim.model.mjcf_xml import spec_xml
 from anchorhoi_sim.model.object import OBJECT_BODY
 
 if TYPE_CHECKING:
@@ -129,4 +130,10 @@ def write_mjx_scene(scene_xml: Path, out: Path, human: HumanBuild, joint_origins
     n_limited = sum(1 for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_HINGE and j.range[1] > j.range[0])
     spec.nconmax, spec.njmax = size_hints(1 + len(human_geoms) + len(obj_geoms), n_limited)
     spec.modelname = MJX_MODEL_NAME
-    return write_spec(spec, out)
+    root = ET.fromstring(spec_xml(spec))
+    for old in root.findall("keyframe"):               # MjSpec writes 6 digits: keep scene.xml's keys as written
+        root.remove(old)
+    root.extend(ET.parse(scene_xml).getroot().findall("keyframe"))
+    ET.indent(root, "  ")
+    out.write_text(ET.tostring(root, encoding="unicode") + "\n", encoding="utf-8")
+    return out

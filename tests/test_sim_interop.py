@@ -1,0 +1,232 @@
+"""What a robotics user loads works unmodified: keys that hold, attachable MJCF, GPU-simulator scenes.
+
+The run is the scripted ``sit`` scenario's ground truth (20 frames: seated, standing, seated again)
+saved as a run directory; scripting it solves the ground truth by IK, so the module is in the slow
+lane (about 30 s). The MJX / MuJoCo Warp tests need the ``gpu-sim`` extra (skipped without it): the
+``jax.jit(mjx.step)`` compile and MuJoCo Warp's first-run kernel compile take minutes on a CPU.
+"""
+
+from __future__ import annotations
+
+import resource
+import shutil
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from anchorhoi_sim.export import export_run, read_export
+from anchorhoi_sim.model.keyframes import actuator_targets, hold_drift
+from anchorhoi_sim.run_dir import open_run
+from runs import save_run
+
+pytestmark = pytest.mark.slow
+
+#: m: how far a seated key's pelvis and object may move in 2 s of simulation from the key.
+HOLD_TOL = 0.010
+
+
+@pytest.fixture(scope="module")
+def sit_run(tmp_path_factory, scenario) -> Path:
+    """``RUN/`` (scene + motion of the scripted sit) with ``RUN/exports/keyframes.xml``."""
+    sc = scenario("sit", 20)
+    run = tmp_path_factory.mktemp("interop") / "run"
+    shutil.copytree(sc.scene_dir, run / "scene")
+    save_run(run, sc.model, sc.qpos, sc.fps, sc.groups, sc.labels)
+    (run / "exports").mkdir()
+    export_run(open_run(run), "mjcf-keyframes", run / "exports" / "keyframes.xml")
+    return run
+
+
+def _seated_frames(labels: np.ndarray) -> list[int]:
+    """Frames seated throughout: every contact group engaged at the frame and at both neighbours."""
+    on = labels.all(axis=1)
+    return [t for t in range(1, len(on) - 1) if on[t - 1] and on[t] and on[t + 1]]
+
+
+def test_scene_static_key_carries_ctrl_and_holds(sit_run):
+    model = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene.xml"))
+    k = model.key("static").id
+    hinges = model.key_qpos[k][model.jnt_qposadr[model.actuator_trnid[:, 0]]]
+    assert np.abs(hinges).max() > 0.5                                   # a seated pose, not the rest pose
+    np.testing.assert_allclose(model.key_ctrl[k], np.clip(hinges, *model.actuator_ctrlrange.T), atol=1e-8)
+    drift = hold_drift(model, k, 2.0)
+    assert drift[model.body("pelvis").id] < HOLD_TOL and drift[model.body("object").id] < HOLD_TOL
+
+
+def test_exported_keyframes_load_from_another_directory_and_hold(sit_run, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    model = mujoco.MjModel.from_xml_path(str(sit_run / "exports" / "keyframes.xml"))
+    run = open_run(sit_run)
+    T = run.motion.num_frames
+    assert model.nkey == T and model.key(0).name == "frame_00000"
+    np.testing.assert_allclose(model.key_qpos, run.motion.qpos, atol=1e-12)
+    np.testing.assert_allclose(model.key_ctrl, actuator_targets(model, run.motion.qpos), atol=1e-12)
+    got = read_export("mjcf-keyframes", sit_run / "exports" / "keyframes.xml")
+    assert got["ctrl"].shape == (T, model.nu)
+    seated = _seated_frames(run.motion.contact_labels)
+    assert len(seated) >= 3
+    for t in seated:
+        drift = hold_drift(model, t, 2.0)
+        assert drift[model.body("pelvis").id] < HOLD_TOL, t
+        assert drift[model.body("object").id] < HOLD_TOL, t
+
+
+def test_keyframes_from_a_relative_run_path(sit_run, tmp_path, monkeypatch):
+    monkeypatch.chdir(sit_run.parent)
+    out = Path("run") / "exports" / "again.xml"
+    export_run(open_run("run"), "mjcf-keyframes", out)
+    monkeypatch.chdir(tmp_path)
+    model = mujoco.MjModel.from_xml_path(str(sit_run / "exports" / "again.xml"))
+    assert model.nmesh > 0 and model.nkey == open_run(sit_run).motion.num_frames
+
+
+def test_compose_rewrite_of_the_static_key_updates_ctrl(sit_run, tmp_path):
+    from anchorhoi_sim.compose import set_static_keyframe
+
+    scene = tmp_path / "scene"
+    shutil.copytree(sit_run / "scene", scene)
+    q = open_run(sit_run).motion.qpos[10]                               # a standing frame
+    set_static_keyframe(scene, q)
+    model = mujoco.MjModel.from_xml_path(str(scene / "scene.xml"))
+    np.testing.assert_allclose(model.key_ctrl[0], actuator_targets(model, q), atol=1e-8)
+
+
+def test_free_joints_are_freejoint_elements(sit_run):
+    for name in ("human.xml", "object.xml"):
+        text = (sit_run / "scene" / name).read_text()
+        assert "<freejoint" in text and 'type="free"' not in text and 'class="main"' not in text
+    scene = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene.xml"))
+    free = [j for j in range(scene.njnt) if scene.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+    for j in free:                                     # no hinge defaults leak into the free joints
+        a = scene.jnt_dofadr[j]
+        assert not scene.dof_damping[a:a + 6].any() and not scene.dof_armature[a:a + 6].any()
+
+
+def test_dm_control_attaches_two_humans_and_the_object(sit_run):
+    mjcf = pytest.importorskip("dm_control.mjcf")
+    from anchorhoi_sim.model.attach import attach_free
+
+    scene_dir = sit_run / "scene"
+    arena = mjcf.RootElement(model="arena")
+    arena.worldbody.add("geom", name="ground", type="plane", size=[5, 5, 0.1])
+    frames = [attach_free(arena, mjcf.from_path(str(scene_dir / "human.xml"))) for _ in range(2)]
+    attach_free(arena, mjcf.from_path(str(scene_dir / "object.xml")))
+    physics = mjcf.Physics.from_mjcf_model(arena)
+    m, d = physics.model.ptr, physics.data.ptr
+    scene = mujoco.MjModel.from_xml_path(str(scene_dir / "scene.xml"))
+    sd = mujoco.MjData(scene)
+    sd.qpos[:] = scene.key("static").qpos
+    mujoco.mj_kinematics(scene, sd)
+    # the scene's static pose, written into the attached humans' and object's joints, lands where the
+    # scene puts it (the second human 1 m to the side): the root pose is not shifted by attaching
+    names = [scene.joint(j).name for j in range(scene.njnt)]
+    for prefix, shift in (("human/", 0.0), ("human_1/", 1.0)):
+        for j, name in enumerate(names):
+            if name == "object_root":
+                continue
+            full = prefix if name == "root" else prefix + name
+            a, b = scene.jnt_qposadr[j], m.jnt_qposadr[m.joint(full).id]
+            n = 7 if scene.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE else 1
+            d.qpos[b:b + n] = sd.qpos[a:a + n]
+        d.qpos[m.jnt_qposadr[m.joint(prefix).id] + 1] += shift
+    o = m.jnt_qposadr[m.joint("object/").id]
+    d.qpos[o:o + 7] = sd.qpos[scene.jnt_qposadr[scene.joint("object_root").id]:][:7]
+    mujoco.mj_kinematics(m, d)
+    for b in range(1, scene.nbody):
+        name = scene.body(b).name
+        if name == "object":
+            np.testing.assert_allclose(d.xpos[m.body("object/object").id], sd.xpos[b], atol=1e-9)
+            continue
+        np.testing.assert_allclose(d.xpos[m.body(f"human/{name}").id], sd.xpos[b], atol=1e-9)
+        np.testing.assert_allclose(d.xpos[m.body(f"human_1/{name}").id] - [0, 1.0, 0], sd.xpos[b], atol=1e-9)
+    assert [f.freejoint is not None for f in frames] == [True, True]
+    physics.step(nstep=100)
+    assert np.all(np.isfinite(d.qpos))
+
+
+def test_mjspec_attaches_two_humans_and_the_object(sit_run):
+    scene_dir = sit_run / "scene"
+    arena = mujoco.MjSpec()
+    arena.worldbody.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.1])
+    for prefix, y in (("a_", 0.0), ("b_", 1.0)):
+        arena.attach(mujoco.MjSpec.from_file(str(scene_dir / "human.xml")), prefix=prefix,
+                     frame=arena.worldbody.add_frame(pos=[0, y, 0]))
+    arena.attach(mujoco.MjSpec.from_file(str(scene_dir / "object.xml")), prefix="o_",
+                 frame=arena.worldbody.add_frame())
+    m = arena.compile()
+    scene = mujoco.MjModel.from_xml_path(str(scene_dir / "scene.xml"))
+    # qpos0 of each root is the file's own root pose (plus the frame's offset)
+    np.testing.assert_allclose(m.qpos0[m.joint("a_root").qposadr[0]:][:7], scene.qpos0[:7], atol=1e-12)
+    b = m.joint("b_root").qposadr[0]
+    np.testing.assert_allclose(m.qpos0[b:b + 7], scene.qpos0[:7] + [0, 1.0, 0, 0, 0, 0, 0], atol=1e-12)
+    d = mujoco.MjData(m)
+    mujoco.mj_step(m, d, 100)
+    assert np.all(np.isfinite(d.qpos))
+
+
+def test_mjx_scene_collides_through_primitive_pairs(sit_run):
+    model = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene_mjx.xml"))
+    assert not model.geom_contype.any() and not model.geom_conaffinity.any()
+    colliding = sorted(set(model.pair_geom1) | set(model.pair_geom2))
+    primitive = {mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE,
+                 mujoco.mjtGeom.mjGEOM_BOX}
+    assert all(mujoco.mjtGeom(int(model.geom_type[g])) in primitive for g in colliding)
+    n_human = sum(1 for g in colliding if model.geom(g).name.endswith("_col"))
+    n_object = len(colliding) - n_human - 1
+    assert n_human == 22 and 1 <= n_object <= 16
+    assert model.npair <= n_human + n_object + n_human * n_object + n_human * (n_human - 1) // 2
+    assert model.nconmax >= 4 * len(colliding) and model.njmax >= 4 * model.nconmax
+    scene = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene.xml"))
+    np.testing.assert_allclose(model.body_mass, scene.body_mass)              # colliders only changed
+    np.testing.assert_allclose(model.key("static").ctrl, scene.key("static").ctrl)
+    # the primitives sit inside the skin, so the seated human settles onto them, by centimetres at most
+    drift = hold_drift(model, model.key("static").id, 1.0)
+    assert drift[model.body("pelvis").id] < 0.03 and drift[model.body("object").id] < HOLD_TOL
+
+
+def _c_rollout(model: mujoco.MjModel, steps: int) -> np.ndarray:
+    d = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, d, model.key("static").id)
+    out = []
+    for _ in range(steps):
+        mujoco.mj_step(model, d)
+        out.append(d.qpos.copy())
+    return np.array(out)
+
+
+def test_mjx_jit_step_matches_c_mujoco(sit_run):
+    jax = pytest.importorskip("jax")
+    mjx = pytest.importorskip("mujoco.mjx")
+    model = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene_mjx.xml"))
+    d = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, d, model.key("static").id)
+    mx, dx = mjx.put_model(model), mjx.put_data(model, d)
+    step = jax.jit(mjx.step)
+    got = []
+    for _ in range(100):
+        dx = step(mx, dx)
+        got.append(np.asarray(dx.qpos))
+    assert np.abs(np.array(got) - _c_rollout(model, 100)).max() < 1e-4
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss < 8 * 1024 ** 2        # KiB: under 8 GB peak
+
+
+def test_mujoco_warp_runs_100_steps_without_overflow(sit_run):
+    wp = pytest.importorskip("warp")
+    mjw = pytest.importorskip("mujoco_warp")
+    model = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene_mjx.xml"))
+    d = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, d, model.key("static").id)
+    mujoco.mj_forward(model, d)
+    overflow = (mjw.OverflowType.NEFC | mjw.OverflowType.NJMAX_NNZ | mjw.OverflowType.BROADPHASE
+                | mjw.OverflowType.NARROWPHASE | mjw.OverflowType.CCD)
+    with wp.ScopedDevice("cpu"):
+        mw = mjw.put_model(model)
+        dw = mjw.put_data(model, d, nconmax=model.nconmax, njmax=model.njmax)   # the scene's <size> hints
+        qpos = []
+        for _ in range(100):
+            mjw.step(mw, dw)
+            assert not int(dw.overflow.numpy()[0]) & int(overflow)
+            qpos.append(dw.qpos.numpy()[0].copy())
+    assert np.abs(np.array(qpos) - _c_rollout(model, 100)).max() < 1e-4
