@@ -14,7 +14,9 @@ Prints one table:
   ``MjSpec.attach``; the largest body-position difference from ``scene.xml`` for the same static pose
   (the root pose shift), and whether 1 s of stepping stays finite;
 * MJX (needs the ``gpu-sim`` extra): ``jax.jit(mjx.step)`` compile time, the process's peak RSS and
-  the largest qpos difference from C MuJoCo over 100 steps from the static key;
+  the largest qpos difference from C MuJoCo over 100 steps, from a standing frame and from the
+  seated static key (where the human drops onto the primitives and MJX's capsule-box contacts differ
+  from C's);
 * MuJoCo Warp (``gpu-sim``, CPU device): 100 steps with the scene's ``<size>`` hints and with
   MuJoCo Warp's default sizes: overflow flags, peak contacts / constraint rows, qpos difference.
 """
@@ -137,9 +139,30 @@ def attach(run_dir: Path) -> None:
     row("  root pose shift after attaching (m)", f"{shift:.1e}", "")
 
 
-def _c_rollout(model: mujoco.MjModel) -> np.ndarray:
+def start_states(run_dir: Path, model: mujoco.MjModel) -> list[tuple[str, mujoco.MjData]]:
+    """The comparison's start states: a standing frame of the motion (both feet down, no seat contact;
+    qvel 0, ctrl = its hinge angles) and the scene's seated ``static`` key."""
+    from anchorhoi_sim.model.keyframes import actuator_targets
+
+    run = open_run(run_dir)
+    off = ~run.motion.contact_labels.any(axis=1)
+    standing = [t for t in range(1, len(off) - 1) if off[t - 1] and off[t] and off[t + 1]]
+    out = []
+    if standing:
+        t = standing[len(standing) // 2]
+        d = mujoco.MjData(model)
+        d.qpos[:] = run.motion.qpos[t]
+        d.ctrl[:] = actuator_targets(model, d.qpos)
+        out.append((f"standing frame {t}", d))
     d = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, d, model.key("static").id)
+    out.append(("seated key 'static'", d))
+    return out
+
+
+def _c_rollout(model: mujoco.MjModel, start: mujoco.MjData) -> np.ndarray:
+    d = mujoco.MjData(model)
+    d.qpos[:], d.qvel[:], d.ctrl[:] = start.qpos, start.qvel, start.ctrl
     out = []
     for _ in range(STEPS):
         mujoco.mj_step(model, d)
@@ -147,34 +170,37 @@ def _c_rollout(model: mujoco.MjModel) -> np.ndarray:
     return np.array(out)
 
 
-def mjx_numbers(run_dir: Path) -> None:
+def mjx_numbers(run_dir: Path, float64: bool) -> None:
     try:
         import jax
         from mujoco import mjx
     except ImportError:
         row("MJX", "not installed", 'pip install -e ".[gpu-sim]"')
         return
+    if float64:
+        jax.config.update("jax_enable_x64", True)
     model = mujoco.MjModel.from_xml_path(str(run_dir / "scene" / "scene_mjx.xml"))
     row("scene_mjx.xml", f"{model.npair} pairs, nconmax {model.nconmax}, njmax {model.njmax}",
         "primitive colliders only")
-    d = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, d, model.key("static").id)
-    mx, dx = mjx.put_model(model), mjx.put_data(model, d)
+    mx = mjx.put_model(model)
+    states = start_states(run_dir, model)
     t0 = time.perf_counter()
-    step = jax.jit(mjx.step).lower(mx, dx).compile()
-    compile_s = time.perf_counter() - t0
-    got = []
-    t0 = time.perf_counter()
-    for _ in range(STEPS):
-        dx = step(mx, dx)
-        got.append(np.asarray(dx.qpos))
-    run_s = time.perf_counter() - t0
-    err = np.abs(np.array(got) - _c_rollout(model)).max()
+    step = jax.jit(mjx.step).lower(mx, mjx.put_data(model, states[0][1])).compile()
+    row("MJX jax.jit(mjx.step) compile (s)", f"{time.perf_counter() - t0:.0f}",
+        f"jax {jax.__version__}, CPU, {'float64' if float64 else 'float32'}")
+    for label, start in states:
+        dx = mjx.put_data(model, start)
+        got = []
+        t0 = time.perf_counter()
+        for _ in range(STEPS):
+            dx = step(mx, dx)
+            got.append(np.asarray(dx.qpos))
+        run_s = time.perf_counter() - t0
+        err = np.abs(np.array(got) - _c_rollout(model, start)).max()
+        row(f"MJX vs C MuJoCo from the {label}", f"{err:.1e}",
+            f"max |qpos| diff over {STEPS} steps (limit 1e-4); {run_s:.1f} s")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
-    row("MJX jax.jit(mjx.step) compile (s)", f"{compile_s:.0f}", f"jax {jax.__version__}, CPU, float32")
-    row("MJX 100 steps (s)", f"{run_s:.1f}", "")
     row("MJX peak RSS of this process (GB)", f"{peak:.2f}", "limit 8")
-    row("MJX vs C MuJoCo, max |qpos| diff over 100 steps", f"{err:.1e}", "limit 1e-4")
 
 
 def warp_numbers(run_dir: Path) -> None:
@@ -186,7 +212,9 @@ def warp_numbers(run_dir: Path) -> None:
         return
     wp.config.quiet = True
     model = mujoco.MjModel.from_xml_path(str(run_dir / "scene" / "scene_mjx.xml"))
-    ref = _c_rollout(model)
+    d = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, d, model.key("static").id)
+    ref = _c_rollout(model, d)
     for label, sizes in (("<size> hints", {"nconmax": model.nconmax, "njmax": model.njmax}), ("default sizes", {})):
         d = mujoco.MjData(model)
         mujoco.mj_resetDataKeyframe(model, d, model.key("static").id)
@@ -202,7 +230,7 @@ def warp_numbers(run_dir: Path) -> None:
                 qpos.append(dw.qpos.numpy()[0].copy())
         err = np.abs(np.array(qpos) - ref).max()
         over = str(mjw.OverflowType(flags)) if flags else "none"
-        row(f"MuJoCo Warp, {label}", f"overflow {over}", f"peak contacts {ncon}, rows {nefc}; "
+        row(f"MuJoCo Warp, {label}", f"overflow {over}", f"seated key: peak contacts {ncon}, rows {nefc}; "
             f"max |qpos - C| {err:.1e} over {STEPS} steps")
 
 
@@ -211,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("run", nargs="?", default="anchorhoi_demo", help="run directory (default ./anchorhoi_demo)")
     ap.add_argument("--no-mjx", action="store_true", help="leave out the MJX numbers")
     ap.add_argument("--no-warp", action="store_true", help="leave out the MuJoCo Warp numbers")
+    ap.add_argument("--float64", action="store_true", help="MJX in float64 (jax_enable_x64; default JAX's float32)")
     args = ap.parse_args(argv)
     run_dir = Path(args.run).absolute()
     if not (run_dir / "exports" / "keyframes.xml").is_file():
@@ -220,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     keys(run_dir)
     attach(run_dir)
     if not args.no_mjx:
-        mjx_numbers(run_dir)
+        mjx_numbers(run_dir, args.float64)
     if not args.no_warp:
         warp_numbers(run_dir)
     return 0
