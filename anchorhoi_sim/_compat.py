@@ -41,23 +41,98 @@ def import_pytetwild() -> ModuleType:
 _MISSING = object()
 
 
-def tetrahedralize(vertices, faces, **options):
-    """``pytetwild.tetrahedralize`` run in a throw-away working directory.
+class TetwildTimeout(Exception):
+    """pytetwild did not finish within its time budget (the process was stopped)."""
 
-    fTetWild writes ``__tracked_surface.stl`` into the current directory; a user's directory must not
-    collect our scratch files. Returns ``(tet_vertices (N, 3), tets (M, 4))``.
+
+#: Prefix of the scratch directories fTetWild runs in (under the system temp directory).
+SCRATCH_PREFIX = "anchorhoi_tetwild-"
+
+
+def _clean_stale_scratch(tmp: str) -> None:
+    """Remove scratch directories left by processes that no longer run (killed with SIGKILL)."""
+    import os
+    import re
+    import shutil
+
+    try:
+        names = os.listdir(tmp)
+    except OSError:
+        return
+    for name in names:
+        m = re.fullmatch(rf"{SCRATCH_PREFIX}(\d+)-[0-9a-z_]+", name)
+        if not m or int(m.group(1)) == os.getpid():
+            continue
+        try:
+            os.kill(int(m.group(1)), 0)
+        except ProcessLookupError:
+            shutil.rmtree(os.path.join(tmp, name), ignore_errors=True)
+        except OSError:
+            pass
+
+
+def tetrahedralize(vertices, faces, *, budget_s: float | None = None, progress=None, **options):
+    """``pytetwild.tetrahedralize`` in a child process whose working directory is a scratch directory.
+
+    fTetWild writes ``__tracked_surface.stl`` into the current directory: a user's directory must not
+    collect our scratch files, and changing this process's directory would change what relative paths
+    mean. The child is stopped after ``budget_s`` seconds (:class:`TetwildTimeout`); the scratch
+    directory (``$TMPDIR/anchorhoi_tetwild-PID-*``) is removed on every exit path, and ones left by
+    killed processes are removed by the next call. ``progress(elapsed_s)`` is called about once a second.
+    Returns ``(tet_vertices (N, 3), tets (M, 4))``.
     """
     import os
+    import subprocess
+    import sys
     import tempfile
+    import time
 
-    pytetwild = import_pytetwild()
-    here = os.getcwd()
-    with tempfile.TemporaryDirectory(prefix="anchorhoi_tetwild-") as scratch:
-        os.chdir(scratch)
+    import numpy as np
+
+    tmp = tempfile.gettempdir()
+    _clean_stale_scratch(tmp)
+    with tempfile.TemporaryDirectory(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-", dir=tmp) as scratch:
+        np.savez(os.path.join(scratch, "input.npz"), vertices=np.asarray(vertices, dtype=np.float64),
+                 faces=np.asarray(faces, dtype=np.int32))
+        with open(os.path.join(scratch, "options.json"), "w", encoding="utf-8") as fh:
+            import json
+
+            json.dump(options, fh)
+        child = subprocess.Popen([sys.executable, "-c", _CHILD], cwd=scratch, stdin=subprocess.DEVNULL,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        start = time.monotonic()
         try:
-            return pytetwild.tetrahedralize(vertices, faces, **options)
+            while True:
+                try:
+                    _, err = child.communicate(timeout=1.0)
+                    break
+                except subprocess.TimeoutExpired:
+                    elapsed = time.monotonic() - start
+                    if progress is not None:
+                        progress(elapsed)
+                    if budget_s is not None and elapsed > budget_s:
+                        raise TetwildTimeout(f"stopped after {elapsed:.0f} s") from None
         finally:
-            os.chdir(here)
+            if child.poll() is None:
+                child.kill()
+                child.wait()
+        if child.returncode != 0:
+            last = (err or b"").decode("utf-8", "replace").strip().splitlines()[-1:] or [f"exit {child.returncode}"]
+            raise RuntimeError(f"pytetwild failed: {last[0]}")
+        with np.load(os.path.join(scratch, "output.npz"), allow_pickle=False) as out:
+            return np.array(out["points"]), np.array(out["tets"])
+
+
+_CHILD = """
+import json, numpy as np
+from anchorhoi_sim._compat import import_pytetwild
+with np.load("input.npz", allow_pickle=False) as z:
+    v, f = z["vertices"], z["faces"]
+with open("options.json", encoding="utf-8") as fh:
+    options = json.load(fh)
+points, tets = import_pytetwild().tetrahedralize(v, f, **options)
+np.savez("output.npz", points=np.asarray(points, dtype=np.float64), tets=np.asarray(tets, dtype=np.int64))
+"""
 
 
 def choose_gl_backend() -> str | None:

@@ -142,13 +142,25 @@ def make_avatar(args: argparse.Namespace):
     if args.skeleton and args.bone_lengths:
         raise InputError("--skeleton", "give either --skeleton or --bone-lengths, not both")
     if args.skeleton:
-        return mannequin(skeleton=_skeleton_from_file(args.skeleton))
+        return naming_file(args.skeleton, mannequin, skeleton=_skeleton_from_file(args.skeleton))
     if args.bone_lengths:
         data = read_json_file(args.bone_lengths, "bone lengths")
-        if not isinstance(data, dict) or not all(isinstance(v, (int, float)) for v in data.values()):
-            raise InputError(args.bone_lengths, "expected {joint name: length in metres}")
-        return mannequin(bone_lengths=data)
+        if not isinstance(data, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                 for v in data.values()):
+            raise InputError(args.bone_lengths, "expected {joint name: length in metres} (numbers, not true/false)")
+        return naming_file(args.bone_lengths, mannequin, bone_lengths=data)
     return mannequin(height=params.get("height", 1.75))
+
+
+def naming_file(path: str, fn: Callable, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with any :class:`InputError` it raises about the data read from ``path``
+    re-raised naming ``path`` (errors always name the file)."""
+    try:
+        return fn(*args, **kwargs)
+    except InputError as err:
+        if err.source == str(path):
+            raise
+        raise InputError(path, f"{err.source}: {err.problem}") from None
 
 
 def add_object_options(p: argparse.ArgumentParser, required: bool) -> None:
@@ -161,9 +173,10 @@ def add_object_options(p: argparse.ArgumentParser, required: bool) -> None:
     m.add_argument("--object-density", type=_positive_float, metavar="KG_M3",
                    help="object density in kg/m^3 (default 500)")
     m.add_argument("--mass", type=_positive_float, metavar="KG", help="object mass in kg")
-    g.add_argument("--max-hulls", type=int, default=16, help="cap on convex hulls for collision (default 16)")
-    g.add_argument("--max-hull-vertices", type=int, default=64,
-                   help="cap on vertices per convex hull (default 64)")
+    g.add_argument("--max-hulls", type=bounded(int, 1, 256), default=16,
+                   help="cap on convex hulls for collision (1-256, default 16)")
+    g.add_argument("--max-hull-vertices", type=bounded(int, 4, 1024), default=64,
+                   help="cap on vertices per convex hull (4-1024, default 64)")
 
 
 def make_object(args: argparse.Namespace, path: str | None = None, progress: bool = True):
@@ -179,7 +192,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     from anchorhoi_sim.api import build_scene
     from anchorhoi_sim.outputs import check_writable_target
 
-    check_writable_target(Path(args.out).absolute(), args.overwrite)  # refuse before any work
+    check_writable_target(Path(args.out), args.overwrite, kind="scene")  # refuse before any work
     camera = None
     if args.camera:
         from anchorhoi_sim.keypoints.camera import read_camera

@@ -9,13 +9,12 @@ parameters, and writes a new scene directory whose ``static`` keyframe is the re
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 from anchorhoi_sim.cli import bounded
-from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.errors import InputError, read_json_file
 
 _DEFAULT_AVATAR = ("mannequin", {})
 
@@ -62,10 +61,10 @@ def _scene_avatar(scene_dir: Path, args: argparse.Namespace):
         return make_avatar(args)
     manifest_path = scene_dir / "anchorhoi_sim.json"
     try:
-        manifest = json.loads(manifest_path.read_text())
+        manifest = read_json_file(manifest_path, "scene manifest")
         info = manifest["avatar"]
         kind = info["name"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (InputError, KeyError, TypeError):
         raise InputError(manifest_path, "cannot tell which avatar built this scene; pass the avatar options "
                                         "(--avatar/--skeleton/--bone-lengths/--smplx-model) it was built with") from None
     if kind == "mannequin":
@@ -88,13 +87,10 @@ def cmd_contacts(args: argparse.Namespace) -> int:
     from anchorhoi_sim.contacts import (check_avatar_matches, extract_contacts, load_scene_model,
                                         max_contact_distance, scene_object_mesh, write_contacts)
 
-    out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise InputError(out, "already exists; pass --overwrite to replace it")
-    if out.is_dir():
-        raise InputError(out, "is a directory; give a file name such as contacts.json")
-    if not out.absolute().parent.is_dir():
-        raise InputError(out, f"parent directory {out.absolute().parent} does not exist")
+    from anchorhoi_sim.contacts import CONTACTS_KIND
+    from anchorhoi_sim.outputs import check_output_file
+
+    out = check_output_file(args.out, args.overwrite, (), kind=CONTACTS_KIND)
     if args.interaction is None and not args.regions:
         raise InputError("--interaction", "give --interaction VERB or --regions R1,R2")
     scene = Path(args.scene)
@@ -139,14 +135,14 @@ def _sequence_contacts(args: argparse.Namespace, model, avatar, mesh, options: d
     """Pairs over the whole sequence (:mod:`anchorhoi_sim.engagement`) from the keypoints, camera and masks."""
     from anchorhoi_sim.engagement import contact_free_motion, sequence_contacts
     from anchorhoi_sim.keypoints.camera import read_camera
-    from anchorhoi_sim.keypoints.openpose import read_openpose_dir
+    from anchorhoi_sim.keypoints.openpose import read_openpose_dir, require_keypoints
     from anchorhoi_sim.track.silhouette import read_object_masks
 
     if not args.camera:
         raise InputError("--keypoints", "needs --camera (the camera the keypoints were seen by)")
     cam = read_camera(args.camera)
-    seq = read_openpose_dir(args.keypoints, width=cam.width, height=cam.height)
-    masks = read_object_masks(args.object_masks, len(seq.xy), cam) if args.object_masks else None
+    seq = require_keypoints(read_openpose_dir(args.keypoints, width=cam.width, height=cam.height), args.keypoints)
+    masks = read_object_masks(args.object_masks, len(seq.xy), cam, seq.first_number) if args.object_masks else None
     if not 0 <= args.static_frame < len(seq.xy):
         raise InputError("--static-frame", f"must be a frame of the keypoints (0..{len(seq.xy) - 1}), "
                                            f"got {args.static_frame}")
@@ -162,7 +158,7 @@ def cmd_compose(args: argparse.Namespace) -> int:
     from anchorhoi_sim.cli import make_avatar, make_object
     from anchorhoi_sim.outputs import check_writable_target
 
-    check_writable_target(Path(args.out).absolute(), args.overwrite)
+    check_writable_target(args.out, args.overwrite, kind="scene")
     camera = None
     if args.camera:
         from anchorhoi_sim.keypoints.camera import read_camera
@@ -201,8 +197,14 @@ def cmd_compose(args: argparse.Namespace) -> int:
                 print(f"warning: {path}: {w}")
         avatar = make_avatar(args)
         asset = make_object(args)
-        result = C.compose_from_views(views, cams, asset, avatar=avatar, fit_scale=not args.no_fit_scale,
-                                      object_pose=object_pose, contacts=contacts, frame=args.frame, progress=True)
+        try:
+            result = C.compose_from_views(views, cams, asset, avatar=avatar, fit_scale=not args.no_fit_scale,
+                                          object_pose=object_pose, contacts=contacts, frame=args.frame, progress=True)
+        except InputError as err:        # "view i: ..." names the keypoint directory given for view i
+            named = {f"view {i}": v for i, v in enumerate(args.views)}
+            if err.source not in named:
+                raise
+            raise InputError(named[err.source], err.problem) from None
         if camera is None:
             from dataclasses import replace
 
@@ -248,7 +250,7 @@ def register(sub) -> None:
     """Add the ``contacts`` and ``compose`` sub-commands to ``sub`` (an argparse subparsers object)."""
     from anchorhoi_sim.cli import add_avatar_options, add_object_options
     from anchorhoi_sim.contacts import (DEFAULT_NUM_OBJECT_POINTS, DEFAULT_SIGMA, DEFAULT_TAU_D, DEFAULT_TAU_N,
-                                        load_contact_table)
+                                        MAX_NUM_OBJECT_POINTS, load_contact_table)
 
     table = load_contact_table()
     verbs = ", ".join(f"{k} -> {'+'.join(v)}" for k, v in table["interactions"].items())
@@ -263,8 +265,9 @@ def register(sub) -> None:
                    help=f"interaction verb choosing the human regions: {verbs}")
     c.add_argument("--regions", type=_regions, metavar="R1,R2",
                    help=f"explicit human regions instead of (or overriding) the verb's: {', '.join(table['regions'])}")
-    c.add_argument("--num-object-points", type=_count, default=DEFAULT_NUM_OBJECT_POINTS, metavar="N",
-                   help=f"farthest-point samples on the object surface (default {DEFAULT_NUM_OBJECT_POINTS})")
+    c.add_argument("--num-object-points", type=bounded(int, 1, MAX_NUM_OBJECT_POINTS), default=DEFAULT_NUM_OBJECT_POINTS,
+                   metavar="N", help=f"farthest-point samples on the object surface (1-{MAX_NUM_OBJECT_POINTS}, "
+                                     f"default {DEFAULT_NUM_OBJECT_POINTS})")
     c.add_argument("--seed", type=_nonneg_int, default=0,
                    help="seed of the dense surface sampling; the same seed gives an identical file (default 0)")
     c.add_argument("--sigma", type=_positive, default=DEFAULT_SIGMA, metavar="M",

@@ -26,10 +26,12 @@ def cmd_check(args: argparse.Namespace) -> int:
     from anchorhoi_sim.physics import load_thresholds, write_report
     from anchorhoi_sim.physics.checks import run_checks
     from anchorhoi_sim.physics.report import summary_table
-    from anchorhoi_sim.run_dir import REPLAY_VIDEO, open_run
+    from anchorhoi_sim.run_dir import REPLAY_VIDEO, REPORT_HTML, REPORT_JSON, check_run_file, open_run
 
     thresholds = load_thresholds(args.config)
     run = open_run(args.run)
+    for name in (REPORT_JSON, REPORT_HTML) + ((REPLAY_VIDEO,) if args.video else ()):
+        check_run_file(run.path / name)           # before any work
     report = run_checks(run, thresholds, progress=True)
     if args.video:
         from anchorhoi_sim.viewer.replay import render_video

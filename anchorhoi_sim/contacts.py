@@ -52,7 +52,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +69,10 @@ FORMAT = "anchorhoi_sim.contacts"
 VERSION = 1
 
 DEFAULT_NUM_OBJECT_POINTS = 512
+#: Largest |value| of a number in contacts.json (points in m, distances, thresholds).
+MAX_CONTACT_VALUE = 1e3
+#: Most object surface points sampled (``--num-object-points``): memory grows with their number.
+MAX_NUM_OBJECT_POINTS = 20_000
 #: Dense pool size per farthest-point sample (at least :data:`MIN_DENSE_SAMPLES` points).
 DENSE_FACTOR = 32
 MIN_DENSE_SAMPLES = 8192
@@ -284,9 +287,9 @@ def extract_contacts(model: mujoco.MjModel, qpos: ArrayLike, avatar: RiggedAvata
     """
     from anchorhoi_sim.model.human import contact_region_vertices
 
-    if not (sigma > 0 and 0 < tau_d < 1 and 0 < tau_n <= 2 and int(num_object_points) >= 1):
-        raise InputError("contacts", f"need sigma > 0, 0 < tau_d < 1, 0 < tau_n <= 2 and at least one object "
-                                     f"point (got sigma={sigma}, tau_d={tau_d}, tau_n={tau_n}, "
+    if not (sigma > 0 and 0 < tau_d < 1 and 0 < tau_n <= 2 and 1 <= int(num_object_points) <= MAX_NUM_OBJECT_POINTS):
+        raise InputError("contacts", f"need sigma > 0, 0 < tau_d < 1, 0 < tau_n <= 2 and "
+                                     f"1..{MAX_NUM_OBJECT_POINTS} object points (got sigma={sigma}, tau_d={tau_d}, tau_n={tau_n}, "
                                      f"N_o={num_object_points})")
     names = regions_for(interaction, regions)
     qpos = np.asarray(qpos, dtype=float)
@@ -432,29 +435,32 @@ def contacts_to_dict(cs: ContactSet) -> dict:
 def write_contacts(cs: ContactSet, path: str | os.PathLike[str], overwrite: bool = False) -> Path:
     """Write ``contacts.json`` atomically (temporary file + rename); refuse to replace an existing file
     unless ``overwrite``."""
-    out = Path(path).absolute()
-    if out.is_dir():
-        raise InputError(out, "is a directory; give a file name such as contacts.json")
-    if out.exists() and not overwrite:
-        raise InputError(out, "already exists; pass --overwrite to replace it")
-    if not out.parent.is_dir():
-        raise InputError(out, f"parent directory {out.parent} does not exist")
+    from anchorhoi_sim.outputs import check_output_file, staged_file
+
+    out = check_output_file(path, overwrite, (), kind=CONTACTS_KIND)
     text = json.dumps(contacts_to_dict(cs), indent=1, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.partial-", dir=out.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with staged_file(out, CONTACTS_KIND, overwrite) as tmp:
+        tmp.write_text(text, encoding="utf-8")
     return out
 
 
+#: ``kind`` recorded for contacts files (:mod:`anchorhoi_sim.outputs`).
+CONTACTS_KIND = "contacts"
+
+
 def _number(v: object, what: str, src: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise InputError(src, f"{what} must be a finite number, got {v!r}")
-    return float(v)
+    ok = not isinstance(v, bool) and isinstance(v, (int, float))
+    if ok:
+        try:
+            x = float(v)
+        except OverflowError:
+            ok = False
+        else:
+            ok = math.isfinite(x) and abs(x) <= MAX_CONTACT_VALUE
+    if not ok:
+        shown = "a huge integer" if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 10**30 else repr(v)[:40]
+        raise InputError(src, f"{what} must be a finite number of at most {MAX_CONTACT_VALUE:g}, got {shown}")
+    return x
 
 
 def _vector(v: object, what: str, src: str, unit: bool = False) -> NDArray[np.float64]:

@@ -15,9 +15,7 @@ commands.
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import tempfile
 import time
 from importlib import resources
 from pathlib import Path
@@ -60,17 +58,18 @@ def run_demo(out: str | Path, overwrite: bool = False, frames: int = DEMO_FRAMES
     from anchorhoi_sim.contacts import write_contacts
     from anchorhoi_sim.export import export_run
     from anchorhoi_sim.keypoints.camera import write_camera
-    from anchorhoi_sim.outputs import MANIFEST_NAME, check_writable_target
+    from anchorhoi_sim.outputs import (_target_state, check_writable_target, commit_directory, make_staging_dir,
+                                       read_manifest, refresh_manifest)
     from anchorhoi_sim.physics import check_run, write_report
     from anchorhoi_sim.run_dir import open_run
     from anchorhoi_sim.track.run import run_track
     from anchorhoi_sim.viewer import render_video
 
-    out = Path(out).absolute()
-    check_writable_target(out, overwrite)
+    out = check_writable_target(out, overwrite, kind="run")
     t_start = time.perf_counter()
     n = 7
-    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    prior = _target_state(out, "run", overwrite)
+    work = make_staging_dir(out)
     inputs = work / "inputs"
     try:
         t = _stage(1, n, f"scripting the '{DEMO_SCENARIO}' scenario: 1.75 m mannequin + bundled chair, "
@@ -121,17 +120,15 @@ def run_demo(out: str | Path, overwrite: bool = False, frames: int = DEMO_FRAMES
         print(f"      {time.perf_counter() - t:.1f} s")
 
         shutil.move(str(inputs), str(run / "inputs"))
-        manifest = json.loads((run / MANIFEST_NAME).read_text())
+        manifest = dict(read_manifest(run) or {})
         manifest.update(scene="scene/scene.xml", keypoints="inputs/keypoints", camera="inputs/camera.json",
                         contacts="inputs/contacts.json",      # where the inputs now are, inside the run
                         demo={"scenario": DEMO_SCENARIO, "frames": frames, "collision": DEMO_COLLISION,
                               "interaction": DEMO_INTERACTION, "static_hoi": "inputs/static_hoi.json",
                               "object": "inputs/object.obj", "compose": jsonable(comp.metrics),
                               "contact_pairs": len(contacts.pairs)})
-        (run / MANIFEST_NAME).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(run, out)
+        refresh_manifest(run, **{k: v for k, v in manifest.items() if k != "files"})
+        commit_directory(run, out, prior, "run")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -15,7 +15,6 @@ before anything is written.
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,9 @@ CONTACTS_FILE = "contacts.json"
 REPORT_JSON = "report.json"
 REPORT_HTML = "report.html"
 REPLAY_VIDEO = "replay.mp4"
+#: Largest plausible |position| (m) of a free joint in a motion, and |angle| (rad) of a hinge.
+MAX_POSITION_M = 1e3
+MAX_ANGLE_RAD = 100.0
 #: Largest accepted deviation of a qpos quaternion from unit length.
 QUAT_NORM_TOL = 1e-3
 
@@ -127,6 +129,20 @@ def check_consistent(model: mujoco.MjModel, motion: Motion, motion_file: Path, s
     missing = [b for b in motion.body_names if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) < 0]
     if missing:
         raise InputError(motion_file, f"body names not in the scene: {', '.join(missing[:5])}")
+    if not np.all(np.isfinite(motion.qpos)):
+        t = int(np.nonzero(~np.isfinite(motion.qpos).all(axis=1))[0][0])
+        raise InputError(motion_file, f"qpos is NaN or infinite at frame {t}")
+    for j in range(model.njnt):
+        a = int(model.jnt_qposadr[j])
+        kind = int(model.jnt_type[j])
+        cols, limit, what = ((slice(a, a + 3), MAX_POSITION_M, "m") if kind == mujoco.mjtJoint.mjJNT_FREE else
+                             (slice(a, a + 1), MAX_ANGLE_RAD, "rad") if kind == mujoco.mjtJoint.mjJNT_HINGE else
+                             (slice(a, a), 0.0, ""))
+        big = np.abs(motion.qpos[:, cols]).max(axis=1) if cols.stop > cols.start else np.zeros(0)
+        if big.size and big.max() > limit:
+            t = int(np.argmax(big))
+            raise InputError(motion_file, f"qpos of joint {model.joint(j).name!r} is {big[t]:.3g} {what} at frame {t}, "
+                                          f"beyond the plausible {limit:g} {what}")
     for j in range(model.njnt):
         if int(model.jnt_type[j]) in (mujoco.mjtJoint.mjJNT_FREE, mujoco.mjtJoint.mjJNT_BALL):
             a = model.jnt_qposadr[j] + (3 if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE else 0)
@@ -171,16 +187,31 @@ def dir_mode() -> int:
     return 0o777 & ~_umask()
 
 
-def write_atomic(path: Path, payload: bytes | str) -> None:
-    """Write ``payload`` to ``path`` through a temporary file in the same directory and a rename."""
+def check_run_file(path: Path) -> Path:
+    """Raise :class:`InputError` unless ``path`` (a file ``check``/``replay`` writes inside a run, e.g.
+    ``RUN/report.json``) can be written: absent or a regular file, in a writable directory."""
     path = Path(path)
+    if path.is_symlink() or (path.exists() and not path.is_file()):
+        raise InputError(path, "exists and is not a regular file; move it away so the run's file can be written")
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        raise InputError(path, f"directory {path.parent} is not writable")
+    return path
+
+
+def write_atomic(path: Path, payload: bytes | str) -> None:
+    """Write ``payload`` to ``path`` (a file of a run: report.json, ...) through a temporary file in the
+    same directory and a rename, and list it in the run's manifest (:mod:`anchorhoi_sim.outputs`)."""
+    from anchorhoi_sim.outputs import _stage_name, record_files
+
+    path = check_run_file(Path(path))
     data = payload.encode("utf-8") if isinstance(payload, str) else payload
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.partial-", dir=path.parent)
+    tmp = _stage_name(path, "partial")
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with open(tmp, "xb") as fh:
             fh.write(data)
         os.chmod(tmp, file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    record_files(path.parent, [path.name])

@@ -12,6 +12,7 @@ Use from tests as ``make_scripted_run(tmp_path / "run", hull_cache=hull_cache)``
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.conventions import mat_to_quat
 from anchorhoi_sim.model.joints import JOINT_SPECS, matrix_to_euler
 from anchorhoi_sim.motion import Motion, load_motion, motion_from_qpos, save_motion
-from anchorhoi_sim.outputs import MANIFEST_NAME
+from anchorhoi_sim.outputs import MANIFEST_NAME, list_files
 
 BOX_HALF = np.array([0.225, 0.16, 0.14])
 CONTACT_GROUPS = ("left_elbow", "right_elbow", "left_wrist", "right_wrist")
@@ -128,10 +129,11 @@ def make_scripted_run(run_dir: str | Path, *, hull_cache: Path | None = None, fr
     avatar = mannequin()
     asset = load_object(bundled_object("box"), mass=object_mass, cache_dir=hull_cache)
     write_scene(avatar, asset, run_dir / "scene")
-    (run_dir / MANIFEST_NAME).write_text('{"kind": "run", "writer": "tests/runs.py"}\n')
     model = mujoco.MjModel.from_xml_path(str(run_dir / "scene" / "scene.xml"))
     rest = build_human_spec(avatar).rest_qpos
     save_run(run_dir, model, scripted_qpos(model, rest, frames, gap), fps)
+    (run_dir / MANIFEST_NAME).write_text(json.dumps({"kind": "run", "writer": "anchorhoi-sim", "id": "tests-runs-py",
+                                                     "origin": "tests/runs.py", "files": list_files(run_dir)}) + "\n")
     return run_dir
 
 

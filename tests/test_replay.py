@@ -41,7 +41,8 @@ def test_video_has_every_frame_and_shows_the_human(run_path, tmp_path, capsys):
     # the arms rise: skin moves up in the image between the first and the last frame
     rows = [np.nonzero(((f[..., 2].astype(int) - f[..., 0]) > 40).any(axis=1))[0].min() for f in (frames[0], frames[-1])]
     assert rows[1] <= rows[0]
-    assert not list(tmp_path.glob(".replay*"))
+    assert not list(tmp_path.glob(".replay*partial*"))
+    assert (tmp_path / ".replay.mp4.anchorhoi_sim.json").is_file()   # our ownership record
 
 
 def test_existing_video_needs_overwrite_and_unknown_camera(run_path, tmp_path, capsys):

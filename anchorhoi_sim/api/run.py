@@ -123,10 +123,9 @@ class TrackResult:
 def _json_or_empty(path: Path) -> dict:
     if not path.is_file():
         return {}
-    try:
-        data = json.loads(path.read_text())
-    except ValueError:
-        raise InputError(path, "is not valid JSON") from None
+    from anchorhoi_sim.errors import read_json_file
+
+    data = read_json_file(path, path.name)
     return data if isinstance(data, dict) else {}
 
 
@@ -204,11 +203,13 @@ def track_motion(scene: Scene, keypoints: KeypointSequence | PathLike, camera: P
     if cs is not None and not isinstance(cs, ContactSet):
         raise InputError("contacts", f"expected a ContactSet or a contacts.json path, got {type(cs).__name__}")
     model = scene.compile()                      # the solver's own model
-    pairs = tracker_pairs(cs, model) if cs is not None else []
-    masks = read_object_masks(object_masks, len(seq.xy), cam) if object_masks else None
+    from anchorhoi_sim.track.run import cap_pairs
+
+    pairs, pair_notes = cap_pairs(tracker_pairs(cs, model) if cs is not None else [])
+    masks = read_object_masks(object_masks, len(seq.xy), cam, seq.first_number) if object_masks else None
     problem = build_problem(model, cam, seq.format, seq.xy, seq.conf, pairs, w, object_masks=masks)
     result = track(problem, iterations=int(iterations), progress=progress)
-    result.warnings[:0] = list(seq.warnings)
+    result.warnings[:0] = list(seq.warnings) + pair_notes
     motion = motion_from_qpos(model, result.qpos, float(fps), result.groups, result.labels)
     manifest = {"source": "anchorhoi_sim Python API", "weights": w.flat_weights(), "fps": float(fps),
                 "object_masks": str(object_masks) if object_masks else None}

@@ -386,7 +386,7 @@ def extract_contacts(scene: Scene | ComposedHOI, interaction: str | None = None,
     if cam is None:
         raise InputError("camera", "the scene has no camera; pass the camera the keypoints were seen by")
     seq = _keypoints(keypoints, cam)
-    masks = read_object_masks(object_masks, len(seq.xy), cam) if object_masks is not None else None
+    masks = read_object_masks(object_masks, len(seq.xy), cam, seq.first_number) if object_masks is not None else None
     free, grip = contact_free_motion(scene.model, cam, seq, masks, progress=False)
     return sequence_contacts(scene.model, free, scene.avatar, mesh, interaction=interaction, regions=regions,
                              grip=grip, **options)[0]

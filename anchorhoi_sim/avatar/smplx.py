@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..conventions import yup_to_zup
-from ..errors import InputError
+from ..errors import MAX_NPZ_UNCOMPRESSED, InputError, check_input_file
 from .rig import RiggedAvatar
 from .skeleton import NUM_BODY_JOINTS, SMPLX_JOINT_NAMES, SMPLX_PARENTS
 
@@ -198,6 +198,32 @@ _ALLOWED: dict[str, frozenset[str]] = {
     "collections": frozenset({"OrderedDict"}),
 }
 _SHIM_CACHE: dict[tuple[str, str], type] = {}
+#: Largest allocation (bytes) a pickle may ask for by size alone (``bytearray(N)``, ``_reconstruct`` of
+#: a huge empty array): a model's arrays arrive as data, so a 55-byte file cannot take gigabytes.
+MAX_PICKLE_ALLOCATION = 1 << 30
+
+
+def _sized(fn: Any, module: str, name: str) -> Any:
+    """``fn`` guarded against allocations requested by size: ``bytes(N)`` / ``bytearray(N)`` and
+    ``_reconstruct(cls, shape, dtype)`` over :data:`MAX_PICKLE_ALLOCATION` raise ``UnpicklingError``."""
+    if module == "builtins" and name in ("bytes", "bytearray"):
+        def sized_bytes(*args: Any, **kwargs: Any) -> Any:
+            if args and isinstance(args[0], int) and not isinstance(args[0], bool):
+                if args[0] > MAX_PICKLE_ALLOCATION or args[0] < 0:
+                    raise pickle.UnpicklingError(f"{name}({args[0]}) asks for too much memory")
+            return fn(*args, **kwargs)
+        return sized_bytes
+    if name == "_reconstruct":
+        def reconstruct(cls: Any, shape: Any, dtype: Any, *rest: Any) -> Any:
+            try:
+                n = int(np.prod(np.asarray(shape, dtype=np.float64)))
+            except (TypeError, ValueError, OverflowError):
+                raise pickle.UnpicklingError("array shape is not a tuple of sizes") from None
+            if n > MAX_PICKLE_ALLOCATION:
+                raise pickle.UnpicklingError(f"array of {n} elements asks for too much memory")
+            return fn(cls, shape, dtype, *rest)
+        return reconstruct
+    return fn
 
 
 def _shim(base: type, module: str, name: str) -> type:
@@ -219,7 +245,7 @@ class _RestrictedUnpickler(pickle.Unpickler):
         if name in _ALLOWED.get(module, ()):
             if module.startswith("numpy.core") and hasattr(np, "_core"):
                 module = "numpy._core" + module[len("numpy.core"):]  # numpy 2: no deprecation warning
-            return getattr(importlib.import_module(module), name)
+            return _sized(getattr(importlib.import_module(module), name), module, name)
         return _shim(_Inert, module, name)
 
 
@@ -253,6 +279,7 @@ def _read_raw(path: Path, src: str) -> dict[str, Any]:
         raise InputError(src, "no such SMPL-X model file")
     if path.is_dir():
         raise InputError(src, "is a directory; pass the model file itself, e.g. SMPLX_NEUTRAL.npz")
+    check_input_file(path, "SMPL-X model")
     try:
         with open(path, "rb") as fh:
             head = fh.read(4)
@@ -279,6 +306,13 @@ def _missing_key_problem(key: str, present: set[str]) -> str:
 
 
 def _read_npz(path: Path, src: str) -> dict[str, Any]:
+    try:
+        with zipfile.ZipFile(path) as zf:
+            total = sum(i.file_size for i in zf.infolist())
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as err:
+        raise InputError(src, f"cannot read as .npz (truncated or corrupt?): {err}") from None
+    if total > MAX_NPZ_UNCOMPRESSED:
+        raise InputError(src, f"its arrays would take {total >> 20} MB uncompressed, more than an SMPL-X model has")
     with open(path, "rb") as fh:  # our handle, so it is closed even when numpy gives up half-way
         try:
             archive = np.load(fh, allow_pickle=False)

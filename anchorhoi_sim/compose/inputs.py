@@ -31,13 +31,22 @@ class StaticHOI:
         return self.object_position, self.object_quat
 
 
-def _finite_vector(v: object, n: int, what: str, src: str) -> NDArray[np.float64]:
+#: Largest plausible |coordinate| (m) of a joint or object position in a static HOI.
+MAX_COORDINATE_M = 1e3
+
+
+def _finite_vector(v: object, n: int, what: str, src: str, bound: float = MAX_COORDINATE_M) -> NDArray[np.float64]:
     if not isinstance(v, (list, tuple)) or len(v) != n or not all(
             isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
         raise InputError(src, f"{what} must be a list of {n} numbers")
-    arr = np.asarray(v, dtype=float)
+    try:
+        arr = np.asarray(v, dtype=float)
+    except OverflowError:
+        raise InputError(src, f"{what} must be finite") from None
     if not np.all(np.isfinite(arr)):
         raise InputError(src, f"{what} must be finite")
+    if float(np.abs(arr).max()) > bound:
+        raise InputError(src, f"{what} {arr.tolist()} is implausible (|value| at most {bound:g})")
     return arr
 
 
@@ -142,9 +151,6 @@ def read_smplx_params(path: str | os.PathLike[str]) -> SMPLXParams:
         if not isinstance(data, dict):
             raise InputError(p, "expected a JSON object with global_orient, body_pose, transl")
         return smplx_params_from_arrays(data, str(p))
-    try:
-        with np.load(p, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(p, f"not a readable .npz ({' '.join(str(exc).split())})") from None
-    return smplx_params_from_arrays(arrays, str(p))
+    from anchorhoi_sim.errors import read_npz_file
+
+    return smplx_params_from_arrays(read_npz_file(p, "SMPL-X parameter"), str(p))

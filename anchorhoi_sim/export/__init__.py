@@ -21,7 +21,7 @@ from pathlib import Path
 
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.export import beyondmimic, gltf, intermimic, meshes, mjcf, npz, phc
-from anchorhoi_sim.export.common import ExportData, export_data
+from anchorhoi_sim.export.common import EXPORT_KIND, ExportData, export_data
 from anchorhoi_sim.outputs import check_output_file
 
 
@@ -52,10 +52,8 @@ def check_target(fmt: str, out: str | Path, overwrite: bool = False) -> Path:
     if not spec.suffixes:
         from anchorhoi_sim.outputs import check_writable_target
 
-        target = Path(out).absolute()
-        check_writable_target(target, overwrite)
-        return target
-    return check_output_file(out, overwrite, spec.suffixes)
+        return check_writable_target(out, overwrite, kind="export-obj")
+    return check_output_file(out, overwrite, spec.suffixes, kind=EXPORT_KIND)
 
 
 def export_run(run, fmt: str, out: str | Path, overwrite: bool = False, progress: bool = False) -> Path:

@@ -15,7 +15,6 @@ Frames and conventions:
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -119,17 +118,20 @@ def smplx_parameters(data: ExportData) -> dict[str, NDArray[np.float64]]:
 
 
 def write_file_atomic(path: Path, write) -> Path:
-    """Call ``write(tmp_path)`` on a temporary file beside ``path`` (same suffix), then rename it."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.partial-", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
+    """Call ``write(tmp_path)`` on a temporary file beside ``path`` (same suffix), then rename it into
+    place (:func:`~anchorhoi_sim.outputs.staged_file`: an existing ``path`` is replaced only if it is an
+    unchanged export of ours; :func:`~anchorhoi_sim.export.check_target` refused it before any work
+    unless ``--overwrite``)."""
+    from anchorhoi_sim.outputs import staged_file
+
+    with staged_file(path, kind=EXPORT_KIND, overwrite=True) as tmp:
+        write(tmp)
         os.chmod(tmp, file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return Path(path)
+
+
+#: ``kind`` recorded for single-file exports (:mod:`anchorhoi_sim.outputs`).
+EXPORT_KIND = "export"
 
 
 def text_array(values: list[str] | tuple[str, ...]) -> NDArray[np.str_]:

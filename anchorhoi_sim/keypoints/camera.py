@@ -188,6 +188,12 @@ class PinholeCamera:
 
 
 # -- validation -----------------------------------------------------------------------------------
+#: Plausibility bounds: focal length / skew (px), camera translation (m), distortion coefficients.
+MAX_FOCAL_PX = 1e6
+MAX_CAMERA_DISTANCE_M = 1e4
+MAX_DIST_COEFF = 1e4
+
+
 def validate(camera: PinholeCamera, source: str | PathLike[str] | None = None) -> None:
     """Check a camera's values; raise :class:`InputError` ``(source, problem)`` on the first problem.
 
@@ -195,7 +201,8 @@ def validate(camera: PinholeCamera, source: str | PathLike[str] | None = None) -
     ``K[0,1]`` may be any finite value, but MuJoCo cannot render it); principal point inside the
     image (``0 <= cx <= width``, ``0 <= cy <= height``); ``R`` orthonormal with ``det(R) = +1``
     within :data:`ROTATION_TOL`; ``0 < width, height <= MAX_IMAGE_SIZE``; ``len(dist)`` in
-    :data:`DIST_LENGTHS`.
+    :data:`DIST_LENGTHS`; plausible magnitudes (:data:`MAX_FOCAL_PX`, :data:`MAX_CAMERA_DISTANCE_M`,
+    :data:`MAX_DIST_COEFF`).
     """
     src = str(source) if source is not None else (camera.source or f"<camera {camera.name}>")
 
@@ -208,6 +215,13 @@ def validate(camera: PinholeCamera, source: str | PathLike[str] | None = None) -
     K = camera.K
     if not (K[0, 0] > 0 and K[1, 1] > 0):
         raise bad(f"camera K must have positive focal lengths, got fx={K[0, 0]!r}, fy={K[1, 1]!r}")
+    if max(K[0, 0], K[1, 1], abs(K[0, 1])) > MAX_FOCAL_PX:
+        raise bad(f"camera K focal lengths / skew must be at most {MAX_FOCAL_PX:g} px, got fx={K[0, 0]:.6g}, "
+                  f"fy={K[1, 1]:.6g}, skew={K[0, 1]:.6g}")
+    if float(np.abs(camera.t).max()) > MAX_CAMERA_DISTANCE_M:
+        raise bad(f"camera t must be within {MAX_CAMERA_DISTANCE_M:g} m, got {camera.t.tolist()}")
+    if camera.dist.size and float(np.abs(camera.dist).max()) > MAX_DIST_COEFF:
+        raise bad(f"camera dist coefficients must be within +-{MAX_DIST_COEFF:g}, got {camera.dist.tolist()}")
     if K[1, 0] != 0:
         raise bad(f"camera K[1][0] must be 0, got {K[1, 0]!r}")
     if not np.array_equal(K[2], [0.0, 0.0, 1.0]):
@@ -287,20 +301,10 @@ def _camera_from_dict(data: Any, src: str, name: str) -> PinholeCamera:
 
 def read_camera(path: str | PathLike[str], name: str = "anchor_cam") -> PinholeCamera:
     """Read and validate a ``camera.json``; every problem is an :class:`InputError` naming the file."""
-    p = Path(path)
+    from anchorhoi_sim.errors import MAX_JSON_BYTES, parse_json_text, read_bytes_file
+
     src = str(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(src, "camera file not found") from None
-    except IsADirectoryError:
-        raise InputError(src, "camera path is a directory, expected a JSON file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(src, f"cannot read camera file: {exc}") from None
-    try:
-        data = json.loads(text)
-    except (json.JSONDecodeError, RecursionError) as exc:
-        raise InputError(src, f"camera file is not valid JSON: {exc}") from None
+    data = parse_json_text(read_bytes_file(path, "camera", MAX_JSON_BYTES), src, "camera")
     return _camera_from_dict(data, src, name)
 
 

@@ -29,6 +29,12 @@ frame. Otherwise the tracked person counts as absent in that frame (zero confide
 a lone bystander or false detection cannot take over the track. ``person=i`` instead takes
 ``people[i]`` of every file (frames without it get zero confidence and a warning).
 
+Frame numbers: the frame of a file is the last number in its name before ``_keypoints.json``
+(OpenPose writes ``<video>_000000000012_keypoints.json``), counted from the smallest one; numbers
+with no file (gaps) are dropped frames (zero confidence, one warning line). Two files with the same
+number, or numbers spanning more than ``MAX_FRAMES`` frames, are fatal. When some file names carry no
+number the files are taken in natural order, one frame each.
+
 Missing keypoints have ``conf = 0`` and ``xy = 0`` (OpenPose's own convention).
 """
 
@@ -70,6 +76,7 @@ class KeypointSequence:
         conf: ``(T, K)`` float64 confidences in ``[0, 1]``; 0 = missing.
         frame_names: ``(T,)`` per-frame file stems (file name without ``_keypoints.json``).
         warnings: one line each about degraded input (empty frames, bad values, several people).
+        first_number: the frame number in the file names of frame 0 (object masks count from it).
     """
 
     format: str
@@ -78,6 +85,7 @@ class KeypointSequence:
     conf: NDArray[np.float64]
     frame_names: tuple[str, ...]
     warnings: list[str] = field(default_factory=list)
+    first_number: int = 0          # the frame number (in the file names) of frame 0
 
     def __post_init__(self) -> None:
         self.names = tuple(self.names)
@@ -118,20 +126,14 @@ def _stem(path: Path) -> str:
 
 
 def _load_json(path: Path) -> Any:
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise InputError(path, f"cannot read keypoint file: {exc.strerror or exc}") from None
+    from anchorhoi_sim.errors import MAX_JSON_BYTES, parse_json_text, read_bytes_file
+
+    raw = read_bytes_file(path, "keypoint", MAX_JSON_BYTES)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
         raise InputError(path, "keypoint file is not UTF-8 text (not an OpenPose JSON file)") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(path, f"keypoint file is not valid JSON (truncated or corrupt): {exc}") from None
-    except (RecursionError, ValueError) as exc:  # absurd nesting, huge int literals
-        raise InputError(path, f"keypoint file is not valid JSON: {type(exc).__name__}") from None
+    return parse_json_text(text, path, "keypoint")
 
 
 def _as_float(v: Any) -> float:
@@ -232,6 +234,47 @@ def _list_files(path: Path) -> list[Path]:
     return sorted(files, key=lambda p: _natural_key(p.name))
 
 
+#: Most frames a keypoint sequence may span (frame numbers, gaps included): 11 minutes at 30 fps.
+MAX_FRAMES = 20_000
+
+
+def frame_numbers(files: list[Path]) -> tuple[list[int], int, list[str], int]:
+    """``(frame index per file, number of frames, notes, first frame number)``: indices from the last number in each file
+    name, counted from the smallest (module docstring); natural order when a name has no number."""
+    nums = []
+    for f in files:
+        found = re.findall(r"\d+", _stem(f))
+        if not found:
+            return list(range(len(files))), len(files), [], 0
+        nums.append(int(found[-1]))
+    first = min(nums)
+    seen: dict[int, Path] = {}
+    for f, n in zip(files, nums):
+        if n in seen:
+            raise InputError(f, f"has frame number {n}, like {seen[n].name}; one keypoint file per frame")
+        seen[n] = f
+    span = max(nums) - first + 1
+    if span > MAX_FRAMES:
+        raise InputError(files[nums.index(max(nums))], f"frame numbers span {span} frames ({first}..{max(nums)}), "
+                                                       f"more than the {MAX_FRAMES} a sequence may have")
+    notes = []
+    if span > len(files):
+        have = set(nums)
+        gaps, start = [], None
+        for n in range(first, max(nums) + 2):
+            if n not in have and n <= max(nums):
+                start = n if start is None else start
+            elif start is not None:
+                gaps.append((start, n - 1))
+                start = None
+        shown = ", ".join(f"{a}" if a == b else f"{a}..{b}" for a, b in gaps[:5]) + (", ..." if len(gaps) > 5 else "")
+        notes.append(f"frame numbers {shown} have no keypoint file: {span - len(files)} dropped frame(s) "
+                     "(zero confidence)")
+    if first:
+        notes.append(f"frame numbers start at {first}: frame 0 is {files[nums.index(first)].name}")
+    return [n - first for n in nums], span, notes, first
+
+
 # -- public API -----------------------------------------------------------------------------------
 def read_openpose_dir(
     path: str | PathLike[str],
@@ -304,20 +347,23 @@ def read_openpose_dir(
         raise InputError(root, f"keypoints are {detected} but {fmt} was requested")
     names = keypoint_names(fmt)
     K = len(names)
-    T = len(files)
+    index, T, notes, first = frame_numbers(files)
+    warnings[:0] = notes
     xy = np.zeros((T, K, 2))
     conf = np.zeros((T, K))
+    frame_names = [f"(no file for frame {t})" for t in range(T)]
 
     ref_xy = np.zeros((K, 2))
     ref_c = np.zeros(K)
     tracking = False
     last_t = 0
-    for t, (f, parsed) in enumerate(zip(files, frames)):
+    for t, f, parsed, count in sorted(zip(index, files, frames, raw_counts), key=lambda x: x[0]):
+        frame_names[t] = _stem(f)
         chosen: tuple[int, _Person] | None = None
         if person is not None:
             chosen = next((ip for ip in parsed if ip[0] == person), None)
             if chosen is None:
-                why = "not present" if person >= raw_counts[t] else "unusable"
+                why = "not present" if person >= count else "unusable"
                 warnings.append(f"{f.name}: person {person} {why}; frame has zero confidence")
                 continue
         else:
@@ -351,7 +397,16 @@ def read_openpose_dir(
         if not seen.any():
             warnings.append(f"{f.name}: person {idx} has no valid keypoints; frame has zero confidence")
 
-    return KeypointSequence(fmt, names, xy, conf, tuple(_stem(f) for f in files), warnings)
+    return KeypointSequence(fmt, names, xy, conf, tuple(frame_names), warnings, first)
+
+
+def require_keypoints(seq: KeypointSequence, path: str | PathLike[str]) -> KeypointSequence:
+    """``seq`` if at least one frame holds a keypoint with positive confidence, else :class:`InputError`
+    (tracking needs something to track)."""
+    if not (seq.conf > 0).any():
+        raise InputError(path, f"no usable keypoint in any of its {seq.num_frames} frame(s) (every confidence "
+                               "is zero, missing or outside the image)")
+    return seq
 
 
 def _frame_json(xy: NDArray[np.float64], conf: NDArray[np.float64]) -> dict[str, Any]:

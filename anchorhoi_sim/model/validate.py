@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -37,13 +36,9 @@ def _is_human(model: mujoco.MjModel, geom: int) -> bool:
 
 
 def check_scene(scene_xml: str | os.PathLike[str], steps: int = 1000, key: str = STATIC_KEY) -> SceneReport:
-    """Load ``scene_xml`` from another working directory, inspect the ``key`` pose, then step."""
-    path, here = Path(scene_xml).resolve(), os.getcwd()
-    try:
-        os.chdir(tempfile.gettempdir())  # relative asset paths must not depend on the caller's cwd
-        model = mujoco.MjModel.from_xml_path(str(path))
-    finally:
-        os.chdir(here)
+    """Load ``scene_xml`` (made absolute here; MuJoCo resolves its asset paths against the scene file's own
+    directory, never the working directory), inspect the ``key`` pose, then step."""
+    model = mujoco.MjModel.from_xml_path(str(Path(os.path.abspath(scene_xml))))
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, key))
     mujoco.mj_forward(model, data)

@@ -123,7 +123,7 @@ def load_object(
         if hit is not None:
             repaired = Repaired(hit[0], tuple(hit[1]), hit[2])
         else:
-            repaired = repair_mesh(raw, path)
+            repaired = repair_mesh(raw, path, status=bar.set_postfix_str)
             try:
                 cache.save_repaired(rpath, rkey, repaired.mesh, list(repaired.repairs), repaired.method)
             except OSError as exc:

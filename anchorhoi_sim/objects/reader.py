@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import re
 from pathlib import Path
@@ -10,10 +11,13 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from ..errors import InputError
+from ..errors import InputError, check_input_file, read_bytes_file
 
 #: Extensions we read (through trimesh); GLB/GLTF scenes are merged into one mesh.
 SUPPORTED_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
+#: Largest mesh file read (bytes).
+MAX_MESH_BYTES = 512 << 20
+_TEXT_SUFFIXES = (".obj", ".off", ".gltf")
 #: After scaling, a largest extent above this (m) is taken as a unit mistake.
 MAX_EXTENT_M = 20.0
 #: After scaling, a largest extent below this (m) is taken as a unit mistake.
@@ -29,25 +33,33 @@ def sanitize_name(path: str | Path) -> str:
 def read_mesh(path: str | Path) -> tuple[trimesh.Trimesh, str]:
     """Load ``path`` as one triangle mesh (file coordinates, unprocessed) and the sha256 of its bytes."""
     p = Path(path)
-    if not p.exists():
-        raise InputError(p, "file not found")
-    if not p.is_file():
-        raise InputError(p, "not a file")
+    check_input_file(p, "mesh", MAX_MESH_BYTES)
     suffix = p.suffix.lower()
     if suffix not in SUPPORTED_SUFFIXES:
         names = ", ".join(s[1:].upper() for s in SUPPORTED_SUFFIXES)
         raise InputError(p, f"unsupported mesh format {suffix or '(no extension)'!r}; use one of {names}")
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise InputError(p, f"cannot read file: {exc.strerror or exc}") from exc
+    data = read_bytes_file(p, "mesh", MAX_MESH_BYTES)
     if not data:
         raise InputError(p, "file is empty")
     sha = hashlib.sha256(data).hexdigest()
     try:
-        loaded = trimesh.load(str(p), force="mesh", process=False)
+        if suffix in _TEXT_SUFFIXES:
+            # text formats: bytes that are not UTF-8 (a Latin-1 comment or name) are read as Latin-1, since
+            # trimesh's own fallback needs an optional package; the geometry itself is ASCII either way
+            try:
+                data.decode("utf-8")
+                text = data
+            except UnicodeDecodeError:
+                text = data.decode("latin-1").encode("utf-8")
+            loaded = trimesh.load(io.BytesIO(text), file_type=suffix[1:], force="mesh", process=False,
+                                  resolver=trimesh.resolvers.FilePathResolver(str(p)))
+        else:
+            loaded = trimesh.load(io.BytesIO(data), file_type=suffix[1:], force="mesh", process=False,
+                                  resolver=trimesh.resolvers.FilePathResolver(str(p)))
+    except RecursionError:
+        raise InputError(p, f"cannot parse {suffix[1:].upper()} file: nested too deeply") from None
     except Exception as exc:  # noqa: BLE001 - any parser failure is a bad input file
-        raise InputError(p, f"cannot parse {suffix[1:].upper()} file: {type(exc).__name__}: {exc}") from exc
+        raise InputError(p, f"cannot parse {suffix[1:].upper()} file: {type(exc).__name__}: {exc}") from None
     if isinstance(loaded, (list, tuple)):  # some trimesh versions return a list for multi-body files
         meshes = [m for m in loaded if isinstance(m, trimesh.Trimesh)]
         loaded = trimesh.util.concatenate(meshes) if meshes else None
@@ -59,6 +71,10 @@ def read_mesh(path: str | Path) -> tuple[trimesh.Trimesh, str]:
         raise InputError(p, "mesh is empty (no triangles)")
     if faces.min() < 0 or faces.max() >= len(verts):
         raise InputError(p, "faces reference vertices that do not exist")
+    used = len(np.unique(faces))
+    if used < 4 or len(faces) < 4:
+        raise InputError(p, f"mesh has {len(faces)} triangle(s) on {used} vertices; a solid object needs at "
+                            "least 4 triangles on 4 vertices")
     bad = ~np.isfinite(verts).all(axis=1)
     if bad.any():
         n_bad = int(bad.sum())
@@ -86,13 +102,21 @@ def check_extents(path: str | Path, mesh: trimesh.Trimesh, scale: float) -> np.n
     return ext
 
 
+#: Plausibility bounds of the object options: (largest value, unit).
+UPPER_BOUNDS = {"scale": (1e6, ""), "density": (1e5, " kg/m^3"), "mass": (1e5, " kg")}
+
+
 def check_positive(path: str | Path, name: str, value: float | None) -> None:
-    """Raise unless ``value`` is ``None`` or a positive finite number."""
+    """Raise unless ``value`` is ``None`` or a positive finite number (at most ``UPPER_BOUNDS[name]``:
+    no object is denser than 1e5 kg/m^3 or heavier than 100 t)."""
     if value is None:
         return
     try:
-        ok = math.isfinite(float(value)) and float(value) > 0
+        ok = not isinstance(value, bool) and math.isfinite(float(value)) and float(value) > 0
     except (TypeError, ValueError):
         ok = False
     if not ok:
         raise InputError(path, f"{name} must be a positive number, got {value!r}")
+    high, unit = UPPER_BOUNDS.get(name, (math.inf, ""))
+    if float(value) > high:
+        raise InputError(path, f"{name} {float(value):g}{unit} is implausible (at most {high:g}{unit})")

@@ -11,7 +11,10 @@ Steps, each recorded in the repair log when it changes something:
    networkx, which is not a dependency, so this is a numpy fan filler); tiny open debris is dropped;
 4. pytetwild: tetrahedralise the whole surface and keep the boundary of the tet mesh (only for
    surfaces that are not double-sided sheets, where TetWild's winding-number filter is meaningful;
-   the input is vertex-clustered to at most ``TETWILD_MAX_FACES`` faces to bound the run time);
+   the input is vertex-clustered to at most ``TETWILD_MAX_FACES`` faces, and it runs in a child
+   process stopped after ``REPAIR_BUDGET_S`` seconds (``ANCHORHOI_REPAIR_BUDGET`` overrides): a
+   triangle soup can keep fTetWild busy for hours, so past the budget the repair is an
+   :class:`~anchorhoi_sim.errors.InputError` saying what to do);
 5. solidify (:mod:`.solidify`): thicken the surface into walls and fill sealed cavities;
 
 and if nothing yields a valid manifold, :class:`~anchorhoi_sim.errors.InputError`.
@@ -45,6 +48,9 @@ from .solidify import solidify
 
 #: pytetwild input cap (faces); ~3 s on 2 cores for a closed 20k-face mesh (measured).
 TETWILD_MAX_FACES = 20_000
+#: Seconds pytetwild may run before the repair gives up (a closed 20k-face mesh takes ~3 s; a 300-triangle
+#: soup keeps it busy for more than 300 s). ``ANCHORHOI_REPAIR_BUDGET=SECONDS`` overrides it.
+REPAIR_BUDGET_S = 120.0
 #: pytetwild is skipped when more than this fraction of the faces form double-sided sheets (a face
 #: plus its reversed twin); measured on the real box scan: 54-97 s and a shattered, open result.
 TETWILD_MAX_SHEET_FRACTION = 0.01
@@ -337,20 +343,46 @@ def _tet_boundary(points: FloatArray, tets: IntArray) -> Manifold | None:
     return None
 
 
-def _tetwild(cleaned: _Cleaned) -> tuple[Manifold | None, str]:
-    from anchorhoi_sim._compat import tetrahedralize
+def repair_budget() -> float:
+    """Seconds pytetwild may run: ``ANCHORHOI_REPAIR_BUDGET`` if set to a positive number, else
+    :data:`REPAIR_BUDGET_S`."""
+    text = os.environ.get("ANCHORHOI_REPAIR_BUDGET", "")
+    try:
+        value = float(text)
+    except ValueError:
+        return REPAIR_BUDGET_S
+    return value if np.isfinite(value) and value > 0 else REPAIR_BUDGET_S
+
+
+def _tetwild(cleaned: _Cleaned, source: object, status=None) -> tuple[Manifold | None, str]:
+    from anchorhoi_sim._compat import TetwildTimeout, tetrahedralize
 
     v, f, cell = decimate_to(cleaned.vertices, cleaned.faces, TETWILD_MAX_FACES)
+    budget = repair_budget()
+
+    def shown(elapsed: float) -> None:
+        if status is not None:
+            status(f"repair: pytetwild {elapsed:.0f} s of {budget:g} s")
+
     try:
-        points, tets = tetrahedralize(  # runs in a scratch directory (fTetWild writes files into the cwd)
+        points, tets = tetrahedralize(  # a child process in a scratch directory (fTetWild writes into its cwd)
             np.ascontiguousarray(v, dtype=np.float64),
             np.ascontiguousarray(f, dtype=np.int32),
+            budget_s=budget,
+            progress=shown,
             edge_length_fac=0.05,
             epsilon=1e-3,
             optimize=False,
             num_threads=max(1, os.cpu_count() or 1),
             quiet=True,
         )
+    except TetwildTimeout:
+        pieces = len(vertex_components(len(v), f))
+        raise InputError(source, f"mesh repair stopped after its {budget:g} s budget: the surface is open or "
+                                 f"not manifold ({len(f)} faces in {pieces} pieces) and pytetwild did not finish; "
+                                 "close it in a mesh editor (e.g. MeshLab: merge close vertices, close holes) or "
+                                 "export a closed surface, or allow more time with ANCHORHOI_REPAIR_BUDGET=SECONDS"
+                           ) from None
     except Exception as exc:  # noqa: BLE001 - any failure of the external tool means "next step"
         return None, f"pytetwild failed ({type(exc).__name__})"
     man = _tet_boundary(np.asarray(points, dtype=np.float64), np.asarray(tets, dtype=np.int64))
@@ -373,10 +405,11 @@ def _tetwild(cleaned: _Cleaned) -> tuple[Manifold | None, str]:
 
 
 # ---------------------------------------------------------------------------------------- pipeline
-def repair_mesh(mesh: trimesh.Trimesh, source: object) -> Repaired:
+def repair_mesh(mesh: trimesh.Trimesh, source: object, status=None) -> Repaired:
     """Watertight, outward-oriented version of ``mesh`` (same frame and units).
 
-    Raises :class:`InputError` (naming ``source``) when no step produces a valid solid.
+    Raises :class:`InputError` (naming ``source``) when no step produces a valid solid, or pytetwild
+    exceeds :func:`repair_budget`. ``status(text)``: called with what the repair is doing (progress).
     """
     cleaned = clean(np.asarray(mesh.vertices), np.asarray(mesh.faces))
     if len(cleaned.faces) == 0:
@@ -394,7 +427,7 @@ def repair_mesh(mesh: trimesh.Trimesh, source: object) -> Repaired:
 
     sheet = 2 * cleaned.double_sided / max(cleaned.input_faces, 1)  # faces in double-sided sheets
     if sheet <= TETWILD_MAX_SHEET_FRACTION:
-        man, note = _tetwild(cleaned)
+        man, note = _tetwild(cleaned, source, status)
         repairs.append(note)
         if man is not None:
             return Repaired(_finish(from_manifold(man)), tuple(repairs), "pytetwild")

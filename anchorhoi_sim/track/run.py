@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import time
 import warnings
@@ -77,6 +78,21 @@ def tracker_pairs(contact_set, model: mujoco.MjModel, source: str = "contacts") 
         if not (np.isfinite(p.human_point).all() and np.isfinite(p.object_point).all()):
             raise InputError(source, f"contact on {p.body!r} has non-finite coordinates")
     return anchor_to_static_pose(pairs, model, static_qpos(model))
+
+
+#: Most anchor pairs the tracker takes: more are subsampled evenly (file order kept) with a warning. Each
+#: pair adds residual rows to every frame; 2,200 pairs took 25 s and 1.5 GB, 10,500 over 600 s and ~10 GB,
+#: while extraction gives about a hundred (``contacts --num-object-points 512``).
+MAX_TRACK_PAIRS = 512
+
+
+def cap_pairs(pairs: list[ContactPair], source: str = "contacts") -> tuple[list[ContactPair], list[str]]:
+    """``pairs`` subsampled evenly to at most :data:`MAX_TRACK_PAIRS`, and the note saying so (if any)."""
+    if len(pairs) <= MAX_TRACK_PAIRS:
+        return pairs, []
+    keep = np.unique(np.linspace(0, len(pairs) - 1, MAX_TRACK_PAIRS).round().astype(int))
+    return [pairs[i] for i in keep], [f"{source}: {len(pairs)} contact pairs subsampled evenly to "
+                                      f"{len(keep)} (the tracker's maximum, MAX_TRACK_PAIRS)"]
 
 
 def read_contact_pairs(path: str | Path, model: mujoco.MjModel) -> list[ContactPair]:
@@ -502,6 +518,27 @@ def solver_log(result: TrackResult) -> dict:
                         "final_costs": p.costs, "seconds": p.seconds, "log": p.log} for p in result.passes]}
 
 
+def bundle_files(scene_dir: Path, out: Path) -> list[str]:
+    """The files of the scene bundle in ``scene_dir`` that a run copies (relative paths): those its
+    manifest lists, else every file, but never the run being written (``out`` and its staging siblings,
+    e.g. ``track --scene . --out run`` started inside the scene)."""
+    from anchorhoi_sim.outputs import list_files, read_manifest
+
+    scene_dir = Path(os.path.abspath(scene_dir))
+    info = read_manifest(scene_dir)
+    files = info["files"] if info is not None and info["kind"] == "scene" else list_files(scene_dir)
+    keep = []
+    for rel in files:
+        path = scene_dir / rel
+        if not path.is_file():
+            continue
+        inside = [p for p in (path, *path.parents) if p.parent == out.parent]
+        if inside and (inside[0] == out or inside[0].name.startswith(f".{out.name}.")):
+            continue
+        keep.append(rel)
+    return keep
+
+
 def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path, out: str | Path, *,
               contacts: str | Path | None = None, weights: str | dict | None = None, fps: float = 30.0,
               iterations: int | None = None, overwrite: bool = False, progress: bool = True,
@@ -513,7 +550,7 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
     settings (:mod:`~anchorhoi_sim.track.settings`), ``weights`` (``"k=v,..."`` or a dict of flat
     names) over it; ``iterations`` over both (default the settings')."""
     from anchorhoi_sim.keypoints.camera import read_camera
-    from anchorhoi_sim.keypoints.openpose import read_openpose_dir
+    from anchorhoi_sim.keypoints.openpose import read_openpose_dir, require_keypoints
     from anchorhoi_sim.motion import motion_from_qpos, save_motion
     from anchorhoi_sim.outputs import check_writable_target, staged_directory
 
@@ -525,17 +562,17 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
         raise InputError("--fps", f"must be positive, got {fps!r}")
     if iterations is not None and iterations < 1:
         raise InputError("--iterations", f"must be at least 1, got {iterations!r}")
-    check_writable_target(Path(out).absolute(), overwrite)
+    check_writable_target(out, overwrite, kind="run")
     try:
         model = mujoco.MjModel.from_xml_path(str(scene_xml))
     except ValueError as exc:
         raise InputError(scene_xml, f"MuJoCo cannot load the scene ({' '.join(str(exc).split())})") from None
     cam = read_camera(camera_path)
-    seq = read_openpose_dir(keypoints, width=cam.width, height=cam.height)
+    seq = require_keypoints(read_openpose_dir(keypoints, width=cam.width, height=cam.height), keypoints)
     base = load_settings(config)
     w = parse_weights(weights, base) if isinstance(weights, (str, type(None))) else base.with_weights(**weights)
-    pairs = read_contact_pairs(contacts, model) if contacts else []
-    masks = read_object_masks(object_masks, len(seq.xy), cam) if object_masks else None
+    pairs, pair_notes = cap_pairs(read_contact_pairs(contacts, model) if contacts else [], str(contacts))
+    masks = read_object_masks(object_masks, len(seq.xy), cam, seq.first_number) if object_masks else None
     if not 0 <= static_frame < len(seq.xy):
         raise InputError("--static-frame", f"must be a frame of the keypoints (0..{len(seq.xy) - 1}), got {static_frame}")
     if static_frame:
@@ -544,8 +581,9 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
     else:
         problem = build_problem(model, cam, seq.format, seq.xy, seq.conf, pairs, w, object_masks=masks)
         result = track(problem, iterations=iterations, progress=progress)
-    result.warnings[:0] = list(seq.warnings)
+    result.warnings[:0] = list(seq.warnings) + pair_notes
     motion = motion_from_qpos(model, result.qpos, fps, result.groups, result.labels)
+    scene_files = bundle_files(scene_xml.parent, Path(os.path.abspath(out)))
     with staged_directory(out, kind="run", overwrite=overwrite,
                           manifest={"scene": str(scene_xml), "keypoints": str(keypoints),
                                     "camera": str(camera_path), "contacts": str(contacts) if contacts else None,
@@ -553,7 +591,9 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
                                     "config": str(config) if config else None,
                                     "weights": w.flat_weights(), "fps": fps, "static_frame": static_frame}) as stage:
         save_motion(motion, stage / "motion.npz")
-        shutil.copytree(scene_xml.parent, stage / "scene", ignore=shutil.ignore_patterns("anchorhoi_sim.json"))
+        for rel in scene_files:
+            (stage / "scene" / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(scene_xml.parent / rel, stage / "scene" / rel)
         if contacts:                  # the physics check reads RUN/contacts.json
             shutil.copyfile(contacts, stage / "contacts.json")
         (stage / "solver_log.json").write_text(json.dumps(solver_log(result), indent=1) + "\n")

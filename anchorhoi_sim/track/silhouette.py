@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.errors import InputError, check_input_file, read_bytes_file
 from anchorhoi_sim.model.object import hull_vertices
 
 #: Minimum mask area (px) for a frame to count as observed.
@@ -117,10 +117,11 @@ def mask_outline(mask: NDArray, camera=None) -> NDArray[np.float64] | None:
     return positive_area(hull)
 
 
-def read_object_masks(directory: str | Path, frames: int, camera) -> ObjectMasks:
+def read_object_masks(directory: str | Path, frames: int, camera, first: int = 0) -> ObjectMasks:
     """Object masks from ``directory``: one 8-bit image per frame (PNG, nonzero = object), the frame
-    index being the last number in the file name (``frame_000000000012_mask.png``); frames without a
-    file have no mask. Sizes must match the camera's. Errors are one-line :class:`InputError`."""
+    index being the last number in the file name (``frame_000000000012_mask.png``) minus ``first`` (the
+    keypoints' first frame number); frames without a file have no mask. Sizes must match the camera's.
+    Only regular files are read. Errors are one-line :class:`InputError`."""
     root = Path(directory)
     if not root.is_dir():
         raise InputError(root, "is not a directory of object masks")
@@ -132,11 +133,13 @@ def read_object_masks(directory: str | Path, frames: int, camera) -> ObjectMasks
         m = _FRAME_NUMBER.search(path.stem)
         if m is None:
             raise InputError(path, "mask file name has no frame number")
-        if int(m.group(1)) < frames:
-            frame_of[path] = int(m.group(1))
+        if 0 <= int(m.group(1)) - first < frames:
+            frame_of[path] = int(m.group(1)) - first
+            check_input_file(path, "mask")
 
     def outline_of(path: Path) -> NDArray[np.float64] | None:
-        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        data = read_bytes_file(path, "mask")
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) if data else None
         if image is None:
             raise InputError(path, "is not a readable image")
         if image.shape != (camera.height, camera.width):

@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,10 @@ import mujoco
 
 from anchorhoi_sim._compat import choose_gl_backend
 from anchorhoi_sim.errors import InputError
-from anchorhoi_sim.outputs import check_output_file
+from anchorhoi_sim.outputs import check_output_file, staged_file
+
+#: ``kind`` recorded for videos (:mod:`anchorhoi_sim.outputs`).
+VIDEO_KIND = "video"
 from anchorhoi_sim.run_dir import file_mode
 
 DEFAULT_CAMERA = "anchor_cam"
@@ -168,6 +170,31 @@ def overlay_option(overlay: bool) -> mujoco.MjvOption:
     return opt
 
 
+def _render_frame(renderer, model, data, motion, t: int, cam: int, free, opt, anchors, fast: bool, overlay: bool,
+                  h: int) -> np.ndarray:
+    """Frame ``t`` of the motion as a BGR image ``(h, w, 3)``."""
+    import cv2
+
+    data.qpos[:] = motion.qpos[t]
+    mujoco.mj_forward(model, data)
+    renderer.update_scene(data, camera=cam if cam >= 0 else free, scene_option=opt)
+    if fast:
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    for b, ph, po, obj in anchors:
+        a = data.xpos[b] + data.xmat[b].reshape(3, 3) @ ph
+        o = data.xpos[obj] + data.xmat[obj].reshape(3, 3) @ po
+        _add_marker(renderer.scene, a, [0.1, 0.9, 0.2, 1.0], 0.008)
+        _add_marker(renderer.scene, o, [0.2, 0.4, 1.0, 1.0], 0.008)
+        _add_line(renderer.scene, a, o, [1.0, 1.0, 0.2, 1.0])
+    frame = np.ascontiguousarray(renderer.render()[:, :, ::-1])
+    if overlay:
+        scale = max(0.35, h / 960.0)
+        cv2.putText(frame, f"frame {t}  t={t / motion.fps:.2f}s", (8, int(8 + 24 * scale)),
+                    cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), max(1, int(round(2 * scale))), cv2.LINE_AA)
+    return frame
+
+
 def render_video(run, out: str | os.PathLike[str], *, width: int | None = None, height: int | None = None,
                  camera: str | None = None, overlay: bool = False, overwrite: bool = True,
                  progress: bool = False, fast: bool = False) -> VideoInfo:
@@ -178,7 +205,7 @@ def render_video(run, out: str | os.PathLike[str], *, width: int | None = None, 
     """
     import cv2
 
-    out = check_output_file(out, overwrite, (".mp4",))
+    out = check_output_file(out, overwrite, (".mp4",), kind=VIDEO_KIND)
     model, motion = run.model, run.motion
     cam = camera_id(model, camera)
     w, h = video_size(model, cam, width, height)
@@ -189,39 +216,18 @@ def render_video(run, out: str | os.PathLike[str], *, width: int | None = None, 
     free = mujoco.MjvCamera()
     if cam < 0:
         mujoco.mjv_defaultFreeCamera(model, free)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.stem}.partial-", suffix=".mp4", dir=out.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(motion.fps), (w, h))
     try:
-        if not writer.isOpened():
-            raise InputError(out, "cv2.VideoWriter could not open an mp4 ('mp4v') writer")
-        for t in progress_bar(range(motion.num_frames), desc="rendering", unit="frame", enabled=progress):
-            data.qpos[:] = motion.qpos[t]
-            mujoco.mj_forward(model, data)
-            renderer.update_scene(data, camera=cam if cam >= 0 else free, scene_option=opt)
-            if fast:
-                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-            for b, ph, po, obj in anchors:
-                a = data.xpos[b] + data.xmat[b].reshape(3, 3) @ ph
-                o = data.xpos[obj] + data.xmat[obj].reshape(3, 3) @ po
-                _add_marker(renderer.scene, a, [0.1, 0.9, 0.2, 1.0], 0.008)
-                _add_marker(renderer.scene, o, [0.2, 0.4, 1.0, 1.0], 0.008)
-                _add_line(renderer.scene, a, o, [1.0, 1.0, 0.2, 1.0])
-            frame = np.ascontiguousarray(renderer.render()[:, :, ::-1])
-            if overlay:
-                scale = max(0.35, h / 960.0)
-                cv2.putText(frame, f"frame {t}  t={t / motion.fps:.2f}s", (8, int(8 + 24 * scale)),
-                            cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), max(1, int(round(2 * scale))), cv2.LINE_AA)
-            writer.write(frame)
-        writer.release()
-        os.chmod(tmp, file_mode())
-        os.replace(tmp, out)
-    except BaseException:
-        writer.release()
-        tmp.unlink(missing_ok=True)
-        raise
+        with staged_file(out, VIDEO_KIND, overwrite) as tmp:
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(motion.fps), (w, h))
+            try:
+                if not writer.isOpened():
+                    raise InputError(out, "cv2.VideoWriter could not open an mp4 ('mp4v') writer")
+                for t in progress_bar(range(motion.num_frames), desc="rendering", unit="frame", enabled=progress):
+                    writer.write(_render_frame(renderer, model, data, motion, t, cam, free, opt, anchors, fast,
+                                               overlay, h))
+            finally:
+                writer.release()
+            os.chmod(tmp, file_mode())
     finally:
         renderer.close()
     return VideoInfo(out, motion.num_frames, w, h, float(motion.fps), backend)
