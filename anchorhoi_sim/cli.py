@@ -7,6 +7,7 @@ bad input prints one line ``anchorhoi-sim: error: <file>: <problem>`` and exits 
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import math
 import os
@@ -148,7 +149,10 @@ def make_avatar(args: argparse.Namespace):
         if not isinstance(data, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                                  for v in data.values()):
             raise InputError(args.bone_lengths, "expected {joint name: length in metres} (numbers, not true/false)")
-        return naming_file(args.bone_lengths, mannequin, bone_lengths=data)
+        for name, v in data.items():
+            if not (v == v and 0 < v <= 3):        # also NaN, and integers too big for a float
+                raise InputError(args.bone_lengths, f"bone {name!r} length {str(v)[:40]} m is not in (0, 3]")
+        return naming_file(args.bone_lengths, mannequin, bone_lengths={k: float(v) for k, v in data.items()})
     return mannequin(height=params.get("height", 1.75))
 
 
@@ -254,8 +258,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@functools.lru_cache(maxsize=1)
+def _parser() -> argparse.ArgumentParser:
+    return build_parser()     # built once per process (argparse's set-up is most of a quick command's time)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    parser = _parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version and usage errors (already printed, one line)
@@ -268,6 +277,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; nothing was written", file=sys.stderr)
         return 130
+    except OSError as err:          # e.g. the disk filled up while writing: one line, nothing left half-written
+        print(f"{PROG}: error: {err.filename or 'output'}: {err.strerror or err}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"{PROG}: error: out of memory; nothing was written", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -94,6 +94,7 @@ def cmd_contacts(args: argparse.Namespace) -> int:
     if args.interaction is None and not args.regions:
         raise InputError("--interaction", "give --interaction VERB or --regions R1,R2")
     scene = Path(args.scene)
+    observed = _read_observations(args) if args.keypoints else None     # the small files first
     model, qpos = load_scene_model(scene)
     avatar = _scene_avatar(scene, args)
     check_avatar_matches(model, avatar)
@@ -107,7 +108,7 @@ def cmd_contacts(args: argparse.Namespace) -> int:
                    tau_n=args.tau_n)
     found = None
     if args.keypoints:
-        cs, found = _sequence_contacts(args, model, avatar, mesh, options)
+        cs, found = _sequence_contacts(args, observed, model, avatar, mesh, options)
     else:
         if args.camera or args.object_masks:
             raise InputError("--camera" if args.camera else "--object-masks", "goes with --keypoints")
@@ -131,9 +132,8 @@ def cmd_contacts(args: argparse.Namespace) -> int:
     return 0
 
 
-def _sequence_contacts(args: argparse.Namespace, model, avatar, mesh, options: dict):
-    """Pairs over the whole sequence (:mod:`anchorhoi_sim.engagement`) from the keypoints, camera and masks."""
-    from anchorhoi_sim.engagement import contact_free_motion, sequence_contacts
+def _read_observations(args: argparse.Namespace):
+    """``(camera, keypoint sequence, object masks or None)`` of ``--keypoints/--camera/--object-masks``."""
     from anchorhoi_sim.keypoints.camera import read_camera
     from anchorhoi_sim.keypoints.openpose import read_openpose_dir, require_keypoints
     from anchorhoi_sim.track.silhouette import read_object_masks
@@ -146,6 +146,14 @@ def _sequence_contacts(args: argparse.Namespace, model, avatar, mesh, options: d
     if not 0 <= args.static_frame < len(seq.xy):
         raise InputError("--static-frame", f"must be a frame of the keypoints (0..{len(seq.xy) - 1}), "
                                            f"got {args.static_frame}")
+    return cam, seq, masks
+
+
+def _sequence_contacts(args: argparse.Namespace, observed, model, avatar, mesh, options: dict):
+    """Pairs over the whole sequence (:mod:`anchorhoi_sim.engagement`) from the keypoints, camera and masks."""
+    from anchorhoi_sim.engagement import contact_free_motion, sequence_contacts
+
+    cam, seq, masks = observed
     free, grip = contact_free_motion(model, cam, seq, masks, progress=True, static_frame=args.static_frame)
     return sequence_contacts(model, free, avatar, mesh, interaction=args.interaction, regions=args.regions,
                              touch_tol=args.touch_tol, reach_tol=args.reach_tol, grip=grip, **options)

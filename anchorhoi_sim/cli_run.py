@@ -60,6 +60,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from anchorhoi_sim.viewer.replay import has_display, launch_viewer, render_video
     from anchorhoi_sim.errors import InputError
 
+    if args.video:
+        from anchorhoi_sim.outputs import check_output_file
+        from anchorhoi_sim.viewer.replay import VIDEO_KIND
+
+        check_output_file(args.video, args.overwrite, (".mp4",), kind=VIDEO_KIND)   # before any work
     run = open_run(args.run)
     if args.video:
         info = render_video(run, args.video, width=args.width, height=args.height, camera=args.camera,

@@ -269,8 +269,14 @@ def _target_state(out: Path, kind: str | None, overwrite: bool) -> str | None:
 
 
 def _check_parent_writable(out: Path) -> None:
-    if not os.access(out.parent, os.W_OK | os.X_OK):
-        raise InputError(out, f"parent directory {out.parent} is not writable")
+    """Raise :class:`InputError` unless a staging entry can be made beside ``out`` (tried, then removed:
+    permission bits say nothing for root or for file systems such as ``/proc``)."""
+    probe = _stage_name(out, "partial")
+    try:
+        probe.mkdir()
+        probe.rmdir()
+    except OSError as exc:
+        raise InputError(out, f"cannot write in {out.parent} ({exc.strerror or exc})") from None
 
 
 def check_writable_target(out: str | os.PathLike[str], overwrite: bool = False, kind: str | None = None) -> Path:

@@ -127,8 +127,12 @@ def test_natural_sort_and_single_file(tmp_path: Path) -> None:
         write_frame(tmp_path, f"frame_{n}", [person_json(*poses[n])])
     (tmp_path / "notes.txt").write_text("ignored")
     seq = read_openpose_dir(tmp_path)
-    assert seq.frame_names == ("frame_1", "frame_2", "frame_10", "frame_100")
-    np.testing.assert_array_equal(seq.xy[2], poses[10][0])
+    # frame numbers are honoured, counted from the first (1): 100 frames, the 96 without a file dropped
+    assert seq.num_frames == 100 and seq.first_number == 1
+    assert [seq.frame_names[i] for i in (0, 1, 9, 99)] == ["frame_1", "frame_2", "frame_10", "frame_100"]
+    np.testing.assert_array_equal(seq.xy[9], poses[10][0])
+    assert not seq.conf[2:9].any() and not seq.conf[10:99].any()
+    assert any("96 dropped frame(s)" in w for w in seq.warnings)
     one = read_openpose_dir(tmp_path / "frame_10_keypoints.json")
     assert one.frame_names == ("frame_10",) and one.num_frames == 1
     np.testing.assert_array_equal(one.conf[0], poses[10][1])
@@ -559,3 +563,20 @@ def test_coco18_from_body25() -> None:
         np.testing.assert_array_equal(coco.conf[:, j], conf[:, b25.index(name)])
     assert coco.warnings == ["w"] and coco.frame_names == seq.frame_names
     assert coco18_from_body25(coco).format == "COCO18"
+
+
+def test_frame_numbers_with_a_gap_become_dropped_frames_as_masks_count_them(tmp_path: Path) -> None:
+    """Frames 0-49 and 100-149 are 150 frames with 50 dropped, not 100 consecutive ones (object masks
+    use the same numbers); two files of one frame number are refused, naming the file."""
+    rng = np.random.default_rng(5)
+    pose = random_pose(rng)
+    for n in list(range(0, 50)) + list(range(100, 150)):
+        write_frame(tmp_path, f"clip_{n:012d}", [person_json(*pose)])
+    seq = read_openpose_dir(tmp_path)
+    assert seq.num_frames == 150
+    assert seq.conf[:50].any(axis=1).all() and not seq.conf[50:100].any() and seq.conf[100:].any(axis=1).all()
+    assert seq.frame_names[100] == "clip_000000000100"
+    assert any("50..99" in w and "50 dropped frame(s)" in w for w in seq.warnings)
+    write_frame(tmp_path, "other_000000000007", [person_json(*pose)])
+    with pytest.raises(InputError, match="other_000000000007_keypoints.json.*frame number 7"):
+        read_openpose_dir(tmp_path)

@@ -35,6 +35,18 @@ class StaticHOI:
 MAX_COORDINATE_M = 1e3
 
 
+#: Largest plausible |axis-angle| (rad) and |beta| of SMPL-X parameters.
+MAX_AXIS_ANGLE = 100.0
+MAX_BETA = 100.0
+
+
+def _numbers_only(value: object, depth: int = 0) -> bool:
+    """Whether ``value`` is a number or a (nested, at most 4 deep) list of numbers; ``bool`` is no number."""
+    if isinstance(value, (list, tuple)):
+        return depth < 4 and all(_numbers_only(v, depth + 1) for v in value)
+    return isinstance(value, (int, float, np.number)) and not isinstance(value, (bool, np.bool_))
+
+
 def _finite_vector(v: object, n: int, what: str, src: str, bound: float = MAX_COORDINATE_M) -> NDArray[np.float64]:
     if not isinstance(v, (list, tuple)) or len(v) != n or not all(
             isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
@@ -120,15 +132,23 @@ def smplx_params_from_arrays(arrays: Mapping[str, object], src: str = "SMPL-X pa
             if required:
                 raise InputError(src, f"missing {key!r} (need global_orient, body_pose, transl; betas optional)")
             return None
+        value = arrays[key]
+        if isinstance(value, np.ndarray) and value.dtype.kind not in "iuf":
+            raise InputError(src, f"{key} is not numeric (dtype {value.dtype})")
+        if not isinstance(value, np.ndarray) and not _numbers_only(value):
+            raise InputError(src, f"{key} must be a (nested) list of numbers (not true/false or strings)")
         try:
-            a = np.asarray(arrays[key], dtype=float)
-        except (TypeError, ValueError):
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError, OverflowError):
             raise InputError(src, f"{key} is not numeric") from None
         if a.size % size or a.size == 0:
             raise InputError(src, f"{key} must hold {size} values per frame, got shape {a.shape}")
         a = a.reshape(-1, size)[0]
         if not np.all(np.isfinite(a)):
             raise InputError(src, f"{key} contains NaN or infinite values")
+        bound = MAX_COORDINATE_M if key == "transl" else MAX_AXIS_ANGLE if key != "betas" else MAX_BETA
+        if float(np.abs(a).max()) > bound:
+            raise InputError(src, f"{key} has |value| {float(np.abs(a).max()):.3g}, beyond the plausible {bound:g}")
         return a
 
     betas = None

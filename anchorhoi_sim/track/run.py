@@ -554,27 +554,37 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
     from anchorhoi_sim.motion import motion_from_qpos, save_motion
     from anchorhoi_sim.outputs import check_writable_target, staged_directory
 
-    scene = Path(scene)
+    from anchorhoi_sim.contacts import read_contacts
+    from anchorhoi_sim.errors import check_input_file
+
+    # every path made absolute once, here; the small files are read before the scene is compiled
+    scene, keypoints, camera_path = (Path(os.path.abspath(p)) for p in (scene, keypoints, camera_path))
+    contacts = Path(os.path.abspath(contacts)) if contacts else None
+    object_masks = Path(os.path.abspath(object_masks)) if object_masks else None
+    config = Path(os.path.abspath(config)) if config else None
     scene_xml = scene / "scene.xml" if scene.is_dir() else scene
     if not scene_xml.is_file():
         raise InputError(scene, "no scene.xml (build one with 'anchorhoi-sim build')")
-    if not (np.isfinite(fps) and fps > 0):
-        raise InputError("--fps", f"must be positive, got {fps!r}")
-    if iterations is not None and iterations < 1:
-        raise InputError("--iterations", f"must be at least 1, got {iterations!r}")
-    check_writable_target(out, overwrite, kind="run")
-    try:
-        model = mujoco.MjModel.from_xml_path(str(scene_xml))
-    except ValueError as exc:
-        raise InputError(scene_xml, f"MuJoCo cannot load the scene ({' '.join(str(exc).split())})") from None
+    check_input_file(scene_xml, "scene", 64 << 20)
+    if not (np.isfinite(fps) and 0 < fps <= 1000):
+        raise InputError("--fps", f"must be in (0, 1000], got {fps!r}")
+    if iterations is not None and not 1 <= iterations <= 10_000:
+        raise InputError("--iterations", f"must be in 1..10000, got {iterations!r}")
+    out = check_writable_target(out, overwrite, kind="run")
     cam = read_camera(camera_path)
     seq = require_keypoints(read_openpose_dir(keypoints, width=cam.width, height=cam.height), keypoints)
     base = load_settings(config)
     w = parse_weights(weights, base) if isinstance(weights, (str, type(None))) else base.with_weights(**weights)
-    pairs, pair_notes = cap_pairs(read_contact_pairs(contacts, model) if contacts else [], str(contacts))
+    contact_set = read_contacts(contacts) if contacts else None
     masks = read_object_masks(object_masks, len(seq.xy), cam, seq.first_number) if object_masks else None
     if not 0 <= static_frame < len(seq.xy):
         raise InputError("--static-frame", f"must be a frame of the keypoints (0..{len(seq.xy) - 1}), got {static_frame}")
+    try:
+        model = mujoco.MjModel.from_xml_path(str(scene_xml))
+    except ValueError as exc:
+        raise InputError(scene_xml, f"MuJoCo cannot load the scene ({' '.join(str(exc).split())})") from None
+    pairs, pair_notes = cap_pairs(tracker_pairs(contact_set, model, str(contacts)) if contact_set is not None else [],
+                                  str(contacts))
     if static_frame:
         result = track_from_frame(model, cam, seq.format, seq.xy, seq.conf, pairs, w, masks, static_frame,
                                   iterations=iterations, progress=progress)

@@ -261,10 +261,21 @@ def parse_weights(text: str | None, base: TrackSettings | None = None) -> TrackS
     return out.with_weights(**values)
 
 
+#: Largest value of any setting (weights, scales, thresholds, iteration counts): larger ones overflow the solve.
+MAX_SETTING = 1e12
+
+
 def _check_number(value: Any, kind: type, where: str, source: str) -> float | int:
-    """``value`` as a finite number >= 0 of ``kind`` (``int``: a whole number), else an InputError."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(source, f"{where} must be a finite number, got {value!r}")
+    """``value`` as a finite number in ``[0, MAX_SETTING]`` of ``kind`` (``int``: a whole number), else an
+    InputError."""
+    try:
+        ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+    except OverflowError:       # an integer literal beyond float range
+        ok = False
+    if not ok:
+        raise InputError(source, f"{where} must be a finite number, got {str(value)[:40]!r}")
+    if value > MAX_SETTING:
+        raise InputError(source, f"{where} must be at most {MAX_SETTING:g}, got {value:.3g}")
     if value < 0:
         raise InputError(source, f"{where} must be >= 0, got {value!r}")
     if kind is int:
