@@ -109,9 +109,9 @@ def add_avatar_options(p: argparse.ArgumentParser) -> None:
                    help="your licensed SMPL-X model file (.npz or .pkl, official layout)")
     g.add_argument("--betas", metavar="B1,B2,...",
                    help="SMPL-X shape coefficients, comma-separated (default: zeros)")
-    g.add_argument("--density", type=_positive_float, metavar="KG_M3",
+    g.add_argument("--density", type=bounded(float, 0, 1e4, low_open=True), metavar="KG_M3",
                    help="human body density in kg/m^3 (default 1000)")
-    g.add_argument("--human-mass", type=_positive_float, metavar="KG",
+    g.add_argument("--human-mass", type=bounded(float, 0, 1000, low_open=True), metavar="KG",
                    help="target total human mass in kg (instead of --density)")
     g.add_argument("--collision", choices=COLLISION_KINDS, default=DEFAULT_COLLISION,
                    help="human collision shapes fitted to each body's skin partition: 'hull' (convex hull, "
@@ -183,6 +183,15 @@ def add_object_options(p: argparse.ArgumentParser, required: bool) -> None:
                    help="cap on vertices per convex hull (4-1024, default 64)")
 
 
+def check_object_options(args: argparse.Namespace) -> None:
+    """The object file and its numeric options, checked before anything slow (the avatar) is built."""
+    from anchorhoi_sim.objects.reader import check_mesh_file, check_positive
+
+    check_mesh_file(args.object)
+    for name, value in (("scale", args.scale), ("density", args.object_density), ("mass", args.mass)):
+        check_positive(args.object, name, value)
+
+
 def make_object(args: argparse.Namespace, path: str | None = None, progress: bool = True):
     from anchorhoi_sim.objects import load_object
 
@@ -202,6 +211,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         from anchorhoi_sim.keypoints.camera import read_camera
 
         camera = read_camera(args.camera)
+    check_object_options(args)
     avatar = make_avatar(args)                    # avatar errors before the object's (slower) load
     scene = build_scene(make_object(args), avatar=avatar, camera=camera, collision=args.collision,
                         density=args.density, human_mass=args.human_mass)

@@ -29,7 +29,7 @@ def test_generated_hostile_inputs_are_one_line_errors_with_nothing_written(kit, 
         argv = case.argv(d)
         before = snapshot(d)
         outcome = run_case(argv)
-        problems = check_outcome(outcome, before, snapshot(d))
+        problems = check_outcome(outcome, before, snapshot(d), case.named(argv, d))
         if problems:
             failures.append(f"{case.name}: {'; '.join(problems)}")
         shutil.rmtree(d, ignore_errors=True)

@@ -284,6 +284,11 @@ class Case:
 
     name: str
     argv: Callable[[Path], list[str]]
+    names_file: bool = True          # the error must name the hostile file (False: a bad option value)
+
+    def named(self, argv: list[str], case_dir: Path) -> list[str]:
+        """The paths the error must name one of: the arguments under ``case_dir``."""
+        return [a for a in argv if a.startswith(str(case_dir))] if self.names_file else []
 
 
 def _slot(maker: Maker, template: Callable[[str, Path], list[str]]) -> Callable[[Path], list[str]]:
@@ -644,17 +649,17 @@ def _target_cases(K: Kit) -> list[Case]:
             "export", str(K.run), "--format", f, "--out", p])))
     for flag, value in (("--num-object-points", "100000000"), ("--num-object-points", "0"), ("--sigma", "nan")):
         cases.append(Case(f"contacts {flag}={value}", lambda d, fl=flag, v=value: [
-            "contacts", "--scene", str(K.scene), "--interaction", "carry", fl, v, "--out", str(d / "c.json")]))
+            "contacts", "--scene", str(K.scene), "--interaction", "carry", fl, v, "--out", str(d / "c.json")], False))
     for flag, value in (("--mass", "1e308"), ("--object-density", "1e308"), ("--scale", "1e308"), ("--mass", "-1"),
                         ("--max-hulls", "100000000"), ("--max-hull-vertices", "1"), ("--human-mass", "nan"),
                         ("--avatar", "mannequin:height=1e308"), ("--betas", "1,2")):
         cases.append(Case(f"build {flag}={value}", lambda d, fl=flag, v=value: [
-            "build", "--object", str(K.mesh), fl, v, "--out", str(d / "out")]))
+            "build", "--object", str(K.mesh), fl, v, "--out", str(d / "out")], False))
     for flag, value in (("--fps", "1e308"), ("--fps", "0"), ("--iterations", "0"), ("--weights", "keypoints=1e999"),
                         ("--weights", "nope=1"), ("--weights", "keypoints"), ("--static-frame", "99")):
         cases.append(Case(f"track {flag}={value}", lambda d, fl=flag, v=value: [
             "track", "--scene", str(K.scene), "--keypoints", str(K.keypoints), "--camera", str(K.camera), fl, v,
-            "--out", str(d / "out")]))
+            "--out", str(d / "out")], False))
     return cases
 
 
@@ -712,10 +717,14 @@ def snapshot(directory: Path) -> dict[str, tuple[int, int]]:
     return found
 
 
-def check_outcome(outcome: Outcome, before: dict, after: dict) -> list[str]:
-    """What broke the promise (empty when kept): exit 2, one stderr line naming the problem, no traceback,
-    nothing written or removed (``before``/``after``: :func:`snapshot` of the case directory)."""
+def check_outcome(outcome: Outcome, before: dict, after: dict, named: list[str] = ()) -> list[str]:
+    """What broke the promise (empty when kept): exit 2, one stderr line naming the problem (and one of
+    the paths ``named``, when given), no traceback, nothing written or removed (``before``/``after``:
+    :func:`snapshot` of the case directory)."""
     problems = []
+    line = outcome.stderr.strip()
+    if named and not any(str(n) in line or Path(n).name in line for n in named):
+        problems.append(f"the error names none of {[Path(n).name for n in named]}: {line[:200]!r}")
     if outcome.traceback:
         problems.append("traceback: " + outcome.traceback.strip().splitlines()[-1])
     if outcome.code != 2:

@@ -30,14 +30,20 @@ def sanitize_name(path: str | Path) -> str:
     return name if name.strip("_") else "object"
 
 
-def read_mesh(path: str | Path) -> tuple[trimesh.Trimesh, str]:
-    """Load ``path`` as one triangle mesh (file coordinates, unprocessed) and the sha256 of its bytes."""
-    p = Path(path)
-    check_input_file(p, "mesh", MAX_MESH_BYTES)
+def check_mesh_file(path: str | Path) -> Path:
+    """``path`` if it is a regular mesh file of a supported format and size (checked before any work)."""
+    p = check_input_file(path, "mesh", MAX_MESH_BYTES)
     suffix = p.suffix.lower()
     if suffix not in SUPPORTED_SUFFIXES:
         names = ", ".join(s[1:].upper() for s in SUPPORTED_SUFFIXES)
         raise InputError(p, f"unsupported mesh format {suffix or '(no extension)'!r}; use one of {names}")
+    return p
+
+
+def read_mesh(path: str | Path) -> tuple[trimesh.Trimesh, str]:
+    """Load ``path`` as one triangle mesh (file coordinates, unprocessed) and the sha256 of its bytes."""
+    p = check_mesh_file(path)
+    suffix = p.suffix.lower()
     data = read_bytes_file(p, "mesh", MAX_MESH_BYTES)
     if not data:
         raise InputError(p, "file is empty")

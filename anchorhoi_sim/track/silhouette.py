@@ -117,6 +117,14 @@ def mask_outline(mask: NDArray, camera=None) -> NDArray[np.float64] | None:
     return positive_area(hull)
 
 
+def _quiet_opencv() -> None:
+    """OpenCV's own log lines (e.g. a corrupt PNG's header) go to stderr beside our one-line error: off."""
+    try:
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    except AttributeError:  # pragma: no cover - older OpenCV
+        pass
+
+
 def read_object_masks(directory: str | Path, frames: int, camera, first: int = 0) -> ObjectMasks:
     """Object masks from ``directory``: one 8-bit image per frame (PNG, nonzero = object), the frame
     index being the last number in the file name (``frame_000000000012_mask.png``) minus ``first`` (the
@@ -139,6 +147,7 @@ def read_object_masks(directory: str | Path, frames: int, camera, first: int = 0
 
     def outline_of(path: Path) -> NDArray[np.float64] | None:
         data = read_bytes_file(path, "mask")
+        _quiet_opencv()
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) if data else None
         if image is None:
             raise InputError(path, "is not a readable image")
