@@ -50,3 +50,12 @@ def scenario(tmp_path_factory, hull_cache):
         return built[key]
 
     return get
+
+
+@pytest.fixture(scope="session")
+def hostile_kit(tmp_path_factory, hull_cache):
+    """Valid inputs (scene, 4-frame run, camera, keypoints, contacts, static HOI) that the hostile-input
+    tests vary one at a time (:func:`anchorhoi_sim.bench.hostile.make_kit`); read-only."""
+    from anchorhoi_sim.bench.hostile import make_kit
+
+    return make_kit(tmp_path_factory.mktemp("hostile_kit"), cache_dir=hull_cache)

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from anchorhoi_sim.bench.hostile import check_outcome, generate_cases, make_kit, run_case, snapshot
+from anchorhoi_sim.bench.hostile import check_outcome, generate_cases, run_case, snapshot
 
 
-@pytest.fixture(scope="module")
-def kit(tmp_path_factory, hull_cache):
-    return make_kit(tmp_path_factory.mktemp("hostile_kit"), cache_dir=hull_cache)
+@pytest.fixture()
+def kit(hostile_kit):
+    return hostile_kit
 
 
 def test_generated_hostile_inputs_are_one_line_errors_with_nothing_written(kit, tmp_path, monkeypatch):

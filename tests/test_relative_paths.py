@@ -78,3 +78,32 @@ def test_a_run_planted_under_tmpdir_is_never_read(work, tmp_path):
         assert str(planted) not in out.stdout + out.stderr
     (work / "elsewhere" / "planted_test.npz").unlink()
 
+
+
+def test_build_compose_contacts_track_with_relative_paths_from_another_directory(hostile_kit, tmp_path, monkeypatch):
+    """Every command that reads user files, given paths relative to a working directory that is neither
+    the inputs' nor the outputs': each path is made absolute once, at the boundary, and nothing changes
+    the working directory (which would change what a relative path means)."""
+    import shutil
+
+    from anchorhoi_sim import cli
+
+    inputs = tmp_path / "inputs"
+    shutil.copytree(hostile_kit.root, inputs, symlinks=True)
+    here = tmp_path / "elsewhere"
+    (here / "out").mkdir(parents=True)
+    monkeypatch.chdir(here)
+    monkeypatch.setenv("ANCHORHOI_WORKERS", "0")
+    rel = "../inputs/"
+    assert cli.main(["compose", "--static-hoi", rel + "static_hoi.json", "--object", rel + "box.obj", "--camera",
+                     rel + "camera.json", "--out", "out/composed"]) == 0       # build reads --object/--camera alike
+    assert (here / "out" / "composed" / "scene.xml").is_file() and os.getcwd() == str(here)
+    assert cli.main(["contacts", "--scene", rel + "scene", "--interaction", "carry", "--sigma", "0.2",
+                     "--out", "out/c.json"]) == 0
+    assert json.loads((here / "out" / "c.json").read_text())["pairs"]
+    assert cli.main(["track", "--scene", rel + "scene", "--keypoints", rel + "keypoints", "--camera",
+                     rel + "camera.json", "--contacts", "out/c.json", "--out", "out/run", "--iterations", "1"]) == 0
+    manifest = json.loads((here / "out" / "run" / "anchorhoi_sim.json").read_text())
+    assert manifest["scene"] == str(inputs / "scene" / "scene.xml")          # recorded absolute
+    assert manifest["contacts"] == str(here / "out" / "c.json")
+    assert os.getcwd() == str(here) and sorted(p.name for p in here.iterdir()) == ["out"]

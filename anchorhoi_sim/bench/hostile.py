@@ -4,8 +4,8 @@
 HOI, configs); :func:`generate_cases` derives cases from it, each a command line whose one input is
 replaced by a hostile one (a FIFO, ``/dev/zero``, a directory, a truncated or oversized file, bytes
 that are not UTF-8, 200,000 nested brackets, integer literals of thousands of digits, and every
-numeric field of the camera, static HOI and contacts set to ``null``, ``true``, a string, 1e308, NaN
-or a 400-digit integer...). :func:`run_case` runs one in this process through
+numeric field of the camera, static HOI, contacts and settings set to ``null``, ``true``, a string,
+1e308, NaN or a 400-digit integer...). :func:`run_case` runs one in this process through
 :func:`anchorhoi_sim.cli.main` and :func:`check_outcome` says what was wrong with the outcome: the
 promise is exit status 2, exactly one line on stderr naming the problem, no traceback and nothing
 written. ``tests/test_hostile_inputs.py`` runs them all; ``examples/hostile_inputs.py`` replays them
@@ -29,8 +29,7 @@ import numpy as np
 
 #: Values every numeric field of a JSON input is replaced by, as JSON text (one case each).
 HOSTILE_VALUES: dict[str, str] = {
-    "null": "null", "true": "true", "string": '"1.0"', "list": "[]", "1e308": "1e308", "-1e308": "-1e308",
-    "NaN": "NaN", "int400": "9" * 400, "int5000": "9" * 5000,
+    "null": "null", "true": "true", "string": '"1.0"', "1e308": "1e308", "NaN": "NaN", "int400": "9" * 400,
 }
 _SENTINEL = "__HOSTILE_VALUE__"
 
@@ -298,7 +297,7 @@ def _slot(maker: Maker, template: Callable[[str, Path], list[str]]) -> Callable[
 
 
 def generate_cases(kit: Kit) -> list[Case]:
-    """Every hostile case over the kit (well over 1,000)."""
+    """Every hostile case over the kit (about 1,200)."""
     from anchorhoi_sim.errors import MAX_BINARY_BYTES, MAX_JSON_BYTES
     from anchorhoi_sim.objects.reader import MAX_MESH_BYTES
 

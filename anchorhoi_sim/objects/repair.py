@@ -50,7 +50,7 @@ from .solidify import solidify
 TETWILD_MAX_FACES = 20_000
 #: Seconds pytetwild may run before the repair gives up (a closed 20k-face mesh takes ~3 s; a 300-triangle
 #: soup keeps it busy for more than 300 s). ``ANCHORHOI_REPAIR_BUDGET=SECONDS`` overrides it.
-REPAIR_BUDGET_S = 120.0
+REPAIR_BUDGET_S = 45.0
 #: pytetwild is skipped when more than this fraction of the faces form double-sided sheets (a face
 #: plus its reversed twin); measured on the real box scan: 54-97 s and a shattered, open result.
 TETWILD_MAX_SHEET_FRACTION = 0.01
