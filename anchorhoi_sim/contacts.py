@@ -463,6 +463,13 @@ def _number(v: object, what: str, src: str) -> float:
     return x
 
 
+def _index(v: object, what: str, src: str) -> int:
+    """An integer index in ``[-1, 2**31)`` (-1: none)."""
+    if isinstance(v, bool) or not isinstance(v, int) or not -1 <= v < 2 ** 31:
+        raise InputError(src, f"{what} must be an integer index (-1 for none), got {repr(v)[:40]}")
+    return v
+
+
 def _vector(v: object, what: str, src: str, unit: bool = False) -> NDArray[np.float64]:
     if not isinstance(v, list) or len(v) != 3:
         raise InputError(src, f"{what} must be a list of 3 numbers")
@@ -523,7 +530,7 @@ def contacts_from_dict(data: object, src: str = "contacts.json") -> ContactSet:
         if not isinstance(region, str):
             raise InputError(src, f"{where}: region must be a string")
         frame = p.get("frame", 0)
-        if not isinstance(frame, int) or isinstance(frame, bool) or frame < 0:
+        if not isinstance(frame, int) or isinstance(frame, bool) or not 0 <= frame < 2 ** 31:
             raise InputError(src, f"{where}: frame must be a non-negative integer, got {frame!r}")
         pairs.append(ContactPair(
             body=p["body"], region=region,
@@ -532,7 +539,8 @@ def contacts_from_dict(data: object, src: str = "contacts.json") -> ContactSet:
             object_point=_vector(p["object_point"], f"{where} object_point", src),
             object_normal=_vector(p["object_normal"], f"{where} object_normal", src, unit=True),
             distance=dist, signed_gap=_number(p.get("signed_gap", dist), f"{where} signed_gap", src),
-            object_index=int(p.get("object_index", -1)), human_vertex=int(p.get("human_vertex", -1)),
+            object_index=_index(p.get("object_index", -1), f"{where} object_index", src),
+            human_vertex=_index(p.get("human_vertex", -1), f"{where} human_vertex", src),
             frame=frame))
     interaction = data.get("interaction")
     if interaction is not None and not isinstance(interaction, str):

@@ -209,6 +209,11 @@ def ownership(out: Path, kind: str | None) -> str:
     only files its manifest lists; else :class:`InputError` (``--overwrite`` never replaces it)."""
     info = read_manifest(out)
     if info is None:
+        old = _read_json(out / MANIFEST_NAME)
+        if old is not None and old.get("writer") == WRITER:
+            raise InputError(out, "was written by an earlier anchorhoi-sim whose manifest lists no files, so "
+                                  "--overwrite cannot tell your files from ours; remove it yourself or choose "
+                                  "another --out")
         raise InputError(out, "exists, is not empty and was not written by anchorhoi-sim (no valid "
                               f"{MANIFEST_NAME} manifest); choose another --out")
     if kind is not None and info["kind"] != kind:
@@ -222,15 +227,18 @@ def ownership(out: Path, kind: str | None) -> str:
     return info["id"]
 
 
-def record_files(directory: str | os.PathLike[str], names: list[str]) -> None:
+def record_files(directory: str | os.PathLike[str], names: list[str], kind: str | None = None) -> None:
     """Add ``names`` (relative paths written later, e.g. ``report.json``) to the manifest of our output
-    ``directory``; nothing happens if it has none."""
+    ``directory`` (with ``kind``: as single-file outputs of that kind, which a later write of the same
+    kind may replace); nothing happens if it has none."""
     directory = Path(directory)
     info = read_manifest(directory)
     if info is None:
         return
-    files = set(info["files"]) | set(names)
-    info["files"] = sorted(files)
+    info["files"] = sorted(set(info["files"]) | set(names))
+    if kind is not None:
+        kinds = info.get("file_kinds") if isinstance(info.get("file_kinds"), dict) else {}
+        info["file_kinds"] = {**kinds, **{n: kind for n in names}}
     _write_manifest(directory, info)
 
 
@@ -391,7 +399,9 @@ def _file_owner(path: Path, kind: str | None) -> str | None:
     directory's manifest), else None."""
     parent = read_manifest(path.parent)
     if parent is not None and path.name in parent["files"]:
-        return f"dir:{parent['id']}"
+        kinds = parent.get("file_kinds") if isinstance(parent.get("file_kinds"), dict) else {}
+        # a file of the output itself (a run's motion.npz) is never replaced by a single-file write
+        return f"dir:{parent['id']}" if kind is None or kinds.get(path.name) == kind else None
     info = _read_json(sidecar(path))
     if info is None or info.get("writer") != WRITER or (kind is not None and info.get("kind") != kind):
         return None
@@ -472,7 +482,7 @@ def commit_file(tmp: Path, out: Path, prior: str | None, kind: str) -> None:
             tmp.unlink(missing_ok=True)
     parent = read_manifest(out.parent)
     if parent is not None and (out.name in parent["files"] or prior is None):
-        record_files(out.parent, [out.name])
+        record_files(out.parent, [out.name], kind)
         sidecar(out).unlink(missing_ok=True)
         return
     info = {"writer": WRITER, "kind": kind, "id": secrets.token_hex(16), "file": out.name,

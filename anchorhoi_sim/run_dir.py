@@ -214,4 +214,4 @@ def write_atomic(path: Path, payload: bytes | str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    record_files(path.parent, [path.name])
+    record_files(path.parent, [path.name], "report")

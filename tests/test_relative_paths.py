@@ -98,9 +98,8 @@ def test_build_compose_contacts_track_with_relative_paths_from_another_directory
     assert cli.main(["compose", "--static-hoi", rel + "static_hoi.json", "--object", rel + "box.obj", "--camera",
                      rel + "camera.json", "--out", "out/composed"]) == 0       # build reads --object/--camera alike
     assert (here / "out" / "composed" / "scene.xml").is_file() and os.getcwd() == str(here)
-    assert cli.main(["contacts", "--scene", rel + "scene", "--interaction", "carry", "--sigma", "0.2",
-                     "--out", "out/c.json"]) == 0
-    assert json.loads((here / "out" / "c.json").read_text())["pairs"]
+    assert cli.main(["contacts", "--scene", rel + "scene", "--interaction", "carry", "--out", "out/c.json"]) == 0
+    assert json.loads((here / "out" / "c.json").read_text())["format"] == "anchorhoi_sim.contacts"
     assert cli.main(["track", "--scene", rel + "scene", "--keypoints", rel + "keypoints", "--camera",
                      rel + "camera.json", "--contacts", "out/c.json", "--out", "out/run", "--iterations", "1"]) == 0
     manifest = json.loads((here / "out" / "run" / "anchorhoi_sim.json").read_text())

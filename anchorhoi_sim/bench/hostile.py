@@ -62,7 +62,7 @@ def make_kit(root: str | Path, cache_dir: str | Path | None = None, frames: int 
     from anchorhoi_sim.avatar.mannequin import mannequin
     from anchorhoi_sim.bench.render import render_keypoints, write_keypoints
     from anchorhoi_sim.compose.inputs import static_hoi_to_dict
-    from anchorhoi_sim.contacts import extract_contacts, scene_object_mesh, write_contacts
+    from anchorhoi_sim.contacts import extract_contacts, scene_object_mesh
     from anchorhoi_sim.demo import bundled_object
     from anchorhoi_sim.keypoints.camera import look_at_camera, write_camera
     from anchorhoi_sim.model.scene import write_scene
@@ -84,8 +84,16 @@ def make_kit(root: str | Path, cache_dir: str | Path | None = None, frames: int 
     seq, _ = render_keypoints(model, qpos, cam, drop_rate=0.0, noise_px=0.0)
     write_keypoints(seq, root / "keypoints")
     cs = extract_contacts(model, qpos[0], avatar, scene_object_mesh(root / "scene"), interaction=None,
-                          regions=["left_hand", "right_hand"], sigma=0.05)
-    write_contacts(cs, root / "contacts.json")
+                          regions=["left_hand", "right_hand"], sigma=0.2)
+    from anchorhoi_sim.contacts import contacts_to_dict
+
+    doc = contacts_to_dict(cs)
+    doc["pairs"] = [{"body": b, "region": r, "human_point": [0.03, 0.0, 0.0], "human_normal": [1.0, 0.0, 0.0],
+                     "object_point": [0.0, 0.1 * s, 0.05], "object_normal": [-1.0, 0.0, 0.0], "distance": 0.01,
+                     "signed_gap": 0.01, "object_index": i, "human_vertex": 100 + i, "frame": 0}
+                    for i, (b, r, s) in enumerate((("left_wrist", "left_hand", 1.0),
+                                                   ("right_wrist", "right_hand", -1.0)))] + doc["pairs"]
+    (root / "contacts.json").write_text(json.dumps(doc, indent=1))
     with staged_directory(root / "run", kind="run") as stage:
         save_motion(motion_from_qpos(model, qpos, 30.0, (), np.zeros((frames, 0), np.uint8)), stage / "motion.npz")
         shutil.copytree(root / "scene", stage / "scene")
@@ -345,8 +353,9 @@ def generate_cases(kit: Kit) -> list[Case]:
     # contacts.json: track (read before the scene is compiled) and compose --contacts
     con_leaves = [p for p in numeric_leaves(con_doc) if p[:1] not in (("pairs",), ("max_distance",))
                   or (p[0] == "pairs" and p[1] < 2 and p[2] != "frame")]
+    con_ints = [("pairs", 0, k) for k in ("object_index", "human_vertex", "frame")]
     add("track --contacts", {**file_hostiles("contacts.json", con_valid, **js),
-                             **field_hostiles("contacts.json", con_doc, con_leaves)},
+                             **field_hostiles("contacts.json", con_doc, con_leaves + con_ints)},
         lambda p, d: ["track", "--scene", str(K.scene), "--keypoints", str(K.keypoints), "--camera",
                       str(K.camera), "--contacts", p, "--out", out(d)])
     add("compose --contacts", file_hostiles("contacts.json", con_valid, **js),

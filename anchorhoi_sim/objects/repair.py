@@ -23,6 +23,7 @@ and if nothing yields a valid manifold, :class:`~anchorhoi_sim.errors.InputError
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,9 +49,10 @@ from .solidify import solidify
 
 #: pytetwild input cap (faces); ~3 s on 2 cores for a closed 20k-face mesh (measured).
 TETWILD_MAX_FACES = 20_000
-#: Seconds pytetwild may run before the repair gives up (a closed 20k-face mesh takes ~3 s; a 300-triangle
-#: soup keeps it busy for more than 300 s). ``ANCHORHOI_REPAIR_BUDGET=SECONDS`` overrides it.
-REPAIR_BUDGET_S = 45.0
+#: Seconds the repair may take before it gives up (a closed 20k-face mesh takes ~3 s in pytetwild; a
+#: 300-triangle soup keeps pytetwild busy for more than 300 s). ``ANCHORHOI_REPAIR_BUDGET=SECONDS``
+#: overrides it.
+REPAIR_BUDGET_S = 30.0
 #: pytetwild is skipped when more than this fraction of the faces form double-sided sheets (a face
 #: plus its reversed twin); measured on the real box scan: 54-97 s and a shattered, open result.
 TETWILD_MAX_SHEET_FRACTION = 0.01
@@ -229,8 +231,30 @@ def _fill_holes(vertices: FloatArray, faces: IntArray, max_perimeter: float) -> 
     return np.concatenate(new_v), np.concatenate(new_f).astype(np.int64), filled
 
 
+class _Budget:
+    """The repair's deadline: :meth:`check` raises the budget's :class:`InputError` once it has passed."""
+
+    def __init__(self, source: object, seconds: float) -> None:
+        self.source, self.seconds, self.start = source, seconds, time.monotonic()
+
+    def left(self) -> float:
+        return self.seconds - (time.monotonic() - self.start)
+
+    def check(self, cleaned: _Cleaned, step: str) -> None:
+        if self.left() < 0:
+            raise self.error(cleaned, step)
+
+    def error(self, cleaned: _Cleaned, step: str) -> InputError:
+        pieces = len(vertex_components(len(cleaned.vertices), cleaned.faces))
+        return InputError(self.source, f"mesh repair stopped after its {self.seconds:g} s budget ({step}): the "
+                                       f"surface is open or not manifold ({len(cleaned.faces)} faces in {pieces} "
+                                       "pieces); close it in a mesh editor (e.g. MeshLab: merge close vertices, "
+                                       "close holes) or export a closed surface, or allow more time with "
+                                       "ANCHORHOI_REPAIR_BUDGET=SECONDS")
+
+
 def _manifold_pieces(
-    cleaned: _Cleaned, fill: bool
+    cleaned: _Cleaned, fill: bool, budget: _Budget | None = None
 ) -> tuple[Manifold | None, list[str]]:
     """Steps 2-3: per-piece manifold3d acceptance, optional hole filling and debris removal."""
     v, f = cleaned.vertices, cleaned.faces
@@ -242,6 +266,8 @@ def _manifold_pieces(
     open_area = 0.0
     n_filled = n_debris = 0
     for comp in comps:
+        if budget is not None:
+            budget.check(cleaned, "closing its pieces")
         pv, pf = _submesh(v, f[comp])
         pf, inverted = _orient_outward(pv, pf)
         man = to_manifold(pv, pf)
@@ -354,21 +380,21 @@ def repair_budget() -> float:
     return value if np.isfinite(value) and value > 0 else REPAIR_BUDGET_S
 
 
-def _tetwild(cleaned: _Cleaned, source: object, status=None) -> tuple[Manifold | None, str]:
+def _tetwild(cleaned: _Cleaned, budget: _Budget, status=None) -> tuple[Manifold | None, str]:
     from anchorhoi_sim._compat import TetwildTimeout, tetrahedralize
 
     v, f, cell = decimate_to(cleaned.vertices, cleaned.faces, TETWILD_MAX_FACES)
-    budget = repair_budget()
+    budget.check(cleaned, "before pytetwild")
 
     def shown(elapsed: float) -> None:
         if status is not None:
-            status(f"repair: pytetwild {elapsed:.0f} s of {budget:g} s")
+            status(f"repair: pytetwild, {budget.seconds - budget.left():.0f} s of the {budget.seconds:g} s budget")
 
     try:
         points, tets = tetrahedralize(  # a child process in a scratch directory (fTetWild writes into its cwd)
             np.ascontiguousarray(v, dtype=np.float64),
             np.ascontiguousarray(f, dtype=np.int32),
-            budget_s=budget,
+            budget_s=max(budget.left(), 0.5),
             progress=shown,
             edge_length_fac=0.05,
             epsilon=1e-3,
@@ -377,12 +403,7 @@ def _tetwild(cleaned: _Cleaned, source: object, status=None) -> tuple[Manifold |
             quiet=True,
         )
     except TetwildTimeout:
-        pieces = len(vertex_components(len(v), f))
-        raise InputError(source, f"mesh repair stopped after its {budget:g} s budget: the surface is open or "
-                                 f"not manifold ({len(f)} faces in {pieces} pieces) and pytetwild did not finish; "
-                                 "close it in a mesh editor (e.g. MeshLab: merge close vertices, close holes) or "
-                                 "export a closed surface, or allow more time with ANCHORHOI_REPAIR_BUDGET=SECONDS"
-                           ) from None
+        raise budget.error(cleaned, "pytetwild did not finish") from None
     except Exception as exc:  # noqa: BLE001 - any failure of the external tool means "next step"
         return None, f"pytetwild failed ({type(exc).__name__})"
     man = _tet_boundary(np.asarray(points, dtype=np.float64), np.asarray(tets, dtype=np.int64))
@@ -416,10 +437,11 @@ def repair_mesh(mesh: trimesh.Trimesh, source: object, status=None) -> Repaired:
         raise InputError(source, "mesh has no non-degenerate faces")
     repairs = list(cleaned.repairs)
 
-    man, notes = _manifold_pieces(cleaned, fill=False)
+    budget = _Budget(source, repair_budget())
+    man, notes = _manifold_pieces(cleaned, fill=False, budget=budget)
     method = "manifold3d"
     if man is None:
-        man, notes = _manifold_pieces(cleaned, fill=True)
+        man, notes = _manifold_pieces(cleaned, fill=True, budget=budget)
         method = "hole filling"
     if man is not None:
         repairs.extend(notes)
@@ -427,7 +449,7 @@ def repair_mesh(mesh: trimesh.Trimesh, source: object, status=None) -> Repaired:
 
     sheet = 2 * cleaned.double_sided / max(cleaned.input_faces, 1)  # faces in double-sided sheets
     if sheet <= TETWILD_MAX_SHEET_FRACTION:
-        man, note = _tetwild(cleaned, source, status)
+        man, note = _tetwild(cleaned, budget, status)
         repairs.append(note)
         if man is not None:
             return Repaired(_finish(from_manifold(man)), tuple(repairs), "pytetwild")
@@ -435,6 +457,7 @@ def repair_mesh(mesh: trimesh.Trimesh, source: object, status=None) -> Repaired:
         repairs.append(f"skipped pytetwild: {100 * sheet:.0f}% of the faces form double-sided sheets, "
                        "which its winding-number filter removes")
 
+    budget.check(cleaned, "before solidifying")
     solid = solidify(cleaned.vertices, cleaned.faces)
     if solid is None:
         raise InputError(source, "mesh cannot be made watertight (manifold3d, hole filling, pytetwild and "
