@@ -18,12 +18,12 @@ from anchorhoi_sim import cli
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.outputs import (MANIFEST_NAME, check_output_file, clean_stale_siblings, list_files, read_manifest,
                                    sidecar, staged_directory, staged_file)
-from runs import make_scripted_run
 
 
-@pytest.fixture(scope="module")
-def run_path(tmp_path_factory, hull_cache) -> Path:
-    return make_scripted_run(tmp_path_factory.mktemp("outputs") / "run", hull_cache=hull_cache, frames=6)
+@pytest.fixture()
+def run_path(hostile_kit) -> Path:
+    """A 4-frame run (read-only: these tests only read it and check it is left as it was)."""
+    return hostile_kit.run
 
 
 def _siblings(d: Path) -> list[str]:
@@ -200,4 +200,4 @@ def test_sigkill_while_staging_then_a_rerun_succeeds_and_leaves_no_stray_sibling
     assert rerun.returncode == 0, rerun.stderr
     assert not _siblings(tmp_path), _siblings(tmp_path)
     info = read_manifest(out)
-    assert sorted(info["files"]) == list_files(out) and len(info["files"]) == 6
+    assert sorted(info["files"]) == list_files(out) and len(info["files"]) == 4
