@@ -7,6 +7,7 @@ bad input prints one line ``anchorhoi-sim: error: <file>: <problem>`` and exits 
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import math
 import os
@@ -109,9 +110,9 @@ def add_avatar_options(p: argparse.ArgumentParser) -> None:
                    help="your licensed SMPL-X model file (.npz or .pkl, official layout)")
     g.add_argument("--betas", metavar="B1,B2,...",
                    help="SMPL-X shape coefficients, comma-separated (default: zeros)")
-    g.add_argument("--density", type=_positive_float, metavar="KG_M3",
+    g.add_argument("--density", type=bounded(float, 0, 1e4, low_open=True), metavar="KG_M3",
                    help="human body density in kg/m^3 (default 1000)")
-    g.add_argument("--human-mass", type=_positive_float, metavar="KG",
+    g.add_argument("--human-mass", type=bounded(float, 0, 1000, low_open=True), metavar="KG",
                    help="target total human mass in kg (instead of --density)")
     g.add_argument("--collision", choices=COLLISION_KINDS, default=DEFAULT_COLLISION,
                    help="human collision shapes fitted to each body's skin partition: 'hull' (convex hull, "
@@ -143,13 +144,28 @@ def make_avatar(args: argparse.Namespace):
     if args.skeleton and args.bone_lengths:
         raise InputError("--skeleton", "give either --skeleton or --bone-lengths, not both")
     if args.skeleton:
-        return mannequin(skeleton=_skeleton_from_file(args.skeleton))
+        return naming_file(args.skeleton, mannequin, skeleton=_skeleton_from_file(args.skeleton))
     if args.bone_lengths:
         data = read_json_file(args.bone_lengths, "bone lengths")
-        if not isinstance(data, dict) or not all(isinstance(v, (int, float)) for v in data.values()):
-            raise InputError(args.bone_lengths, "expected {joint name: length in metres}")
-        return mannequin(bone_lengths=data)
+        if not isinstance(data, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                 for v in data.values()):
+            raise InputError(args.bone_lengths, "expected {joint name: length in metres} (numbers, not true/false)")
+        for name, v in data.items():
+            if not (v == v and 0 < v <= 3):        # also NaN, and integers too big for a float
+                raise InputError(args.bone_lengths, f"bone {name!r} length {str(v)[:40]} m is not in (0, 3]")
+        return naming_file(args.bone_lengths, mannequin, bone_lengths={k: float(v) for k, v in data.items()})
     return mannequin(height=params.get("height", 1.75))
+
+
+def naming_file(path: str, fn: Callable, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with any :class:`InputError` it raises about the data read from ``path``
+    re-raised naming ``path`` (errors always name the file)."""
+    try:
+        return fn(*args, **kwargs)
+    except InputError as err:
+        if err.source == str(path):
+            raise
+        raise InputError(path, f"{err.source}: {err.problem}") from None
 
 
 def add_object_options(p: argparse.ArgumentParser, required: bool) -> None:
@@ -162,9 +178,19 @@ def add_object_options(p: argparse.ArgumentParser, required: bool) -> None:
     m.add_argument("--object-density", type=_positive_float, metavar="KG_M3",
                    help="object density in kg/m^3 (default 500)")
     m.add_argument("--mass", type=_positive_float, metavar="KG", help="object mass in kg")
-    g.add_argument("--max-hulls", type=int, default=16, help="cap on convex hulls for collision (default 16)")
-    g.add_argument("--max-hull-vertices", type=int, default=64,
-                   help="cap on vertices per convex hull (default 64)")
+    g.add_argument("--max-hulls", type=bounded(int, 1, 256), default=16,
+                   help="cap on convex hulls for collision (1-256, default 16)")
+    g.add_argument("--max-hull-vertices", type=bounded(int, 4, 1024), default=64,
+                   help="cap on vertices per convex hull (4-1024, default 64)")
+
+
+def check_object_options(args: argparse.Namespace) -> None:
+    """The object file and its numeric options, checked before anything slow (the avatar) is built."""
+    from anchorhoi_sim.objects.reader import check_mesh_file, check_positive
+
+    check_mesh_file(args.object)
+    for name, value in (("scale", args.scale), ("density", args.object_density), ("mass", args.mass)):
+        check_positive(args.object, name, value)
 
 
 def make_object(args: argparse.Namespace, path: str | None = None, progress: bool = True):
@@ -180,12 +206,13 @@ def cmd_build(args: argparse.Namespace) -> int:
     from anchorhoi_sim.api import build_scene
     from anchorhoi_sim.outputs import check_writable_target
 
-    check_writable_target(Path(args.out).absolute(), args.overwrite)  # refuse before any work
+    check_writable_target(Path(args.out), args.overwrite, kind="scene")  # refuse before any work
     camera = None
     if args.camera:
         from anchorhoi_sim.keypoints.camera import read_camera
 
         camera = read_camera(args.camera)
+    check_object_options(args)
     avatar = make_avatar(args)                    # avatar errors before the object's (slower) load
     scene = build_scene(make_object(args), avatar=avatar, camera=camera, collision=args.collision,
                         density=args.density, human_mass=args.human_mass)
@@ -243,8 +270,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@functools.lru_cache(maxsize=1)
+def _parser() -> argparse.ArgumentParser:
+    return build_parser()     # built once per process (argparse's set-up is most of a quick command's time)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    parser = _parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version and usage errors (already printed, one line)
@@ -257,6 +289,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; nothing was written", file=sys.stderr)
         return 130
+    except OSError as err:          # e.g. the disk filled up while writing: one line, nothing left half-written
+        print(f"{PROG}: error: {err.filename or 'output'}: {err.strerror or err}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"{PROG}: error: out of memory; nothing was written", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -28,10 +28,12 @@ def cmd_check(args: argparse.Namespace) -> int:
     from anchorhoi_sim.physics import load_thresholds, write_report
     from anchorhoi_sim.physics.checks import run_checks
     from anchorhoi_sim.physics.report import summary_table
-    from anchorhoi_sim.run_dir import REPLAY_VIDEO, open_run
+    from anchorhoi_sim.run_dir import REPLAY_VIDEO, REPORT_HTML, REPORT_JSON, check_run_file, open_run
 
     thresholds = load_thresholds(args.config)
     run = open_run(args.run)
+    for name in (REPORT_JSON, REPORT_HTML) + ((REPLAY_VIDEO,) if args.video else ()):
+        check_run_file(run.path / name)           # before any work
     report = run_checks(run, thresholds, progress=True)
     if args.video:
         from anchorhoi_sim.viewer.replay import render_video
@@ -72,6 +74,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
         require_viser()                                  # the one-line error before reading the run
         serve(open_run(args.run), host=args.host, port=args.port, camera=args.camera)
         return 0
+    if args.video:
+        from anchorhoi_sim.outputs import check_output_file
+        from anchorhoi_sim.viewer.replay import VIDEO_KIND
+
+        check_output_file(args.video, args.overwrite, (".mp4",), kind=VIDEO_KIND)   # before any work
     run = open_run(args.run)
     if args.video:
         info = render_video(run, args.video, width=args.width, height=args.height, camera=args.camera,

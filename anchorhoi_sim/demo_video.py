@@ -12,9 +12,7 @@ detected from it.
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -30,18 +28,19 @@ def run_demo_video(out: str | Path, overwrite: bool = False, frames: int = 150) 
     from anchorhoi_sim.keypoints.camera import write_camera
     from anchorhoi_sim.keypoints.detect import detect_video, load_mediapipe
     from anchorhoi_sim.motion import load_motion
-    from anchorhoi_sim.outputs import MANIFEST_NAME, check_writable_target
+    from anchorhoi_sim.outputs import (_target_state, check_writable_target, commit_directory, make_staging_dir,
+                                       read_manifest, refresh_manifest)
     from anchorhoi_sim.physics import check_run, write_report
     from anchorhoi_sim.physics.report import summary_table
     from anchorhoi_sim.run_dir import open_run
     from anchorhoi_sim.track.run import run_track
 
-    out = Path(out).absolute()
-    check_writable_target(out, overwrite)
+    out = check_writable_target(out, overwrite, kind="run")
     load_mediapipe()                                  # the extra's one-line error before any work
     t_start = time.perf_counter()
     n = 5
-    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    prior = _target_state(out, "run", overwrite)
+    work = make_staging_dir(out)
     inputs = work / "inputs"
     try:
         t = _stage(1, n, f"scripting the '{DEMO_SCENARIO}' scenario ({frames} frames) and rendering its video")
@@ -80,20 +79,18 @@ def run_demo_video(out: str | Path, overwrite: bool = False, frames: int = 150) 
 
         t = _stage(5, n, "checking the physics")
         opened = open_run(run)
-        report = check_run(opened, progress=True)
+        report = dict(check_run(opened, progress=True), run=str(out))   # where the run is once complete
         write_report(run, report)
         print(f"      {time.perf_counter() - t:.1f} s")
 
         shutil.move(str(inputs), str(run / "inputs"))
-        manifest = json.loads((run / MANIFEST_NAME).read_text())
+        manifest = dict(read_manifest(run) or {})
         manifest.update(scene="scene/scene.xml", keypoints="inputs/keypoints", camera="inputs/camera.json",
                         contacts="inputs/contacts.json",
                         demo={"scenario": DEMO_SCENARIO, "frames": frames, "video": "inputs/video.mp4",
                               "mpjpe_mm": mpjpe, "frames_with_person": int(det.found.sum())})
-        (run / MANIFEST_NAME).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(run, out)
+        refresh_manifest(run, **{k: v for k, v in manifest.items() if k != "files"})
+        commit_directory(run, out, prior, "run")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(f"\nrun directory: {out} (inputs/video.mp4, inputs/keypoints/, motion.npz, report.html)")

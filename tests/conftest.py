@@ -74,3 +74,12 @@ def checked_run_dir(tmp_path_factory, scripted_run_dir) -> tuple[Path, int]:
     run = tmp_path_factory.mktemp("checked_run") / "run"
     shutil.copytree(scripted_run_dir, run)
     return run, cli.main(["check", str(run), "--video"])
+
+
+@pytest.fixture(scope="session")
+def hostile_kit(tmp_path_factory, hull_cache):
+    """Valid inputs (scene, 4-frame run, camera, keypoints, contacts, static HOI) that the hostile-input
+    tests vary one at a time (:func:`anchorhoi_sim.bench.hostile.make_kit`); read-only."""
+    from anchorhoi_sim.bench.hostile import make_kit
+
+    return make_kit(tmp_path_factory.mktemp("hostile_kit"), cache_dir=hull_cache)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.export import beyondmimic, gltf, intermimic, meshes, mjcf, npz, phc
-from anchorhoi_sim.export.common import ExportData, export_data
+from anchorhoi_sim.export.common import EXPORT_KIND, ExportData, export_data
 from anchorhoi_sim.outputs import check_output_file
 
 
@@ -52,12 +52,10 @@ def check_target(fmt: str, out: str | Path, overwrite: bool = False) -> Path:
     if not spec.suffixes:
         from anchorhoi_sim.outputs import check_writable_target
 
-        target = Path(out).absolute()
-        check_writable_target(target, overwrite)
-        return target
-    target = check_output_file(out, overwrite, spec.suffixes)
+        return check_writable_target(out, overwrite, kind="export-obj")
+    target = check_output_file(out, overwrite, spec.suffixes, kind=EXPORT_KIND)
     if fmt == "csv":                                  # the CSV's description goes beside it
-        check_output_file(beyondmimic.sidecar_path(target), overwrite, (".json",))
+        check_output_file(beyondmimic.sidecar_path(target), overwrite, (".json",), kind=EXPORT_KIND)
     if fmt == "phc":
         phc.motion_key(target)
     return target

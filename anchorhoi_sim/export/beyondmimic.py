@@ -16,16 +16,17 @@ Sidecar ``<file>.json``: ``format``, ``fps``, ``frames``, ``columns``, ``units``
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from anchorhoi_sim.conventions import quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
 from anchorhoi_sim.errors import InputError, read_json_file
-from anchorhoi_sim.export.common import ExportData
+from anchorhoi_sim.export.common import EXPORT_KIND, ExportData
+from anchorhoi_sim.outputs import staged_file
 from anchorhoi_sim.run_dir import file_mode
 
 SUFFIXES = (".csv",)
@@ -61,22 +62,15 @@ def resample(rows: np.ndarray, fps: float, new_fps: int) -> np.ndarray:
     return out
 
 
-def _write_text_atomic(paths_texts: list[tuple[Path, str]]) -> None:
-    """Write every (path, text) under a temporary name, then rename them all (none on failure)."""
-    tmps: list[tuple[str, Path]] = []
-    try:
-        for path, text in paths_texts:
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.partial-", dir=path.parent)
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
+def _write_texts(paths_texts: list[tuple[Path, str]]) -> None:
+    """Write every (path, text) as one of our single-file exports (:func:`~anchorhoi_sim.outputs.staged_file`):
+    each under a temporary name, then all renamed into place (none on failure)."""
+    with contextlib.ExitStack() as stack:
+        tmps = [(stack.enter_context(staged_file(path, kind=EXPORT_KIND, overwrite=True)), text)
+                for path, text in paths_texts]
+        for tmp, text in tmps:
+            tmp.write_text(text, encoding="utf-8")
             os.chmod(tmp, file_mode())
-            tmps.append((tmp, path))
-        for tmp, path in tmps:
-            os.replace(tmp, path)
-    except BaseException:
-        for tmp, _ in tmps:
-            Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write(data: ExportData, out: Path) -> Path:
@@ -94,7 +88,7 @@ def write(data: ExportData, out: Path) -> Path:
             "csv_to_npz_args": f"--input_file {out.name} --input_fps {fps}",
             "frame_range": "csv_to_npz --frame_range START END is 1-based and inclusive: row k is frame k - 1"}
     text = "".join(",".join(f"{v:.17g}" for v in r) + "\n" for r in rows)
-    _write_text_atomic([(sidecar_path(out), json.dumps(meta, indent=1) + "\n"), (out, text)])
+    _write_texts([(sidecar_path(out), json.dumps(meta, indent=1) + "\n"), (out, text)])
     return out
 
 

@@ -17,6 +17,8 @@ scaled by the avatar's torso length. They are fitted on renders where the truth 
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 from functools import lru_cache
 from importlib import resources
@@ -128,7 +130,6 @@ def adapt_to_detector(model: mujoco.MjModel, keypoints: str | PathLike[str], seq
     moved = apply_detector_sites(model, detector)
     res = filter_keypoints(seq)
     w = noise_weights(detector, tuple(seq.names))
-    out = KeypointSequence(seq.format, seq.names, res.seq.xy, res.seq.conf * w[None, :], seq.frame_names,
-                           list(res.seq.warnings))
+    out = dataclasses.replace(seq, xy=res.seq.xy, conf=res.seq.conf * w[None, :], warnings=list(res.seq.warnings))
     return out, [f"keypoints from {detector}: {moved} keypoint sites moved to where it puts its joints, "
                  f"confidences scaled by its measured noise (x{w.min():.2f}-{w.max():.2f})", res.note()]
