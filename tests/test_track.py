@@ -161,6 +161,22 @@ def banded_system(rng, T: int, n: int):
     return H, D, B1, B2
 
 
+def test_the_prior_holds_the_spine_untwisted_harder_than_other_hinges(scene):
+    """A single camera sees the shoulder line only up to a mirror in depth: the spine's axial hinges
+    carry the prior's ``twist`` weight, the wrists its ``ends``, every other hinge its ``weight``."""
+    from anchorhoi_sim.track.settings import TrackSettings
+
+    _, model, cam = scene
+    prob, _ = _problem(model, cam)
+    prob = dataclasses.replace(prob, settings=TrackSettings().with_weights(prior=2.0, prior_twist=50.0))
+    w = prob.prior_weights()
+    by_name = {model.joint(int(model.dof_jntid[d])).name: w[d] for d in prob.layout.hinge_dofs}
+    assert {n: by_name[n] for n in ("spine1_z", "spine2_z", "spine3_z")} == {"spine1_z": 50.0, "spine2_z": 50.0,
+                                                                          "spine3_z": 50.0}
+    assert by_name["spine1_y"] == by_name["left_knee_y"] == 2.0
+    assert by_name["left_wrist_x"] == TrackSettings().terms.prior.ends
+
+
 def test_block_cholesky_matches_dense():
     rng = np.random.default_rng(1)
     T, n = 6, 5

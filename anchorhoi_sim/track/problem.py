@@ -31,6 +31,8 @@ PER_INTERVAL = {"per": "interval"}
 
 #: Joints whose rotation body keypoints do not observe (the wrist keypoint sits at the joint itself).
 END_JOINTS = frozenset({"left_wrist", "right_wrist"})
+#: The spine's axial (twist) hinges, about each body's local z (the rest frame's up).
+TWIST_JOINTS = frozenset({"spine1_z", "spine2_z", "spine3_z"})
 
 
 @dataclass(frozen=True)
@@ -210,7 +212,8 @@ class TrackProblem:
     def prior_weights(self) -> NDArray[np.float64]:
         """``(nv,)`` prior weight per dof, unless set: the prior's ``weight`` on hinges, its
         ``ends`` on the wrist hinges (body keypoints do not see a hand turn about its
-        joint: only contacts and penetration would move it), 0 elsewhere."""
+        joint: only contacts and penetration would move it), its ``twist`` on the spine's axial
+        hinges, 0 elsewhere."""
         if self.prior_weight is not None:
             return self.prior_weight
         prior = self.settings.terms.prior
@@ -219,6 +222,9 @@ class TrackProblem:
         ends = [d for d in self.layout.hinge_dofs
                 if self.model.joint(int(self.model.dof_jntid[d])).name.rsplit("_", 1)[0] in END_JOINTS]
         w[ends] = prior.ends
+        twist = [d for d in self.layout.hinge_dofs
+                 if self.model.joint(int(self.model.dof_jntid[d])).name in TWIST_JOINTS]
+        w[twist] = prior.twist
         return w
 
     @property

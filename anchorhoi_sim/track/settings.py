@@ -70,10 +70,13 @@ class VelocitySettings:
 @dataclass(frozen=True)
 class PriorSettings:
     """1 / rad^2: the human hinges toward the static pose on every frame; the wrist hinges, which
-    body keypoints do not see turn, get ``ends``."""
+    body keypoints do not see turn, get ``ends``; the spine's axial hinges get ``twist`` (one camera
+    sees the shoulder line only up to a mirror in depth, and a person bending to lift or carry keeps
+    the trunk nearly untwisted)."""
 
     weight: float = 1.0
     ends: float = 3.0
+    twist: float = 1.0e3
 
 
 @dataclass(frozen=True)
