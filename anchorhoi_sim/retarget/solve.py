@@ -1,0 +1,401 @@
+"""The retarget solve: frame after frame, a bounded Gauss-Newton / Levenberg-Marquardt least squares
+over the robot's qpos (free root + hinges), the object held on its tracked trajectory.
+
+Rows of frame ``t`` (``cost = 1/2 |r|^2``; weights in :class:`RetargetWeights`):
+
+* ``position``: mapped body origin - its target (m);
+* ``orientation``: ``log(R_target^T R_body)`` (rad), times the map's orientation weight;
+* ``contact``: for each engaged contact group, the signed distance (``mj_geomDistance``) of the
+  nearest pair of the hand's geoms (the mapped body and its descendants) and the object's hulls,
+  minus :data:`CONTACT_GAP`; derivative ``n . (J2 - J1)`` at the two nearest points;
+* ``penetration``: the tracker's penetration term (:mod:`anchorhoi_sim.track.terms.penetration`,
+  rows ``sqrt(w) max(0, margin - d)``) over robot-object, robot-floor and robot self pairs;
+* ``planted``: a planted foot's pose - the pose it had on its plant's first frame;
+* ``smooth``: ``q_t - q_{t-1}`` (tangent space, rad / m), and unmapped hinges towards 0 (``rest``).
+
+Bounds: the hinge ranges, intersected with ``q_{t-1} +- v_max / fps`` (the joint velocity limits).
+Dofs on a bound whose gradient points outward are frozen for the step (active set); trial points are
+clipped into the box.
+
+Why not the tracker's whole-sequence solver (:mod:`anchorhoi_sim.track.solver`): its problem layout
+(:class:`~anchorhoi_sim.track.problem.TrackProblem`) is the human scene's (every non-object body is the
+human; 63 hinges; labels, schedules and keypoint terms), and its bounds are fixed per dof, while joint
+velocity limits bound each frame relative to its neighbour. Given the human's motion the retarget
+separates into frames coupled only by smoothness and those velocity bounds, so a forward sweep (each
+frame starting from, and bounded around, the previous one) solves it at hundreds of frames per
+second; the penetration rows and the broad phase are the tracker's own.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from anchorhoi_sim.retarget.targets import Targets, collision_geoms, descendants, floor_geom
+from anchorhoi_sim.track.terms.penetration import penetration
+
+#: m: the gap an engaged hand keeps to the object's surface.
+CONTACT_GAP = 0.002
+#: m: margins of the penetration pairs (robot-object, robot-floor, self).
+OBJECT_MARGIN = 0.003
+FLOOR_MARGIN = 0.002
+SELF_MARGIN = 0.002
+
+
+@dataclass(frozen=True)
+class RetargetWeights:
+    position: float = 1.0
+    root_position: float = 4.0
+    orientation: float = 0.1
+    contact: float = 400.0
+    penetration: float = 4000.0
+    planted: float = 1000.0
+    smooth: float = 0.02
+    rest: float = 0.002
+    first_iterations: int = 150
+    iterations: int = 4
+    ftol: float = 1e-3
+    mu_min: float = 1e-3
+    max_step: float = 0.1
+
+
+@dataclass
+class SolveStats:
+    seconds: float = 0.0
+    iterations: int = 0
+    evaluations: int = 0
+    frames: int = 0
+    log: list = field(default_factory=list)
+
+
+def _rotvec(R: NDArray[np.float64]) -> NDArray[np.float64]:
+    """log map of a rotation matrix (3,)."""
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    a = np.arccos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if a < 1e-6:
+        return 0.5 * w
+    if np.pi - a < 1e-4:
+        # near pi: the axis from the symmetric part (sign from the antisymmetric part)
+        v = np.sqrt(np.maximum(np.diag(R) + 1.0, 0.0) / 2.0)
+        v = np.where(w >= 0, v, -v) if np.any(np.abs(w) > 1e-12) else v
+        return a * v / max(np.linalg.norm(v), 1e-12)
+    return a / (2 * np.sin(a)) * w
+
+
+def _rotvecs(R: NDArray[np.float64]) -> NDArray[np.float64]:
+    """log map of rotation matrices ``(n, 3, 3)`` -> ``(n, 3)``."""
+    c = np.clip((np.einsum("nii->n", R) - 1.0) / 2.0, -1.0, 1.0)
+    a = np.arccos(c)
+    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    s = np.sin(a)
+    f = np.where(a < 1e-6, 0.5, a / (2 * np.where(s < 1e-9, 1.0, s)))
+    out = f[:, None] * w
+    near_pi = np.pi - a < 1e-4
+    for i in np.flatnonzero(near_pi):
+        out[i] = _rotvec(R[i])
+    return out
+
+
+def _left_jacobian_inv(phi: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Inverse left Jacobians of SO(3) at rotation vectors ``phi`` ``(n, 3)`` -> ``(n, 3, 3)``."""
+    n = len(phi)
+    th = np.linalg.norm(phi, axis=1)
+    K = np.zeros((n, 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = phi[:, 2], -phi[:, 1], phi[:, 0]
+    small = th < 1e-4
+    ths = np.where(small, 1.0, th)
+    c = np.where(small, 1.0 / 12.0, 1.0 / ths ** 2 - (1 + np.cos(ths)) / (2 * ths * np.sin(np.minimum(ths, np.pi - 1e-6))))
+    return np.eye(3)[None] - 0.5 * K + c[:, None, None] * (K @ K)
+
+
+def self_pairs(model: mujoco.MjModel, geoms: list[int], rest: mujoco.MjData, hops: int = 2) -> list[tuple[int, int]]:
+    """Robot self pairs: geoms of bodies not within ``hops`` tree levels of each other, at least 1 cm
+    apart at rest (shapes that touch by design are not penetration)."""
+    def chain(b: int) -> list[int]:
+        out = [b]
+        for _ in range(hops):
+            b = int(model.body_parentid[b])
+            out.append(b)
+        return out
+
+    anc = {b: set(chain(b)) for b in set(int(model.geom_bodyid[g]) for g in geoms)}
+    out, fromto = [], np.zeros(6)
+    for i, a in enumerate(geoms):
+        ba = int(model.geom_bodyid[a])
+        for b in geoms[i + 1:]:
+            bb = int(model.geom_bodyid[b])
+            if ba == bb or ba in anc[bb] or bb in anc[ba] or model.body_parentid[ba] == model.body_parentid[bb] == ba:
+                continue
+            if mujoco.mj_geomDistance(model, rest, a, b, 0.05, fromto) < 0.01:
+                continue
+            out.append((a, b))
+    return out
+
+
+class Retargeter:
+    """The frame problem of one robot scene and its targets (module docstring)."""
+
+    def __init__(self, model: mujoco.MjModel, targets: Targets, robot_bodies: set[int], object_body: int,
+                 lo: NDArray[np.float64], hi: NDArray[np.float64], vmax: NDArray[np.float64],
+                 hinge_qpos: NDArray[np.int_], hinge_dofs: NDArray[np.int_], rest: mujoco.MjData,
+                 object_qpos: NDArray[np.float64], fps: float, weights: RetargetWeights | None = None) -> None:
+        self.model, self.tg, self.w = model, targets, weights or RetargetWeights()
+        self.data = mujoco.MjData(model)
+        self.nv = model.nv - 6                       # robot dofs (the object's free joint comes last)
+        self.lo, self.hi, self.vmax, self.fps = lo, hi, vmax, fps
+        self.hq, self.hd = hinge_qpos, hinge_dofs
+        self.object_qpos = object_qpos
+        obj_geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] == object_body
+                     and model.geom(g).name.startswith("object_hull")]
+        self.obj_geoms = obj_geoms
+        robot_geoms = collision_geoms(model, robot_bodies)
+        floor = floor_geom(model)
+        pairs = [(a, b) for a in robot_geoms for b in obj_geoms] + [(floor, a) for a in robot_geoms]
+        kind = [0] * (len(robot_geoms) * len(obj_geoms)) + [1] * len(robot_geoms)
+        margin = [OBJECT_MARGIN] * (len(robot_geoms) * len(obj_geoms)) + [FLOOR_MARGIN] * len(robot_geoms)
+        sp = self_pairs(model, robot_geoms, rest)
+        pairs += sp
+        kind += [2] * len(sp)
+        margin += [SELF_MARGIN] * len(sp)
+        self.pen = penetration(self.w.penetration, np.array(pairs, int).reshape(-1, 2), np.array(margin), np.array(kind),
+                               model)
+        self.hand_geoms = {}
+        for b in set(int(x) for x in targets.contact_body if x >= 0):
+            gs = collision_geoms(model, descendants(model, b)) or [g for g in range(model.ngeom)
+                                                                 if model.geom_bodyid[g] in descendants(model, b)]
+            self.hand_geoms[b] = gs
+        self.hand_pairs, self.hand_rsum = {}, {}
+        for b, gs in self.hand_geoms.items():
+            a = np.repeat(np.array(gs, int), len(obj_geoms))
+            o = np.tile(np.array(obj_geoms, int), len(gs))
+            self.hand_pairs[b] = (a, o)
+            self.hand_rsum[b] = model.geom_rbound[a] + model.geom_rbound[o]
+        # unmapped hinges: those no mapped body's position depends on (the fingers beyond the hands)
+        chain = set()
+        for b in targets.bodies:
+            x = int(b)
+            while x > 0:
+                chain.add(x)
+                x = int(model.body_parentid[x])
+        self.rest_dofs = np.array([d for d in hinge_dofs if int(model.dof_bodyid[d]) not in chain], int)
+        self.body_ids = np.array(targets.bodies, int)
+        M = len(self.body_ids)
+        self.Jb = np.zeros((6 * M, model.nv))
+        self.wp = np.full((M, 3), self.w.position)
+        self.wp[0] = self.w.root_position
+        self.wr = self.w.orientation * np.asarray(targets.ori_weight, float)
+        self.foot_slots = [(int(k), int(b)) for k, b in enumerate(self.body_ids) if int(b) in targets.planted]
+        self.mu = 1e-4
+        self.evaluations = 0
+        self.physical = True                          # False: the kinematic rows only (the first frame's start)
+        self.jacp = np.zeros((3, model.nv))
+        self.jacr = np.zeros((3, model.nv))
+        self.foot_anchor: dict[int, tuple[NDArray, NDArray]] = {}
+
+    # ----------------------------------------------------------------------------------------------
+    def _kin(self, q: NDArray[np.float64]) -> None:
+        d = self.data
+        d.qpos[:] = q
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_comPos(self.model, d)
+
+    def _body_block(self, t: int) -> tuple[NDArray, NDArray]:
+        """Position and orientation rows of every mapped body at frame ``t`` (kinematics done)."""
+        m, d, tg, w = self.model, self.data, self.tg, self.w
+        ids = self.body_ids
+        Jb = self.Jb
+        for k, b in enumerate(ids):
+            mujoco.mj_jacBody(m, d, Jb[6 * k:6 * k + 3], Jb[6 * k + 3:6 * k + 6], int(b))
+        pos, R = tg.pos[t].copy(), tg.rot[t].copy()
+        wp = self.wp.copy()                                   # (M, 3)
+        for k, b in self.foot_slots:                          # a planted foot holds its place on the
+            if tg.planted[b][t] and b in self.foot_anchor:    # floor; height and tilt: the target's
+                pos[k, :2] = self.foot_anchor[b][0][:2]       # and the floor's
+                wp[k, :2] = w.planted
+        Rb = d.xmat[ids].reshape(-1, 3, 3)
+        E = Rb @ R.transpose(0, 2, 1)
+        sp, sr = np.sqrt(wp), np.sqrt(self.wr)
+        rp = (d.xpos[ids] - pos) * sp
+        phi = _rotvecs(E)
+        rr = phi * sr[:, None]
+        r = np.concatenate([rp, rr], axis=1).ravel()
+        sw = np.concatenate([sp, np.repeat(sr[:, None], 3, 1)], axis=1).ravel()[:, None]
+        Jr = Jb.reshape(len(ids), 6, -1)[:, 3:, :self.nv]
+        Jrot = np.einsum("mij,mjv->miv", _left_jacobian_inv(phi), Jr)   # d log(E) = Jl^-1(phi) omega
+        out = Jb[:, :self.nv].reshape(len(ids), 6, -1).copy()
+        out[:, 3:] = Jrot
+        return r, out.reshape(6 * len(ids), -1) * sw
+
+    def _contact_gap(self, body: int) -> tuple[float, int, int, NDArray[np.float64]]:
+        """The nearest (hand geom, object hull) pair of ``body``'s hand: distance, geoms, fromto.
+        Pairs are tried in order of their bounding spheres' gap, which bounds their distance below."""
+        m, d = self.model, self.data
+        a, b = self.hand_pairs[body]
+        dx = d.geom_xpos[b] - d.geom_xpos[a]
+        lower = np.sqrt(np.einsum("ij,ij->i", dx, dx)) - self.hand_rsum[body]
+        best, fromto, ft = np.inf, np.zeros(6), np.zeros(6)
+        ga = gb = -1
+        for k in np.argsort(lower):
+            if lower[k] > best:
+                break
+            dist = mujoco.mj_geomDistance(m, d, int(a[k]), int(b[k]), 1.0, fromto)
+            if dist < best:
+                best, ga, gb, ft = dist, int(a[k]), int(b[k]), fromto.copy()
+        return best, ga, gb, ft
+
+    def rows(self, t: int, q: NDArray[np.float64], q_prev: NDArray[np.float64] | None, jac: bool = True
+             ) -> tuple[NDArray, NDArray | None, float, dict]:
+        """Frame ``t``'s rows at ``q`` (module docstring): ``r``, ``J`` ``(m, nv_robot)``, cost, measures."""
+        m, d, tg, w, nv = self.model, self.data, self.tg, self.w, self.nv
+        self.evaluations += 1
+        self._kin(q)
+        r0, J0 = self._body_block(t)
+        rs: list = [r0]
+        Js: list = [J0]
+        gaps = []
+        sc = np.sqrt(w.contact)
+        for c in np.flatnonzero(tg.engaged[t]) if self.physical else ():
+            b = int(tg.contact_body[c])
+            dist, ga, gb, ft = self._contact_gap(b)
+            gaps.append(dist)
+            rs.append(np.array([sc * (dist - CONTACT_GAP)]))
+            p1, p2 = ft[:3], ft[3:]
+            n = (p2 - p1) / dist if abs(dist) > 1e-9 else np.zeros(3)
+            row = np.zeros(m.nv)
+            for gid, p, sign in ((gb, p2, 1.0), (ga, p1, -1.0)):
+                mujoco.mj_jac(m, d, self.jacp, None, p, int(m.geom_bodyid[gid]))
+                row += sign * (n @ self.jacp)
+            Js.append(sc * row[None, :nv])
+        near = self.pen.sphere_near(m, d) if self.physical else []
+        pr, pJ, depth = self.pen.rows(m, d, near, True)
+        if len(pr):
+            rs.append(pr)
+            Js.append(pJ[:, :nv])
+        if q_prev is not None and w.smooth > 0:
+            dq = np.zeros(m.nv)
+            mujoco.mj_differentiatePos(m, dq, 1.0, q_prev, q)
+            s = np.sqrt(w.smooth)
+            rs.append(s * dq[:nv])
+            Js.append(s * np.eye(nv))
+        if len(self.rest_dofs):
+            s = np.sqrt(w.rest)
+            qa = q[self.hq[np.searchsorted(self.hd, self.rest_dofs)]]
+            rs.append(s * qa)
+            E = np.zeros((len(self.rest_dofs), nv))
+            E[np.arange(len(self.rest_dofs)), self.rest_dofs] = s
+            Js.append(E)
+        r = np.concatenate([np.ravel(x) for x in rs])
+        J = np.vstack([np.atleast_2d(x) for x in Js])
+        return r, J, 0.5 * float(r @ r), {"gaps": gaps, "depth": depth}
+
+    def bounds(self, q_prev: NDArray[np.float64] | None) -> tuple[NDArray, NDArray]:
+        lo, hi = self.lo.copy(), self.hi.copy()
+        if q_prev is not None:
+            step = self.vmax / self.fps
+            lo = np.maximum(lo, q_prev[self.hq] - step)
+            hi = np.minimum(hi, q_prev[self.hq] + step)
+        return lo, hi
+
+    def solve_frame(self, t: int, q0: NDArray[np.float64], q_prev: NDArray[np.float64] | None, iterations: int
+                    ) -> tuple[NDArray[np.float64], int, dict]:
+        m, nv = self.model, self.nv
+        lo, hi = self.bounds(q_prev)
+        q = q0.copy()
+        q[self.hq] = np.clip(q[self.hq], lo, hi)
+        r, J, cost, meas = self.rows(t, q, q_prev)
+        mu = self.mu
+        it = 0
+        dq_full = np.zeros(m.nv)
+        for it in range(1, iterations + 1):
+            g = J.T @ r
+            H = J.T @ J
+            qh = q[self.hq]
+            gh = g[self.hd]
+            frozen = np.zeros(nv, bool)
+            frozen[self.hd] = ((qh <= lo + 1e-10) & (gh > 0)) | ((qh >= hi - 1e-10) & (gh < 0))
+            free = ~frozen
+            Hf = H[np.ix_(free, free)]
+            diag = np.maximum(np.diag(Hf), 1e-6)
+            accepted = False
+            while mu < 1e8:
+                try:
+                    step = np.linalg.solve(Hf + mu * np.diag(diag), -g[free])
+                except np.linalg.LinAlgError:
+                    mu *= 10
+                    continue
+                cap = self.w.max_step if t else 1.0
+                step = np.clip(step, -cap, cap)      # trust region per dof (rad or m)
+                dq_full[:] = 0.0
+                dq_full[np.flatnonzero(free)] = step
+                q_new = q.copy()
+                mujoco.mj_integratePos(m, q_new, dq_full, 1.0)
+                q_new[self.hq] = np.clip(q_new[self.hq], lo, hi)
+                r_new, J_new, c_new, meas_new = self.rows(t, q_new, q_prev)
+                if c_new < cost:
+                    rel = (cost - c_new) / max(cost, 1e-300)
+                    q, r, J, cost, meas = q_new, r_new, J_new, c_new, meas_new
+                    mu = max(mu / 3.0, self.w.mu_min)
+                    accepted = True
+                    break
+                mu *= 4.0
+            if not accepted or rel < (self.w.ftol if t else 1e-7):
+                break
+        self.mu = min(max(mu, self.w.mu_min), 1e-1)
+        return q, it, {**meas, "cost": cost}
+
+    def solve(self, q_init: NDArray[np.float64], progress=None) -> tuple[NDArray[np.float64], SolveStats]:
+        """All frames; ``q_init`` ``(nq,)`` the first frame's start. Returns ``(T, nq)`` qpos."""
+        T = len(self.tg.pos)
+        Q = np.empty((T, self.model.nq))
+        stats = SolveStats(frames=T)
+        t0 = time.perf_counter()
+        q = q_init.copy()
+        q_prev = None
+        q_prev2 = None
+        for t in range(T):
+            q[-7:] = self.object_qpos[t]
+            if q_prev is not None:
+                q0 = q_prev.copy()
+                if q_prev2 is not None:             # constant-velocity prediction
+                    dq = np.zeros(self.model.nv)
+                    mujoco.mj_differentiatePos(self.model, dq, 1.0, q_prev2, q_prev)
+                    mujoco.mj_integratePos(self.model, q0, dq, 1.0)
+                q0[-7:] = self.object_qpos[t]
+            else:
+                q0 = q
+            prev = None if q_prev is None else np.concatenate([q_prev[:-7], self.object_qpos[t]])
+            for k, b in self.foot_slots:                 # a lifted foot lets go of its anchor; a foot
+                mask = self.tg.planted[b]                # set down stays where it was horizontally
+                if not mask[t]:
+                    self.foot_anchor.pop(b, None)
+                elif b not in self.foot_anchor and q_prev is not None:
+                    self._kin(q_prev)
+                    p = np.array([*self.data.xpos[b][:2], self.tg.pos[t, k, 2]])
+                    self.foot_anchor[b] = (p, self.tg.rot[t, k].copy())
+            if t == 0:      # first the pose that follows the human (near penetration-free, as the human
+                self.physical = False                       # is), then contacts and penetration from there
+                q0, it0, _ = self.solve_frame(t, q0, prev, self.w.first_iterations)
+                self.physical = True
+                stats.iterations += it0
+            q, it, meas = self.solve_frame(t, q0, prev, self.w.first_iterations if t == 0 else self.w.iterations)
+            # feet: a plant's first frame fixes the pose the foot holds while planted
+            for b, mask in self.tg.planted.items():
+                if mask[t] and b not in self.foot_anchor:
+                    self._kin(q)
+                    self.foot_anchor[b] = (self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy())
+            Q[t] = q
+            stats.iterations += it
+            stats.log.append({"frame": t, "iterations": it, **{k: (v if not isinstance(v, list) else [float(x) for x in v])
+                                                              for k, v in meas.items()}})
+            q_prev2, q_prev = q_prev, q.copy()
+            if progress is not None:
+                progress.update(1)
+        stats.seconds = time.perf_counter() - t0
+        stats.evaluations = self.evaluations
+        return Q, stats

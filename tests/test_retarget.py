@@ -1,0 +1,218 @@
+"""``anchorhoi-sim retarget``: a tracked run onto a robot, the trainers' layouts, bad robot files.
+
+The G1 and InterMimic tests use ``../shared/robots`` and skip cleanly without it; the others write a
+tiny humanoid MJCF / URDF of their own."""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from anchorhoi_sim.cli import main
+from anchorhoi_sim.conventions import quat_wxyz_to_xyzw
+from anchorhoi_sim.run_dir import open_run
+from tests.runs import make_scripted_run
+
+ROBOTS = Path(__file__).resolve().parents[1].parent / "shared" / "robots"
+G1 = ROBOTS / "g1_29dof" / "g1_29dof_with_hand.urdf"
+SMPLX = ROBOTS / "intermimic_smplx" / "omomo.xml"
+
+#: A small humanoid: free pelvis, legs (hip, knee, ankle), a torso and arms (shoulder, elbow), capsules.
+TINY = """<mujoco model="tiny">
+  <compiler angle="radian"/>
+  <worldbody>
+    <body name="pelvis" pos="0 0 0.9">
+      <freejoint name="base"/>
+      <geom type="sphere" size="0.09"/>
+      {legs}
+      <body name="torso" pos="0 0 0.1">
+        <joint name="waist" type="hinge" axis="0 1 0" range="-0.5 0.5"/>
+        <geom type="capsule" fromto="0 0 0 0 0 0.35" size="0.08"/>
+        {arms}
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+LEG = """<body name="{s}_thigh" pos="0 {y} -0.08">
+        <joint name="{s}_hip_y" type="hinge" axis="0 1 0" range="-1.5 1.5"/>
+        <joint name="{s}_hip_x" type="hinge" axis="1 0 0" range="-0.6 0.6"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.36" size="0.05"/>
+        <body name="{s}_shin" pos="0 0 -0.4">
+          <joint name="{s}_knee" type="hinge" axis="0 1 0" range="0 2.3"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -0.34" size="0.04"/>
+          <body name="{s}_foot" pos="0 0 -0.38">
+            <joint name="{s}_ankle" type="hinge" axis="0 1 0" range="-0.8 0.8"/>
+            <geom type="box" pos="0.05 0 -0.03" size="0.09 0.04 0.02"/>
+          </body>
+        </body>
+      </body>"""
+ARM = """<body name="{s}_upper" pos="0 {y} 0.32">
+          <joint name="{s}_sh_y" type="hinge" axis="0 1 0" range="-2.5 2.5"/>
+          <joint name="{s}_sh_x" type="hinge" axis="1 0 0" range="-2.5 2.5"/>
+          <joint name="{s}_sh_z" type="hinge" axis="0 0 1" range="-2.5 2.5"/>
+          <geom type="capsule" fromto="0 0 0 0 {y2} 0" size="0.035"/>
+          <body name="{s}_fore" pos="0 {y2} 0">
+            <joint name="{s}_elbow" type="hinge" axis="0 0 1" range="-2.5 2.5"/>
+            <geom type="capsule" fromto="0 0 0 0 {y3} 0" size="0.03"/>
+            <body name="{s}_hand" pos="0 {y3} 0">
+              <geom type="sphere" size="0.04"/>
+            </body>
+          </body>
+        </body>"""
+
+
+def tiny_mjcf(free: bool = True) -> str:
+    legs = "".join(LEG.format(s=s, y=y) for s, y in (("l", 0.09), ("r", -0.09)))
+    arms = "".join(ARM.format(s=s, y=y, y2=0.27 * k, y3=0.25 * k) for s, y, k in (("l", 0.17, 1), ("r", -0.17, -1)))
+    text = TINY.format(legs=legs, arms=arms)
+    return text if free else text.replace('<freejoint name="base"/>', "")
+
+
+def tiny_map(drop: str | None = None) -> dict:
+    bodies = [{"body": "pelvis", "joint": "pelvis", "orientation": 1.0},
+              {"body": "torso", "joint": "spine3", "orientation": 0.5}]
+    for s, side in (("l", "left"), ("r", "right")):
+        bodies += [{"body": f"{s}_thigh", "joint": f"{side}_hip"}, {"body": f"{s}_shin", "joint": f"{side}_knee"},
+                   {"body": f"{s}_foot", "joint": f"{side}_ankle", "orientation": 1.0, "foot": side, "toe": side},
+                   {"body": f"{s}_upper", "joint": f"{side}_shoulder"}, {"body": f"{s}_fore", "joint": f"{side}_elbow"},
+                   {"body": f"{s}_hand", "joint": f"{side}_wrist", "hand": side}]
+    return {"name": "tiny", "bodies": [b for b in bodies if b["joint"] != drop]}
+
+
+@pytest.fixture(scope="module")
+def carry_run(tmp_path_factory, hull_cache) -> Path:
+    """The scripted carry (tests/runs.py): the mannequin holds the box on its forearms and hands."""
+    return make_scripted_run(tmp_path_factory.mktemp("retarget") / "run", hull_cache=hull_cache, frames=24)
+
+
+def _files(d: Path) -> list[str]:
+    return sorted(str(p.relative_to(d)) for p in d.rglob("*"))
+
+
+def test_a_tiny_mjcf_robot_retargets_into_a_run_that_check_export_and_replay_open(carry_run, tmp_path, monkeypatch):
+    (tmp_path / "tiny.xml").write_text(tiny_mjcf())
+    (tmp_path / "tiny_map.json").write_text(json.dumps(tiny_map()))
+    monkeypatch.chdir(tmp_path)                         # relative paths, as a user types them
+    assert main(["retarget", str(carry_run), "--robot", "tiny.xml", "--map", "tiny_map.json", "--out", "robot_run"]) == 0
+    run = open_run("robot_run")                         # check/replay/export's own loader
+    m = run.motion
+    assert m.num_frames == 24 and m.qpos.shape[1] == run.model.nq
+    assert run.model.joint(0).name == "root"            # the free root, renamed as in the human scene
+    # the object keeps its tracked trajectory exactly
+    human = open_run(carry_run).motion
+    np.testing.assert_allclose(m.object_pos, human.object_pos, atol=1e-9)
+    # hinges within their ranges on every frame
+    for j in range(run.model.njnt):
+        if run.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and run.model.jnt_limited[j]:
+            q = m.qpos[:, run.model.jnt_qposadr[j]]
+            lo, hi = run.model.jnt_range[j]
+            assert q.min() >= lo - 1e-9 and q.max() <= hi + 1e-9
+    report = json.loads(Path("robot_run/retarget.json").read_text())
+    assert report["metrics"]["joint_limit_violations"] == 0
+    assert report["metrics"]["penetration_max_depth_m"] <= 0.01
+    gmr = pickle.loads(Path("robot_run/exports/gmr.pkl").read_bytes())
+    assert set(gmr) >= {"fps", "root_pos", "root_rot", "dof_pos"}
+    np.testing.assert_allclose(gmr["root_rot"], quat_wxyz_to_xyzw(m.qpos[:, 3:7]))
+    assert gmr["dof_pos"].shape == (24, 17)            # waist, 2 x (hip 2, knee, ankle), 2 x (shoulder 3, elbow)
+    assert main(["export", "robot_run", "--format", "npz", "--out", "motion_export.npz"]) == 0
+
+
+@pytest.mark.parametrize("case", ["missing_mesh", "no_free_root", "unmapped_joint", "urdf_missing_mesh"])
+def test_bad_robot_files_are_one_line_errors_and_write_nothing(case, carry_run, tmp_path, capsys):
+    robot = tmp_path / "robot.xml"
+    args = []
+    if case == "missing_mesh":
+        robot.write_text(tiny_mjcf().replace('<geom type="sphere" size="0.09"/>', '<geom type="mesh" mesh="m"/>')
+                         .replace("<worldbody>", '<asset><mesh name="m" file="absent.stl"/></asset><worldbody>'))
+    elif case == "no_free_root":
+        robot.write_text(tiny_mjcf(free=False))
+    elif case == "unmapped_joint":
+        robot.write_text(tiny_mjcf())
+        (tmp_path / "map.json").write_text(json.dumps(tiny_map(drop="left_elbow")))
+        args = ["--map", str(tmp_path / "map.json")]
+    else:
+        robot = tmp_path / "robot.urdf"
+        robot.write_text('<robot name="r"><link name="base"><collision><geometry><mesh filename="package://r/meshes/'
+                         'base.stl"/></geometry></collision></link></robot>')
+    before = _files(tmp_path)
+    out = tmp_path / "out"
+    code = main(["retarget", str(carry_run), "--robot", str(robot), *args, "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
+    expect = {"missing_mesh": "absent.stl", "no_free_root": "free joint", "unmapped_joint": "left_elbow",
+              "urdf_missing_mesh": "base.stl"}[case]
+    assert expect in err
+    assert not out.exists() and _files(tmp_path) == before
+
+
+def _shared(path: Path) -> Path:
+    if not path.is_file():
+        pytest.skip(f"{path} is absent (only on developer machines)")
+    return path
+
+
+@pytest.mark.slow
+def test_g1_urdf_retarget_and_the_beyondmimic_csv_as_csv_to_npz_reads_it(carry_run, tmp_path):
+    g1 = _shared(G1)
+    out = tmp_path / "g1_run"
+    assert main(["retarget", str(carry_run), "--robot", str(g1), "--out", str(out)]) == 0
+    run = open_run(out)
+    m = run.motion
+    report = json.loads((out / "retarget.json").read_text())
+    assert report["map_name"] == "g1_29dof"
+    metrics = report["metrics"]
+    assert metrics["contact_gap_m"] <= 0.01 and metrics["penetration_duration"] <= 0.02
+    assert metrics["joint_limit_violations"] == 0 and metrics["joint_velocity_violations"] == 0
+    # whole_body_tracking scripts/csv_to_npz.py, MotionLoader._load_motion (no frame range):
+    #   motion = torch.from_numpy(np.loadtxt(self.motion_file, delimiter=","))
+    #   base pos = motion[:, :3]; base rot = motion[:, 3:7][:, [3, 0, 1, 2]] (to w,x,y,z); dof = motion[:, 7:]
+    # with the joints in the order of its G1 joint_names list (the map's beyondmimic_joints)
+    motion = np.loadtxt(out / "exports" / "beyondmimic.csv", delimiter=",")
+    names = json.loads((Path(__file__).resolve().parents[1] / "anchorhoi_sim" / "data" / "retarget_g1_29dof.json")
+                       .read_text())["beyondmimic_joints"]
+    assert motion.shape == (m.num_frames, 7 + 29)
+    np.testing.assert_allclose(motion[:, :3], m.qpos[:, :3], atol=1e-8)
+    np.testing.assert_allclose(motion[:, 3:7][:, [3, 0, 1, 2]], m.qpos[:, 3:7], atol=1e-8)
+    adr = [run.model.jnt_qposadr[mujoco.mj_name2id(run.model, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in names]
+    np.testing.assert_allclose(motion[:, 7:], m.qpos[:, adr], atol=1e-8)
+
+
+@pytest.mark.slow
+def test_intermimic_tensor_sliced_as_intermimics_load_motion(carry_run, tmp_path):
+    smplx = _shared(SMPLX)
+    out = tmp_path / "smplx_run"
+    assert main(["retarget", str(carry_run), "--robot", str(smplx), "--out", str(out)]) == 0
+    run = open_run(out)
+    m = run.motion
+    hoi = np.load(out / "exports" / "intermimic.npy")
+    assert hoi.dtype == np.float32 and hoi.shape == (m.num_frames, 591)
+    # InterMimic intermimic/env/tasks/intermimic.py, InterMimic._load_motion (Sirui-Xu/InterMimic at
+    # 6d618d3, lines ~101-147): root_pos 0:3, root_rot 3:7, dof_pos 9:9+153, body_pos 162:162+52*3,
+    # obj_pos 318:321, obj_rot 321:325, contact_obj round(330:331), contact_human round(331:331+52),
+    # body_rot 331+52:331+52+52*4
+    d = {"root_pos": hoi[:, 0:3], "root_rot": hoi[:, 3:7], "dof_pos": hoi[:, 9:9 + 153],
+         "body_pos": hoi[:, 162:162 + 52 * 3], "obj_pos": hoi[:, 318:321], "obj_rot": hoi[:, 321:325],
+         "contact_obj": np.round(hoi[:, 330:331]), "contact_human": np.round(hoi[:, 331:331 + 52]),
+         "body_rot": hoi[:, 331 + 52:331 + 52 + 52 * 4]}
+    f = dict(atol=1e-5)
+    np.testing.assert_allclose(d["root_pos"], m.qpos[:, :3], **f)
+    np.testing.assert_allclose(d["root_rot"], quat_wxyz_to_xyzw(m.qpos[:, 3:7]), **f)
+    hinges = [run.model.jnt_qposadr[j] for j in range(run.model.njnt)
+              if run.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+    np.testing.assert_allclose(d["dof_pos"], m.qpos[:, hinges], **f)
+    np.testing.assert_allclose(d["body_pos"].reshape(-1, 52, 3), m.body_pos, **f)
+    np.testing.assert_allclose(d["obj_pos"], m.object_pos, **f)
+    np.testing.assert_allclose(d["obj_rot"], quat_wxyz_to_xyzw(m.object_quat), **f)
+    np.testing.assert_allclose(d["body_rot"].reshape(-1, 52, 4), quat_wxyz_to_xyzw(m.body_quat), **f)
+    assert list(m.body_names[:3]) == ["Pelvis", "L_Hip", "L_Knee"]     # the humanoid's MJCF body order
+    assert (d["contact_obj"][:, 0] == 1).all()                           # the carry holds the box throughout
+    engaged = {m.body_names.index(g) for g in m.contact_names}
+    assert engaged == {m.body_names.index(b) for b in ("L_Elbow", "R_Elbow", "L_Wrist", "R_Wrist")}
+    assert set(np.flatnonzero(d["contact_human"][0])) == engaged
+    metrics = json.loads((out / "retarget.json").read_text())["metrics"]
+    assert metrics["contact_gap_m"] <= 0.01 and metrics["joint_limit_violations"] == 0
