@@ -143,7 +143,7 @@ def retarget(run_path: str | os.PathLike[str], robot_path: str | os.PathLike[str
         (stage / REPORT).write_text(json.dumps({
             "robot": str(robot.path), "map": rmap.source, "map_name": rmap.name, "scale": targets.scale,
             "object_tolerance_m": 0.0, "metrics": report, "exports": written,
-            "weights": asdict(solver.w), "solver": {"seconds": stats.seconds, "iterations": stats.iterations,
+            "weights": asdict(solver.w), "solver": {"seconds": stats.seconds, "cpu_seconds": stats.cpu_seconds, "iterations": stats.iterations,
                                                    "evaluations": stats.evaluations,
                                                    "frames": stats.frames, "log": stats.log}},
             indent=1) + "\n")
@@ -173,4 +173,6 @@ def measure(model, motion: Motion, human: Motion, targets: Targets, solver: Reta
     out["frames"] = motion.num_frames
     out["solve_seconds"] = stats.seconds
     out["frames_per_second"] = motion.num_frames / max(stats.seconds, 1e-9)
+    out["cpu_seconds"] = stats.cpu_seconds
+    out["frames_per_cpu_second"] = motion.num_frames / max(stats.cpu_seconds, 1e-9)
     return out

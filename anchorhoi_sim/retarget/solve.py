@@ -44,6 +44,9 @@ CONTACT_GAP = 0.002
 OBJECT_MARGIN = 0.003
 FLOOR_MARGIN = 0.002
 SELF_MARGIN = 0.002
+#: m: a frame whose deepest penetration or contact gap error exceeds this gets up to
+#: ``extra_factor`` times the iterations.
+VIOLATION = 0.005
 
 
 @dataclass(frozen=True)
@@ -61,11 +64,13 @@ class RetargetWeights:
     ftol: float = 1e-3
     mu_min: float = 1e-3
     max_step: float = 0.1
+    extra_factor: int = 4
 
 
 @dataclass
 class SolveStats:
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
     iterations: int = 0
     evaluations: int = 0
     frames: int = 0
@@ -292,7 +297,9 @@ class Retargeter:
             Js.append(E)
         r = np.concatenate([np.ravel(x) for x in rs])
         J = np.vstack([np.atleast_2d(x) for x in Js])
-        return r, J, 0.5 * float(r @ r), {"gaps": gaps, "depth": depth}
+        # deepest penetration of any pair (m; the rows are sqrt(w) (margin - d), margins >= FLOOR_MARGIN)
+        deepest = float(pr.max()) / np.sqrt(w.penetration) - FLOOR_MARGIN if len(pr) else 0.0
+        return r, J, 0.5 * float(r @ r), {"gaps": gaps, "depth": depth, "deepest": deepest}
 
     def bounds(self, q_prev: NDArray[np.float64] | None) -> tuple[NDArray, NDArray]:
         lo, hi = self.lo.copy(), self.hi.copy()
@@ -312,7 +319,8 @@ class Retargeter:
         mu = self.mu
         it = 0
         dq_full = np.zeros(m.nv)
-        for it in range(1, iterations + 1):
+        limit = iterations if t == 0 else iterations * self.w.extra_factor
+        for it in range(1, limit + 1):
             g = J.T @ r
             H = J.T @ J
             qh = q[self.hq]
@@ -344,7 +352,8 @@ class Retargeter:
                     accepted = True
                     break
                 mu *= 4.0
-            if not accepted or rel < (self.w.ftol if t else 1e-7):
+            violated = meas["deepest"] > VIOLATION or any(abs(g - CONTACT_GAP) > VIOLATION for g in meas["gaps"])
+            if not accepted or (rel < (self.w.ftol if t else 1e-7) or it >= iterations) and not violated:
                 break
         self.mu = min(max(mu, self.w.mu_min), 1e-1)
         return q, it, {**meas, "cost": cost}
@@ -354,7 +363,7 @@ class Retargeter:
         T = len(self.tg.pos)
         Q = np.empty((T, self.model.nq))
         stats = SolveStats(frames=T)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         q = q_init.copy()
         q_prev = None
         q_prev2 = None
@@ -397,5 +406,6 @@ class Retargeter:
             if progress is not None:
                 progress.update(1)
         stats.seconds = time.perf_counter() - t0
+        stats.cpu_seconds = time.process_time() - c0
         stats.evaluations = self.evaluations
         return Q, stats
