@@ -73,7 +73,8 @@ def human_object_distances(model: mujoco.MjModel, traj: Trajectory, human: Human
         frames = range(t0, min(T, t0 + FRAMES_PER_LAUNCH))
         world = [human.world_vertices(traj, t) for t in frames]
         local = [to_local(w, traj.xpos[t, obj.body], traj.xmat[t, obj.body]) for w, t in zip(world, frames)]
-        d, c, f = sdf.query(np.concatenate(local)) if human.num_vertices else (np.zeros(0),) * 3
+        d, c, f = (sdf.query(np.concatenate(local)) if human.num_vertices   # no skin (a robot of primitives)
+                   else (np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64)))
         V = human.num_vertices
         for k, t in enumerate(frames):
             dt, ct, ft = d[k * V:(k + 1) * V], c[k * V:(k + 1) * V], f[k * V:(k + 1) * V]

@@ -11,7 +11,8 @@ Rows of frame ``t`` (``cost = 1/2 |r|^2``; weights in :class:`RetargetWeights`):
 * ``penetration``: the tracker's penetration term (:mod:`anchorhoi_sim.track.terms.penetration`,
   rows ``sqrt(w) max(0, margin - d)``) over robot-object, robot-floor and robot self pairs;
 * ``planted``: a planted foot's pose - the pose it had on its plant's first frame;
-* ``smooth``: ``q_t - q_{t-1}`` (tangent space, rad / m), and unmapped hinges towards 0 (``rest``).
+* ``smooth``: ``q_t - q_{t-1}`` and ``accel``: ``q_t`` - its constant-velocity prediction from
+  ``q_{t-1}``, ``q_{t-2}`` (tangent space, rad / m), and unmapped hinges towards 0 (``rest``).
 
 Bounds: the hinge ranges, intersected with ``q_{t-1} +- v_max / fps`` (the joint velocity limits).
 Dofs on a bound whose gradient points outward are frozen for the step (active set); trial points are
@@ -44,8 +45,8 @@ CONTACT_GAP = 0.002
 OBJECT_MARGIN = 0.003
 FLOOR_MARGIN = 0.002
 SELF_MARGIN = 0.002
-#: m: a frame whose deepest penetration or contact gap error exceeds this gets up to
-#: ``extra_factor`` times the iterations.
+#: m: a frame whose deepest penetration or contact gap error exceeds this (or whose cost still falls
+#: by 10 % per iteration) gets up to ``extra_factor`` times the iterations.
 VIOLATION = 0.005
 
 
@@ -58,13 +59,14 @@ class RetargetWeights:
     penetration: float = 4000.0
     planted: float = 1000.0
     smooth: float = 0.02
+    accel: float = 0.0
     rest: float = 0.002
     first_iterations: int = 150
-    iterations: int = 4
+    iterations: int = 2
     ftol: float = 1e-3
     mu_min: float = 1e-3
     max_step: float = 0.1
-    extra_factor: int = 4
+    extra_factor: int = 6
 
 
 @dataclass
@@ -119,23 +121,41 @@ def _left_jacobian_inv(phi: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.eye(3)[None] - 0.5 * K + c[:, None, None] * (K @ K)
 
 
-def self_pairs(model: mujoco.MjModel, geoms: list[int], rest: mujoco.MjData, hops: int = 2) -> list[tuple[int, int]]:
-    """Robot self pairs: geoms of bodies not within ``hops`` tree levels of each other, at least 1 cm
-    apart at rest (shapes that touch by design are not penetration)."""
-    def chain(b: int) -> list[int]:
-        out = [b]
-        for _ in range(hops):
-            b = int(model.body_parentid[b])
-            out.append(b)
-        return out
+def sphere_box_gap(model: mujoco.MjModel, data: mujoco.MjData, a: NDArray[np.int_], b: NDArray[np.int_]
+                   ) -> NDArray[np.float64]:
+    """Lower bounds ``(n,)`` of the distances of geoms ``a`` to geoms ``b``: the distance of ``a``'s
+    bounding sphere to ``b``'s bounding box (``geom_aabb``, in ``b``'s frame)."""
+    Rb = data.geom_xmat[b].reshape(-1, 3, 3)
+    local = np.einsum("nji,nj->ni", Rb, data.geom_xpos[a] - data.geom_xpos[b]) - model.geom_aabb[b, :3]
+    out = np.maximum(np.abs(local) - model.geom_aabb[b, 3:], 0.0)
+    return np.sqrt(np.einsum("ni,ni->n", out, out)) - model.geom_rbound[a]
 
-    anc = {b: set(chain(b)) for b in set(int(model.geom_bodyid[g]) for g in geoms)}
+
+def _path_length(model: mujoco.MjModel, a: int, b: int) -> int:
+    """Number of tree edges between bodies ``a`` and ``b``."""
+    up = {}
+    x, k = a, 0
+    while True:
+        up[x] = k
+        if x == 0:
+            break
+        x, k = int(model.body_parentid[x]), k + 1
+    x, k = b, 0
+    while x not in up:
+        x, k = int(model.body_parentid[x]), k + 1
+    return k + up[x]
+
+
+def self_pairs(model: mujoco.MjModel, geoms: list[int], rest: mujoco.MjData, hands: list[set[int]],
+               hops: int = 3) -> list[tuple[int, int]]:
+    """Robot self pairs: geoms of bodies more than ``hops`` tree edges apart, not both in one hand
+    (fingers), at least 1 cm apart at rest (shapes that touch by design are not penetration)."""
     out, fromto = [], np.zeros(6)
     for i, a in enumerate(geoms):
         ba = int(model.geom_bodyid[a])
         for b in geoms[i + 1:]:
             bb = int(model.geom_bodyid[b])
-            if ba == bb or ba in anc[bb] or bb in anc[ba] or model.body_parentid[ba] == model.body_parentid[bb] == ba:
+            if ba == bb or _path_length(model, ba, bb) <= hops or any(ba in h and bb in h for h in hands):
                 continue
             if mujoco.mj_geomDistance(model, rest, a, b, 0.05, fromto) < 0.01:
                 continue
@@ -164,12 +184,14 @@ class Retargeter:
         pairs = [(a, b) for a in robot_geoms for b in obj_geoms] + [(floor, a) for a in robot_geoms]
         kind = [0] * (len(robot_geoms) * len(obj_geoms)) + [1] * len(robot_geoms)
         margin = [OBJECT_MARGIN] * (len(robot_geoms) * len(obj_geoms)) + [FLOOR_MARGIN] * len(robot_geoms)
-        sp = self_pairs(model, robot_geoms, rest)
+        hands = [descendants(model, int(b)) for b in targets.hand_bodies]
+        sp = self_pairs(model, robot_geoms, rest, hands)
         pairs += sp
         kind += [2] * len(sp)
         margin += [SELF_MARGIN] * len(sp)
         self.pen = penetration(self.w.penetration, np.array(pairs, int).reshape(-1, 2), np.array(margin), np.array(kind),
                                model)
+        self.pen_kind = np.asarray(kind, int)
         self.hand_geoms = {}
         for b in set(int(x) for x in targets.contact_body if x >= 0):
             gs = collision_geoms(model, descendants(model, b)) or [g for g in range(model.ngeom)
@@ -189,6 +211,7 @@ class Retargeter:
                 chain.add(x)
                 x = int(model.body_parentid[x])
         self.rest_dofs = np.array([d for d in hinge_dofs if int(model.dof_bodyid[d]) not in chain], int)
+        self.rest_qpos = hinge_qpos[np.searchsorted(hinge_dofs, self.rest_dofs)] if len(self.rest_dofs) else self.rest_dofs
         self.body_ids = np.array(targets.bodies, int)
         M = len(self.body_ids)
         self.Jb = np.zeros((6 * M, model.nv))
@@ -198,6 +221,7 @@ class Retargeter:
         self.foot_slots = [(int(k), int(b)) for k, b in enumerate(self.body_ids) if int(b) in targets.planted]
         self.mu = 1e-4
         self.evaluations = 0
+        self.q_pred = None                            # constant-velocity prediction of the frame
         self.physical = True                          # False: the kinematic rows only (the first frame's start)
         self.jacp = np.zeros((3, model.nv))
         self.jacr = np.zeros((3, model.nv))
@@ -242,8 +266,7 @@ class Retargeter:
         Pairs are tried in order of their bounding spheres' gap, which bounds their distance below."""
         m, d = self.model, self.data
         a, b = self.hand_pairs[body]
-        dx = d.geom_xpos[b] - d.geom_xpos[a]
-        lower = np.sqrt(np.einsum("ij,ij->i", dx, dx)) - self.hand_rsum[body]
+        lower = sphere_box_gap(m, d, a, b)
         best, fromto, ft = np.inf, np.zeros(6), np.zeros(6)
         ga = gb = -1
         for k in np.argsort(lower):
@@ -278,28 +301,51 @@ class Retargeter:
                 row += sign * (n @ self.jacp)
             Js.append(sc * row[None, :nv])
         near = self.pen.sphere_near(m, d) if self.physical else []
+        if near:                            # robot-object candidates: a tighter bound (sphere to hull box)
+            k = np.asarray(near)
+            obj = self.pen_kind[k] == 0
+            if obj.any():
+                lb = sphere_box_gap(m, d, self.pen.pairs[k[obj], 0], self.pen.pairs[k[obj], 1])
+                keep = np.ones(len(k), bool)
+                keep[np.flatnonzero(obj)] = lb < self.pen.margin[k[obj]] + 0.01
+                near = k[keep].tolist()
         pr, pJ, depth = self.pen.rows(m, d, near, True)
         if len(pr):
             rs.append(pr)
             Js.append(pJ[:, :nv])
+        # one-row-per-dof terms, kept apart: their J^T J is diagonal (weights dw, residuals rd)
+        dw, rd = np.zeros(nv), np.zeros(nv)
         if q_prev is not None and w.smooth > 0:
             dq = np.zeros(m.nv)
             mujoco.mj_differentiatePos(m, dq, 1.0, q_prev, q)
-            s = np.sqrt(w.smooth)
-            rs.append(s * dq[:nv])
-            Js.append(s * np.eye(nv))
+            dw += w.smooth
+            rd += np.sqrt(w.smooth) * dq[:nv]
+        if self.q_pred is not None and w.accel > 0:   # deviation from the constant-velocity prediction
+            da = np.zeros(m.nv)
+            mujoco.mj_differentiatePos(m, da, 1.0, self.q_pred, q)
+            ra = np.sqrt(w.accel) * da[:nv]
+            dw += w.accel
+            self._g_acc = np.sqrt(w.accel) * ra
+        else:
+            ra = np.zeros(0)
+            self._g_acc = 0.0
+        extra = 0.5 * float(rd @ rd) + 0.5 * float(ra @ ra)
         if len(self.rest_dofs):
-            s = np.sqrt(w.rest)
-            qa = q[self.hq[np.searchsorted(self.hd, self.rest_dofs)]]
-            rs.append(s * qa)
-            E = np.zeros((len(self.rest_dofs), nv))
-            E[np.arange(len(self.rest_dofs)), self.rest_dofs] = s
-            Js.append(E)
+            qa = q[self.rest_qpos]
+            rest_r = np.sqrt(w.rest) * qa
+            extra += 0.5 * float(rest_r @ rest_r)
+            # both terms on a dof: weights add, the gradient is sum(sqrt(w_k) r_k)
+            self._g_rest = np.zeros(nv)
+            self._g_rest[self.rest_dofs] = np.sqrt(w.rest) * rest_r
+            dw[self.rest_dofs] += w.rest
+        else:
+            self._g_rest = np.zeros(nv)
         r = np.concatenate([np.ravel(x) for x in rs])
         J = np.vstack([np.atleast_2d(x) for x in Js])
         # deepest penetration of any pair (m; the rows are sqrt(w) (margin - d), margins >= FLOOR_MARGIN)
         deepest = float(pr.max()) / np.sqrt(w.penetration) - FLOOR_MARGIN if len(pr) else 0.0
-        return r, J, 0.5 * float(r @ r), {"gaps": gaps, "depth": depth, "deepest": deepest}
+        diag = (dw, (np.sqrt(w.smooth) * rd if q_prev is not None else 0.0) + self._g_rest + self._g_acc)
+        return r, J, 0.5 * float(r @ r) + extra, {"gaps": gaps, "depth": depth, "deepest": deepest, "diag": diag}
 
     def bounds(self, q_prev: NDArray[np.float64] | None) -> tuple[NDArray, NDArray]:
         lo, hi = self.lo.copy(), self.hi.copy()
@@ -321,8 +367,10 @@ class Retargeter:
         dq_full = np.zeros(m.nv)
         limit = iterations if t == 0 else iterations * self.w.extra_factor
         for it in range(1, limit + 1):
-            g = J.T @ r
+            dw, dg = meas["diag"]
+            g = J.T @ r + dg
             H = J.T @ J
+            H[np.diag_indices(nv)] += dw
             qh = q[self.hq]
             gh = g[self.hd]
             frozen = np.zeros(nv, bool)
@@ -353,7 +401,8 @@ class Retargeter:
                     break
                 mu *= 4.0
             violated = meas["deepest"] > VIOLATION or any(abs(g - CONTACT_GAP) > VIOLATION for g in meas["gaps"])
-            if not accepted or (rel < (self.w.ftol if t else 1e-7) or it >= iterations) and not violated:
+            # past the base iterations, a frame goes on while it violates or still gains 10 % per step
+            if not accepted or (rel < (self.w.ftol if t else 1e-5) or it >= iterations and rel < 0.1) and not violated:
                 break
         self.mu = min(max(mu, self.w.mu_min), 1e-1)
         return q, it, {**meas, "cost": cost}
@@ -376,6 +425,7 @@ class Retargeter:
                     mujoco.mj_differentiatePos(self.model, dq, 1.0, q_prev2, q_prev)
                     mujoco.mj_integratePos(self.model, q0, dq, 1.0)
                 q0[-7:] = self.object_qpos[t]
+                self.q_pred = q0.copy() if q_prev2 is not None else None
             else:
                 q0 = q
             prev = None if q_prev is None else np.concatenate([q_prev[:-7], self.object_qpos[t]])
@@ -400,8 +450,8 @@ class Retargeter:
                     self.foot_anchor[b] = (self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy())
             Q[t] = q
             stats.iterations += it
-            stats.log.append({"frame": t, "iterations": it, **{k: (v if not isinstance(v, list) else [float(x) for x in v])
-                                                              for k, v in meas.items()}})
+            stats.log.append({"frame": t, "iterations": it, "cost": meas["cost"], "gaps": [float(x) for x in meas["gaps"]],
+                              "object_depth": float(meas["depth"]), "deepest": float(meas["deepest"])})
             q_prev2, q_prev = q_prev, q.copy()
             if progress is not None:
                 progress.update(1)

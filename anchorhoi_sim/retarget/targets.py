@@ -82,6 +82,7 @@ class Targets:
     planted: dict[int, NDArray[np.bool_]]    # robot foot body id -> (T,)
     scale: float
     human_planted: dict[str, NDArray[np.bool_]]  # SMPL-X toe name -> (T,), for the metrics
+    hand_bodies: tuple[int, ...] = ()        # the map's left and right hand bodies
 
 
 def _rest_frames(model: mujoco.MjModel, data: mujoco.MjData, ids: list[int]) -> tuple[NDArray, NDArray]:
@@ -153,4 +154,5 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
         for key in ("foot", "toe"):
             planted[mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side(key, side))] = stick[:, k]
     ori = np.array([b.orientation for b in rmap.bodies])
-    return Targets(ids, pos, rot, ori, cbody, engaged, planted, float(s), human_planted)
+    hands = tuple(mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side("hand", s)) for s in ("left", "right"))
+    return Targets(ids, pos, rot, ori, cbody, engaged, planted, float(s), human_planted, hands)
