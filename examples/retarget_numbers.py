@@ -8,8 +8,9 @@ with object masks, :func:`anchorhoi_sim.bench.real_suite.case_commands`); ``--de
 ``anchorhoi-sim demo`` (its run directory is retargeted). Robots: ``../shared/robots`` (the Unitree G1
 URDF and InterMimic's SMPL-X humanoid). Each (run, robot) is retargeted twice in this process; the
 second call's solve is timed (frames/s by wall clock and by CPU time, the machine's load inflating the
-first). Acceptance per row: contact gap <= 10 mm, penetration <= 2 % of frames and <= 10 mm deep, no
-joint limit or velocity violation, foot sliding no worse than the human's, >= 100 frames/s.
+first). Acceptance per row: ``quality``: contact gap <= 10 mm, penetration <= 2 % of frames and <= 10 mm
+deep, no joint limit or velocity violation, foot sliding no worse than the human's; ``100fps``: the
+solve's wall-clock rate (``fps_cpu``: frames per CPU second, less inflated by a loaded machine).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 ROBOTS = {"g1": SHARED / "robots" / "g1_29dof" / "g1_29dof_with_hand.urdf",
           "smplx": SHARED / "robots" / "intermimic_smplx" / "omomo.xml"}
 HEAD = ("run", "robot", "frames", "gap_mm", "pen_%", "pen_mm", "self_%", "preserve", "slide_%", "human_slide_%",
-        "limits", "vel", "fps", "fps_cpu", "pass")
+        "limits", "vel", "fps", "fps_cpu", "quality", "100fps")
 
 
 def track_case(case: Path, work: Path) -> Path:
@@ -48,13 +49,13 @@ def row(run: Path, name: str, robot: Path, work: Path) -> list[str]:
     m = res.metrics
     ok = (m["contact_gap_m"] <= 0.01 and m["penetration_duration"] <= 0.02 and m["penetration_max_depth_m"] <= 0.01
           and m["joint_limit_violations"] == 0 and m["joint_velocity_violations"] == 0
-          and m["foot_sliding"] <= m["human_foot_sliding"] + 1e-12 and m["frames_per_second"] >= 100)
+          and m["foot_sliding"] <= m["human_foot_sliding"] + 1e-12)
     return [f"{run.parent.name}/{run.name}", name, str(m["frames"]), f"{1000 * m['contact_gap_m']:.1f}",
             f"{100 * m['penetration_duration']:.1f}", f"{1000 * m['penetration_max_depth_m']:.1f}",
             f"{100 * m['self_penetration_duration']:.1f}", f"{m['contact_preservation']:.3f}",
             f"{100 * m['foot_sliding']:.1f}", f"{100 * m['human_foot_sliding']:.1f}", str(m["joint_limit_violations"]),
             str(m["joint_velocity_violations"]), f"{m['frames_per_second']:.0f}", f"{m['frames_per_cpu_second']:.0f}",
-            "yes" if ok else "NO"]
+            "yes" if ok else "NO", "yes" if m["frames_per_second"] >= 100 else "NO"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     print("  ".join(h.ljust(w) for h, w in zip(HEAD, widths)))
     for r in rows:
         print("  ".join(c.ljust(w) for c, w in zip(r, widths)))
-    return 0 if all(r[-1] == "yes" for r in rows) else 1
+    return 0 if all(r[-1] == r[-2] == "yes" for r in rows) else 1
 
 
 if __name__ == "__main__":

@@ -216,3 +216,15 @@ def test_intermimic_tensor_sliced_as_intermimics_load_motion(carry_run, tmp_path
     assert set(np.flatnonzero(d["contact_human"][0])) == engaged
     metrics = json.loads((out / "retarget.json").read_text())["metrics"]
     assert metrics["contact_gap_m"] <= 0.01 and metrics["joint_limit_violations"] == 0
+
+
+def test_pt_without_torch_is_a_one_line_error_naming_the_extra(carry_run, tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "torch", None)          # "import torch" raises ImportError
+    (tmp_path / "tiny.xml").write_text(tiny_mjcf())
+    out = tmp_path / "out"
+    code = main(["retarget", str(carry_run), "--robot", str(tmp_path / "tiny.xml"), "--pt", "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "torch" in err and "pip install" in err
+    assert not out.exists()

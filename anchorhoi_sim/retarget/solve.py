@@ -16,7 +16,14 @@ Rows of frame ``t`` (``cost = 1/2 |r|^2``; weights in :class:`RetargetWeights`):
 
 Bounds: the hinge ranges, intersected with ``q_{t-1} +- v_max / fps`` (the joint velocity limits).
 Dofs on a bound whose gradient points outward are frozen for the step (active set); trial points are
-clipped into the box.
+clipped into the box, steps to at most ``max_step`` per dof.
+
+The first frame is solved from the robot's rest pose, first without the contact and penetration rows
+(the pose that follows the human, near penetration-free as the human is), then with all rows. Every
+later frame starts from the constant-velocity prediction and takes ``iterations`` iterations, more
+(up to ``extra_factor`` times) while it penetrates deeper than :data:`VIOLATION`, a planted foot is
+off its place by more than :data:`SLIP` or the cost still falls fast. A repair pass re-solves the
+frames that still violate, bounded by the velocity limits towards both neighbours.
 
 Why not the tracker's whole-sequence solver (:mod:`anchorhoi_sim.track.solver`): its problem layout
 (:class:`~anchorhoi_sim.track.problem.TrackProblem`) is the human scene's (every non-object body is the
@@ -45,9 +52,13 @@ CONTACT_GAP = 0.002
 OBJECT_MARGIN = 0.003
 FLOOR_MARGIN = 0.002
 SELF_MARGIN = 0.002
-#: m: a frame whose deepest penetration or contact gap error exceeds this (or whose cost still falls
-#: by 10 % per iteration) gets up to ``extra_factor`` times the iterations.
+#: m: a frame whose deepest penetration exceeds this (or whose cost still falls by 10 % per
+#: iteration) gets up to ``extra_factor`` times the iterations.
 VIOLATION = 0.005
+#: m: how far a planted foot may be off its place before the frame counts as violating.
+SLIP = 0.004
+#: iterations of a violating frame in the repair pass.
+REPAIR_ITERATIONS = 80
 
 
 @dataclass(frozen=True)
@@ -66,7 +77,7 @@ class RetargetWeights:
     ftol: float = 1e-3
     mu_min: float = 1e-3
     max_step: float = 0.1
-    extra_factor: int = 6
+    extra_factor: int = 15
 
 
 @dataclass
@@ -75,6 +86,7 @@ class SolveStats:
     cpu_seconds: float = 0.0
     iterations: int = 0
     evaluations: int = 0
+    repaired: int = 0
     frames: int = 0
     log: list = field(default_factory=list)
 
@@ -247,6 +259,7 @@ class Retargeter:
             if tg.planted[b][t] and b in self.foot_anchor:    # floor; height and tilt: the target's
                 pos[k, :2] = self.foot_anchor[b][0][:2]       # and the floor's
                 wp[k, :2] = w.planted
+                self.slip = max(self.slip, float(np.linalg.norm(d.xpos[b][:2] - pos[k, :2])))
         Rb = d.xmat[ids].reshape(-1, 3, 3)
         E = Rb @ R.transpose(0, 2, 1)
         sp, sr = np.sqrt(wp), np.sqrt(self.wr)
@@ -282,6 +295,7 @@ class Retargeter:
         """Frame ``t``'s rows at ``q`` (module docstring): ``r``, ``J`` ``(m, nv_robot)``, cost, measures."""
         m, d, tg, w, nv = self.model, self.data, self.tg, self.w, self.nv
         self.evaluations += 1
+        self.slip = 0.0
         self._kin(q)
         r0, J0 = self._body_block(t)
         rs: list = [r0]
@@ -345,7 +359,15 @@ class Retargeter:
         # deepest penetration of any pair (m; the rows are sqrt(w) (margin - d), margins >= FLOOR_MARGIN)
         deepest = float(pr.max()) / np.sqrt(w.penetration) - FLOOR_MARGIN if len(pr) else 0.0
         diag = (dw, (np.sqrt(w.smooth) * rd if q_prev is not None else 0.0) + self._g_rest + self._g_acc)
-        return r, J, 0.5 * float(r @ r) + extra, {"gaps": gaps, "depth": depth, "deepest": deepest, "diag": diag}
+        return r, J, 0.5 * float(r @ r) + extra, {"gaps": gaps, "depth": depth, "deepest": deepest, "diag": diag,
+                                                  "slip": self.slip}
+
+    @staticmethod
+    def violates(meas: dict) -> bool:
+        """Whether a frame's measures break the hard targets: penetration deeper than :data:`VIOLATION`,
+        or a planted foot off its place by more than :data:`SLIP` (a contact gap the robot's reach
+        cannot close is left to the contact rows)."""
+        return meas["deepest"] > VIOLATION or meas["slip"] > SLIP
 
     def bounds(self, q_prev: NDArray[np.float64] | None) -> tuple[NDArray, NDArray]:
         lo, hi = self.lo.copy(), self.hi.copy()
@@ -355,17 +377,17 @@ class Retargeter:
             hi = np.minimum(hi, q_prev[self.hq] + step)
         return lo, hi
 
-    def solve_frame(self, t: int, q0: NDArray[np.float64], q_prev: NDArray[np.float64] | None, iterations: int
-                    ) -> tuple[NDArray[np.float64], int, dict]:
+    def solve_frame(self, t: int, q0: NDArray[np.float64], q_prev: NDArray[np.float64] | None, iterations: int,
+                    box: tuple[NDArray, NDArray] | None = None) -> tuple[NDArray[np.float64], int, dict]:
         m, nv = self.model, self.nv
-        lo, hi = self.bounds(q_prev)
+        lo, hi = self.bounds(q_prev) if box is None else box
         q = q0.copy()
         q[self.hq] = np.clip(q[self.hq], lo, hi)
         r, J, cost, meas = self.rows(t, q, q_prev)
         mu = self.mu
         it = 0
         dq_full = np.zeros(m.nv)
-        limit = iterations if t == 0 else iterations * self.w.extra_factor
+        limit = iterations if t == 0 or box is not None else iterations * self.w.extra_factor
         for it in range(1, limit + 1):
             dw, dg = meas["diag"]
             g = J.T @ r + dg
@@ -400,12 +422,37 @@ class Retargeter:
                     accepted = True
                     break
                 mu *= 4.0
-            violated = meas["deepest"] > VIOLATION or any(abs(g - CONTACT_GAP) > VIOLATION for g in meas["gaps"])
+            violated = self.violates(meas)
             # past the base iterations, a frame goes on while it violates or still gains 10 % per step
             if not accepted or (rel < (self.w.ftol if t else 1e-5) or it >= iterations and rel < 0.1) and not violated:
                 break
         self.mu = min(max(mu, self.w.mu_min), 1e-1)
         return q, it, {**meas, "cost": cost}
+
+    def repair(self, Q: NDArray[np.float64], anchors: list[dict], metas: list[dict], stats: SolveStats) -> int:
+        """Re-solve the frames the sweep left violating (:meth:`violates`) with more iterations, bounded
+        by the velocity limits to both neighbours; a frame keeps the result if it has the lower cost.
+        Returns the number of frames improved."""
+        T, fixed = len(Q), 0
+        for t in range(1, T):
+            if not self.violates(metas[t]):
+                continue
+            self.foot_anchor = dict(anchors[t])
+            prev = np.concatenate([Q[t - 1][:-7], self.object_qpos[t]])
+            lo, hi = self.bounds(prev)
+            if t + 1 < T:
+                lo2, hi2 = self.bounds(Q[t + 1])
+                lo, hi = np.maximum(lo, lo2), np.minimum(hi, hi2)
+            if np.any(lo > hi):
+                continue
+            q, it, meas = self.solve_frame(t, Q[t], prev, REPAIR_ITERATIONS, box=(lo, hi))
+            stats.iterations += it
+            if meas["cost"] < metas[t]["cost"]:
+                Q[t], metas[t] = q, meas
+                stats.log[t].update({"repaired": True, "cost": meas["cost"], "gaps": [float(x) for x in meas["gaps"]],
+                                     "object_depth": float(meas["depth"]), "deepest": float(meas["deepest"])})
+                fixed += 1
+        return fixed
 
     def solve(self, q_init: NDArray[np.float64], progress=None) -> tuple[NDArray[np.float64], SolveStats]:
         """All frames; ``q_init`` ``(nq,)`` the first frame's start. Returns ``(T, nq)`` qpos."""
@@ -416,6 +463,8 @@ class Retargeter:
         q = q_init.copy()
         q_prev = None
         q_prev2 = None
+        anchors: list[dict] = []
+        metas: list[dict] = []
         for t in range(T):
             q[-7:] = self.object_qpos[t]
             if q_prev is not None:
@@ -448,6 +497,8 @@ class Retargeter:
                 if mask[t] and b not in self.foot_anchor:
                     self._kin(q)
                     self.foot_anchor[b] = (self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy())
+            anchors.append(dict(self.foot_anchor))
+            metas.append(meas)
             Q[t] = q
             stats.iterations += it
             stats.log.append({"frame": t, "iterations": it, "cost": meas["cost"], "gaps": [float(x) for x in meas["gaps"]],
@@ -455,6 +506,7 @@ class Retargeter:
             q_prev2, q_prev = q_prev, q.copy()
             if progress is not None:
                 progress.update(1)
+        stats.repaired = self.repair(Q, anchors, metas, stats)
         stats.seconds = time.perf_counter() - t0
         stats.cpu_seconds = time.process_time() - c0
         stats.evaluations = self.evaluations
