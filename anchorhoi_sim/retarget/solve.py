@@ -390,27 +390,32 @@ class Retargeter:
         limit = iterations if t == 0 or box is not None else iterations * self.w.extra_factor
         for it in range(1, limit + 1):
             dw, dg = meas["diag"]
+            # dofs no row but the one-per-dof ones moves (fingers away from everything) decouple:
+            # their block of H is diagonal, solved apart from the coupled system
+            coupled = np.any(J != 0.0, axis=0)
             g = J.T @ r + dg
-            H = J.T @ J
-            H[np.diag_indices(nv)] += dw
             qh = q[self.hq]
             gh = g[self.hd]
             frozen = np.zeros(nv, bool)
             frozen[self.hd] = ((qh <= lo + 1e-10) & (gh > 0)) | ((qh >= hi - 1e-10) & (gh < 0))
-            free = ~frozen
-            Hf = H[np.ix_(free, free)]
+            cf = np.flatnonzero(coupled & ~frozen)
+            df = np.flatnonzero(~coupled & ~frozen)
+            Jc = J[:, cf]
+            Hf = Jc.T @ Jc
+            Hf[np.diag_indices(len(cf))] += dw[cf]
             diag = np.maximum(np.diag(Hf), 1e-6)
+            ddiag = np.maximum(dw[df], 1e-6)
             accepted = False
             while mu < 1e8:
                 try:
-                    step = np.linalg.solve(Hf + mu * np.diag(diag), -g[free])
+                    step = np.linalg.solve(Hf + mu * np.diag(diag), -g[cf])
                 except np.linalg.LinAlgError:
                     mu *= 10
                     continue
                 cap = self.w.max_step if t else 1.0
-                step = np.clip(step, -cap, cap)      # trust region per dof (rad or m)
                 dq_full[:] = 0.0
-                dq_full[np.flatnonzero(free)] = step
+                dq_full[cf] = np.clip(step, -cap, cap)      # trust region per dof (rad or m)
+                dq_full[df] = np.clip(-g[df] / (dw[df] + mu * ddiag), -cap, cap)
                 q_new = q.copy()
                 mujoco.mj_integratePos(m, q_new, dq_full, 1.0)
                 q_new[self.hq] = np.clip(q_new[self.hq], lo, hi)
