@@ -25,7 +25,7 @@ the robot.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -61,7 +61,6 @@ class RobotMap:
     intermimic: bool = False
     max_joint_velocity: float = DEFAULT_MAX_JOINT_VELOCITY
     description: str = ""
-    extra: dict = field(default_factory=dict)
 
     def body_of(self, joint: str) -> str | None:
         return next((b.body for b in self.bodies if b.joint == joint), None)

@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
-import numpy as np
 
 from anchorhoi_sim.errors import InputError
 
@@ -153,18 +152,3 @@ def load_robot(path: str | os.PathLike[str]) -> Robot:
     if bad:
         raise InputError(path, f"joints other than one free root and hinges are not supported: {', '.join(bad[:4])}")
     return Robot(path, spec, model, root.name, {h: vel.get(h, float("nan")) for h in hinges}, original)
-
-
-def hinge_limits(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(qpos index, lo, hi)`` of every hinge (unlimited hinges: +-pi)."""
-    idx, lo, hi = [], [], []
-    for j in range(model.njnt):
-        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
-            idx.append(int(model.jnt_qposadr[j]))
-            if model.jnt_limited[j]:
-                lo.append(float(model.jnt_range[j, 0]))
-                hi.append(float(model.jnt_range[j, 1]))
-            else:
-                lo.append(-np.pi)
-                hi.append(np.pi)
-    return np.array(idx, int), np.array(lo), np.array(hi)

@@ -72,7 +72,7 @@ class RetargetWeights:
     smooth: float = 0.02
     accel: float = 0.0
     rest: float = 0.002
-    first_iterations: int = 150
+    first_iterations: int = 60
     iterations: int = 2
     ftol: float = 1e-3
     mu_min: float = 1e-3
@@ -209,12 +209,11 @@ class Retargeter:
             gs = collision_geoms(model, descendants(model, b)) or [g for g in range(model.ngeom)
                                                                  if model.geom_bodyid[g] in descendants(model, b)]
             self.hand_geoms[b] = gs
-        self.hand_pairs, self.hand_rsum = {}, {}
+        self.hand_pairs = {}
         for b, gs in self.hand_geoms.items():
             a = np.repeat(np.array(gs, int), len(obj_geoms))
             o = np.tile(np.array(obj_geoms, int), len(gs))
             self.hand_pairs[b] = (a, o)
-            self.hand_rsum[b] = model.geom_rbound[a] + model.geom_rbound[o]
         # unmapped hinges: those no mapped body's position depends on (the fingers beyond the hands)
         chain = set()
         for b in targets.bodies:
@@ -429,7 +428,7 @@ class Retargeter:
                 mu *= 4.0
             violated = self.violates(meas)
             # past the base iterations, a frame goes on while it violates or still gains 10 % per step
-            if not accepted or (rel < (self.w.ftol if t else 1e-5) or it >= iterations and rel < 0.1) and not violated:
+            if not accepted or (rel < (self.w.ftol if t else 1e-4) or it >= iterations and rel < 0.1) and not violated:
                 break
         self.mu = min(max(mu, self.w.mu_min), 1e-1)
         return q, it, {**meas, "cost": cost}
