@@ -20,6 +20,8 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     print(f"  foot sliding {100 * m['foot_sliding']:.1f} % of sticking frames (human {100 * m['human_foot_sliding']:.1f} %), "
           f"joint limit violations {m['joint_limit_violations']}, velocity {m['joint_velocity_violations']}")
     print(f"  exports: {', '.join(f'exports/{f}' for f in res.exports.values())}")
+    if "intermimic" in res.exports and abs(res.motion.fps - 30.0) > 1e-9:
+        print(f"  note: InterMimic's loader assumes 30 fps; this motion is {res.motion.fps:g} fps")
     return 0
 
 

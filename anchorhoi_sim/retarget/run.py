@@ -145,6 +145,7 @@ def retarget(run_path: str | os.PathLike[str], robot_path: str | os.PathLike[str
             "object_tolerance_m": 0.0, "metrics": report, "exports": written,
             "weights": asdict(solver.w), "solver": {"seconds": stats.seconds, "cpu_seconds": stats.cpu_seconds, "iterations": stats.iterations,
                                                    "evaluations": stats.evaluations,
+                                                   "repaired_frames": stats.repaired,
                                                    "frames": stats.frames, "log": stats.log}},
             indent=1) + "\n")
     return RetargetResult(out, motion, report, stats, written, rmap.name, targets.scale)
