@@ -228,3 +228,33 @@ def test_pt_without_torch_is_a_one_line_error_naming_the_extra(carry_run, tmp_pa
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "torch" in err and "pip install" in err
     assert not out.exists()
+
+
+def test_urdf_mesh_paths_resolve_as_the_urdf_means_them(tmp_path):
+    """``package://NAME/...`` from the ancestor directory NAME, relative paths from the URDF's own
+    directory, a <mujoco> meshdir that would double them ignored; the root link floats; velocity limits
+    are read from the URDF."""
+    from anchorhoi_sim.retarget.robot import load_robot
+
+    cube = "".join(f"v {x} {y} {z}\n" for x in (-0.05, 0.05) for y in (-0.05, 0.05) for z in (-0.05, 0.05))
+    cube += "f 1 2 4 3\nf 5 7 8 6\nf 1 5 6 2\nf 3 4 8 7\nf 1 3 7 5\nf 2 6 8 4\n"
+    pkg = tmp_path / "my_robot"
+    (pkg / "meshes").mkdir(parents=True)
+    (pkg / "urdf").mkdir()
+    (pkg / "meshes" / "base.obj").write_text(cube)
+    (pkg / "urdf" / "arm.obj").write_text(cube)
+    urdf = pkg / "urdf" / "robot.urdf"
+    urdf.write_text(
+        '<robot name="r"><mujoco><compiler meshdir="meshes"/></mujoco>'
+        '<link name="base"><inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/>'
+        '</inertial><collision><geometry><mesh filename="package://my_robot/meshes/base.obj"/></geometry></collision></link>'
+        '<link name="arm"><inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/>'
+        '</inertial><collision><geometry><mesh filename="arm.obj"/></geometry></collision></link>'
+        '<joint name="elbow" type="revolute"><parent link="base"/><child link="arm"/><axis xyz="0 1 0"/>'
+        '<limit lower="-1" upper="1" effort="10" velocity="7.5"/></joint></robot>')
+    robot = load_robot(urdf)
+    m = robot.model
+    assert m.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE and m.joint(0).name == "root"
+    assert m.nmesh == 2 and robot.velocity_limits == {"elbow": 7.5}
+    files = sorted(Path(mesh.file).resolve() for mesh in robot.spec.meshes)
+    assert files == sorted([(pkg / "meshes" / "base.obj").resolve(), (pkg / "urdf" / "arm.obj").resolve()])
