@@ -82,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             runs.append(demo)
         for case in args.track:
             cw = work / case
+            cw.mkdir(exist_ok=True)
             run = cw / "run_masks"
             runs.append(run if (run / "motion.npz").is_file() else track_case(SHARED / "real" / case, cw))
         rows = [row(run, name, robot, work) for run in runs for name, robot in ROBOTS.items()]
