@@ -3,7 +3,9 @@ over the robot's qpos (free root + hinges), the object held on its tracked traje
 
 Rows of frame ``t`` (``cost = 1/2 |r|^2``; weights in :class:`RetargetWeights`):
 
-* ``position``: mapped body origin - its target (m);
+* ``position``: mapped body origin - its target (m); a hand holding the object (an engaged contact
+  group) follows the human's unscaled position at ``held_position`` (less than the others' weight:
+  the contact rows place it on the surface);
 * ``orientation``: ``log(R_target^T R_body)`` (rad), times the map's orientation weight;
 * ``contact``: for each engaged contact group, the signed distance (``mj_geomDistance``) of the
   nearest pair of the hand's geoms (the mapped body and its descendants) and the object's hulls,
@@ -64,6 +66,7 @@ REPAIR_ITERATIONS = 80
 @dataclass(frozen=True)
 class RetargetWeights:
     position: float = 1.0
+    held_position: float = 0.15
     root_position: float = 4.0
     orientation: float = 0.1
     contact: float = 400.0
@@ -254,6 +257,8 @@ class Retargeter:
             mujoco.mj_jacBody(m, d, Jb[6 * k:6 * k + 3], Jb[6 * k + 3:6 * k + 6], int(b))
         pos, R = tg.pos[t].copy(), tg.rot[t].copy()
         wp = self.wp.copy()                                   # (M, 3)
+        if tg.held is not None:                               # a holding body: the contact rows place it
+            wp[tg.held[t]] = w.held_position
         for k, b in self.foot_slots:                          # a planted foot holds its place on the
             if tg.planted[b][t] and b in self.foot_anchor:    # floor; height and tilt: the target's
                 pos[k, :2] = self.foot_anchor[b][0][:2]       # and the floor's

@@ -83,6 +83,7 @@ class Targets:
     scale: float
     human_planted: dict[str, NDArray[np.bool_]]  # SMPL-X toe name -> (T,), for the metrics
     hand_bodies: tuple[int, ...] = ()        # the map's left and right hand bodies
+    held: NDArray[np.bool_] | None = None    # (T, M) hand bodies following an engaged contact group
 
 
 def _rest_frames(model: mujoco.MjModel, data: mujoco.MjData, ids: list[int]) -> tuple[NDArray, NDArray]:
@@ -141,12 +142,19 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
         cbody.append(mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, body) if body else -1)
     cbody = np.array(cbody, int)
     engaged = motion.contact_labels.astype(bool) & (cbody >= 0)[None, :]
+    held = np.zeros((len(J), M), bool)
+    hand_ids = set()
+    for side in ("left", "right"):
+        hb = mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side("hand", side))
+        hand_ids |= descendants(robot_model, hb)
     for c, b in enumerate(cbody):
         if b < 0:
             continue
         k = np.flatnonzero(ids == b)
         if len(k):
             pos[engaged[:, c], k[0]] = J[engaged[:, c], k[0]]
+            if b in hand_ids:              # a hand holding the object (a seat on it keeps its weight)
+                held[engaged[:, c], k[0]] = True
     planted, human_planted = {}, {}
     stick = sticking(hp[:, [names.index("left_foot"), names.index("right_foot")]])
     for k, side in enumerate(("left", "right")):
@@ -155,4 +163,4 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
             planted[mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side(key, side))] = stick[:, k]
     ori = np.array([b.orientation for b in rmap.bodies])
     hands = tuple(mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side("hand", s)) for s in ("left", "right"))
-    return Targets(ids, pos, rot, ori, cbody, engaged, planted, float(s), human_planted, hands)
+    return Targets(ids, pos, rot, ori, cbody, engaged, planted, float(s), human_planted, hands, held)
