@@ -70,13 +70,15 @@ class VelocitySettings:
 @dataclass(frozen=True)
 class PriorSettings:
     """1 / rad^2: the human hinges toward the static pose on every frame; the wrist hinges, which
-    body keypoints do not see turn, get ``ends``; the spine's axial hinges get ``twist`` (one camera
-    sees the shoulder line only up to a mirror in depth, and a person bending to lift or carry keeps
-    the trunk nearly untwisted)."""
+    body keypoints do not see turn, get ``ends``; the spine's axial hinges get ``twist``. One camera
+    sees the shoulder line only up to a mirror in depth, and on bent-over lifts the trunk can come out
+    twisted by up to 100 degrees where people keep it within about 10: ``twist`` = 1e3 holds it (on
+    the real-clip suite it lowers the median root-aligned error but moves individual clips both ways
+    and lets a scripted carry's labels go on one noise draw, so it is not the default)."""
 
     weight: float = 1.0
     ends: float = 3.0
-    twist: float = 1.0e3
+    twist: float = 1.0
 
 
 @dataclass(frozen=True)
