@@ -63,7 +63,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar, skin
-from anchorhoi_sim.errors import InputError, read_json_file
+from anchorhoi_sim.errors import InputError, json_number, read_json_file
 
 FORMAT = "anchorhoi_sim.contacts"
 VERSION = 1
@@ -449,15 +449,8 @@ CONTACTS_KIND = "contacts"
 
 
 def _number(v: object, what: str, src: str) -> float:
-    ok = not isinstance(v, bool) and isinstance(v, (int, float))
-    if ok:
-        try:
-            x = float(v)
-        except OverflowError:
-            ok = False
-        else:
-            ok = math.isfinite(x) and abs(x) <= MAX_CONTACT_VALUE
-    if not ok:
+    x = json_number(v)
+    if x is None or abs(x) > MAX_CONTACT_VALUE:
         shown = "a huge integer" if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 10**30 else repr(v)[:40]
         raise InputError(src, f"{what} must be a finite number of at most {MAX_CONTACT_VALUE:g}, got {shown}")
     return x

@@ -7,6 +7,7 @@ The CLI prints it as ``anchorhoi-sim: error: <file>: <problem>`` and exits with 
 from __future__ import annotations
 
 import json
+import math
 import os
 import stat
 import struct
@@ -69,6 +70,18 @@ def read_bytes_file(path: str | PathLike[str], what: str, max_bytes: int = MAX_B
     if len(data) > max_bytes:
         raise InputError(p, f"is more than the {_mb(max_bytes)} a {what} file may have")
     return data
+
+
+def json_number(value: object) -> float | None:
+    """A number read from JSON (or a setting) as a finite float; None for anything else: a bool, a
+    string, NaN or infinity, an integer beyond float range. Callers word their own error."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        x = float(value)
+    except OverflowError:
+        return None
+    return x if math.isfinite(x) else None
 
 
 def parse_json_text(text: str | bytes, source: str | PathLike[str], what: str) -> object:

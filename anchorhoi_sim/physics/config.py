@@ -8,11 +8,10 @@ out-of-range values are :class:`~anchorhoi_sim.errors.InputError`.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
-from anchorhoi_sim.errors import InputError, read_json_file
+from anchorhoi_sim.errors import InputError, json_number, read_json_file
 
 
 @dataclass(frozen=True)
@@ -81,7 +80,7 @@ def thresholds_from_dict(data: object, source: str = "config") -> Thresholds:
         raise InputError(source, f"unknown threshold(s) {', '.join(map(repr, unknown))}; known: {', '.join(sorted(known))}")
     values: dict[str, float] = {}
     for key, value in data.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if json_number(value) is None:
             raise InputError(source, f"{key!r} must be a finite number, got {value!r}")
         if value < 0:
             raise InputError(source, f"{key!r} must be >= 0, got {value!r}")

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, get_type_hints
 
-from anchorhoi_sim.errors import InputError, read_json_file
+from anchorhoi_sim.errors import InputError, json_number, read_json_file
 
 
 @dataclass(frozen=True)
@@ -273,11 +273,7 @@ MAX_SETTING = 1e12
 def _check_number(value: Any, kind: type, where: str, source: str) -> float | int:
     """``value`` as a finite number in ``[0, MAX_SETTING]`` of ``kind`` (``int``: a whole number), else an
     InputError."""
-    try:
-        ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
-    except OverflowError:       # an integer literal beyond float range
-        ok = False
-    if not ok:
+    if json_number(value) is None:
         raise InputError(source, f"{where} must be a finite number, got {str(value)[:40]!r}")
     if value > MAX_SETTING:
         raise InputError(source, f"{where} must be at most {MAX_SETTING:g}, got {value:.3g}")
