@@ -824,3 +824,41 @@ def test_reweighted_geman_mcclure_rows_have_the_exact_gradient_and_pull_outliers
     far = np.linalg.norm(v, axis=1) > 2 * sigma
     assert far.sum() >= 5
     assert np.all(w[far, 0] ** 2 > 5 * exact_curvature[far])
+
+
+def test_a_release_the_arm_then_passes_through_is_moved_later(scene):
+    """A released object rests; the arm that let it go cannot pass through it afterwards, so the
+    release moves to after that arm's last deep penetration. A body sinking into the resting object
+    elsewhere (sitting on it) does not keep it held."""
+    from anchorhoi_sim.track.release import arm_bodies, hold_through_body, released_spans
+
+    _, model, cam = scene
+    assert released_spans(np.array([0, 1, 1, 0, 0, 1, 0], bool)) == [(3, 5), (6, 7)]
+    arm = {model.body(b).name for b in arm_bodies(model, "left_wrist")}
+    assert {"left_shoulder", "left_elbow", "left_wrist"} <= arm and not arm & {"left_collar", "spine3", "pelvis"}
+    T = 8
+    prob, q = _problem(model, cam, T=T)
+    oq = prob.layout.object_qpos
+    d = mujoco.MjData(model)
+    d.qpos[:] = q[0]
+    mujoco.mj_kinematics(model, d)
+
+    def start_at(body: str, inside: range):
+        def start_of(labels):
+            out = q.copy()
+            out[:, oq[:3]] = d.xpos[0] + [0.0, 0.0, 3.0]      # far above everything
+            for t in inside:
+                if not labels[t, 0]:                           # let go: it rests in the body here
+                    out[t, oq[:3]] = d.xpos[model.body(body).id]
+            return out
+        return start_of
+
+    labels = np.zeros((T, 2), np.uint8)
+    labels[:2, 0] = 1                                           # the left hand lets go after frame 1
+    out, start, kept = hold_through_body(prob, labels, start_at("left_wrist", range(2, 5)), 0.03)
+    np.testing.assert_array_equal(out[:, 0], [1, 1, 1, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(out[:, 1], labels[:, 1])      # the other hand had not held it
+    assert kept == 3 and np.allclose(start[4, oq[:3]], d.xpos[0] + [0.0, 0.0, 3.0])
+    out, _, kept = hold_through_body(prob, labels, start_at("pelvis", range(2, 5)), 0.03)
+    np.testing.assert_array_equal(out, labels)
+    assert kept == 0

@@ -32,6 +32,7 @@ from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, engage_weights, esti
 from anchorhoi_sim.track.level import level_frames
 from anchorhoi_sim.track.mask_path import MaskPath, observed_in_motion, observed_object_path, with_observed_object
 from anchorhoi_sim.track.problem import ContactPair, TrackProblem, make_layout
+from anchorhoi_sim.track.release import hold_through_body
 from anchorhoi_sim.track.settings import TrackSettings, load_settings, parse_weights
 from anchorhoi_sim.track.tangent import root_linear_dofs
 from anchorhoi_sim.track.terms.penetration import penetration_pairs
@@ -432,7 +433,13 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
             stages["hypothesis solve"] = time.perf_counter() - t1
             t1 = time.perf_counter()
             labels, _ = estimate_contact_labels(problem, hyp.qpos, q)
-            q = labelled_start(problem, hyp.qpos, q, labels, on_floor, observed)
+            q_free = q
+            labels, q, kept = hold_through_body(
+                problem, labels, lambda lab_: labelled_start(problem, hyp.qpos, q_free, lab_, on_floor, observed),
+                lab.release_depth)
+            if kept:
+                notes.append(f"{kept} frame(s) kept held: the body passed through the object where the "
+                             "keypoints alone had it let go")
             rest = object_rest_frames(problem)     # the final solve holds a resting object still
             if moving is not None and moving.any():
                 rest = min(rest, int(np.argmax(moving)))    # the masks show it move: it no longer rests

@@ -179,6 +179,9 @@ class LabelSettings:
     move_tol: float = 0.04
     #: frames: see ``move_tol`` (a mask corrupted on a frame or two does not move the object).
     move_frames: int = 3
+    #: m: an arm that sinks this deep (collision shapes) into the object resting where the labels had
+    #: it let go had not let go (:mod:`~anchorhoi_sim.track.release`).
+    release_depth: float = 0.03
 
 
 @dataclass(frozen=True)
