@@ -7,6 +7,9 @@ import sys
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
+    from anchorhoi_sim.track.worker import start_for_keypoints
+
+    start_for_keypoints(args.keypoints, args.static_frame)    # boots while the solver's modules load
     from anchorhoi_sim.track.run import run_track
 
     res = run_track(args.scene, args.keypoints, args.camera, args.out, contacts=args.contacts,

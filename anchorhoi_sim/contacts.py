@@ -55,15 +55,17 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
-import trimesh
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar, skin
 from anchorhoi_sim.errors import InputError, json_number, read_json_file
+
+if TYPE_CHECKING:  # trimesh and scipy load on first use: reading contacts.json (track) needs neither
+    import trimesh
 
 FORMAT = "anchorhoi_sim.contacts"
 VERSION = 1
@@ -139,6 +141,8 @@ def sample_object_surface(mesh: trimesh.Trimesh, num_points: int = DEFAULT_NUM_O
 
     Dense area-weighted sampling with ``seed``, then farthest point sampling.
     """
+    import trimesh
+
     if len(mesh.faces) == 0 or not mesh.area > 0:
         raise InputError("object mesh", "has no surface area to sample contact points on")
     dense = max(MIN_DENSE_SAMPLES, DENSE_FACTOR * int(num_points))
@@ -192,6 +196,8 @@ def human_body_frames(model: mujoco.MjModel, data: mujoco.MjData, avatar: Rigged
 def posed_human_surface(model: mujoco.MjModel, data: mujoco.MjData, avatar: RiggedAvatar
                         ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Skinned vertices ``(V, 3)`` and outward unit vertex normals ``(V, 3)`` at the pose in ``data``."""
+    import trimesh
+
     R, p = human_body_frames(model, data, avatar)
     verts = skin(avatar, R, p)
     mesh = trimesh.Trimesh(verts, avatar.faces, process=False)
@@ -208,6 +214,8 @@ def find_pairs(object_points: NDArray[np.float64], object_normals: NDArray[np.fl
 
     Returns object indices ``(P,)``, human indices ``(P,)`` and distances ``(P,)`` (metres).
     """
+    from scipy.spatial import cKDTree
+
     if len(human_points) == 0 or len(object_points) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
     dist, j = cKDTree(human_points).query(object_points, k=1)
@@ -357,6 +365,7 @@ def orient_faces_outward(mesh: trimesh.Trimesh, hulls: Sequence[trimesh.Trimesh]
 
     Works on open or inconsistently wound meshes (no networkx).
     """
+    import trimesh
     from scipy.spatial import ConvexHull
 
     planes = [ConvexHull(np.asarray(h.vertices, dtype=float)).equations for h in hulls if len(h.vertices) >= 4]
@@ -379,6 +388,8 @@ def scene_object_mesh(scene_dir: str | os.PathLike[str]) -> trimesh.Trimesh:
     """The scene's object surface (``assets/object_visual.obj``, object frame) with outward normals:
     kept as is when it is a closed, consistently wound solid, else each face is oriented against the
     scene's convex collision hulls (``assets/object_hull_*.obj``)."""
+    import trimesh
+
     assets = Path(scene_dir) / "assets"
     path = assets / "object_visual.obj"
     if not path.is_file():

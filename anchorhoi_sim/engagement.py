@@ -27,10 +27,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
-import trimesh
 from numpy.typing import NDArray
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar
@@ -38,6 +38,9 @@ from anchorhoi_sim.contacts import (DEFAULT_SIGMA, DEFAULT_TAU_D, ContactSet, ex
                                     max_contact_distance, regions_for)
 from anchorhoi_sim.model.object import OBJECT_BODY
 from anchorhoi_sim.model.proximity import closest_points, object_hull_geoms, region_distances, region_geoms
+
+if TYPE_CHECKING:  # only named in annotations
+    import trimesh
 
 #: m: a region this close to the object touches it.
 TOUCH_TOL = 0.01

@@ -23,6 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import blas, lapack
 
+from anchorhoi_sim.track.split import MIN_SPLIT_FRAMES  # noqa: F401  (re-exported: the split's threshold)
+
 
 @dataclass
 class NormalEquations:
@@ -213,9 +215,6 @@ def block_cholesky_solve(D: NDArray[np.float64], B1: NDArray[np.float64], B2: ND
     return BlockCholesky(*D.shape[:2]).solve(D, B1, B2, b)
 
 
-#: Fewest frames the solver splits in two halves (from about this length a second process pays for
-#: its messages: ``examples/split_speed.py``); shorter ones are solved whole.
-MIN_SPLIT_FRAMES = 32
 
 
 def separator_frame(T: int) -> int:

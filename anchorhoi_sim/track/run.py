@@ -557,6 +557,9 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
     from anchorhoi_sim.contacts import read_contacts
     from anchorhoi_sim.errors import check_input_file
 
+    from anchorhoi_sim.track.worker import start_for_keypoints
+
+    start_for_keypoints(keypoints, static_frame)          # boots while the inputs are read
     # every path made absolute once, here; the small files are read before the scene is compiled
     scene, keypoints, camera_path = (Path(os.path.abspath(p)) for p in (scene, keypoints, camera_path))
     contacts = Path(os.path.abspath(contacts)) if contacts else None

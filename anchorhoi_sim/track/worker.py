@@ -280,6 +280,21 @@ def start() -> None:
         _exit_hook = True
 
 
+def start_for_keypoints(keypoints: str | os.PathLike[str], static_frame: int = 0) -> None:
+    """Start the worker now, while the command reads its inputs and loads the solver's modules, when
+    the keypoints (a directory of one ``*.json`` file per frame) make a sequence whose solves split
+    (:func:`~anchorhoi_sim.track.split.splits`). The worker boots (imports MuJoCo, warp, scipy) on the
+    other core meanwhile; a worker that no solve uses just exits with the process."""
+    from anchorhoi_sim.track.split import splits
+
+    if not workers_enabled() or not os.path.isdir(keypoints):
+        return
+    with os.scandir(keypoints) as entries:
+        frames = sum(1 for e in entries if e.name.lower().endswith(".json"))
+    if splits(frames, static_frame):
+        start()
+
+
 def placement():
     """Where a split solve's second half runs: the worker's :meth:`Worker.place` once it is ready and
     free (reserved for the caller, released when its runner closes), else ``None`` (this process).

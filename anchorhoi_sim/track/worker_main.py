@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import dataclasses
 import mmap
+import os
 import pickle
+import traceback
 from multiprocessing.connection import Connection
 
 import mujoco
@@ -16,6 +18,18 @@ from anchorhoi_sim.track.partition import SequenceHalf
 
 
 def main(fd: int) -> None:
+    """Answer :class:`Worker` messages on the socket ``fd`` until told to quit (or the caller's side
+    closes), then end the process at once: it holds nothing to flush, and the interpreter's teardown
+    of MuJoCo and warp would keep the caller waiting at its exit."""
+    try:
+        _serve(fd)
+    except BaseException:
+        traceback.print_exc()
+        os._exit(1)
+    os._exit(0)
+
+
+def _serve(fd: int) -> None:
     """The worker's loop: answer :class:`Worker` messages on the socket ``fd`` until told to quit."""
     conn = Connection(fd)
     conn.send(("ok", "ready"))

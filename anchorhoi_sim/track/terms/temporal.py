@@ -13,12 +13,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:  # the sparse Jacobian is for tests and baselines; the solver never builds it
+    import scipy.sparse as sp
 
 from anchorhoi_sim.track.problem import Layout
 from anchorhoi_sim.track.settings import AccelSettings, VelocitySettings
@@ -50,6 +52,8 @@ class TemporalTerms:
     @cached_property
     def jacobian(self) -> sp.csr_matrix:
         """The sparse ``(M, T * nv)`` Jacobian (rows as in the class docstring)."""
+        import scipy.sparse as sp
+
         T, nv, sa, SV, lin = self.T, self.nv, self.sa, self.sv, self.linear
         if sa is None or T < 2:
             return sp.csr_matrix((0, T * nv))
