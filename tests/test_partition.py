@@ -200,3 +200,58 @@ def test_the_worker_boots_and_quits_without_a_word_on_stderr(capfd, fresh_worker
     worker_mod._close_worker()                          # sends quit and waits for the exit
     assert fresh_worker.process.returncode == 0
     assert capfd.readouterr().err == ""
+
+
+def test_a_job_in_the_worker_returns_the_same_bits_and_re_raises_its_error(fresh_worker):
+    from anchorhoi_sim.track.banded import block_cholesky_solve
+    from anchorhoi_sim.track.split import splits
+
+    rng = np.random.default_rng(7)
+    _, D, B1, B2 = test_track.banded_system(rng, 6, 5)
+    b = rng.normal(size=(6, 5))
+    job = worker_mod.Job(block_cholesky_solve, D, B1, B2, b)
+    assert job.remote                                   # the worker was ready and free
+    assert worker_mod.placement() is None               # and is held until the result is read
+    assert np.array_equal(job.result(), block_cholesky_solve(D, B1, B2, b))
+    failing = worker_mod.Job(splits, "forty")
+    assert failing.remote
+    with pytest.raises(TypeError):
+        failing.result()
+    with pytest.raises(ValueError, match="not a function of this package"):
+        fresh_worker.reserve()
+        try:
+            fresh_worker.run(np.linalg.solve, D[0], b[0]).result()
+        finally:
+            fresh_worker.release()
+    assert worker_mod.placement() is not None           # released after each
+    fresh_worker.release()
+
+
+def test_a_job_whose_worker_dies_runs_here(fresh_worker):
+    from anchorhoi_sim.track.banded import block_cholesky_solve
+
+    rng = np.random.default_rng(8)
+    _, D, B1, B2 = test_track.banded_system(rng, 5, 4)
+    b = rng.normal(size=(5, 4))
+    fresh_worker.process.kill()
+    fresh_worker.process.wait()
+    job = worker_mod.Job(block_cholesky_solve, D, B1, B2, b)
+    assert not job.remote
+    assert np.array_equal(job.result(), block_cholesky_solve(D, B1, B2, b))
+
+
+def test_the_command_starts_the_worker_only_for_a_sequence_that_splits(monkeypatch, tmp_path):
+    monkeypatch.setattr(worker_mod, "_usable_cpus", lambda: 2)
+    monkeypatch.delenv(worker_mod.WORKERS_ENV, raising=False)
+    started = []
+    monkeypatch.setattr(worker_mod, "start", lambda: started.append(1))
+    for n in (31, 32):
+        folder = tmp_path / str(n)
+        folder.mkdir()
+        for t in range(n):
+            (folder / f"frame_{t:04d}_keypoints.json").write_text("{}")
+        worker_mod.start_for_keypoints(folder)
+    assert started == [1]                               # 32 frames split, 31 do not
+    worker_mod.start_for_keypoints(tmp_path / "31", static_frame=30)    # 30..0 backward: 31 frames
+    worker_mod.start_for_keypoints(tmp_path / "missing")
+    assert started == [1]

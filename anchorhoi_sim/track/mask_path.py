@@ -206,6 +206,13 @@ def observed_object_path(problem) -> MaskPath | None:
     """The :class:`MaskPath` of a :class:`~anchorhoi_sim.track.problem.TrackProblem` with object masks
     (``None`` without masks), from the object's static pose; the camera's distortion is already
     undone in the mask outlines."""
+    call = object_path_call(problem)
+    return None if call is None else mask_object_path(*call[0], **call[1])
+
+
+def object_path_call(problem) -> tuple[tuple, dict] | None:
+    """The arguments ``(args, kwargs)`` of :func:`mask_object_path` that :func:`observed_object_path`
+    calls it with (``None`` without masks): plain arrays, so that the call can run in another process."""
     if problem.object_masks is None or problem.object_outline is None or problem.layout.object_body < 0:
         return None
     from anchorhoi_sim.model.object import floor_height
@@ -213,9 +220,8 @@ def observed_object_path(problem) -> MaskPath | None:
     oq = problem.layout.object_qpos
     start = problem.static_qpos[oq]
     lab = problem.settings.labels
-    return mask_object_path(problem.object_outline, problem.object_masks, start[:3], start[3:], problem.K,
-                            problem.R, problem.t, floor_z=floor_height(problem.model), move_tol=lab.move_tol,
-                            min_frames=lab.move_frames)
+    return ((problem.object_outline, problem.object_masks, start[:3], start[3:], problem.K, problem.R, problem.t),
+            {"floor_z": floor_height(problem.model), "move_tol": lab.move_tol, "min_frames": lab.move_frames})
 
 
 def observed_in_motion(observed: MaskPath | None, speed: float = MOTION_SPEED) -> NDArray[np.bool_] | None:

@@ -30,7 +30,8 @@ from anchorhoi_sim.track.feet import stance_weights, still_in_image
 from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, engage_weights, estimate_contact_labels, far_contacts,
                                         grasp_mask, object_clearance, object_rest_frames)
 from anchorhoi_sim.track.level import level_frames
-from anchorhoi_sim.track.mask_path import MaskPath, observed_in_motion, observed_object_path, with_observed_object
+from anchorhoi_sim.track.mask_path import (MaskPath, mask_object_path, object_path_call, observed_in_motion,
+                                           with_observed_object)
 from anchorhoi_sim.track.problem import ContactPair, TrackProblem, make_layout
 from anchorhoi_sim.track.settings import TrackSettings, load_settings, parse_weights
 from anchorhoi_sim.track.tangent import root_linear_dofs
@@ -392,14 +393,27 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
     problem.drag_heading = None                           # set from the labels, for the final solve only
     problem.object_level = None                           # likewise
     problem.balance = problem.balance_object = None       # likewise
-    observed = observed_object_path(problem)              # the object's masks, if any
+    # the object's masks, if any: their path needs only the masks and the static pose, so with a
+    # grasping group (the warm start then does not depend on it) it is found in the worker meanwhile
+    path_call = object_path_call(problem)
+    job = None
+    if path_call is not None and grasp_mask(groups).any() and problem.T >= MIN_SPLIT_FRAMES:
+        job = worker.Job(mask_object_path, *path_call[0], **path_call[1])
+        observed = None
+    else:
+        observed = mask_object_path(*path_call[0], **path_call[1]) if path_call is not None else None
     stages["object masks"] = time.perf_counter() - t0
     moving = observed.moving if observed is not None else None
-    in_motion = observed_in_motion(observed)
     static_object = not grasp_mask(groups).any() and not (moving is not None and moving.any())
     still = still_in_image(problem, np.tile(problem.static_qpos, (T, 1)))
     problem.foot_ground = still.astype(float)
     q = sequential_warm_start(problem, static_object=static_object, still=still)
+    if job is not None:
+        t1 = time.perf_counter()
+        observed = job.result()
+        moving = observed.moving
+        stages["object masks"] += time.perf_counter() - t1
+    in_motion = observed_in_motion(observed)
     if observed is not None:
         q = with_observed_object(problem, q, observed)
     stages["warm start"] = time.perf_counter() - t0

@@ -233,6 +233,17 @@ class Worker:
             raise
         return _RemoteRunner(self), ArrayBundle(specs, buffer=self._file.map)
 
+    def run(self, function, *args, **kwargs) -> _Reply:
+        """Start ``function(*args, **kwargs)`` in the worker (reserved with :meth:`reserve`; a function
+        of this package, its arguments and result picklable); the reply's ``result()`` returns what it
+        returned, re-raises what it raised, or raises :class:`WorkerGone`."""
+        try:
+            self._send(("run", pickle.dumps((function.__module__, function.__qualname__, args, kwargs),
+                                            protocol=pickle.HIGHEST_PROTOCOL)))
+        except WorkerGone as e:
+            return _Reply(self, e)
+        return _Reply(self)
+
     def close(self) -> None:
         if self.alive():
             try:
@@ -305,6 +316,45 @@ def placement():
         start()
         return None
     return _worker.place if _worker.ready() and _worker.reserve() else None
+
+
+class _LocalReply:
+    def __init__(self, function, args, kwargs) -> None:
+        self.call = (function, args, kwargs)
+
+    def result(self):
+        function, args, kwargs = self.call
+        return function(*args, **kwargs)
+
+
+class Job:
+    """One function call, started in the worker when it is ready and free (else run here when its
+    result is asked for): the caller goes on with other work meanwhile. The result is the same
+    wherever it ran; a worker lost on the way means the call runs here."""
+
+    def __init__(self, function, *args, **kwargs) -> None:
+        self._call = (function, args, kwargs)
+        self._worker = _worker if _worker is not None and workers_enabled() and _worker.alive() \
+            and _worker.ready() and _worker.reserve() else None
+        self._reply = self._worker.run(function, *args, **kwargs) if self._worker is not None \
+            else _LocalReply(function, args, kwargs)
+
+    @property
+    def remote(self) -> bool:
+        """Whether the call went to the worker."""
+        return self._worker is not None
+
+    def result(self):
+        """The call's result (blocks until the worker answers; releases it)."""
+        try:
+            return self._reply.result()
+        except WorkerGone:
+            function, args, kwargs = self._call
+            return function(*args, **kwargs)
+        finally:
+            if self._worker is not None:
+                self._worker.release()
+                self._worker = None
 
 
 def describe() -> str:

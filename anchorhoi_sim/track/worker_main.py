@@ -5,6 +5,7 @@ messages."""
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import mmap
 import os
 import pickle
@@ -55,6 +56,14 @@ def _serve(fd: int) -> None:
                 problem = dataclasses.replace(state, model=model, data=mujoco.MjData(model))
                 second = SequenceHalf(problem, T, ArrayBundle(specs, buffer=shared))
                 reply = None
+            elif op == "run":
+                module, name, args, kwargs = pickle.loads(message[1])
+                if not module.startswith("anchorhoi_sim."):
+                    raise ValueError(f"not a function of this package: {module}.{name}")
+                function = importlib.import_module(module)
+                for part in name.split("."):
+                    function = getattr(function, part)
+                reply = function(*args, **kwargs)
             elif op == "call":
                 reply = getattr(second, message[1])(*message[2])
             else:
