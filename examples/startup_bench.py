@@ -1,7 +1,8 @@
 """Where the time of one ``anchorhoi-sim track`` command goes: a stage table and whole-command wall times.
 
     python examples/startup_bench.py                          # ../shared/real/largetable_000_seed, with masks
-    python examples/startup_bench.py --python /work/venv-main/bin/python --work /tmp/w   # another checkout
+    python examples/startup_bench.py --python /work/venv-main/bin/python --work /tmp/w   # another install
+    git archive REF | tar -x -C /tmp/base && python examples/startup_bench.py --pythonpath /tmp/base  # a git ref
     python examples/startup_bench.py --reference REF/motion.npz   # also: the motion within 0.1 mm of REF
 
 The case's inputs are prepared once (``compose`` and ``contacts --object-masks``, in ``--work``, reused
@@ -16,7 +17,8 @@ when there); then only ``track --object-masks`` is measured, as a user runs it:
   (process start included) and CPU time (user + sys, the worker process included).
 
 ``--python`` runs the command with another interpreter (e.g. a venv with another checkout installed
-editable, to measure "before"). On a loaded machine wall times are inflated; CPU times and the shares
+editable), ``--pythonpath`` with another source tree first on ``PYTHONPATH`` (e.g. ``git archive``
+of the commit before, to measure "before"); the table names the package directory that ran. On a loaded machine wall times are inflated; CPU times and the shares
 within one run are the steadier numbers.
 """
 
@@ -134,12 +136,13 @@ def finish():
     totals.setdefault("exit (exit hooks, worker shutdown)", [0.0, 0.0])
     with open(OUT, "w") as f:
         json.dump({"t0_epoch": T0_EPOCH, "wall": time.perf_counter() - T0, "cpu": time.process_time() - C0,
-                   "stages": totals, "code": CODE}, f)
+                   "stages": totals, "code": CODE, "package": PACKAGE}, f)
 
-CODE = None
+CODE = PACKAGE = None
 atexit.register(finish)          # registered first: runs after every later exit hook
 enter("cli (argparse, dispatch)")
 import anchorhoi_sim.cli as cli
+PACKAGE = cli.__file__.rsplit("/", 2)[0]
 try:
     CODE = cli.main(ARGV)
 except SystemExit as e:
@@ -161,7 +164,7 @@ def prepare(case: Path, work: Path, python: str) -> dict[str, Path]:
 
     verb = interaction_of(case)
     scene, contacts = work / "scene", work / "contacts.json"
-    env = {**os.environ, "ANCHORHOI_PROGRESS": "0"}
+    env = _env()
     steps = [(scene / "scene.xml", ["compose", "--static-hoi", str(case / "static_hoi.json"), "--object",
                                     str(case / "object.obj"), "--camera", str(case / "camera.json"),
                                     "--interaction", verb, "--out", str(scene)]),
@@ -171,7 +174,8 @@ def prepare(case: Path, work: Path, python: str) -> dict[str, Path]:
     for made, args in steps:
         if not made.exists():
             print(f"preparing: anchorhoi-sim {args[0]} ...", flush=True)
-            subprocess.run([python, "-m", "anchorhoi_sim", *args], check=True, env=env, stdout=subprocess.DEVNULL)
+            subprocess.run([python, "-m", "anchorhoi_sim", *args], check=True, env=env, stdout=subprocess.DEVNULL,
+                           cwd=work)
     return {"scene": scene, "contacts": contacts}
 
 
@@ -181,14 +185,26 @@ def track_args(case: Path, inputs: dict[str, Path], out: Path) -> list[str]:
             "--out", str(out), "--overwrite"]
 
 
-def run_timed(argv: list[str]) -> tuple[float, float, float]:
-    """Run ``argv``; its wall time (s), start time (epoch s) and CPU time (user + sys of it and its
-    children, s). Raises on a failing command."""
+#: Source tree put first on the commands' PYTHONPATH (``--pythonpath``), or None.
+PYTHONPATH: str | None = None
+
+
+def _env() -> dict[str, str]:
     env = {**os.environ, "ANCHORHOI_PROGRESS": "0"}
+    if PYTHONPATH:
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [PYTHONPATH, os.environ.get("PYTHONPATH")]))
+    return env
+
+
+def run_timed(argv: list[str], cwd: Path) -> tuple[float, float, float]:
+    """Run ``argv`` in ``cwd`` (not this checkout: ``python -c`` and ``-m`` import from the current
+    directory first); its wall time (s), start time (epoch s) and CPU time (user + sys of it and its
+    children, s). Raises on a failing command."""
+    env = _env()
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.time()
     t0 = time.perf_counter()
-    p = subprocess.run(argv, env=env, capture_output=True, text=True)
+    p = subprocess.run(argv, env=env, capture_output=True, text=True, cwd=cwd)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode != 0:
@@ -197,11 +213,12 @@ def run_timed(argv: list[str]) -> tuple[float, float, float]:
     return wall, start, cpu
 
 
-def stage_table(python: str, args: list[str], out: Path) -> tuple[list[tuple[str, float, float]], float, float]:
-    """One harnessed run: rows ``(stage, wall s, CPU s)``, the whole wall time and CPU (with children)."""
+def stage_table(python: str, args: list[str], out: Path) -> tuple[list[tuple[str, float, float]], float, float, str]:
+    """One harnessed run: rows ``(stage, wall s, CPU s)``, the whole wall time and CPU (with children),
+    and the package directory the interpreter imported."""
     with tempfile.TemporaryDirectory() as tmp:
         timings = Path(tmp) / "timings.json"
-        wall, start, cpu = run_timed([python, "-c", HARNESS, str(timings), *args])
+        wall, start, cpu = run_timed([python, "-c", HARNESS, str(timings), *args], out.parent)
         got = json.loads(timings.read_text())
     stages = {k: tuple(v) for k, v in got["stages"].items()}
     stages["interpreter start"] = (got["t0_epoch"] - start, 0.0)
@@ -211,8 +228,9 @@ def stage_table(python: str, args: list[str], out: Path) -> tuple[list[tuple[str
     if log.is_file():
         for k, v in json.loads(log.read_text()).get("stages", {}).items():
             rows.append((f"  solve: {k}", float(v), float("nan")))
-    rows.append(("children CPU (worker, interpreter start)", float("nan"), cpu - got["cpu"]))
-    return rows, wall, cpu
+    rows.append(("main process (sum of the stages)", got["wall"] + stages["interpreter start"][0], got["cpu"]))
+    rows.append(("children CPU (the worker process)", float("nan"), cpu - got["cpu"]))
+    return rows, wall, cpu, got["package"]
 
 
 def motion_difference(run: Path, reference: Path) -> dict[str, float]:
@@ -236,8 +254,10 @@ def motion_difference(run: Path, reference: Path) -> dict[str, float]:
             out[t] = d.site_xpos
         return out
 
-    qa, qb = a["object_quat"], b["object_quat"]
-    angle = 2 * np.arccos(np.clip(np.abs(np.sum(qa * qb, axis=1)), 0.0, 1.0))
+    qa, qb = a["object_quat"], b["object_quat"]          # w, x, y, z: the angle of conj(qa) qb
+    w = np.sum(qa * qb, axis=1)
+    v = qa[:, :1] * qb[:, 1:] - qb[:, :1] * qa[:, 1:] - np.cross(qa[:, 1:], qb[:, 1:])
+    angle = 2 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(w))
     obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object")
     radius = float(max((model.geom_rbound[g] for g in range(model.ngeom) if model.geom_bodyid[g] == obj),
                        default=1.0))
@@ -251,11 +271,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("case", nargs="?", default=str(DEFAULT_CASE), help="a real case directory (with masks/)")
     ap.add_argument("--python", default=sys.executable, help="interpreter that runs the command (default this one)")
+    ap.add_argument("--pythonpath", metavar="DIR", help="a source tree to run instead of the installed package "
+                    "(put first on PYTHONPATH; e.g. a git archive of the commit before)")
     ap.add_argument("--work", help="where the prepared scene, contacts and runs live (default a temporary directory)")
     ap.add_argument("--repeat", type=int, default=5, help="whole-command runs (default 5)")
     ap.add_argument("--reference", help="a motion.npz to compare the run's motion with (0.1 mm tolerance)")
     ap.add_argument("--json", help="also write the numbers to this JSON file")
     args = ap.parse_args(argv)
+    global PYTHONPATH
+    PYTHONPATH = str(Path(args.pythonpath).absolute()) if args.pythonpath else None
     case = Path(args.case).absolute()
     if not (case / "masks").is_dir():
         print(f"startup_bench: {case}: not a case directory with masks/", file=sys.stderr)
@@ -266,15 +290,15 @@ def main(argv: list[str] | None = None) -> int:
         inputs = prepare(case, work, args.python)
         out = work / "run_bench"
         cmd = track_args(case, inputs, out)
-        rows, h_wall, h_cpu = stage_table(args.python, cmd, out)
-        print(f"\nstages of one run ({args.python})")
+        rows, h_wall, h_cpu, package = stage_table(args.python, cmd, out)
+        print(f"\nstages of one run ({args.python}, package {package})")
         print(f"{'stage':44s} {'wall s':>8s} {'CPU s':>8s}")
         for name, wall, cpu in rows:
             print(f"{name:44s} {wall:8.2f} {cpu:8.2f}".replace("nan", "  -"))
         print(f"{'whole (harnessed)':44s} {h_wall:8.2f} {h_cpu:8.2f}")
         walls, cpus = [], []
         for _ in range(args.repeat):
-            w, _, c = run_timed([args.python, "-m", "anchorhoi_sim", *cmd])
+            w, _, c = run_timed([args.python, "-m", "anchorhoi_sim", *cmd], work)
             walls.append(w)
             cpus.append(c)
         print(f"\nwhole command, {args.repeat} runs: wall median {statistics.median(walls):.2f} s "
