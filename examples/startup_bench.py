@@ -229,7 +229,7 @@ def stage_table(python: str, args: list[str], out: Path) -> tuple[list[tuple[str
         for k, v in json.loads(log.read_text()).get("stages", {}).items():
             rows.append((f"  solve: {k}", float(v), float("nan")))
     rows.append(("main process (sum of the stages)", got["wall"] + stages["interpreter start"][0], got["cpu"]))
-    rows.append(("children CPU (the worker process)", float("nan"), cpu - got["cpu"]))
+    rows.append(("CPU outside the stages (worker, interpreter start)", float("nan"), cpu - got["cpu"]))
     return rows, wall, cpu, got["package"]
 
 
