@@ -135,7 +135,10 @@ class Worker:
 
         # the worker imports this very package, wherever the caller got it from
         root = os.path.dirname(os.path.dirname(os.path.abspath(anchorhoi_sim.__file__)))
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])),
+               # it never renders: without a GL backend to pick, importing MuJoCo skips loading GLFW
+               # (whose import runs a Python subprocess per library candidate to read its version)
+               "MUJOCO_GL": "disable"}
         ours, theirs = socket.socketpair()
         try:
             self.process = subprocess.Popen(
