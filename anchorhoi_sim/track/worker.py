@@ -11,6 +11,10 @@ The caller's side is :class:`Worker` and :func:`placement`: the first split solv
 and runs its second half in-process while the worker boots; later solves hand it to the worker. Set
 ``ANCHORHOI_WORKERS=0`` to never start one. Results are the same either way (the second half's
 arithmetic does not depend on where it runs).
+
+The ``track`` command starts the worker before the solver's modules load
+(:func:`start_for_keypoints`), and :class:`Job` runs one function of this package there while the
+caller does other work (the masks' object path during the warm start).
 """
 
 from __future__ import annotations
