@@ -252,6 +252,9 @@ class Worker:
         return _Reply(self)
 
     def close(self) -> None:
+        if self.alive() and not self.ready():   # still booting (e.g. the inputs were bad): nothing to keep
+            self.process.kill()
+            self.process.wait()
         if self.alive():
             try:
                 self.conn.send(("quit",))
