@@ -11,6 +11,10 @@ The caller's side is :class:`Worker` and :func:`placement`: the first split solv
 and runs its second half in-process while the worker boots; later solves hand it to the worker. Set
 ``ANCHORHOI_WORKERS=0`` to never start one. Results are the same either way (the second half's
 arithmetic does not depend on where it runs).
+
+The ``track`` command starts the worker before the solver's modules load
+(:func:`start_for_keypoints`), and :class:`Job` runs one function of this package there while the
+caller does other work (the masks' object path during the warm start).
 """
 
 from __future__ import annotations
@@ -135,7 +139,10 @@ class Worker:
 
         # the worker imports this very package, wherever the caller got it from
         root = os.path.dirname(os.path.dirname(os.path.abspath(anchorhoi_sim.__file__)))
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])),
+               # it never renders: without a GL backend to pick, importing MuJoCo skips loading GLFW
+               # (whose import runs a Python subprocess per library candidate to read its version)
+               "MUJOCO_GL": "disable"}
         ours, theirs = socket.socketpair()
         try:
             self.process = subprocess.Popen(
@@ -233,7 +240,21 @@ class Worker:
             raise
         return _RemoteRunner(self), ArrayBundle(specs, buffer=self._file.map)
 
+    def run(self, function, *args, **kwargs) -> _Reply:
+        """Start ``function(*args, **kwargs)`` in the worker (reserved with :meth:`reserve`; a function
+        of this package, its arguments and result picklable); the reply's ``result()`` returns what it
+        returned, re-raises what it raised, or raises :class:`WorkerGone`."""
+        try:
+            self._send(("run", pickle.dumps((function.__module__, function.__qualname__, args, kwargs),
+                                            protocol=pickle.HIGHEST_PROTOCOL)))
+        except WorkerGone as e:
+            return _Reply(self, e)
+        return _Reply(self)
+
     def close(self) -> None:
+        if self.alive() and not self.ready():   # still booting (e.g. the inputs were bad): nothing to keep
+            self.process.kill()
+            self.process.wait()
         if self.alive():
             try:
                 self.conn.send(("quit",))
@@ -280,6 +301,21 @@ def start() -> None:
         _exit_hook = True
 
 
+def start_for_keypoints(keypoints: str | os.PathLike[str], static_frame: int = 0) -> None:
+    """Start the worker now, while the command reads its inputs and loads the solver's modules, when
+    the keypoints (a directory of one ``*.json`` file per frame) make a sequence whose solves split
+    (:func:`~anchorhoi_sim.track.split.splits`). The worker boots (imports MuJoCo, warp, scipy) on the
+    other core meanwhile; a worker that no solve uses just exits with the process."""
+    from anchorhoi_sim.track.split import splits
+
+    if not workers_enabled() or not os.path.isdir(keypoints):
+        return
+    with os.scandir(keypoints) as entries:
+        frames = sum(1 for e in entries if e.name.lower().endswith(".json"))
+    if splits(frames, static_frame):
+        start()
+
+
 def placement():
     """Where a split solve's second half runs: the worker's :meth:`Worker.place` once it is ready and
     free (reserved for the caller, released when its runner closes), else ``None`` (this process).
@@ -290,6 +326,45 @@ def placement():
         start()
         return None
     return _worker.place if _worker.ready() and _worker.reserve() else None
+
+
+class _LocalReply:
+    def __init__(self, function, args, kwargs) -> None:
+        self.call = (function, args, kwargs)
+
+    def result(self):
+        function, args, kwargs = self.call
+        return function(*args, **kwargs)
+
+
+class Job:
+    """One function call, started in the worker when it is ready and free (else run here when its
+    result is asked for): the caller goes on with other work meanwhile. The result is the same
+    wherever it ran; a worker lost on the way means the call runs here."""
+
+    def __init__(self, function, *args, **kwargs) -> None:
+        self._call = (function, args, kwargs)
+        self._worker = _worker if _worker is not None and workers_enabled() and _worker.alive() \
+            and _worker.ready() and _worker.reserve() else None
+        self._reply = self._worker.run(function, *args, **kwargs) if self._worker is not None \
+            else _LocalReply(function, args, kwargs)
+
+    @property
+    def remote(self) -> bool:
+        """Whether the call went to the worker."""
+        return self._worker is not None
+
+    def result(self):
+        """The call's result (blocks until the worker answers; releases it)."""
+        try:
+            return self._reply.result()
+        except WorkerGone:
+            function, args, kwargs = self._call
+            return function(*args, **kwargs)
+        finally:
+            if self._worker is not None:
+                self._worker.release()
+                self._worker = None
 
 
 def describe() -> str:

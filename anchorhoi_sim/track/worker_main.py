@@ -5,8 +5,11 @@ messages."""
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import mmap
+import os
 import pickle
+import traceback
 from multiprocessing.connection import Connection
 
 import mujoco
@@ -16,6 +19,18 @@ from anchorhoi_sim.track.partition import SequenceHalf
 
 
 def main(fd: int) -> None:
+    """Answer :class:`Worker` messages on the socket ``fd`` until told to quit (or the caller's side
+    closes), then end the process at once: it holds nothing to flush, and the interpreter's teardown
+    of MuJoCo and warp would keep the caller waiting at its exit."""
+    try:
+        _serve(fd)
+    except BaseException:
+        traceback.print_exc()
+        os._exit(1)
+    os._exit(0)
+
+
+def _serve(fd: int) -> None:
     """The worker's loop: answer :class:`Worker` messages on the socket ``fd`` until told to quit."""
     conn = Connection(fd)
     conn.send(("ok", "ready"))
@@ -41,6 +56,14 @@ def main(fd: int) -> None:
                 problem = dataclasses.replace(state, model=model, data=mujoco.MjData(model))
                 second = SequenceHalf(problem, T, ArrayBundle(specs, buffer=shared))
                 reply = None
+            elif op == "run":
+                module, name, args, kwargs = pickle.loads(message[1])
+                if not module.startswith("anchorhoi_sim."):
+                    raise ValueError(f"not a function of this package: {module}.{name}")
+                function = importlib.import_module(module)
+                for part in name.split("."):
+                    function = getattr(function, part)
+                reply = function(*args, **kwargs)
             elif op == "call":
                 reply = getattr(second, message[1])(*message[2])
             else:
