@@ -186,7 +186,8 @@ def test_g1_urdf_retarget_and_the_beyondmimic_csv_as_csv_to_npz_reads_it(carry_r
 def test_intermimic_tensor_sliced_as_intermimics_load_motion(carry_run, tmp_path):
     smplx = _shared(SMPLX)
     out = tmp_path / "smplx_run"
-    assert main(["retarget", str(carry_run), "--robot", str(smplx), "--out", str(out)]) == 0
+    assert main(["retarget", str(carry_run), "--robot", str(smplx), "--out", str(out), "--pt",
+                 "--intermimic-name", "sub3_largebox_012"]) == 0
     run = open_run(out)
     m = run.motion
     hoi = np.load(out / "exports" / "intermimic.npy")
@@ -216,18 +217,76 @@ def test_intermimic_tensor_sliced_as_intermimics_load_motion(carry_run, tmp_path
     assert set(np.flatnonzero(d["contact_human"][0])) == engaged
     metrics = json.loads((out / "retarget.json").read_text())["metrics"]
     assert metrics["contact_gap_m"] <= 0.01 and metrics["joint_limit_violations"] == 0
+    # the .pt as InterMimic's loader opens it: torch.load(data_path)[startk:] (tests/consumers/
+    # intermimic_load_motion.py cites the lines), under an interpreter with torch
+    _pt_loads_as_intermimic_does(out / "exports", "sub3_largebox_012.pt", hoi, tmp_path)
 
 
-def test_pt_without_torch_is_a_one_line_error_naming_the_extra(carry_run, tmp_path, capsys, monkeypatch):
+def _pt_loads_as_intermimic_does(exports: Path, name: str, hoi: np.ndarray, tmp_path: Path) -> None:
+    import subprocess
+
+    from trainer_checks import torch_python
+
+    python = torch_python()
+    if python is None:
+        pytest.skip("no interpreter with torch (Debian: apt-get install python3-torch python3-joblib python3-scipy)")
+    clips = tmp_path / "intermimic_motions"                 # InterMimic's motion_file directory
+    clips.mkdir()
+    (clips / name).write_bytes((exports / name).read_bytes())
+    (clips / "sub9_other_000.pt").write_bytes((exports / name).read_bytes())   # filtered out by dataSub
+    got = tmp_path / "loaded.npz"
+    consumer = Path(__file__).resolve().parent / "consumers" / "intermimic_load_motion.py"
+    r = subprocess.run([python, str(consumer), str(clips), "sub3", str(got)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = np.load(got)
+    assert list(d["files"]) == [name] and str(d["object_name"]) == "largebox" and int(d["dataset_index"]) == 3
+    assert str(d["type"]) == "Tensor" and str(d["dtype"]) == "torch.float32"
+    # every field exactly where the loader slices it, with the values of the tensor we wrote
+    for key, (a, b) in {"root_pos": (0, 3), "root_rot": (3, 7), "dof_pos": (9, 162), "body_pos": (162, 318),
+                        "obj_pos": (318, 321), "obj_rot": (321, 325), "body_rot": (383, 591)}.items():
+        np.testing.assert_array_equal(d[key], hoi[:, a:b], err_msg=key)
+    np.testing.assert_array_equal(d["contact_obj"], np.round(hoi[:, 330:331]))
+    np.testing.assert_array_equal(d["contact_human"], np.round(hoi[:, 331:383]))
+
+
+def test_pt_for_a_robot_that_is_not_intermimics_humanoid_is_a_one_line_error(carry_run, tmp_path, capsys,
+                                                                             monkeypatch):
     import sys
 
-    monkeypatch.setitem(sys.modules, "torch", None)          # "import torch" raises ImportError
+    monkeypatch.setitem(sys.modules, "torch", None)          # writing the .pt needs no torch
     (tmp_path / "tiny.xml").write_text(tiny_mjcf())
+    (tmp_path / "tiny_map.json").write_text(json.dumps(tiny_map()))
     out = tmp_path / "out"
-    code = main(["retarget", str(carry_run), "--robot", str(tmp_path / "tiny.xml"), "--pt", "--out", str(out)])
+    code = main(["retarget", str(carry_run), "--robot", str(tmp_path / "tiny.xml"), "--map",
+                 str(tmp_path / "tiny_map.json"), "--pt", "--out", str(out)])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and len(err.splitlines()) == 1 and "torch" in err and "pip install" in err
+    assert code == 2 and len(err.splitlines()) == 1 and "52-body" in err
     assert not out.exists()
+
+
+def test_pt_file_is_a_tensor_for_torch_load(tmp_path):
+    """The torch-free .pt writer: torch.load (and its weights_only loader) returns the array as a tensor."""
+    import subprocess
+
+    from trainer_checks import torch_python
+
+    from anchorhoi_sim.retarget.torch_file import write_tensor_pt
+
+    python = torch_python()
+    if python is None:
+        pytest.skip("no interpreter with torch (Debian: apt-get install python3-torch python3-joblib python3-scipy)")
+    a = np.random.default_rng(3).normal(size=(5, 591)).astype(np.float32)
+    write_tensor_pt(tmp_path / "sub1_box_000.pt", a)
+    np.save(tmp_path / "a.npy", a)
+    code = ("import sys, inspect, numpy as np, torch\n"
+            "t = torch.load(sys.argv[1])\n"
+            "assert isinstance(t, torch.Tensor) and t.dtype == torch.float32 and t.is_contiguous()\n"
+            "assert np.array_equal(t.numpy(), np.load(sys.argv[2]))\n"
+            "if 'weights_only' in inspect.signature(torch.load).parameters:\n"
+            "    assert torch.equal(torch.load(sys.argv[1], weights_only=True), t)\n")
+    r = subprocess.run([python, "-c", code, str(tmp_path / "sub1_box_000.pt"), str(tmp_path / "a.npy")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
 
 
 def test_urdf_mesh_paths_resolve_as_the_urdf_means_them(tmp_path):

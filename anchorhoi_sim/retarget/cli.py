@@ -45,7 +45,8 @@ def register(subparsers) -> None:
                         "(Unitree G1 29-DoF, InterMimic's SMPL-X humanoid)")
     r.add_argument("--out", required=True, metavar="RUN_ROBOT", help="output run directory (must not exist or be empty)")
     r.add_argument("--pt", action="store_true",
-                   help="also write the InterMimic tensor as exports/NAME.pt (needs torch)")
+                   help="also write the InterMimic tensor as exports/NAME.pt (torch's file format: torch.load, as "
+                        "InterMimic's loader calls it, returns the tensor; written without torch)")
     r.add_argument("--intermimic-name", default="sub1_object_000", metavar="NAME",
                    help="file name of the .pt, as InterMimic's loader parses it: subN_OBJECT_NNN, OBJECT its "
                         "object asset's name (default sub1_object_000)")

@@ -1,13 +1,15 @@
 """The robot motion in the trainers' own layouts (written into ``RUN_ROBOT/exports/``).
 
-* **InterMimic** (``intermimic.npy`` / ``.npz``, and ``NAME.pt`` with torch): the ``[T, 591]``
+* **InterMimic** (``intermimic.npy`` / ``.npz``, and ``NAME.pt`` with ``--pt``): the ``[T, 591]``
   float32 tensor InterMimic's ``InterMimic._load_motion`` slices (``intermimic/env/tasks/intermimic.py``):
   root pos 0:3, root quat 3:7 (x,y,z,w), 2 unused, dof 9:162 (153 hinges, MJCF order), body positions
   162:318 (52 x 3, MJCF body order), object pos 318:321, object quat 321:325 (x,y,z,w), 5 unused,
   object contact 330 (1 when any contact group is engaged; the loader rounds it), per-body contact
   331:383 (1 on the bodies carrying an engaged contact group), body rotations 383:591 (52 x 4, x,y,z,w).
   The loader finds clips by name, ``subN_<object>_NNN.pt`` (``dataSub`` filters ``subN``, the object
-  asset is the second-to-last ``_`` field). Only for a robot with 52 bodies and 153 hinges.
+  asset is the second-to-last ``_`` field) and reads each with ``torch.load(path)``: the ``.pt`` is
+  torch's zip serialisation of one float32 tensor, written without torch (:mod:`.torch_file`).
+  Only for a robot with 52 bodies and 153 hinges.
 * **BeyondMimic** (``beyondmimic.csv``): what ``csv_to_npz.py`` of whole_body_tracking reads with
   ``np.loadtxt(file, delimiter=",")``: one row per frame, no header, root pos (3), root quat
   (x,y,z,w), then the joint positions in the map's ``beyondmimic_joints`` order (G1: its 29 joints).
@@ -32,6 +34,7 @@ from anchorhoi_sim.conventions import quat_wxyz_to_xyzw
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.export.common import write_file_atomic
 from anchorhoi_sim.motion import Motion
+from anchorhoi_sim.retarget.torch_file import write_tensor_pt
 
 INTERMIMIC_WIDTH = 591
 INTERMIMIC_BODIES = 52
@@ -40,7 +43,6 @@ INTERMIMIC_DOFS = 153
 INTERMIMIC_LAYOUT = {"root_pos": (0, 3), "root_rot": (3, 7), "dof_pos": (9, 162), "body_pos": (162, 318),
                      "obj_pos": (318, 321), "obj_rot": (321, 325), "contact_obj": (330, 331),
                      "contact_human": (331, 383), "body_rot": (383, 591)}
-TORCH_EXTRA = "torch (pip install torch --index-url https://download.pytorch.org/whl/cpu)"
 
 
 def hinge_columns(model: mujoco.MjModel) -> tuple[list[int], list[str]]:
@@ -101,15 +103,6 @@ def gmr_payload(model: mujoco.MjModel, motion: Motion) -> dict:
             "object_pos": motion.object_pos.copy(), "object_rot": quat_wxyz_to_xyzw(motion.object_quat)}
 
 
-def torch_module():
-    """``torch``, or a one-line :class:`InputError` naming the extra to install."""
-    try:
-        import torch
-    except ImportError:
-        raise InputError("--pt", f"writing InterMimic .pt files needs {TORCH_EXTRA}") from None
-    return torch
-
-
 def write_exports(out: Path, model: mujoco.MjModel, motion: Motion, *, beyondmimic_joints: tuple[str, ...],
                   intermimic_name: str | None, pt: bool) -> dict[str, str]:
     """Write the exports that apply into ``out`` (a new directory); returns ``{format: file name}``."""
@@ -134,8 +127,7 @@ def write_exports(out: Path, model: mujoco.MjModel, motion: Motion, *, beyondmim
                  layout=np.array(json.dumps(INTERMIMIC_LAYOUT)))
         written["intermimic"] = "intermimic.npy"
         if pt:
-            torch = torch_module()
             name = f"{intermimic_name}.pt"
-            torch.save(torch.from_numpy(hoi), out / name)
+            write_tensor_pt(out / name, hoi)
             written["intermimic_pt"] = name
     return written

@@ -103,7 +103,6 @@ def retarget(run_path: str | os.PathLike[str], robot_path: str | os.PathLike[str
     out = Path(os.path.abspath(out))
     check_writable_target(out, overwrite)
     if pt:
-        exports.torch_module()
         if not all(intermimic_name.split("_")) or len(intermimic_name.split("_")) < 3 or "/" in intermimic_name:
             raise InputError("--intermimic-name", f"{intermimic_name!r}: InterMimic's loader expects subN_OBJECT_NNN")
     run = _human_run(run_path)
