@@ -9,11 +9,17 @@ plus the hand-object contact gap.
   object's frame; a hand is in contact when it is within :data:`PRESERVE_RADIUS` of the object's
   origin; a frame misses when a human hand is in contact and its robot hand is not;
   ``1 - missing frames / frames``.
-* ``foot_sliding``: on the frames where a human toe (``left/right_foot``) sticks (holosoma's sticking
-  sequence from the human toes' velocity; ours: :func:`~anchorhoi_sim.retarget.targets.sticking`), a
-  foot slides when its toe moves more than :data:`SLIDE` m horizontally from the previous frame;
-  ``sliding frames / sticking frames``, for the robot (the map's ``toe`` bodies) and for the human
-  on the same frames.
+* ``foot_sliding``: holosoma's foot sliding (``RetargetingEvaluator.detect_foot_sliding``) with
+  floor contact by height (holosoma's ``extract_foot_sticking_sequence``): a toe is in contact on the
+  frames where it is within :data:`CONTACT_HEIGHT` of its lowest height over the clip, and slides on
+  a contact frame where it moved more than :data:`SLIDE` m horizontally since the previous frame
+  (frame 0: not moved); ``frames where a toe slides / frames where a toe is in contact``. Computed
+  the same way on the robot's toes (the map's ``toe`` bodies) and on the human's (SMPL-X
+  ``left/right_foot``): ``foot_sliding`` and ``human_foot_sliding``; ``foot_slide_mm`` /
+  ``human_foot_slide_mm``: the mean horizontal displacement per contact frame.
+  ``foot_sliding_human_sticking``: the robot's toes on the frames holosoma's retargeting evaluation
+  calls sticking (``extract_foot_sticking_sequence_velocity``: the human toe moved at most
+  :data:`SLIDE` m horizontally since the previous frame).
 * ``contact_gap_m``: mean over engaged (frame, contact group) of the nearest hand-object signed
   distance clipped at 0 (a penetrating hand counts as in contact; penetration is measured above).
 * joint limits: hinge samples outside their range, and joint speeds above the velocity bound.
@@ -33,8 +39,11 @@ DETECT = 0.1
 PEN_TOL = 0.01
 #: m: holosoma's contact radius about the object's origin.
 PRESERVE_RADIUS = 0.28
-#: m per frame: holosoma's sliding_threshold.
+#: m per frame: holosoma's sliding_threshold (and its sticking velocity_threshold).
 SLIDE = 0.01
+#: m above its lowest height over the clip a toe is in floor contact (holosoma's
+#: smpl_contact_threshold_relative).
+CONTACT_HEIGHT = 0.01
 
 
 def penetration_metrics(model: mujoco.MjModel, qpos: NDArray[np.float64], pen) -> dict[str, float]:
@@ -83,14 +92,42 @@ def contact_preservation(human_hands: NDArray[np.float64], robot_hands: NDArray[
     return float(1.0 - miss.sum() / max(len(miss), 1))
 
 
-def sliding_duration(toes: NDArray[np.float64], sticking: NDArray[np.bool_]) -> float:
-    """Fraction of sticking frames ``(T, 2)`` where a sticking toe ``(T, 2, 3)`` slides."""
-    v = np.zeros(sticking.shape)
+def _xy_steps(toes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(T, F)`` horizontal displacement of toes ``(T, F, 3)`` since the previous frame (frame 0: 0)."""
+    v = np.zeros(toes.shape[:2])
     if len(toes) > 1:
         v[1:] = np.linalg.norm(np.diff(toes[..., :2], axis=0), axis=-1)
-    sliding = (sticking & (v > SLIDE)).any(axis=1)
-    n = int(sticking.any(axis=1).sum())
+    return v
+
+
+def floor_contact(toes: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``(T, F)``: toes ``(T, F, 3)`` within :data:`CONTACT_HEIGHT` of their lowest height over the clip."""
+    return toes[..., 2] <= toes[..., 2].min(axis=0) + CONTACT_HEIGHT
+
+
+def velocity_sticking(toes: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``(T, F)``: holosoma's sticking sequence, toes that moved at most :data:`SLIDE` m horizontally
+    since the previous frame (frame 0 never sticks)."""
+    v = _xy_steps(toes)
+    out = v <= SLIDE
+    out[:1] = False
+    return out
+
+
+def sliding_duration(toes: NDArray[np.float64], contact: NDArray[np.bool_]) -> float:
+    """Fraction of frames with a toe in ``contact`` ``(T, F)`` where a contacting toe ``(T, F, 3)``
+    moved more than :data:`SLIDE` m horizontally since the previous frame."""
+    sliding = (contact & (_xy_steps(toes) > SLIDE)).any(axis=1)
+    n = int(contact.any(axis=1).sum())
     return float(sliding.sum() / n) if n else 0.0
+
+
+def foot_sliding(toes: NDArray[np.float64]) -> dict[str, float]:
+    """Sliding duration and mean horizontal step (m per frame) of toes ``(T, F, 3)`` on their own floor
+    contact frames (:func:`floor_contact`)."""
+    contact = floor_contact(toes)
+    steps = _xy_steps(toes)[contact]
+    return {"duration": sliding_duration(toes, contact), "mean_step_m": float(steps.mean()) if steps.size else 0.0}
 
 
 def limit_violations(qpos: NDArray[np.float64], hinge_qpos: NDArray[np.int_], lo: NDArray[np.float64],

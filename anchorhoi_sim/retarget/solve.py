@@ -25,7 +25,8 @@ The first frame is solved from the robot's rest pose, first without the contact 
 later frame starts from the constant-velocity prediction and takes ``iterations`` iterations, more
 (up to ``extra_factor`` times) while it penetrates deeper than :data:`VIOLATION`, a planted foot is
 off its place by more than :data:`SLIP` or the cost still falls fast. A repair pass re-solves the
-frames that still violate, bounded by the velocity limits towards both neighbours.
+frames that still violate, bounded by the velocity limits towards both neighbours, from up to three
+starts with the damping reset (:meth:`Retargeter.repair`).
 
 Why not the tracker's whole-sequence solver (:mod:`anchorhoi_sim.track.solver`): its problem layout
 (:class:`~anchorhoi_sim.track.problem.TrackProblem`) is the human scene's (every non-object body is the
@@ -59,8 +60,10 @@ SELF_MARGIN = 0.002
 VIOLATION = 0.005
 #: m: how far a planted foot may be off its place before the frame counts as violating.
 SLIP = 0.004
-#: iterations of a violating frame in the repair pass.
+#: iterations of a violating frame in the repair pass, per start; how many starts; their damping.
 REPAIR_ITERATIONS = 80
+REPAIR_STARTS = 3
+REPAIR_MU = 1e-4
 
 
 @dataclass(frozen=True)
@@ -440,7 +443,11 @@ class Retargeter:
 
     def repair(self, Q: NDArray[np.float64], anchors: list[dict], metas: list[dict], stats: SolveStats) -> int:
         """Re-solve the frames the sweep left violating (:meth:`violates`) with more iterations, bounded
-        by the velocity limits to both neighbours; a frame keeps the result if it has the lower cost.
+        by the velocity limits to both neighbours, from :data:`REPAIR_STARTS` starts (the frame's pose,
+        the previous frame's, the neighbours' midpoint), each with the damping reset to
+        :data:`REPAIR_MU`: the sweep carries its damping from frame to frame, and a frame that arrives
+        with the damping at its cap creeps (steps of 1e-4 rad) instead of leaving a hull. The best
+        result (no violation first, then the lower cost) replaces the frame if it is better.
         Returns the number of frames improved."""
         T, fixed = len(Q), 0
         for t in range(1, T):
@@ -454,14 +461,35 @@ class Retargeter:
                 lo, hi = np.maximum(lo, lo2), np.minimum(hi, hi2)
             if np.any(lo > hi):
                 continue
-            q, it, meas = self.solve_frame(t, Q[t], prev, REPAIR_ITERATIONS, box=(lo, hi))
-            stats.iterations += it
-            if meas["cost"] < metas[t]["cost"]:
-                Q[t], metas[t] = q, meas
-                stats.log[t].update({"repaired": True, "cost": meas["cost"], "gaps": [float(x) for x in meas["gaps"]],
-                                     "object_depth": float(meas["depth"]), "deepest": float(meas["deepest"])})
-                fixed += 1
+            best = (self.violates(metas[t]), metas[t]["cost"])
+            for q0 in self._repair_starts(Q, t)[:REPAIR_STARTS]:
+                self.mu = REPAIR_MU
+                q, it, meas = self.solve_frame(t, q0, prev, REPAIR_ITERATIONS, box=(lo, hi))
+                stats.iterations += it
+                key = (self.violates(meas), meas["cost"])
+                if key < best:
+                    best = key
+                    Q[t], metas[t] = q, meas
+                    stats.log[t].update({"repaired": True, "cost": meas["cost"],
+                                         "gaps": [float(x) for x in meas["gaps"]],
+                                         "object_depth": float(meas["depth"]), "deepest": float(meas["deepest"])})
+                if not key[0]:
+                    break
+            fixed += bool(stats.log[t].get("repaired"))
         return fixed
+
+    def _repair_starts(self, Q: NDArray[np.float64], t: int) -> list[NDArray[np.float64]]:
+        """Starts of frame ``t``'s repair: its pose, the previous frame's, the neighbours' midpoint."""
+        starts = [Q[t].copy(), Q[t - 1].copy()]
+        if t + 1 < len(Q):
+            mid = Q[t - 1].copy()
+            dq = np.zeros(self.model.nv)
+            mujoco.mj_differentiatePos(self.model, dq, 1.0, Q[t - 1], Q[t + 1])
+            mujoco.mj_integratePos(self.model, mid, dq, 0.5)
+            starts.append(mid)
+        for q in starts:
+            q[-7:] = self.object_qpos[t]
+        return starts
 
     def solve(self, q_init: NDArray[np.float64], progress=None) -> tuple[NDArray[np.float64], SolveStats]:
         """All frames; ``q_init`` ``(nq,)`` the first frame's start. Returns ``(T, nq)`` qpos."""

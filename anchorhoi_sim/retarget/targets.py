@@ -81,7 +81,7 @@ class Targets:
     engaged: NDArray[np.bool_]               # (T, C)
     planted: dict[int, NDArray[np.bool_]]    # robot foot body id -> (T,)
     scale: float
-    human_planted: dict[str, NDArray[np.bool_]]  # SMPL-X toe name -> (T,), for the metrics
+    human_planted: dict[str, NDArray[np.bool_]]  # SMPL-X toe name -> (T,) sticking (the plants)
     hand_bodies: tuple[int, ...] = ()        # the map's left and right hand bodies
     held: NDArray[np.bool_] | None = None    # (T, M) hand bodies following an engaged contact group
 
