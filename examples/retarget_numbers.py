@@ -9,8 +9,10 @@ with object masks, :func:`anchorhoi_sim.bench.real_suite.case_commands`); ``--de
 URDF and InterMimic's SMPL-X humanoid). Each (run, robot) is retargeted twice in this process; the
 second call's solve is timed (frames/s by wall clock and by CPU time, the machine's load inflating the
 first). Acceptance per row: ``quality``: contact gap <= 10 mm, penetration <= 2 % of frames and <= 10 mm
-deep, no joint limit or velocity violation, foot sliding no worse than the human's; ``100fps``: the
-solve's wall-clock rate (``fps_cpu``: frames per CPU second, less inflated by a loaded machine).
+deep, no joint limit or velocity violation, foot sliding no worse than the human's (holosoma's sliding
+duration with floor contact by height, on both motions; ``slide_mm``: mean horizontal toe step per
+floor-contact frame); ``100fps``: the solve's wall-clock rate (``fps_cpu``: frames per CPU second, less
+inflated by a loaded machine).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 ROBOTS = {"g1": SHARED / "robots" / "g1_29dof" / "g1_29dof_with_hand.urdf",
           "smplx": SHARED / "robots" / "intermimic_smplx" / "omomo.xml"}
 HEAD = ("run", "robot", "frames", "gap_mm", "pen_%", "pen_mm", "self_%", "preserve", "slide_%", "human_slide_%",
-        "limits", "vel", "fps", "fps_cpu", "quality", "100fps")
+        "slide_mm", "human_slide_mm", "limits", "vel", "fps", "fps_cpu", "quality", "100fps")
 
 
 def track_case(case: Path, work: Path) -> Path:
@@ -53,7 +55,8 @@ def row(run: Path, name: str, robot: Path, work: Path) -> list[str]:
     return [f"{run.parent.name}/{run.name}", name, str(m["frames"]), f"{1000 * m['contact_gap_m']:.1f}",
             f"{100 * m['penetration_duration']:.1f}", f"{1000 * m['penetration_max_depth_m']:.1f}",
             f"{100 * m['self_penetration_duration']:.1f}", f"{m['contact_preservation']:.3f}",
-            f"{100 * m['foot_sliding']:.1f}", f"{100 * m['human_foot_sliding']:.1f}", str(m["joint_limit_violations"]),
+            f"{100 * m['foot_sliding']:.1f}", f"{100 * m['human_foot_sliding']:.1f}", f"{m['foot_slide_mm']:.2f}",
+            f"{m['human_foot_slide_mm']:.2f}", str(m["joint_limit_violations"]),
             str(m["joint_velocity_violations"]), f"{m['frames_per_second']:.0f}", f"{m['frames_per_cpu_second']:.0f}",
             "yes" if ok else "NO", "yes" if m["frames_per_second"] >= 100 else "NO"]
 

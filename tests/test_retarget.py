@@ -120,6 +120,14 @@ def test_a_tiny_mjcf_robot_retargets_into_a_run_that_check_export_and_replay_ope
     np.testing.assert_allclose(gmr["root_rot"], quat_wxyz_to_xyzw(m.qpos[:, 3:7]))
     assert gmr["dof_pos"].shape == (24, 17)            # waist, 2 x (hip 2, knee, ankle), 2 x (shoulder 3, elbow)
     assert main(["export", "robot_run", "--format", "npz", "--out", "motion_export.npz"]) == 0
+    # check measures the robot on its collision geoms (it has no skin): robot-object and robot-floor
+    # penetration are evaluated (on a skinless scene they were "not evaluated"), and the robot's
+    # hands supply the support points that carry the held box
+    main(["check", "robot_run"])
+    checks = json.loads(Path("robot_run/report.json").read_text())["checks"]
+    for name in ("human_object_penetration", "penetration_volume", "human_floor_penetration"):
+        assert checks[name]["status"] != "not_evaluated", name
+    assert checks["object_residual"]["status"] == "pass"
 
 
 @pytest.mark.parametrize("case", ["missing_mesh", "no_free_root", "unmapped_joint", "urdf_missing_mesh"])

@@ -1,7 +1,8 @@
 """Per-frame kinematics of a run and the surfaces the checks measure, read from the compiled scene.
 
 The human surface is the visual mesh geoms ``<body>_vis`` (the avatar's rest skin split per body,
-``RUN/scene/assets/human_<body>.obj``) moved rigidly by their bodies' world poses; the object surface
+``RUN/scene/assets/human_<body>.obj``) moved rigidly by their bodies' world poses (a scene without
+them, the robot of a ``retarget`` run: its collision geoms, primitives triangulated); the object surface
 is the visual geom ``object_visual`` (the full-resolution mesh, possibly open) and its collision
 hulls ``object_hull_NN`` (watertight, convex). Vertices are taken from the compiled ``MjModel`` and
 its geom offsets, so whatever MuJoCo re-centres is accounted for.
@@ -73,10 +74,53 @@ def _mesh_geoms(model: mujoco.MjModel) -> list[int]:
 
 
 def human_pieces(model: mujoco.MjModel, human_bodies: list[int]) -> list[Piece]:
-    """Visual skin pieces ``<body>_vis`` of the human bodies."""
+    """Visual skin pieces ``<body>_vis`` of the human bodies; a scene without them (a robot run of
+    ``retarget``) is measured on its collision geoms instead (:func:`collision_pieces`)."""
     bodies = set(human_bodies)
-    return [mesh_geom_piece(model, g) for g in _mesh_geoms(model)
+    skin = [mesh_geom_piece(model, g) for g in _mesh_geoms(model)
             if model.geom_bodyid[g] in bodies and model.geom(g).name.endswith("_vis")]
+    return skin or collision_pieces(model, human_bodies)
+
+
+def _primitive_mesh(model: mujoco.MjModel, geom: int):
+    """A triangle mesh of primitive geom ``geom`` in its own frame (trimesh), or None (plane, hfield)."""
+    import trimesh
+
+    G = mujoco.mjtGeom
+    kind, size = int(model.geom_type[geom]), model.geom_size[geom]
+    if kind == G.mjGEOM_SPHERE:
+        return trimesh.creation.icosphere(subdivisions=2, radius=float(size[0]))
+    if kind == G.mjGEOM_ELLIPSOID:
+        mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+        mesh.vertices = mesh.vertices * size[:3]
+        return mesh
+    if kind == G.mjGEOM_CAPSULE:
+        return trimesh.creation.capsule(height=2 * float(size[1]), radius=float(size[0]), count=[12, 12])
+    if kind == G.mjGEOM_CYLINDER:
+        return trimesh.creation.cylinder(radius=float(size[0]), height=2 * float(size[1]), sections=16)
+    if kind == G.mjGEOM_BOX:
+        return trimesh.creation.box(extents=2 * size[:3])
+    return None
+
+
+def collision_pieces(model: mujoco.MjModel, bodies: list[int]) -> list[Piece]:
+    """The collision geoms (contype or conaffinity set) of ``bodies`` as meshes in their bodies' frames:
+    mesh geoms as compiled, primitives triangulated (spheres and ellipsoids 162 vertices, capsules
+    and cylinders 12-16 around). The surface of a body whose scene carries no skin (a robot)."""
+    keep, out = set(bodies), []
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] not in keep or not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+            out.append(mesh_geom_piece(model, g))
+            continue
+        mesh = _primitive_mesh(model, g)
+        if mesh is None:
+            continue
+        R = quat_to_mat(model.geom_quat[g])
+        out.append(Piece(model.geom(g).name or f"geom{g}", int(model.geom_bodyid[g]),
+                         np.asarray(mesh.vertices, float) @ R.T + model.geom_pos[g], np.asarray(mesh.faces, np.int64)))
+    return out
 
 
 def object_body(model: mujoco.MjModel) -> int:
