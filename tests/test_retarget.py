@@ -225,36 +225,11 @@ def test_intermimic_tensor_sliced_as_intermimics_load_motion(carry_run, tmp_path
     assert set(np.flatnonzero(d["contact_human"][0])) == engaged
     metrics = json.loads((out / "retarget.json").read_text())["metrics"]
     assert metrics["contact_gap_m"] <= 0.01 and metrics["joint_limit_violations"] == 0
-    # the .pt as InterMimic's loader opens it: torch.load(data_path)[startk:] (tests/consumers/
-    # intermimic_load_motion.py cites the lines), under an interpreter with torch
-    _pt_loads_as_intermimic_does(out / "exports", "sub3_largebox_012.pt", hoi, tmp_path)
+    # the .pt: the bytes of the writer test_pt_loads_as_intermimics_load_motion loads with torch
+    from anchorhoi_sim.retarget.torch_file import write_tensor_pt
 
-
-def _pt_loads_as_intermimic_does(exports: Path, name: str, hoi: np.ndarray, tmp_path: Path) -> None:
-    import subprocess
-
-    from trainer_checks import torch_python
-
-    python = torch_python()
-    if python is None:
-        pytest.skip("no interpreter with torch (Debian: apt-get install python3-torch python3-joblib python3-scipy)")
-    clips = tmp_path / "intermimic_motions"                 # InterMimic's motion_file directory
-    clips.mkdir()
-    (clips / name).write_bytes((exports / name).read_bytes())
-    (clips / "sub9_other_000.pt").write_bytes((exports / name).read_bytes())   # filtered out by dataSub
-    got = tmp_path / "loaded.npz"
-    consumer = Path(__file__).resolve().parent / "consumers" / "intermimic_load_motion.py"
-    r = subprocess.run([python, str(consumer), str(clips), "sub3", str(got)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr[-2000:]
-    d = np.load(got)
-    assert list(d["files"]) == [name] and str(d["object_name"]) == "largebox" and int(d["dataset_index"]) == 3
-    assert str(d["type"]) == "Tensor" and str(d["dtype"]) == "torch.float32"
-    # every field exactly where the loader slices it, with the values of the tensor we wrote
-    for key, (a, b) in {"root_pos": (0, 3), "root_rot": (3, 7), "dof_pos": (9, 162), "body_pos": (162, 318),
-                        "obj_pos": (318, 321), "obj_rot": (321, 325), "body_rot": (383, 591)}.items():
-        np.testing.assert_array_equal(d[key], hoi[:, a:b], err_msg=key)
-    np.testing.assert_array_equal(d["contact_obj"], np.round(hoi[:, 330:331]))
-    np.testing.assert_array_equal(d["contact_human"], np.round(hoi[:, 331:383]))
+    write_tensor_pt(tmp_path / "sub3_largebox_012.pt", hoi)
+    assert (out / "exports" / "sub3_largebox_012.pt").read_bytes() == (tmp_path / "sub3_largebox_012.pt").read_bytes()
 
 
 def test_pt_for_a_robot_that_is_not_intermimics_humanoid_is_a_one_line_error(carry_run, tmp_path, capsys,
@@ -272,8 +247,10 @@ def test_pt_for_a_robot_that_is_not_intermimics_humanoid_is_a_one_line_error(car
     assert not out.exists()
 
 
-def test_pt_file_is_a_tensor_for_torch_load(tmp_path):
-    """The torch-free .pt writer: torch.load (and its weights_only loader) returns the array as a tensor."""
+def test_pt_loads_as_intermimics_load_motion(tmp_path):
+    """The .pt writer (``retarget --pt``, no torch needed) under torch, read as InterMimic reads its clips:
+    ``torch.load(data_path)[startk:]`` and its column slices (tests/consumers/intermimic_load_motion.py
+    cites the lines), the clip's object and dataset index from its file name."""
     import subprocess
 
     from trainer_checks import torch_python
@@ -283,18 +260,25 @@ def test_pt_file_is_a_tensor_for_torch_load(tmp_path):
     python = torch_python()
     if python is None:
         pytest.skip("no interpreter with torch (Debian: apt-get install python3-torch python3-joblib python3-scipy)")
-    a = np.random.default_rng(3).normal(size=(5, 591)).astype(np.float32)
-    write_tensor_pt(tmp_path / "sub1_box_000.pt", a)
-    np.save(tmp_path / "a.npy", a)
-    code = ("import sys, inspect, numpy as np, torch\n"
-            "t = torch.load(sys.argv[1])\n"
-            "assert isinstance(t, torch.Tensor) and t.dtype == torch.float32 and t.is_contiguous()\n"
-            "assert np.array_equal(t.numpy(), np.load(sys.argv[2]))\n"
-            "if 'weights_only' in inspect.signature(torch.load).parameters:\n"
-            "    assert torch.equal(torch.load(sys.argv[1], weights_only=True), t)\n")
-    r = subprocess.run([python, "-c", code, str(tmp_path / "sub1_box_000.pt"), str(tmp_path / "a.npy")],
-                       capture_output=True, text=True)
+    hoi = np.random.default_rng(3).normal(size=(6, 591)).astype(np.float32)
+    hoi[:, 330:383] = np.random.default_rng(4).uniform(0, 1, (6, 53)) > 0.5
+    clips = tmp_path / "intermimic_motions"                 # InterMimic's motion_file directory
+    clips.mkdir()
+    write_tensor_pt(clips / "sub3_largebox_012.pt", hoi)
+    write_tensor_pt(clips / "sub9_other_000.pt", hoi[:2])    # filtered out by dataSub
+    got = tmp_path / "loaded.npz"
+    consumer = Path(__file__).resolve().parent / "consumers" / "intermimic_load_motion.py"
+    r = subprocess.run([python, str(consumer), str(clips), "sub3", str(got)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
+    d = np.load(got)
+    assert list(d["files"]) == ["sub3_largebox_012.pt"] and str(d["object_name"]) == "largebox"
+    assert int(d["dataset_index"]) == 3 and str(d["type"]) == "Tensor" and str(d["dtype"]) == "torch.float32"
+    assert bool(d["weights_only_equal"])                     # torch's restricted loader reads it too
+    for key, (a, b) in {"root_pos": (0, 3), "root_rot": (3, 7), "dof_pos": (9, 162), "body_pos": (162, 318),
+                        "obj_pos": (318, 321), "obj_rot": (321, 325), "body_rot": (383, 591)}.items():
+        np.testing.assert_array_equal(d[key], hoi[:, a:b], err_msg=key)
+    np.testing.assert_array_equal(d["contact_obj"], hoi[:, 330:331])
+    np.testing.assert_array_equal(d["contact_human"], hoi[:, 331:383])
 
 
 def test_urdf_mesh_paths_resolve_as_the_urdf_means_them(tmp_path):

@@ -2,7 +2,8 @@
 has torch (``tests/test_retarget.py`` starts it; Debian's ``python3-torch`` does).
 
 Usage: ``python intermimic_load_motion.py MOTION_DIR DATA_SUB OUT.npz``; OUT.npz receives every field
-the loader slices (numpy), the object names and dataset indices it parsed, and the tensor's type.
+the loader slices (numpy), the object names and dataset indices it parsed, the tensor's type, and
+whether torch's ``weights_only`` loader reads the file to the same tensor.
 
 Access pattern (read in the consumer's code, not copied): Sirui-Xu/InterMimic at 6d618d3,
 intermimic/env/tasks/intermimic.py, ``InterMimic.__init__``: the clips are
@@ -34,7 +35,11 @@ def main(motion_dir: str, data_sub: str, out: str) -> None:
         "contact_obj": torch.round(hoi_data[:, 330:331]), "contact_human": torch.round(hoi_data[:, 331:331 + 52]),
         "body_rot": hoi_data[:, 331 + 52:331 + 52 + 52 * 4],
     }
-    np.savez(out, files=np.array([os.path.basename(f) for f in files]), object_name=path.split("_")[-2],
+    try:                                     # torch >= 1.13: the restricted loader of torch >= 2.6's default
+        weights_only_equal = bool(torch.equal(torch.load(path, weights_only=True), hoi_data))
+    except TypeError:
+        weights_only_equal = True
+    np.savez(out, weights_only_equal=weights_only_equal, files=np.array([os.path.basename(f) for f in files]), object_name=path.split("_")[-2],
              dataset_index=int(path.split("/")[-1].split("_")[0][3:]), type=type(hoi_data).__name__,
              dtype=str(hoi_data.dtype), **{k: v.numpy() for k, v in fields.items()})
 
