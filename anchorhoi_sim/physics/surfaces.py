@@ -105,8 +105,8 @@ def _primitive_mesh(model: mujoco.MjModel, geom: int):
 
 def collision_pieces(model: mujoco.MjModel, bodies: list[int]) -> list[Piece]:
     """The collision geoms (contype or conaffinity set) of ``bodies`` as meshes in their bodies' frames:
-    mesh geoms as the convex hulls MuJoCo collides, primitives triangulated (spheres and ellipsoids 162 vertices, capsules
-    and cylinders 12-16 around). The surface of a body whose scene carries no skin (a robot)."""
+    mesh geoms as the convex hulls MuJoCo collides, primitives triangulated (spheres and ellipsoids
+    162 vertices, capsules and cylinders 12-16 around). The surface of a body whose scene carries no skin (a robot)."""
     keep, out = set(bodies), []
     for g in range(model.ngeom):
         if model.geom_bodyid[g] not in keep or not (model.geom_contype[g] or model.geom_conaffinity[g]):
@@ -116,7 +116,8 @@ def collision_pieces(model: mujoco.MjModel, bodies: list[int]) -> list[Piece]:
 
             piece = mesh_geom_piece(model, g)
             hull = trimesh.Trimesh(piece.vertices, piece.faces, process=False).convex_hull
-            out.append(Piece(piece.name, piece.body, np.asarray(hull.vertices, float), np.asarray(hull.faces, np.int64)))
+            out.append(Piece(piece.name, piece.body, np.asarray(hull.vertices, float),
+                             np.asarray(hull.faces, np.int64)))
             continue
         mesh = _primitive_mesh(model, g)
         if mesh is None:

@@ -17,7 +17,8 @@ def cmd_retarget(args: argparse.Namespace) -> int:
           f"contact preservation {m['contact_preservation']:.3f}")
     print(f"  penetration {100 * m['penetration_duration']:.1f} % of frames (max {1000 * m['penetration_max_depth_m']:.1f} mm), "
           f"self {100 * m['self_penetration_duration']:.1f} %")
-    print(f"  foot sliding {100 * m['foot_sliding']:.1f} % of floor-contact frames (human {100 * m['human_foot_sliding']:.1f} %), "
+    print(f"  foot sliding {100 * m['foot_sliding']:.1f} % of floor-contact frames "
+          f"(human {100 * m['human_foot_sliding']:.1f} %), "
           f"joint limit violations {m['joint_limit_violations']}, velocity {m['joint_velocity_violations']}")
     print(f"  exports: {', '.join(f'exports/{f}' for f in res.exports.values())}")
     if "intermimic" in res.exports and abs(res.motion.fps - 30.0) > 1e-9:

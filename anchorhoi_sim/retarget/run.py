@@ -168,7 +168,8 @@ def measure(model, motion: Motion, human: Motion, targets: Targets, solver: Reta
     toes_r = motion.body_pos[:, [names.index(rmap.side("toe", s)) for s in ("left", "right")]]
     robot_slide, human_slide = metrics.foot_sliding(toes_r), metrics.foot_sliding(toes_h)
     out["foot_sliding"], out["human_foot_sliding"] = robot_slide["duration"], human_slide["duration"]
-    out["foot_slide_mm"], out["human_foot_slide_mm"] = 1000 * robot_slide["mean_step_m"], 1000 * human_slide["mean_step_m"]
+    out["foot_slide_mm"] = 1000 * robot_slide["mean_step_m"]
+    out["human_foot_slide_mm"] = 1000 * human_slide["mean_step_m"]
     out["foot_sliding_human_sticking"] = metrics.sliding_duration(toes_r, metrics.velocity_sticking(toes_h))
     out.update(metrics.limit_violations(motion.qpos, hq, lo, hi, vmax, motion.fps))
     out["frames"] = motion.num_frames

@@ -39,7 +39,8 @@ def main(motion_dir: str, data_sub: str, out: str) -> None:
         weights_only_equal = bool(torch.equal(torch.load(path, weights_only=True), hoi_data))
     except TypeError:
         weights_only_equal = True
-    np.savez(out, weights_only_equal=weights_only_equal, files=np.array([os.path.basename(f) for f in files]), object_name=path.split("_")[-2],
+    np.savez(out, weights_only_equal=weights_only_equal, files=np.array([os.path.basename(f) for f in files]),
+             object_name=path.split("_")[-2],
              dataset_index=int(path.split("/")[-1].split("_")[0][3:]), type=type(hoi_data).__name__,
              dtype=str(hoi_data.dtype), **{k: v.numpy() for k, v in fields.items()})
 
