@@ -446,7 +446,7 @@ class Retargeter:
         by the velocity limits to both neighbours, from :data:`REPAIR_STARTS` starts (the frame's pose,
         the previous frame's, the neighbours' midpoint), each with the damping reset to
         :data:`REPAIR_MU`: the sweep carries its damping from frame to frame, and a frame that arrives
-        with the damping at its cap creeps (steps of 1e-4 rad) instead of leaving a hull. The best
+        with the damping at its cap creeps instead of leaving a hull. The best
         result (no violation first, then the lower cost) replaces the frame if it is better.
         Returns the number of frames improved."""
         T, fixed = len(Q), 0
