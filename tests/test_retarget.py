@@ -120,6 +120,14 @@ def test_a_tiny_mjcf_robot_retargets_into_a_run_that_check_export_and_replay_ope
     np.testing.assert_allclose(gmr["root_rot"], quat_wxyz_to_xyzw(m.qpos[:, 3:7]))
     assert gmr["dof_pos"].shape == (24, 17)            # waist, 2 x (hip 2, knee, ankle), 2 x (shoulder 3, elbow)
     assert main(["export", "robot_run", "--format", "npz", "--out", "motion_export.npz"]) == 0
+    # check measures the robot on its collision geoms (it has no skin): robot-object and robot-floor
+    # penetration are evaluated (on a skinless scene they were "not evaluated"), and the robot's
+    # hands supply the support points that carry the held box
+    main(["check", "robot_run"])
+    checks = json.loads(Path("robot_run/report.json").read_text())["checks"]
+    for name in ("human_object_penetration", "penetration_volume", "human_floor_penetration"):
+        assert checks[name]["status"] != "not_evaluated", name
+    assert checks["object_residual"]["status"] == "pass"
 
 
 @pytest.mark.parametrize("case", ["missing_mesh", "no_free_root", "unmapped_joint", "urdf_missing_mesh"])
@@ -186,7 +194,8 @@ def test_g1_urdf_retarget_and_the_beyondmimic_csv_as_csv_to_npz_reads_it(carry_r
 def test_intermimic_tensor_sliced_as_intermimics_load_motion(carry_run, tmp_path):
     smplx = _shared(SMPLX)
     out = tmp_path / "smplx_run"
-    assert main(["retarget", str(carry_run), "--robot", str(smplx), "--out", str(out)]) == 0
+    assert main(["retarget", str(carry_run), "--robot", str(smplx), "--out", str(out), "--pt",
+                 "--intermimic-name", "sub3_largebox_012"]) == 0
     run = open_run(out)
     m = run.motion
     hoi = np.load(out / "exports" / "intermimic.npy")
@@ -216,18 +225,60 @@ def test_intermimic_tensor_sliced_as_intermimics_load_motion(carry_run, tmp_path
     assert set(np.flatnonzero(d["contact_human"][0])) == engaged
     metrics = json.loads((out / "retarget.json").read_text())["metrics"]
     assert metrics["contact_gap_m"] <= 0.01 and metrics["joint_limit_violations"] == 0
+    # the .pt: the bytes of the writer test_pt_loads_as_intermimics_load_motion loads with torch
+    from anchorhoi_sim.retarget.torch_file import write_tensor_pt
+
+    write_tensor_pt(tmp_path / "sub3_largebox_012.pt", hoi)
+    assert (out / "exports" / "sub3_largebox_012.pt").read_bytes() == (tmp_path / "sub3_largebox_012.pt").read_bytes()
 
 
-def test_pt_without_torch_is_a_one_line_error_naming_the_extra(carry_run, tmp_path, capsys, monkeypatch):
+def test_pt_for_a_robot_that_is_not_intermimics_humanoid_is_a_one_line_error(carry_run, tmp_path, capsys,
+                                                                             monkeypatch):
     import sys
 
-    monkeypatch.setitem(sys.modules, "torch", None)          # "import torch" raises ImportError
+    monkeypatch.setitem(sys.modules, "torch", None)          # writing the .pt needs no torch
     (tmp_path / "tiny.xml").write_text(tiny_mjcf())
+    (tmp_path / "tiny_map.json").write_text(json.dumps(tiny_map()))
     out = tmp_path / "out"
-    code = main(["retarget", str(carry_run), "--robot", str(tmp_path / "tiny.xml"), "--pt", "--out", str(out)])
+    code = main(["retarget", str(carry_run), "--robot", str(tmp_path / "tiny.xml"), "--map",
+                 str(tmp_path / "tiny_map.json"), "--pt", "--out", str(out)])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and len(err.splitlines()) == 1 and "torch" in err and "pip install" in err
+    assert code == 2 and len(err.splitlines()) == 1 and "52-body" in err
     assert not out.exists()
+
+
+def test_pt_loads_as_intermimics_load_motion(tmp_path):
+    """The .pt writer (``retarget --pt``, no torch needed) under torch, read as InterMimic reads its clips:
+    ``torch.load(data_path)[startk:]`` and its column slices (tests/consumers/intermimic_load_motion.py
+    cites the lines), the clip's object and dataset index from its file name."""
+    import subprocess
+
+    from trainer_checks import torch_python
+
+    from anchorhoi_sim.retarget.torch_file import write_tensor_pt
+
+    python = torch_python()
+    if python is None:
+        pytest.skip("no interpreter with torch (Debian: apt-get install python3-torch python3-joblib python3-scipy)")
+    hoi = np.random.default_rng(3).normal(size=(6, 591)).astype(np.float32)
+    hoi[:, 330:383] = np.random.default_rng(4).uniform(0, 1, (6, 53)) > 0.5
+    clips = tmp_path / "intermimic_motions"                 # InterMimic's motion_file directory
+    clips.mkdir()
+    write_tensor_pt(clips / "sub3_largebox_012.pt", hoi)
+    write_tensor_pt(clips / "sub9_other_000.pt", hoi[:2])    # filtered out by dataSub
+    got = tmp_path / "loaded.npz"
+    consumer = Path(__file__).resolve().parent / "consumers" / "intermimic_load_motion.py"
+    r = subprocess.run([python, str(consumer), str(clips), "sub3", str(got)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = np.load(got)
+    assert list(d["files"]) == ["sub3_largebox_012.pt"] and str(d["object_name"]) == "largebox"
+    assert int(d["dataset_index"]) == 3 and str(d["type"]) == "Tensor" and str(d["dtype"]) == "torch.float32"
+    assert bool(d["weights_only_equal"])                     # torch's restricted loader reads it too
+    for key, (a, b) in {"root_pos": (0, 3), "root_rot": (3, 7), "dof_pos": (9, 162), "body_pos": (162, 318),
+                        "obj_pos": (318, 321), "obj_rot": (321, 325), "body_rot": (383, 591)}.items():
+        np.testing.assert_array_equal(d[key], hoi[:, a:b], err_msg=key)
+    np.testing.assert_array_equal(d["contact_obj"], hoi[:, 330:331])
+    np.testing.assert_array_equal(d["contact_human"], hoi[:, 331:383])
 
 
 def test_urdf_mesh_paths_resolve_as_the_urdf_means_them(tmp_path):

@@ -17,7 +17,8 @@ def cmd_retarget(args: argparse.Namespace) -> int:
           f"contact preservation {m['contact_preservation']:.3f}")
     print(f"  penetration {100 * m['penetration_duration']:.1f} % of frames (max {1000 * m['penetration_max_depth_m']:.1f} mm), "
           f"self {100 * m['self_penetration_duration']:.1f} %")
-    print(f"  foot sliding {100 * m['foot_sliding']:.1f} % of sticking frames (human {100 * m['human_foot_sliding']:.1f} %), "
+    print(f"  foot sliding {100 * m['foot_sliding']:.1f} % of floor-contact frames "
+          f"(human {100 * m['human_foot_sliding']:.1f} %), "
           f"joint limit violations {m['joint_limit_violations']}, velocity {m['joint_velocity_violations']}")
     print(f"  exports: {', '.join(f'exports/{f}' for f in res.exports.values())}")
     if "intermimic" in res.exports and abs(res.motion.fps - 30.0) > 1e-9:
@@ -45,7 +46,8 @@ def register(subparsers) -> None:
                         "(Unitree G1 29-DoF, InterMimic's SMPL-X humanoid)")
     r.add_argument("--out", required=True, metavar="RUN_ROBOT", help="output run directory (must not exist or be empty)")
     r.add_argument("--pt", action="store_true",
-                   help="also write the InterMimic tensor as exports/NAME.pt (needs torch)")
+                   help="also write the InterMimic tensor as exports/NAME.pt (torch's file format: torch.load, as "
+                        "InterMimic's loader calls it, returns the tensor; written without torch)")
     r.add_argument("--intermimic-name", default="sub1_object_000", metavar="NAME",
                    help="file name of the .pt, as InterMimic's loader parses it: subN_OBJECT_NNN, OBJECT its "
                         "object asset's name (default sub1_object_000)")
