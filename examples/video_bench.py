@@ -112,6 +112,7 @@ def bench_case(c: dict, work: Path) -> tuple[dict, dict, dict]:
     from anchorhoi_sim.keypoints.detect import DETECTOR, detect_video
     from anchorhoi_sim.keypoints.detector_sites import apply_detector_sites
     from anchorhoi_sim.keypoints.openpose import read_openpose_dir
+    from anchorhoi_sim.keypoints.static_check import check_static_frame
 
     cam = c["camera"]
     t0 = time.perf_counter()
@@ -122,10 +123,11 @@ def bench_case(c: dict, work: Path) -> tuple[dict, dict, dict]:
     write_keypoints(seq, work / "projected")
     det = detect_video(video, work / "detected", progress=False)
     detected = read_openpose_dir(work / "detected", width=cam.width, height=cam.height)
-    filt = filter_keypoints(detected)
     truth = projected_sites(c["model"], c["qpos"], cam)
     moved = copy.deepcopy(c["model"])
     apply_detector_sites(moved, DETECTOR)
+    static = check_static_frame(detected, moved, cam)          # what track does with the keypoints
+    filt = filter_keypoints(static.seq)
     truth_det = projected_sites(moved, c["qpos"], cam)
     proj = track_and_score(c, work / "projected", work / "run_projected")
     dete = track_and_score(c, work / "detected", work / "run_detected")
@@ -133,7 +135,7 @@ def bench_case(c: dict, work: Path) -> tuple[dict, dict, dict]:
     drow = {"case": c["name"], "frames": det.frames, "found": 100.0 * float(found.mean()),
             "det_fps": det.frames / det.seconds, "render_s": render_s,
             "pck_raw": pck(det.xy, det.conf, truth, cam), "pck": pck(det.xy, det.conf, truth_det, cam),
-            "dropped": filt.counts[0], "downweighted": filt.counts[1],
+            "dropped": filt.counts[0] + static.dropped, "downweighted": filt.counts[1],
             "mpjpe_ratio": dete["mpjpe"] / proj["mpjpe"], "obj_ratio": dete["obj_pos"] / max(proj["obj_pos"], 1e-9),
             "lost_checks": ",".join(sorted(set(proj["passing"]) - set(dete["passing"]))) or "-"}
     return proj, dete, drow

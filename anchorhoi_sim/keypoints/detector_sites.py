@@ -113,13 +113,15 @@ def apply_detector_sites(model: mujoco.MjModel, detector: str) -> int:
     return moved
 
 
-def adapt_to_detector(model: mujoco.MjModel, keypoints: str | PathLike[str], seq: KeypointSequence
-                      ) -> tuple[KeypointSequence, list[str]]:
+def adapt_to_detector(model: mujoco.MjModel, keypoints: str | PathLike[str], seq: KeypointSequence,
+                      camera=None, static_frame: int = 0) -> tuple[KeypointSequence, list[str]]:
     """For keypoints a detector wrote (their directory's metadata names it): the scene's sites moved to
-    where that detector puts its joints and the keypoints through the consistency filter; notes for the
-    user. Other keypoints come back unchanged with no notes."""
+    where that detector puts its joints, the keypoints checked against the static HOI on ``static_frame``
+    (with ``camera``: :mod:`~anchorhoi_sim.keypoints.static_check`) and through the consistency filter;
+    notes for the user. Other keypoints come back unchanged with no notes."""
     from anchorhoi_sim.keypoints.consistency import filter_keypoints
     from anchorhoi_sim.keypoints.detect import keypoints_detector
+    from anchorhoi_sim.keypoints.static_check import check_static_frame
 
     detector = keypoints_detector(keypoints)
     if detector is None:
@@ -128,8 +130,14 @@ def adapt_to_detector(model: mujoco.MjModel, keypoints: str | PathLike[str], seq
         raise InputError(keypoints, f"keypoints were detected by {detector!r}, which has no site table "
                                     f"(known: {', '.join(known_detectors())})")
     moved = apply_detector_sites(model, detector)
+    notes = [f"keypoints from {detector}: {moved} keypoint sites moved to where it puts its joints"]
+    if camera is not None:
+        check = check_static_frame(seq, model, camera, static_frame)
+        seq = check.seq
+        if check.note():
+            notes.append(check.note())
     res = filter_keypoints(seq)
     w = noise_weights(detector, tuple(seq.names))
     out = dataclasses.replace(seq, xy=res.seq.xy, conf=res.seq.conf * w[None, :], warnings=list(res.seq.warnings))
-    return out, [f"keypoints from {detector}: {moved} keypoint sites moved to where it puts its joints, "
-                 f"confidences scaled by its measured noise (x{w.min():.2f}-{w.max():.2f})", res.note()]
+    notes[0] += f", confidences scaled by its measured noise (x{w.min():.2f}-{w.max():.2f})"
+    return out, notes + [res.note()]

@@ -584,7 +584,7 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
     except ValueError as exc:
         raise InputError(scene_xml, f"MuJoCo cannot load the scene ({' '.join(str(exc).split())})") from None
     from anchorhoi_sim.keypoints.detector_sites import adapt_to_detector   # detected keypoints: sites, filter
-    seq, detector_notes = adapt_to_detector(model, keypoints, seq)
+    seq, detector_notes = adapt_to_detector(model, keypoints, seq, cam, static_frame)
     pairs, pair_notes = cap_pairs(tracker_pairs(contact_set, model, str(contacts)) if contact_set is not None else [],
                                   str(contacts))
     if static_frame:
