@@ -245,3 +245,47 @@ def test_detection_on_a_rendered_clip(scenario, tmp_path, monkeypatch):
     seq2, notes = adapt_to_detector(m, tmp_path / "kp", seq)
     assert seq2.num_frames == 12 and any("keypoint consistency" in n for n in notes)
     assert (seq2.conf <= seq.conf).all() and not (seq2.conf[9] > 0).any()
+
+
+@pytest.mark.slow
+def test_static_check_drops_a_detector_run_that_starts_wrong(scenario, tmp_path):
+    """The static frame's detection against the static HOI's projection: a right one is kept whole; a run
+    that starts half a body off is dropped up to the frame where the detector lost the person; a wrong run
+    covering most of the clip keeps all but the static frame. (slow lane: shares the push scenario.)"""
+    from anchorhoi_sim.bench.video import projected_sites
+    from anchorhoi_sim.keypoints.detector_sites import apply_detector_sites
+    from anchorhoi_sim.keypoints.static_check import check_static_frame
+
+    sc = scenario("push", 20)
+    m = mujoco.MjModel.from_xml_path(str(Path(sc.scene_dir) / "scene.xml"))
+    apply_detector_sites(m, DETECTOR)
+    xy = projected_sites(m, sc.qpos, sc.camera)
+    names = keypoint_names("COCO18")
+    T = len(xy)
+
+    def seq_of(xy, conf):
+        return KeypointSequence("COCO18", names, xy, conf, tuple(f"f{t}" for t in range(T)))
+
+    good = check_static_frame(seq_of(xy + 4.0, np.full((T, len(names)), 0.9)), m, sc.camera)
+    assert good.error < 0.05 and good.frames is None and good.dropped == 0 and good.note() is None
+    size = float(np.ptp(xy[0], axis=0).max())
+    bad, conf = xy.copy(), np.full((T, len(names)), 0.9)
+    bad[:6] += (0.45 * size, 0.0)                   # the detector starts on the wrong pose ...
+    conf[6] = 0.0                                   # ... until it loses the person and searches afresh
+    res = check_static_frame(seq_of(bad, conf), m, sc.camera)
+    assert res.frames == (0, 5) and res.dropped == 6 * len(names) and res.error > 0.4
+    assert not (res.seq.conf[:7] > 0).any() and np.array_equal(res.seq.conf[7:], conf[7:])
+    assert "frames 0..5" in res.note()
+    conf[6] = 0.9                                   # no gap: the run is the whole clip
+    long = check_static_frame(seq_of(bad, conf), m, sc.camera)
+    assert long.kept_long_run and long.dropped == len(names) and (long.seq.conf[1:] > 0).all()
+    assert not (long.seq.conf[0] > 0).any()
+    from anchorhoi_sim.keypoints.detector_sites import adapt_to_detector   # what track does with a detector's keypoints
+    from anchorhoi_sim.keypoints.openpose import write_openpose_dir
+
+    conf[6] = 0.0
+    write_openpose_dir(seq_of(bad, conf), tmp_path / "kp")
+    (tmp_path / "kp" / "anchorhoi_sim.json").write_text(json.dumps({"detector": DETECTOR}))
+    fresh = mujoco.MjModel.from_xml_path(str(Path(sc.scene_dir) / "scene.xml"))
+    seq2, notes = adapt_to_detector(fresh, tmp_path / "kp", seq_of(bad, conf), sc.camera)
+    assert not (seq2.conf[:7] > 0).any() and any("frames 0..5" in n for n in notes)
