@@ -113,6 +113,7 @@ def bench_case(c: dict, work: Path) -> tuple[dict, dict, dict]:
     from anchorhoi_sim.keypoints.detector_sites import apply_detector_sites
     from anchorhoi_sim.keypoints.openpose import read_openpose_dir
     from anchorhoi_sim.keypoints.static_check import check_static_frame
+    from anchorhoi_sim.keypoints.twist_check import check_twist
 
     cam = c["camera"]
     t0 = time.perf_counter()
@@ -127,22 +128,23 @@ def bench_case(c: dict, work: Path) -> tuple[dict, dict, dict]:
     moved = copy.deepcopy(c["model"])
     apply_detector_sites(moved, DETECTOR)
     static = check_static_frame(detected, moved, cam)          # what track does with the keypoints
-    filt = filter_keypoints(static.seq)
+    turned = check_twist(static.seq, det.twist)
+    filt = filter_keypoints(turned.seq)
     truth_det = projected_sites(moved, c["qpos"], cam)
     proj = track_and_score(c, work / "projected", work / "run_projected")
     dete = track_and_score(c, work / "detected", work / "run_detected")
     found = det.found
     drow = {"case": c["name"], "frames": det.frames, "found": 100.0 * float(found.mean()),
-            "det_fps": det.frames / det.seconds, "render_s": render_s,
+            "det_fps": det.frames / det.seconds, "det_cpu_ms": 1000 * det.cpu_seconds / det.frames, "render_s": render_s,
             "pck_raw": pck(det.xy, det.conf, truth, cam), "pck": pck(det.xy, det.conf, truth_det, cam),
-            "dropped": filt.counts[0] + static.dropped, "downweighted": filt.counts[1],
+            "dropped": filt.counts[0] + static.dropped + turned.dropped, "downweighted": filt.counts[1],
             "mpjpe_ratio": dete["mpjpe"] / proj["mpjpe"], "obj_ratio": dete["obj_pos"] / max(proj["obj_pos"], 1e-9),
             "lost_checks": ",".join(sorted(set(proj["passing"]) - set(dete["passing"]))) or "-"}
     return proj, dete, drow
 
 
 TABLE = [("case", "case", "{}"), ("frames", "T", "{:d}"), ("found", "found %", "{:.1f}"),
-         ("det_fps", "detect frames/s", "{:.1f}"), ("pck_raw", "PCK@10 %", "{:.1f}"),
+         ("det_fps", "detect frames/s", "{:.1f}"), ("det_cpu_ms", "detect CPU ms/frame", "{:.0f}"), ("pck_raw", "PCK@10 %", "{:.1f}"),
          ("pck", "PCK@10 det. sites %", "{:.1f}"), ("dropped", "dropped", "{:d}"), ("downweighted", "down-weighted", "{:d}"),
          ("mpjpe_p", "MPJPE proj mm", "{:.1f}"), ("mpjpe_d", "MPJPE det mm", "{:.1f}"),
          ("mpjpe_ratio", "ratio", "{:.2f}"), ("obj_p", "obj proj mm", "{:.1f}"), ("obj_d", "obj det mm", "{:.1f}"),

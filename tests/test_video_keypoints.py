@@ -289,3 +289,30 @@ def test_static_check_drops_a_detector_run_that_starts_wrong(scenario, tmp_path)
     fresh = mujoco.MjModel.from_xml_path(str(Path(sc.scene_dir) / "scene.xml"))
     seq2, notes = adapt_to_detector(fresh, tmp_path / "kp", seq_of(bad, conf), sc.camera)
     assert not (seq2.conf[:7] > 0).any() and any("frames 0..5" in n for n in notes)
+
+
+def test_twist_check_drops_the_arms_where_the_detectors_3d_torso_turns_too_far():
+    from anchorhoi_sim.keypoints.detect import torso_twist
+    from anchorhoi_sim.keypoints.twist_check import ARM_POINTS, check_twist, twist_from_metadata
+
+    world = np.zeros((33, 3))
+    for side, x in (("left", 0.18), ("right", -0.18)):        # hips along x; shoulders turned 60 degrees about y
+        world[MEDIAPIPE_POSE.index(f"{side}_hip"), :] = (x * 0.6, 0.0, 0.0)
+        world[MEDIAPIPE_POSE.index(f"{side}_shoulder"), :] = (x * np.cos(np.radians(60)), -0.5,
+                                                             x * np.sin(np.radians(60)))
+    assert torso_twist(world) == pytest.approx(60.0)
+    seq = _walking_figure(20)
+    twist = np.zeros(20)
+    twist[[5, 6]] = (55.0, -70.0)
+    twist[9] = np.nan                                           # no 3D on that frame: nothing to say
+    res = check_twist(seq, twist)
+    arms = [seq.names.index(n) for n in ARM_POINTS]
+    legs = [k for k in range(len(seq.names)) if k not in arms]
+    assert list(res.frames) == [5, 6] and res.dropped == 2 * len(arms)
+    assert not (res.seq.conf[5:7][:, arms] > 0).any() and (res.seq.conf[5:7][:, legs] > 0).all()
+    assert np.array_equal(np.delete(res.seq.conf, [5, 6], axis=0), np.delete(seq.conf, [5, 6], axis=0))
+    assert "2 frame(s)" in res.note() and check_twist(seq, np.zeros(20)).note() is None
+    meta = {"torso_twist_deg": [None if not np.isfinite(v) else float(v) for v in twist]}
+    assert np.array_equal(np.isnan(twist_from_metadata(meta, 20)), np.isnan(twist))
+    assert twist_from_metadata(meta, 21) is None and twist_from_metadata({}, 20) is None
+    assert twist_from_metadata({"torso_twist_deg": ["x"] * 20}, 20) is None

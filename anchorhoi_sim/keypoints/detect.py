@@ -33,7 +33,8 @@ from anchorhoi_sim.keypoints.landmarks import MEDIAPIPE_POSE, hand_to_openpose, 
 from anchorhoi_sim.keypoints.mapping import FORMATS, keypoint_names
 from anchorhoi_sim.keypoints.openpose import SUFFIX
 
-__all__ = ["DETECTOR", "EXTRA", "Detection", "detect_video", "load_mediapipe", "frame_json", "keypoints_detector"]
+__all__ = ["DETECTOR", "EXTRA", "Detection", "detect_video", "load_mediapipe", "frame_json", "keypoints_detector",
+           "keypoints_metadata", "torso_twist"]
 
 #: The detector's name in the keypoints directory's metadata (and in ``data/detector_sites.json``).
 DETECTOR = "mediapipe_pose"
@@ -50,7 +51,8 @@ class Detection:
     """What :func:`detect_video` found and wrote.
 
     ``xy`` ``(T, K, 2)`` pixels, ``conf`` ``(T, K)``; ``hands`` ``(T, 2, 21, 3)`` (left, right; ``u, v, c``)
-    or ``None``; ``seconds``: detection time alone (reading and writing excluded).
+    or ``None``; ``seconds``: detection time alone (reading and writing excluded), wall clock;
+    ``cpu_seconds``: the process's CPU time over the same calls (all its threads).
     """
 
     out: Path
@@ -64,6 +66,9 @@ class Detection:
     seconds: float
     rejected: int = 0
     warnings: list[str] = field(default_factory=list)
+    cpu_seconds: float = 0.0
+    #: ``(T,)`` degrees, the shoulder line's yaw about the hip line in the detector's 3D landmarks (NaN: none).
+    twist: NDArray[np.float64] | None = None
 
     @property
     def frames(self) -> int:
@@ -166,8 +171,8 @@ def detect_video(video: str | PathLike[str], out: str | PathLike[str], *, fmt: s
                                   smooth_landmarks=True, enable_segmentation=False)
     hand_model = mp.solutions.hands.Hands(static_image_mode=False, max_num_hands=2, model_complexity=1) if hands else None
     n_kp = len(keypoint_names(key))
-    xys, confs, hand_rows = [], [], []
-    rejected, seconds = 0, 0.0
+    xys, confs, hand_rows, twists = [], [], [], []
+    rejected, seconds, cpu = 0, 0.0, 0.0
     last: tuple[NDArray[np.float64], NDArray[np.float64], int] | None = None
     bar = progress_bar(total=total or None, desc=f"keypoints ({video.name})", unit="frame", enabled=progress)
     try:
@@ -179,12 +184,13 @@ def detect_video(video: str | PathLike[str], out: str | PathLike[str], *, fmt: s
                 height, width = frame.shape[:2]
             rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
             rgb.flags.writeable = False
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             with warnings.catch_warnings():             # protobuf's deprecation notice, once per call
                 warnings.simplefilter("ignore", UserWarning)
                 res = pose.process(rgb)
             xy, conf = np.zeros((n_kp, 2)), np.zeros(n_kp)
             hand = np.zeros((2, 21, 3))
+            twist = float("nan")
             if res.pose_landmarks is not None:
                 lm = np.array([[p.x, p.y, p.visibility] for p in res.pose_landmarks.landmark])
                 xy, conf = to_openpose(lm, width, height, key)
@@ -200,6 +206,8 @@ def detect_video(video: str | PathLike[str], out: str | PathLike[str], *, fmt: s
                             conf = np.zeros_like(conf)
                 if (conf > 0).any():
                     last = (xy, conf, t)
+                    if res.pose_world_landmarks is not None:
+                        twist = torso_twist(np.array([[p.x, p.y, p.z] for p in res.pose_world_landmarks.landmark]))
                     if hand_model is not None:
                         pix = to_pixels(lm[:, :2], width, height)
                         with warnings.catch_warnings():
@@ -207,9 +215,11 @@ def detect_video(video: str | PathLike[str], out: str | PathLike[str], *, fmt: s
                             found_hands = hand_model.process(rgb)
                         hand = _hands_for(found_hands, pix, lm[:, 2] > 0.2, width, height)
             seconds += time.perf_counter() - t0
+            cpu += time.process_time() - c0
             xys.append(np.where(conf[:, None] > 0, xy, 0.0))
             confs.append(conf)
             hand_rows.append(hand)
+            twists.append(twist)
             bar.update(1)
     finally:
         bar.close()
@@ -233,18 +243,29 @@ def detect_video(video: str | PathLike[str], out: str | PathLike[str], *, fmt: s
     manifest = {"detector": DETECTOR, "detector_version": str(getattr(mp, "__version__", "")),
                 "model_complexity": MODEL_COMPLEXITY, "format": key, "hands": bool(hands),
                 "video": str(video), "width": width, "height": height, "fps": fps, "frames": len(confs),
-                "frames_with_person": int(found.sum())}
+                "frames_with_person": int(found.sum()),
+                "torso_twist_deg": [None if not np.isfinite(v) else round(float(v), 1) for v in twists]}
     with staged_directory(out, kind="keypoints", overwrite=overwrite, manifest=manifest) as stage:
         for t in range(len(confs)):
             text = json.dumps(frame_json(xy_a[t], conf_a[t], None if hands_a is None else hands_a[t]),
                               allow_nan=False)
             (stage / f"{video.stem}_{t:012d}{SUFFIX}").write_text(text, encoding="utf-8")
-    return Detection(out, key, xy_a, conf_a, hands_a, width, height, fps, seconds, rejected, notes)
+    return Detection(out, key, xy_a, conf_a, hands_a, width, height, fps, seconds, rejected, notes, cpu,
+                     np.array(twists, float))
 
 
-def keypoints_detector(keypoints: str | PathLike[str]) -> str | None:
-    """The detector a keypoints directory names in its ``anchorhoi_sim.json`` (``None``: no metadata,
-    e.g. OpenPose's own output)."""
+def torso_twist(world: NDArray[np.float64]) -> float:
+    """Degrees in (-180, 180]: the yaw of the shoulder line about the hip line (right to left, about MediaPipe's
+    vertical ``y`` axis) in MediaPipe's ``(33, 3)`` metric world landmarks."""
+    w = np.asarray(world, float)
+    sh = w[MEDIAPIPE_POSE.index("left_shoulder")] - w[MEDIAPIPE_POSE.index("right_shoulder")]
+    hp = w[MEDIAPIPE_POSE.index("left_hip")] - w[MEDIAPIPE_POSE.index("right_hip")]
+    d = np.degrees(np.arctan2(sh[2], sh[0]) - np.arctan2(hp[2], hp[0]))
+    return float((d + 180.0) % 360.0 - 180.0)
+
+
+def keypoints_metadata(keypoints: str | PathLike[str]) -> dict[str, Any] | None:
+    """A keypoints directory's ``anchorhoi_sim.json`` (``None``: no metadata, e.g. OpenPose's own output)."""
     from anchorhoi_sim.outputs import MANIFEST_NAME
 
     root = Path(keypoints)
@@ -257,5 +278,12 @@ def keypoints_detector(keypoints: str | PathLike[str]) -> str | None:
         raise InputError(meta, f"keypoints metadata is not valid JSON ({exc.__class__.__name__})") from None
     if not isinstance(info, dict):
         raise InputError(meta, "keypoints metadata is not a JSON object")
-    det = info.get("detector")
+    return info
+
+
+def keypoints_detector(keypoints: str | PathLike[str]) -> str | None:
+    """The detector a keypoints directory names in its ``anchorhoi_sim.json`` (``None``: no metadata,
+    e.g. OpenPose's own output)."""
+    info = keypoints_metadata(keypoints)
+    det = None if info is None else info.get("detector")
     return None if det is None else str(det)

@@ -117,11 +117,13 @@ def adapt_to_detector(model: mujoco.MjModel, keypoints: str | PathLike[str], seq
                       camera=None, static_frame: int = 0) -> tuple[KeypointSequence, list[str]]:
     """For keypoints a detector wrote (their directory's metadata names it): the scene's sites moved to
     where that detector puts its joints, the keypoints checked against the static HOI on ``static_frame``
-    (with ``camera``: :mod:`~anchorhoi_sim.keypoints.static_check`) and through the consistency filter;
+    (with ``camera``: :mod:`~anchorhoi_sim.keypoints.static_check`), against the detector's 3D torso twist
+    when the metadata holds it (:mod:`~anchorhoi_sim.keypoints.twist_check`) and through the consistency filter;
     notes for the user. Other keypoints come back unchanged with no notes."""
     from anchorhoi_sim.keypoints.consistency import filter_keypoints
-    from anchorhoi_sim.keypoints.detect import keypoints_detector
+    from anchorhoi_sim.keypoints.detect import keypoints_detector, keypoints_metadata
     from anchorhoi_sim.keypoints.static_check import check_static_frame
+    from anchorhoi_sim.keypoints.twist_check import check_twist, twist_from_metadata
 
     detector = keypoints_detector(keypoints)
     if detector is None:
@@ -136,6 +138,12 @@ def adapt_to_detector(model: mujoco.MjModel, keypoints: str | PathLike[str], seq
         seq = check.seq
         if check.note():
             notes.append(check.note())
+    twist = twist_from_metadata(keypoints_metadata(keypoints), seq.num_frames)
+    if twist is not None:
+        turned = check_twist(seq, twist)
+        seq = turned.seq
+        if turned.note():
+            notes.append(turned.note())
     res = filter_keypoints(seq)
     w = noise_weights(detector, tuple(seq.names))
     out = dataclasses.replace(seq, xy=res.seq.xy, conf=res.seq.conf * w[None, :], warnings=list(res.seq.warnings))
