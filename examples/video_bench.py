@@ -11,10 +11,10 @@ Each is rendered offscreen (the replay renderer, 1280x720 through the case camer
 with the same scene, camera and contacts: from **projected** keypoints (the ``kp_*`` sites plus 3 px noise,
 occlusion and dropped frames: what ``bench`` does) and from **detected** keypoints (``anchorhoi-sim
 keypoints`` on the video; ``track`` takes the detector's sites from the keypoints' metadata and runs the
-consistency filter). Printed: the bench's tracking table for both, and per case the detection rate,
+static-HOI check, the 3D twist check and the consistency filter). Printed: the bench's tracking table for both, and per case the detection rate,
 detection frames/s, PCK@10px against the rendered truth's keypoint sites (OpenPose's, and the detector's
-fitted ones: ``data/detector_sites.json``), the keypoints the filter
-dropped / down-weighted, the MPJPE and object ratios detected / projected, the checks that pass with
+fitted ones: ``data/detector_sites.json``), the keypoints the checks and the filter
+dropped / down-weighted, detection CPU time per frame, the MPJPE and object ratios detected / projected, the checks that pass with
 projected keypoints and fail with detected ones, and the issue's acceptance.
 
     MUJOCO_GL=egl python examples/video_bench.py [--frames 150] [--scenarios sit,carry,push]

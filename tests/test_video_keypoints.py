@@ -240,6 +240,8 @@ def test_detection_on_a_rendered_clip(scenario, tmp_path, monkeypatch):
                threshold_px=10.0) >= 50.0
     meta = json.loads((tmp_path / "kp" / "anchorhoi_sim.json").read_text())
     assert meta["detector"] == DETECTOR and meta["frames"] == 12 and meta["hands"] is True
+    twist = meta["torso_twist_deg"]                           # the 3D torso twist per frame, null where nobody
+    assert len(twist) == 12 and twist[9] is None and all(isinstance(v, float) for v in twist[:9])
     assert video.is_file()
     m = mujoco.MjModel.from_xml_path(str(Path(sc.scene_dir) / "scene.xml"))
     seq2, notes = adapt_to_detector(m, tmp_path / "kp", seq)

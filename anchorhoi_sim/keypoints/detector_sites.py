@@ -9,7 +9,9 @@ scaled by the avatar's torso length. They are fitted on renders where the truth 
 
 ``track`` reads the detector's name from the keypoints directory's ``anchorhoi_sim.json``
 (:func:`~anchorhoi_sim.keypoints.detect.keypoints_detector`), moves the scene's sites by the offsets
-(:func:`apply_detector_sites`), passes the keypoints through the consistency filter
+(:func:`apply_detector_sites`), checks the keypoints against the static HOI
+(:mod:`~anchorhoi_sim.keypoints.static_check`) and the detector's 3D torso twist
+(:mod:`~anchorhoi_sim.keypoints.twist_check`), passes them through the consistency filter
 (:mod:`~anchorhoi_sim.keypoints.consistency`) and weighs each keypoint by the detector's measured noise
 (:func:`noise_weights`): :func:`adapt_to_detector`. Keypoints without metadata
 (OpenPose's own output) are used as they are.
