@@ -11,10 +11,10 @@ Each is rendered offscreen (the replay renderer, 1280x720 through the case camer
 with the same scene, camera and contacts: from **projected** keypoints (the ``kp_*`` sites plus 3 px noise,
 occlusion and dropped frames: what ``bench`` does) and from **detected** keypoints (``anchorhoi-sim
 keypoints`` on the video; ``track`` takes the detector's sites from the keypoints' metadata and runs the
-consistency filter). Printed: the bench's tracking table for both, and per case the detection rate,
+static-HOI check, the 3D twist check and the consistency filter). Printed: the bench's tracking table for both, and per case the detection rate,
 detection frames/s, PCK@10px against the rendered truth's keypoint sites (OpenPose's, and the detector's
-fitted ones: ``data/detector_sites.json``), the keypoints the filter
-dropped / down-weighted, the MPJPE and object ratios detected / projected, the checks that pass with
+fitted ones: ``data/detector_sites.json``), the keypoints the checks and the filter
+dropped / down-weighted, detection CPU time per frame, the MPJPE and object ratios detected / projected, the checks that pass with
 projected keypoints and fail with detected ones, and the issue's acceptance.
 
     MUJOCO_GL=egl python examples/video_bench.py [--frames 150] [--scenarios sit,carry,push]
@@ -112,6 +112,8 @@ def bench_case(c: dict, work: Path) -> tuple[dict, dict, dict]:
     from anchorhoi_sim.keypoints.detect import DETECTOR, detect_video
     from anchorhoi_sim.keypoints.detector_sites import apply_detector_sites
     from anchorhoi_sim.keypoints.openpose import read_openpose_dir
+    from anchorhoi_sim.keypoints.static_check import check_static_frame
+    from anchorhoi_sim.keypoints.twist_check import check_twist
 
     cam = c["camera"]
     t0 = time.perf_counter()
@@ -122,25 +124,27 @@ def bench_case(c: dict, work: Path) -> tuple[dict, dict, dict]:
     write_keypoints(seq, work / "projected")
     det = detect_video(video, work / "detected", progress=False)
     detected = read_openpose_dir(work / "detected", width=cam.width, height=cam.height)
-    filt = filter_keypoints(detected)
     truth = projected_sites(c["model"], c["qpos"], cam)
     moved = copy.deepcopy(c["model"])
     apply_detector_sites(moved, DETECTOR)
+    static = check_static_frame(detected, moved, cam)          # what track does with the keypoints
+    turned = check_twist(static.seq, det.twist)
+    filt = filter_keypoints(turned.seq)
     truth_det = projected_sites(moved, c["qpos"], cam)
     proj = track_and_score(c, work / "projected", work / "run_projected")
     dete = track_and_score(c, work / "detected", work / "run_detected")
     found = det.found
     drow = {"case": c["name"], "frames": det.frames, "found": 100.0 * float(found.mean()),
-            "det_fps": det.frames / det.seconds, "render_s": render_s,
+            "det_fps": det.frames / det.seconds, "det_cpu_ms": 1000 * det.cpu_seconds / det.frames, "render_s": render_s,
             "pck_raw": pck(det.xy, det.conf, truth, cam), "pck": pck(det.xy, det.conf, truth_det, cam),
-            "dropped": filt.counts[0], "downweighted": filt.counts[1],
+            "dropped": filt.counts[0] + static.dropped + turned.dropped, "downweighted": filt.counts[1],
             "mpjpe_ratio": dete["mpjpe"] / proj["mpjpe"], "obj_ratio": dete["obj_pos"] / max(proj["obj_pos"], 1e-9),
             "lost_checks": ",".join(sorted(set(proj["passing"]) - set(dete["passing"]))) or "-"}
     return proj, dete, drow
 
 
 TABLE = [("case", "case", "{}"), ("frames", "T", "{:d}"), ("found", "found %", "{:.1f}"),
-         ("det_fps", "detect frames/s", "{:.1f}"), ("pck_raw", "PCK@10 %", "{:.1f}"),
+         ("det_fps", "detect frames/s", "{:.1f}"), ("det_cpu_ms", "detect CPU ms/frame", "{:.0f}"), ("pck_raw", "PCK@10 %", "{:.1f}"),
          ("pck", "PCK@10 det. sites %", "{:.1f}"), ("dropped", "dropped", "{:d}"), ("downweighted", "down-weighted", "{:d}"),
          ("mpjpe_p", "MPJPE proj mm", "{:.1f}"), ("mpjpe_d", "MPJPE det mm", "{:.1f}"),
          ("mpjpe_ratio", "ratio", "{:.2f}"), ("obj_p", "obj proj mm", "{:.1f}"), ("obj_d", "obj det mm", "{:.1f}"),

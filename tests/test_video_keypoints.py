@@ -240,8 +240,81 @@ def test_detection_on_a_rendered_clip(scenario, tmp_path, monkeypatch):
                threshold_px=10.0) >= 50.0
     meta = json.loads((tmp_path / "kp" / "anchorhoi_sim.json").read_text())
     assert meta["detector"] == DETECTOR and meta["frames"] == 12 and meta["hands"] is True
+    twist = meta["torso_twist_deg"]                           # the 3D torso twist per frame, null where nobody
+    assert len(twist) == 12 and twist[9] is None and all(isinstance(v, float) for v in twist[:9])
     assert video.is_file()
     m = mujoco.MjModel.from_xml_path(str(Path(sc.scene_dir) / "scene.xml"))
     seq2, notes = adapt_to_detector(m, tmp_path / "kp", seq)
     assert seq2.num_frames == 12 and any("keypoint consistency" in n for n in notes)
     assert (seq2.conf <= seq.conf).all() and not (seq2.conf[9] > 0).any()
+
+
+@pytest.mark.slow
+def test_static_check_drops_a_detector_run_that_starts_wrong(scenario, tmp_path):
+    """The static frame's detection against the static HOI's projection: a right one is kept whole; a run
+    that starts half a body off is dropped up to the frame where the detector lost the person; a wrong run
+    covering most of the clip keeps all but the static frame. (slow lane: shares the push scenario.)"""
+    from anchorhoi_sim.bench.video import projected_sites
+    from anchorhoi_sim.keypoints.detector_sites import apply_detector_sites
+    from anchorhoi_sim.keypoints.static_check import check_static_frame
+
+    sc = scenario("push", 20)
+    m = mujoco.MjModel.from_xml_path(str(Path(sc.scene_dir) / "scene.xml"))
+    apply_detector_sites(m, DETECTOR)
+    xy = projected_sites(m, sc.qpos, sc.camera)
+    names = keypoint_names("COCO18")
+    T = len(xy)
+
+    def seq_of(xy, conf):
+        return KeypointSequence("COCO18", names, xy, conf, tuple(f"f{t}" for t in range(T)))
+
+    good = check_static_frame(seq_of(xy + 4.0, np.full((T, len(names)), 0.9)), m, sc.camera)
+    assert good.error < 0.05 and good.frames is None and good.dropped == 0 and good.note() is None
+    size = float(np.ptp(xy[0], axis=0).max())
+    bad, conf = xy.copy(), np.full((T, len(names)), 0.9)
+    bad[:6] += (0.45 * size, 0.0)                   # the detector starts on the wrong pose ...
+    conf[6] = 0.0                                   # ... until it loses the person and searches afresh
+    res = check_static_frame(seq_of(bad, conf), m, sc.camera)
+    assert res.frames == (0, 5) and res.dropped == 6 * len(names) and res.error > 0.4
+    assert not (res.seq.conf[:7] > 0).any() and np.array_equal(res.seq.conf[7:], conf[7:])
+    assert "frames 0..5" in res.note()
+    conf[6] = 0.9                                   # no gap: the run is the whole clip
+    long = check_static_frame(seq_of(bad, conf), m, sc.camera)
+    assert long.kept_long_run and long.dropped == len(names) and (long.seq.conf[1:] > 0).all()
+    assert not (long.seq.conf[0] > 0).any()
+    from anchorhoi_sim.keypoints.detector_sites import adapt_to_detector   # what track does with a detector's keypoints
+    from anchorhoi_sim.keypoints.openpose import write_openpose_dir
+
+    conf[6] = 0.0
+    write_openpose_dir(seq_of(bad, conf), tmp_path / "kp")
+    (tmp_path / "kp" / "anchorhoi_sim.json").write_text(json.dumps({"detector": DETECTOR}))
+    fresh = mujoco.MjModel.from_xml_path(str(Path(sc.scene_dir) / "scene.xml"))
+    seq2, notes = adapt_to_detector(fresh, tmp_path / "kp", seq_of(bad, conf), sc.camera)
+    assert not (seq2.conf[:7] > 0).any() and any("frames 0..5" in n for n in notes)
+
+
+def test_twist_check_drops_the_arms_where_the_detectors_3d_torso_turns_too_far():
+    from anchorhoi_sim.keypoints.detect import torso_twist
+    from anchorhoi_sim.keypoints.twist_check import ARM_POINTS, check_twist, twist_from_metadata
+
+    world = np.zeros((33, 3))
+    for side, x in (("left", 0.18), ("right", -0.18)):        # hips along x; shoulders turned 60 degrees about y
+        world[MEDIAPIPE_POSE.index(f"{side}_hip"), :] = (x * 0.6, 0.0, 0.0)
+        world[MEDIAPIPE_POSE.index(f"{side}_shoulder"), :] = (x * np.cos(np.radians(60)), -0.5,
+                                                             x * np.sin(np.radians(60)))
+    assert torso_twist(world) == pytest.approx(60.0)
+    seq = _walking_figure(20)
+    twist = np.zeros(20)
+    twist[[5, 6]] = (55.0, -70.0)
+    twist[9] = np.nan                                           # no 3D on that frame: nothing to say
+    res = check_twist(seq, twist)
+    arms = [seq.names.index(n) for n in ARM_POINTS]
+    legs = [k for k in range(len(seq.names)) if k not in arms]
+    assert list(res.frames) == [5, 6] and res.dropped == 2 * len(arms)
+    assert not (res.seq.conf[5:7][:, arms] > 0).any() and (res.seq.conf[5:7][:, legs] > 0).all()
+    assert np.array_equal(np.delete(res.seq.conf, [5, 6], axis=0), np.delete(seq.conf, [5, 6], axis=0))
+    assert "2 frame(s)" in res.note() and check_twist(seq, np.zeros(20)).note() is None
+    meta = {"torso_twist_deg": [None if not np.isfinite(v) else float(v) for v in twist]}
+    assert np.array_equal(np.isnan(twist_from_metadata(meta, 20)), np.isnan(twist))
+    assert twist_from_metadata(meta, 21) is None and twist_from_metadata({}, 20) is None
+    assert twist_from_metadata({"torso_twist_deg": ["x"] * 20}, 20) is None

@@ -9,7 +9,9 @@ scaled by the avatar's torso length. They are fitted on renders where the truth 
 
 ``track`` reads the detector's name from the keypoints directory's ``anchorhoi_sim.json``
 (:func:`~anchorhoi_sim.keypoints.detect.keypoints_detector`), moves the scene's sites by the offsets
-(:func:`apply_detector_sites`), passes the keypoints through the consistency filter
+(:func:`apply_detector_sites`), checks the keypoints against the static HOI
+(:mod:`~anchorhoi_sim.keypoints.static_check`) and the detector's 3D torso twist
+(:mod:`~anchorhoi_sim.keypoints.twist_check`), passes them through the consistency filter
 (:mod:`~anchorhoi_sim.keypoints.consistency`) and weighs each keypoint by the detector's measured noise
 (:func:`noise_weights`): :func:`adapt_to_detector`. Keypoints without metadata
 (OpenPose's own output) are used as they are.
@@ -113,13 +115,17 @@ def apply_detector_sites(model: mujoco.MjModel, detector: str) -> int:
     return moved
 
 
-def adapt_to_detector(model: mujoco.MjModel, keypoints: str | PathLike[str], seq: KeypointSequence
-                      ) -> tuple[KeypointSequence, list[str]]:
+def adapt_to_detector(model: mujoco.MjModel, keypoints: str | PathLike[str], seq: KeypointSequence,
+                      camera=None, static_frame: int = 0) -> tuple[KeypointSequence, list[str]]:
     """For keypoints a detector wrote (their directory's metadata names it): the scene's sites moved to
-    where that detector puts its joints and the keypoints through the consistency filter; notes for the
-    user. Other keypoints come back unchanged with no notes."""
+    where that detector puts its joints, the keypoints checked against the static HOI on ``static_frame``
+    (with ``camera``: :mod:`~anchorhoi_sim.keypoints.static_check`), against the detector's 3D torso twist
+    when the metadata holds it (:mod:`~anchorhoi_sim.keypoints.twist_check`) and through the consistency filter;
+    notes for the user. Other keypoints come back unchanged with no notes."""
     from anchorhoi_sim.keypoints.consistency import filter_keypoints
-    from anchorhoi_sim.keypoints.detect import keypoints_detector
+    from anchorhoi_sim.keypoints.detect import keypoints_detector, keypoints_metadata
+    from anchorhoi_sim.keypoints.static_check import check_static_frame
+    from anchorhoi_sim.keypoints.twist_check import check_twist, twist_from_metadata
 
     detector = keypoints_detector(keypoints)
     if detector is None:
@@ -128,8 +134,20 @@ def adapt_to_detector(model: mujoco.MjModel, keypoints: str | PathLike[str], seq
         raise InputError(keypoints, f"keypoints were detected by {detector!r}, which has no site table "
                                     f"(known: {', '.join(known_detectors())})")
     moved = apply_detector_sites(model, detector)
+    notes = [f"keypoints from {detector}: {moved} keypoint sites moved to where it puts its joints"]
+    if camera is not None:
+        check = check_static_frame(seq, model, camera, static_frame)
+        seq = check.seq
+        if check.note():
+            notes.append(check.note())
+    twist = twist_from_metadata(keypoints_metadata(keypoints), seq.num_frames)
+    if twist is not None:
+        turned = check_twist(seq, twist)
+        seq = turned.seq
+        if turned.note():
+            notes.append(turned.note())
     res = filter_keypoints(seq)
     w = noise_weights(detector, tuple(seq.names))
     out = dataclasses.replace(seq, xy=res.seq.xy, conf=res.seq.conf * w[None, :], warnings=list(res.seq.warnings))
-    return out, [f"keypoints from {detector}: {moved} keypoint sites moved to where it puts its joints, "
-                 f"confidences scaled by its measured noise (x{w.min():.2f}-{w.max():.2f})", res.note()]
+    notes[0] += f", confidences scaled by its measured noise (x{w.min():.2f}-{w.max():.2f})"
+    return out, notes + [res.note()]
