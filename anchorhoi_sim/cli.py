@@ -29,7 +29,8 @@ PROG = "anchorhoi-sim"
 #: Modules that contribute sub-commands; each defines ``register(subparsers)`` and uses the shared
 #: option helpers below (``add_avatar_options``, ``add_object_options``, ...).
 COMMAND_MODULES: tuple[str, ...] = ("anchorhoi_sim.cli_anchors", "anchorhoi_sim.cli_track", "anchorhoi_sim.cli_run",
-                                     "anchorhoi_sim.cli_video", "anchorhoi_sim.retarget.cli")
+                                     "anchorhoi_sim.cli_video", "anchorhoi_sim.retarget.cli",
+                                     "anchorhoi_sim.batch.cli")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from anchorhoi_sim.batch.manifest import Clip, pipeline_commands
 from anchorhoi_sim.bench.report import format_table, pose_errors, rotation_error_deg
 
 #: Interaction verb per object kind (every captured case is a two-hand interaction).
@@ -90,22 +91,19 @@ def run_command(args: list[str], cwd: Path | None = None) -> CommandRun:
     return CommandRun(argv, p.returncode, time.perf_counter() - t0, p.stderr, p.stdout)
 
 
+def case_clip(case: Path, masks: bool, interaction: str) -> Clip:
+    """A case as a batch manifest row (:mod:`anchorhoi_sim.batch.manifest`), with or without its masks."""
+    return Clip(clip=case.name, static_hoi=str(case / "static_hoi.json"), object=str(case / "object.obj"),
+                camera=str(case / "camera.json"), keypoints=str(case / "keypoints"), interaction=interaction,
+                object_masks=str(case / "masks") if masks else None)
+
+
 def case_commands(case: Path, work: Path, masks: bool, interaction: str) -> dict[str, list[str]]:
-    """The user's command lines for one case (``compose`` writes ``work/scene``, shared by both mask settings)."""
+    """The user's command lines for one case (``compose`` writes ``work/scene``, shared by both mask
+    settings): the batch's per-clip commands (:func:`~anchorhoi_sim.batch.manifest.pipeline_commands`)."""
     tag = "masks" if masks else "nomasks"
-    kp, cam = str(case / "keypoints"), str(case / "camera.json")
-    mask_args = ["--object-masks", str(case / "masks")] if masks else []
-    contacts = str(work / f"contacts_{tag}.json")
-    run = str(work / f"run_{tag}")
-    return {
-        "compose": ["compose", "--static-hoi", str(case / "static_hoi.json"), "--object", str(case / "object.obj"),
-                    "--camera", cam, "--interaction", interaction, "--out", str(work / "scene")],
-        "contacts": ["contacts", "--scene", str(work / "scene"), "--interaction", interaction, "--keypoints", kp,
-                     "--camera", cam, *mask_args, "--out", contacts],
-        "track": ["track", "--scene", str(work / "scene"), "--keypoints", kp, "--camera", cam,
-                  "--contacts", contacts, *mask_args, "--out", run],
-        "check": ["check", run],
-    }
+    return pipeline_commands(case_clip(case, masks, interaction), work / "scene", work / f"contacts_{tag}.json",
+                             work / f"run_{tag}")
 
 
 def contact_f1(labels: np.ndarray, names: list[str], truth: np.ndarray) -> float:
