@@ -47,8 +47,13 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     out = prepare_out(args.out)
     where = f"the Ray cluster at {args.address}" if args.address else f"{jobs} local {'Ray worker' if backend == 'ray' else 'worker process'}{'s' if jobs > 1 else ''}"
     print(f"batch: {len(clips)} clip(s) from {args.manifest} into {out} on {where}", flush=True)
-    rows, wall = run_batch(clips, out, backend=backend, jobs=jobs, address=args.address,
-                           echo=lambda line: print(line, flush=True))
+    try:
+        rows, wall = run_batch(clips, out, backend=backend, jobs=jobs, address=args.address,
+                               echo=lambda line: print(line, flush=True))
+    except KeyboardInterrupt:
+        print(f"anchorhoi-sim: interrupted; the finished clips in {out} are kept, the others left nothing: "
+              "rerun the same command to finish", file=sys.stderr)
+        return 130
     path = write_summary(out, rows)
     print("\n" + format_summary(rows))
     print(f"\n{totals_line(rows, wall)}\nwrote {path}")

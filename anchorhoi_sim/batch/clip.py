@@ -130,7 +130,7 @@ def run_clip(clip: Clip, out: str | os.PathLike[str]) -> dict:
         os.environ[k] = v
     out = Path(out)
     target = clip_target(out, clip)
-    row: dict = {"clip": clip.clip, "status": "error", "host": os.uname().nodename, "pid": os.getpid()}
+    row: dict = {"clip": clip.clip, "status": "error", "node": os.uname().nodename}
     log = io.StringIO()
     t_start = time.perf_counter()
     staging = None

@@ -1,7 +1,8 @@
 """The batch summary: one row per clip, printed as a table and written as ``OUT/summary.csv``.
 
 Columns (:data:`COLUMNS`): the clip, its status (``done``: ran now; ``skipped``: finished by an earlier
-run, numbers read from its ``batch.json``; ``error``: the one-line reason in ``error``), frames and
+run, numbers read from its ``batch.json``; ``error``: the one-line reason in ``error``), the node that
+ran it (the Ray node id, or the host name of a process pool's machine), frames and
 anchor contact pairs, the wall time of each stage and of the whole clip (s), and the physics check:
 PASS/FAIL, the failed checks, the deepest human-object and human-floor penetration (mm) and the foot
 skating value (as ``report.json`` has it: the fraction of planted-foot frames that slide).
@@ -17,7 +18,7 @@ from pathlib import Path
 
 #: (key, header, format) of the printed table; the CSV has the keys as its header.
 COLUMNS: list[tuple[str, str, str]] = [
-    ("clip", "clip", "{}"), ("status", "status", "{}"), ("frames", "frames", "{:d}"), ("pairs", "pairs", "{:d}"),
+    ("clip", "clip", "{}"), ("status", "status", "{}"), ("node", "node", "{}"), ("frames", "frames", "{:d}"), ("pairs", "pairs", "{:d}"),
     ("compose_s", "compose s", "{:.1f}"), ("contacts_s", "contacts s", "{:.1f}"), ("track_s", "track s", "{:.1f}"),
     ("check_s", "check s", "{:.1f}"), ("total_s", "total s", "{:.1f}"), ("check", "check", "{}"),
     ("human_object_penetration", "obj pen mm", "{:.1f}"), ("human_floor_penetration", "floor pen mm", "{:.1f}"),
@@ -43,7 +44,7 @@ def format_summary(rows: list[dict], width: int = 80) -> str:
     widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(head)]
 
     def line(cells: list[str]) -> str:
-        return "  ".join(c.ljust(w) if i in (0, 1, len(cells) - 1) else c.rjust(w)
+        return "  ".join(c.ljust(w) if i in (0, 1, 2, len(cells) - 1) else c.rjust(w)
                          for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
 
     return "\n".join([line(head), line(["-" * w for w in widths]), *(line(b) for b in body)])

@@ -1,0 +1,98 @@
+"""A real multi-node Ray cluster on this machine, on loopback, for the batch's tests and benchmark.
+
+:func:`local_cluster` runs ``ray start --head --block`` and then ``ray start --address HEAD --block``
+for each further node (each with its own ``--num-cpus``), every one in a session of its own, waits
+until all nodes are alive, yields the head's address for ``anchorhoi-sim batch --address`` and, on
+the way out, stops exactly the processes it started: SIGTERM to each node's process group (``ray
+start --block`` shuts its raylet, workers and services down), SIGKILL to what is left after a grace
+period. Nodes bind to 127.0.0.1 (``--node-ip-address``); ports are picked free, the session files go
+to a temporary directory of their own, removed afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def ray_command() -> list[str]:
+    """The ``ray`` command of this interpreter's environment."""
+    exe = Path(sys.executable).with_name("ray")
+    return [str(exe)] if exe.is_file() else [sys.executable, "-m", "ray.scripts.scripts"]
+
+
+def alive_nodes(address: str, env: dict) -> int:
+    """How many nodes ``ray status`` reports active at ``address`` (0 when it cannot tell)."""
+    r = subprocess.run([*ray_command(), "status", "--address", address], capture_output=True, text=True, env=env,
+                       timeout=120)
+    if r.returncode != 0:
+        return 0
+    active = r.stdout.split("Active:", 1)[-1].split("Pending:", 1)[0]
+    return sum(line.strip().split(" ", 1)[-1].startswith("node_") for line in active.splitlines())
+
+
+def _stop(procs: list[subprocess.Popen], grace: float = 60.0) -> None:
+    for p in reversed(procs):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGTERM)
+    deadline = time.monotonic() + grace
+    for p in reversed(procs):
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    for p in procs:                       # whatever of each node's group outlived the shutdown
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(p.pid, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(timeout=10)
+
+
+@contextlib.contextmanager
+def local_cluster(cpus: tuple[int, ...] = (1, 1), timeout: float = 240.0) -> Iterator[str]:
+    """A Ray cluster of ``len(cpus)`` nodes on loopback (node i with ``cpus[i]`` CPUs); yields
+    ``"127.0.0.1:PORT"``. Raises ``RuntimeError`` when the nodes are not all up within ``timeout`` s."""
+    tmp = tempfile.mkdtemp(prefix="ahs_ray_")             # short: Ray's socket paths must stay < 108 bytes
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OMP_NUM_THREADS": "1"}
+    port = free_port()
+    address = f"127.0.0.1:{port}"
+    common = ["--block", "--node-ip-address", "127.0.0.1", "--disable-usage-stats"]
+    procs: list[subprocess.Popen] = []
+    try:
+        for i, n in enumerate(cpus):
+            if i == 0:
+                args = ["--head", "--port", str(port), "--include-dashboard=false", "--temp-dir", tmp,
+                        "--ray-client-server-port", str(free_port()), "--dashboard-agent-listen-port", str(free_port())]
+            else:
+                args = ["--address", address, "--dashboard-agent-listen-port", str(free_port())]
+            log = open(Path(tmp) / f"node{i}.log", "w")
+            procs.append(subprocess.Popen([*ray_command(), "start", *args, *common, "--num-cpus", str(n)], env=env,
+                                          stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                          start_new_session=True))
+            log.close()
+            deadline = time.monotonic() + timeout
+            while alive_nodes(address, env) < i + 1:
+                if any(p.poll() is not None for p in procs):
+                    raise RuntimeError(f"ray start exited: {(Path(tmp) / f'node{i}.log').read_text()[-2000:]}")
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"the Ray cluster's node {i} was not up within {timeout:.0f} s")
+                time.sleep(1.0)
+        yield address
+    finally:
+        _stop(procs)
+        shutil.rmtree(tmp, ignore_errors=True)
