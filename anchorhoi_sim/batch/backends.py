@@ -110,15 +110,6 @@ def run_process_pool(clips: list[Clip], out: Path, jobs: int) -> Iterator[dict]:
 
 # --------------------------------------------------------------------------- Ray
 
-def _ray_clip(clip: Clip, out: str) -> dict:
-    """The Ray task: :func:`run_clip`, with the id of the Ray node that ran it (``node``)."""
-    import ray
-
-    row = run_clip(clip, out)
-    row["node"] = ray.get_runtime_context().get_node_id()[:12]
-    return row
-
-
 def run_ray(clips: list[Clip], out: Path, jobs: int, address: str | None) -> Iterator[dict]:
     """Summary rows of ``clips`` run as Ray tasks (see the module docstring)."""
     import logging
@@ -135,7 +126,7 @@ def run_ray(clips: list[Clip], out: Path, jobs: int, address: str | None) -> Ite
             ray.init(num_cpus=jobs, **kwargs)
         started = True
     try:
-        task = ray.remote(_ray_clip).options(num_cpus=1, max_retries=0, runtime_env={"env_vars": dict(TASK_ENV)})
+        task = ray.remote(run_clip).options(num_cpus=1, max_retries=0, runtime_env={"env_vars": dict(TASK_ENV)})
         refs = {task.remote(c, str(out)): c for c in clips}
         while refs:
             done, _ = ray.wait(list(refs), num_returns=1)

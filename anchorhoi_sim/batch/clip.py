@@ -27,6 +27,7 @@ import json
 import math
 import os
 import shutil
+import sys
 import time
 import traceback
 from pathlib import Path
@@ -83,6 +84,14 @@ def run_stage(stage: str, argv: list[str]) -> tuple[int, float, str]:
     return code, time.perf_counter() - t0, buf.getvalue()
 
 
+def node_name() -> str:
+    """The Ray node id (12 hex digits) when this runs as a Ray task, else the host name."""
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        return ray.get_runtime_context().get_node_id()[:12]
+    return os.uname().nodename
+
+
 def clip_target(out: Path, clip: Clip) -> Path:
     return Path(out) / clip.clip
 
@@ -130,7 +139,7 @@ def run_clip(clip: Clip, out: str | os.PathLike[str]) -> dict:
         os.environ[k] = v
     out = Path(out)
     target = clip_target(out, clip)
-    row: dict = {"clip": clip.clip, "status": "error", "node": os.uname().nodename}
+    row: dict = {"clip": clip.clip, "status": "error", "node": node_name()}
     log = io.StringIO()
     t_start = time.perf_counter()
     staging = None
