@@ -82,10 +82,11 @@ def warm_object_cache(clips: list[Clip]) -> float:
     return time.perf_counter() - t0
 
 
-def session_processes(sid: int) -> list[int]:
-    """Pids of the processes still in session ``sid`` (what a killed run left running)."""
-    r = subprocess.run(["ps", "-o", "pid=", "-s", str(sid)], capture_output=True, text=True)
-    return [int(x) for x in r.stdout.split()]
+def session_processes(sid: int) -> dict[int, str]:
+    """``{pid: command}`` of the live processes still in session ``sid`` (what a killed run left running)."""
+    r = subprocess.run(["ps", "-o", "pid=,stat=,comm=", "-s", str(sid)], capture_output=True, text=True)
+    rows = (line.split(None, 2) for line in r.stdout.splitlines())
+    return {int(pid): comm for pid, stat, comm in rows if not stat.startswith("Z")}
 
 
 def kill_midway(manifest: Path, out: Path, clips: list[str], jobs: int) -> dict:
@@ -111,7 +112,8 @@ def kill_midway(manifest: Path, out: Path, clips: list[str], jobs: int) -> dict:
     code, wall, rows = batch(manifest, out, "--backend", "ray", "--jobs", str(jobs))
     redone = {c for c, r in rows.items() if r["status"] == "done"}
     skipped = {c for c, r in rows.items() if r["status"] == "skipped"}
-    return {"finished_at_kill": len(finished), "finished_before_rerun": len(finished_after), "left_running": len(left),
+    return {"finished_at_kill": len(finished), "finished_before_rerun": len(finished_after),
+            "left_running": ", ".join(sorted(left.values())) or "none",
             "redone": len(redone), "skipped": len(skipped), "unfinished": len(clips) - len(finished_after),
             "only_unfinished": redone == set(clips) - finished_after and skipped == finished_after,
             "errors": sum(r["status"] == "error" for r in rows.values()), "rerun_s": wall}
@@ -161,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                    f"{k['finished_at_kill']} finished at the kill ({k['finished_before_rerun']} before the rerun); "
                    f"rerun redid {k['redone']}, skipped {k['skipped']}, {k['errors']} errors, in {k['rerun_s']:.1f} s",
                    "redo only the unfinished: " + ("yes" if k["only_unfinished"] else "NO")),
-                  ("processes the killed run left", f"{k['left_running']} (after 10 s)", "0")]
+                  ("processes the killed run left", f"{k['left_running']} (10 s after the kill; then killed)", "none")]
     if "cluster" in parts:
         from anchorhoi_sim.bench.ray_cluster import local_cluster
 
