@@ -236,3 +236,17 @@ def test_the_command_line_does_not_import_ray():
             "assert not [m for m in sys.modules if m == 'ray' or m.startswith('ray.')]; print('ok')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.stdout.strip() == "ok", r.stderr
+
+
+def test_a_worker_that_dies_costs_only_its_clip(monkeypatch, tmp_path):
+    from batch_crash import run_or_die
+
+    from anchorhoi_sim.batch import backends
+    from anchorhoi_sim.batch.manifest import Clip
+
+    monkeypatch.setattr(backends, "run_clip", run_or_die)
+    clips = [Clip(clip=n, object="o.obj", camera="c.json", keypoints="k") for n in ("a", "crash", "b", "c")]
+    rows = {r["clip"]: r for r in backends.run_process_pool(clips, tmp_path, jobs=2)}
+    assert sorted(rows) == ["a", "b", "c", "crash"]
+    assert rows["crash"]["status"] == "error" and "died" in rows["crash"]["error"]
+    assert all(rows[n]["status"] == "done" for n in "abc")

@@ -161,7 +161,6 @@ def run_clip(clip: Clip, out: str | os.PathLike[str]) -> dict:
         row["pairs"] = len(json.loads(contacts.read_text(encoding="utf-8")).get("pairs", []))
         row.update(_check_numbers(run, target))
         row["total_s"] = time.perf_counter() - t_start
-        row["status"] = "done"
         record = {"clip": clip.spec(), "row": {k: v for k, v in row.items() if k != "status"}, "stages": stages}
         (run / BATCH_FILE).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
         record_files(run, [BATCH_FILE], "batch")
@@ -172,6 +171,7 @@ def run_clip(clip: Clip, out: str | os.PathLike[str]) -> dict:
                 raise InputError(target, "appeared while the clip ran and is not a finished clip of this batch; "
                                          "left untouched") from None
             log.write(f"{target} was finished meanwhile by another process; kept that one\n")
+        row["status"] = "done"
     except StageFailed as exc:
         log.write(exc.log)
         row["error"] = f"{exc.stage}: {exc.line}"
