@@ -46,7 +46,7 @@ def alive_nodes(address: str, env: dict) -> int:
     return sum(line.strip().split(" ", 1)[-1].startswith("node_") for line in active.splitlines())
 
 
-def _stop(procs: list[subprocess.Popen], grace: float = 60.0) -> None:
+def _stop(procs: list[subprocess.Popen], grace: float = 20.0) -> None:
     for p in reversed(procs):
         with contextlib.suppress(ProcessLookupError):
             os.killpg(p.pid, signal.SIGTERM)
