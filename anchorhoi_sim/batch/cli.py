@@ -45,7 +45,8 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     backend = resolve_backend(args.backend, args.address)
     jobs = args.jobs or usable_cpus()
     out = prepare_out(args.out)
-    where = f"the Ray cluster at {args.address}" if args.address else f"{jobs} local {'Ray worker' if backend == 'ray' else 'worker process'}{'s' if jobs > 1 else ''}"
+    unit = ("Ray worker" if backend == "ray" else "worker process") + ("" if jobs == 1 else "s" if backend == "ray" else "es")
+    where = f"the Ray cluster at {args.address}" if args.address else f"{jobs} local {unit}"
     print(f"batch: {len(clips)} clip(s) from {args.manifest} into {out} on {where}", flush=True)
     try:
         rows, wall = run_batch(clips, out, backend=backend, jobs=jobs, address=args.address,
