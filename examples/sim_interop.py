@@ -8,8 +8,10 @@ Prints one table:
 
 * keys: every seated frame of ``exports/keyframes.xml`` (all contact groups engaged at the frame and
   its neighbours) and the scene's ``static`` key, reset to the key (qpos, qvel, ctrl) and stepped
-  2 s in C MuJoCo: the largest pelvis, object and any-body displacement; and the same keys with
-  ``ctrl`` zeroed (what a key without ctrl does);
+  2 s in C MuJoCo: the largest pelvis, object and any body-origin or site displacement, with the
+  exported holding ctrl and with ctrl = the hinge angles, each with the key's qvel and at rest
+  (qvel 0); the same keys with ``ctrl`` zeroed (what a key without ctrl does); the holding ctrl's
+  cost per key;
 * attach: dm_control (two humans and the object, free joints on the attachment frames) and
   ``MjSpec.attach``; the largest body-position difference from ``scene.xml`` for the same static pose
   (the root pose shift), and whether 1 s of stepping stays finite;
@@ -35,10 +37,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from anchorhoi_sim.model.keyframes import hold_drift  # noqa: E402
+from anchorhoi_sim.model.keyframes import actuator_targets, hold_drift, hold_drift_all, holding_ctrl  # noqa: E402
 from anchorhoi_sim.run_dir import open_run  # noqa: E402
 
 HOLD_SECONDS = 2.0
+HOLD_TOL = 0.010
 STEPS = 100
 
 
@@ -51,27 +54,49 @@ def seated_frames(labels: np.ndarray) -> list[int]:
     return [t for t in range(1, len(on) - 1) if on[t - 1] and on[t] and on[t + 1]]
 
 
+def _hold_table(model: mujoco.MjModel, frames: list[int], rest: bool) -> np.ndarray:
+    """``(len(frames), nbody + nsite)`` m: each key's body-origin and site drift in 2 s (``rest``: qvel 0)."""
+    if rest:
+        model.key_qvel[:] = 0.0
+    return np.array([np.concatenate(hold_drift_all(model, t, HOLD_SECONDS)) for t in frames])
+
+
+def _where(model: mujoco.MjModel, i: int) -> str:
+    return model.body(i).name if i < model.nbody else f"site {model.site(i - model.nbody).name}"
+
+
 def keys(run_dir: Path) -> None:
     run = open_run(run_dir)
     path = run_dir / "exports" / "keyframes.xml"
     model = mujoco.MjModel.from_xml_path(str(path))
     pelvis, obj = model.body("pelvis").id, model.body("object").id
     frames = seated_frames(run.motion.contact_labels)
-    drift = np.array([hold_drift(model, t, HOLD_SECONDS) for t in frames])
-    worst = np.unravel_index(drift[:, 1:].argmax(), drift[:, 1:].shape)
     row("seated keys of keyframes.xml", f"{len(frames)} of {model.nkey}", "all contact groups engaged at t-1, t, t+1")
-    row("  pelvis drift in 2 s, max (mm)", f"{1000 * drift[:, pelvis].max():.1f}", "ctrl = the key's hinge angles")
-    row("  object drift in 2 s, max (mm)", f"{1000 * drift[:, obj].max():.1f}", "")
-    row("  any body, max (mm)", f"{1000 * drift[worst[0], worst[1] + 1]:.1f}",
-        f"{model.body(int(worst[1]) + 1).name}, frame {frames[worst[0]]}: the arms sag under gravity on their servos")
+    variants = (("ctrl = holding ctrl (exported)", model.key_ctrl.copy()),
+                ("ctrl = the key's hinge angles", actuator_targets(model, model.key_qpos)))
+    for label, ctrl in variants:
+        for rest in (False, True):
+            m = mujoco.MjModel.from_xml_path(str(path))
+            m.key_ctrl[:] = ctrl
+            drift = _hold_table(m, frames, rest)
+            drift[:, 0] = 0.0
+            k, i = np.unravel_index(drift.argmax(), drift.shape)
+            over = int((drift.max(axis=1) > HOLD_TOL).sum())
+            row(f"{label}, {'qvel 0' if rest else 'key qvel'}: pelvis / object / any body or site, max (mm)",
+                f"{1000 * drift[:, pelvis].max():.1f} / {1000 * drift[:, obj].max():.1f} / {1000 * drift[k, i]:.1f}",
+                f"worst: {_where(m, i)}, frame {frames[k]}; {over} of {len(frames)} keys over 10 mm")
     bare = mujoco.MjModel.from_xml_path(str(path))
     bare.key_ctrl[:] = 0.0
     zero = np.array([hold_drift(bare, t, HOLD_SECONDS)[pelvis] for t in frames[:5]])
     row("  pelvis drift with ctrl = 0 (mm)", f"{1000 * zero.max():.0f}", "first 5 seated keys: a key without ctrl")
+    t0 = time.perf_counter()
+    holding_ctrl(run.scene_xml, run.motion.qpos)
+    row("holding ctrl: time per key (ms)", f"{1000 * (time.perf_counter() - t0) / model.nkey:.0f}",
+        f"{model.nkey} keys; added to `export --format mjcf-keyframes`")
     scene = mujoco.MjModel.from_xml_path(str(run.scene_xml))
-    d = hold_drift(scene, scene.key("static").id, HOLD_SECONDS)
-    row("scene.xml key 'static': pelvis / object / any (mm)",
-        f"{1000 * d[pelvis]:.1f} / {1000 * d[obj]:.1f} / {1000 * d[1:].max():.1f}", "")
+    d, ds = hold_drift_all(scene, scene.key("static").id, HOLD_SECONDS)
+    row("scene.xml key 'static' (ctrl = hinge angles): pelvis / object / any (mm)",
+        f"{1000 * d[pelvis]:.1f} / {1000 * d[obj]:.1f} / {1000 * max(d[1:].max(), ds.max()):.1f}", "")
 
 
 def _scene_static(scene_dir: Path) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -142,8 +167,6 @@ def attach(run_dir: Path) -> None:
 def start_states(run_dir: Path, model: mujoco.MjModel) -> list[tuple[str, mujoco.MjData]]:
     """The comparison's start states: a standing frame of the motion (both feet down, no seat contact;
     qvel 0, ctrl = its hinge angles) and the scene's seated ``static`` key."""
-    from anchorhoi_sim.model.keyframes import actuator_targets
-
     run = open_run(run_dir)
     off = ~run.motion.contact_labels.any(axis=1)
     standing = [t for t in range(1, len(off) - 1) if off[t - 1] and off[t] and off[t + 1]]

@@ -17,14 +17,26 @@ import numpy as np
 import pytest
 
 from anchorhoi_sim.export import export_run, read_export
-from anchorhoi_sim.model.keyframes import actuator_targets, hold_drift
+from anchorhoi_sim.model.keyframes import actuator_targets, hold_drift, hold_drift_all, holding_ctrl
 from anchorhoi_sim.run_dir import open_run
 from runs import save_run
 
 pytestmark = pytest.mark.slow
 
-#: m: how far a seated key's pelvis and object may move in 2 s of simulation from the key.
+#: m: how far a seated key's bodies and sites may move in 2 s of simulation from the key.
 HOLD_TOL = 0.010
+
+
+def _at_rest(model: mujoco.MjModel) -> mujoco.MjModel:
+    """``model`` with every key's qvel zeroed: the key's pose held, not its motion continued."""
+    model.key_qvel[:] = 0.0
+    return model
+
+
+def _worst(model: mujoco.MjModel, key: int) -> float:
+    """m: the largest body-origin or site drift in 2 s from keyframe ``key``."""
+    bodies, sites = hold_drift_all(model, key, 2.0)
+    return float(max(bodies[1:].max(), sites.max()))
 
 
 @pytest.fixture(scope="module")
@@ -45,14 +57,18 @@ def _seated_frames(labels: np.ndarray) -> list[int]:
     return [t for t in range(1, len(on) - 1) if on[t - 1] and on[t] and on[t + 1]]
 
 
-def test_scene_static_key_carries_ctrl_and_holds(sit_run):
+def test_scene_static_key_carries_holding_ctrl(sit_run):
     model = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene.xml"))
     k = model.key("static").id
-    hinges = model.key_qpos[k][model.jnt_qposadr[model.actuator_trnid[:, 0]]]
-    assert np.abs(hinges).max() > 0.5                                   # a seated pose, not the rest pose
-    np.testing.assert_allclose(model.key_ctrl[k], np.clip(hinges, *model.actuator_ctrlrange.T), atol=1e-8)
+    q = model.key_qpos[k]
+    assert np.abs(q[model.jnt_qposadr[model.actuator_trnid[:, 0]]]).max() > 0.5    # a seated pose, not the rest pose
+    np.testing.assert_allclose(model.key_ctrl[k], holding_ctrl(sit_run / "scene" / "scene.xml", q)[0], atol=1e-7)
     drift = hold_drift(model, k, 2.0)
     assert drift[model.body("pelvis").id] < HOLD_TOL and drift[model.body("object").id] < HOLD_TOL
+    # every body and site holds, where the hinge angles as setpoints let the arms and head sag
+    held = _worst(_at_rest(model), k)
+    model.key_ctrl[k] = actuator_targets(model, q)
+    assert held < HOLD_TOL < _worst(model, k)
 
 
 def test_exported_keyframes_load_from_another_directory_and_hold(sit_run, tmp_path, monkeypatch):
@@ -62,15 +78,19 @@ def test_exported_keyframes_load_from_another_directory_and_hold(sit_run, tmp_pa
     T = run.motion.num_frames
     assert model.nkey == T and model.key(0).name == "frame_00000"
     np.testing.assert_allclose(model.key_qpos, run.motion.qpos, atol=1e-12)
-    np.testing.assert_allclose(model.key_ctrl, actuator_targets(model, run.motion.qpos), atol=1e-12)
     got = read_export("mjcf-keyframes", sit_run / "exports" / "keyframes.xml")
     assert got["ctrl"].shape == (T, model.nu)
+    np.testing.assert_allclose(got["ctrl"], model.key_ctrl, atol=1e-12)
     seated = _seated_frames(run.motion.contact_labels)
     assert len(seated) >= 3
-    for t in seated:
+    for t in seated:                                   # reset to the key (its qvel too) and step
         drift = hold_drift(model, t, 2.0)
         assert drift[model.body("pelvis").id] < HOLD_TOL, t
         assert drift[model.body("object").id] < HOLD_TOL, t
+    rest = _at_rest(mujoco.MjModel.from_xml_path(str(sit_run / "exports" / "keyframes.xml")))
+    worst = {t: _worst(rest, t) for t in seated}       # the key's pose held: every body and site
+    print({t: round(1000 * v, 1) for t, v in worst.items()})
+    assert max(worst.values()) < HOLD_TOL, worst
 
 
 def test_keyframes_from_a_relative_run_path(sit_run, tmp_path, monkeypatch):
@@ -90,7 +110,8 @@ def test_compose_rewrite_of_the_static_key_updates_ctrl(sit_run, tmp_path):
     q = open_run(sit_run).motion.qpos[10]                               # a standing frame
     set_static_keyframe(scene, q)
     model = mujoco.MjModel.from_xml_path(str(scene / "scene.xml"))
-    np.testing.assert_allclose(model.key_ctrl[0], actuator_targets(model, q), atol=1e-8)
+    np.testing.assert_allclose(model.key_ctrl[0], holding_ctrl(scene / "scene.xml", q)[0], atol=1e-7)
+    assert np.abs(model.key_ctrl[0] - actuator_targets(model, q)).max() > 1e-3     # not the bare hinge angles
 
 
 def test_free_joints_are_freejoint_elements(sit_run):

@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike
 from anchorhoi_sim.compose.constants import STATIC_KEY
 from anchorhoi_sim.compose.pipelines import ComposeResult
 from anchorhoi_sim.errors import InputError
-from anchorhoi_sim.model.keyframes import actuator_targets, format_vector
+from anchorhoi_sim.model.keyframes import format_vector, holding_ctrl
 
 
 def jsonable(v):
@@ -63,7 +63,7 @@ def compose_static_hoi(hoi, asset, out: str | os.PathLike[str], *, interaction: 
 
 def set_static_keyframe(scene_dir: str | os.PathLike[str], qpos: ArrayLike) -> Path:
     """Rewrite ``<key name="static" qpos=... ctrl=...>`` of an existing ``scene_dir/scene.xml`` in place
-    (``ctrl``: the actuated hinge angles, :func:`~anchorhoi_sim.model.keyframes.actuator_targets`; validated by loading the edited scene; written to a temporary file and renamed)."""
+    (``ctrl``: the servo setpoints that hold the pose, :func:`~anchorhoi_sim.model.keyframes.holding_ctrl`; validated by loading the edited scene; written to a temporary file and renamed)."""
     scene_xml = Path(scene_dir) / "scene.xml"
     if not scene_xml.is_file():
         raise InputError(scene_dir, "is not a scene directory (no scene.xml)")
@@ -81,7 +81,7 @@ def set_static_keyframe(scene_dir: str | os.PathLike[str], qpos: ArrayLike) -> P
         raise InputError(scene_xml, f"MuJoCo cannot load it: {' '.join(str(exc).split())}") from None
     if current.nq != q.size:
         raise InputError(scene_xml, f"the scene has nq = {current.nq}, the keyframe has {q.size} values")
-    key.set("ctrl", format_vector(actuator_targets(current, q)))          # the servos hold the new pose
+    key.set("ctrl", format_vector(holding_ctrl(scene_xml, q)[0]))          # the servos hold the new pose
     fd, tmp = tempfile.mkstemp(prefix=".scene.xml.partial-", suffix=".xml", dir=scene_xml.parent)
     os.close(fd)
     try:

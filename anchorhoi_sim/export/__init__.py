@@ -70,7 +70,7 @@ def export_run(run, fmt: str, out: str | Path, overwrite: bool = False, progress
         return gltf.write(run, target)
     data = export_data(run)
     if fmt == "mjcf-keyframes":
-        return mjcf.write(run, data, target)
+        return mjcf.write(run, data, target, progress=progress)
     writer = {"npz": npz.write, "csv": beyondmimic.write, "phc": phc.write,
               "intermimic": intermimic.write}[fmt]
     return writer(data, target)

@@ -6,9 +6,10 @@ actuators) flattened into one file whose ``<compiler meshdir=...>`` points at th
 time qpos qvel ctrl>`` per frame. Load it from anywhere with ``MjModel.from_xml_path`` (the relative
 path to the scene's assets must stay as exported: keep it inside the run directory, or export it where
 it should live). Keys hold qpos (MuJoCo order; quaternions w,x,y,z; metres/radians), qvel (finite
-differences), ``ctrl`` = the frame's actuated hinge angles (the position servos' setpoints, so a reset
-to a key holds the pose) and ``time`` = frame / fps seconds. Numbers are written with 17 significant
-digits (exact round trip). The scene's own ``static`` key is not repeated here.
+differences), ``ctrl`` = the position servos' setpoints that make the frame's pose a static
+equilibrium against gravity and its contacts (:func:`~anchorhoi_sim.model.keyframes.holding_ctrl`:
+a reset to a key holds the pose instead of sagging onto the servos' errors) and ``time`` = frame / fps
+seconds. Numbers are written with 17 significant digits (exact round trip). The scene's own ``static`` key is not repeated here.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.export.common import ExportData, write_file_atomic
-from anchorhoi_sim.model.keyframes import actuator_targets, format_vector
+from anchorhoi_sim.model.keyframes import format_vector, holding_ctrl
 from anchorhoi_sim.model.mjcf_xml import spec_xml
 
 SUFFIXES = (".xml",)
@@ -35,7 +36,7 @@ def _relative_dir(target: Path, start: Path) -> str:
     return Path(os.path.relpath(target, start)).as_posix()
 
 
-def keyframes_xml(data: ExportData, scene_xml: Path, model: mujoco.MjModel, out_dir: Path) -> str:
+def keyframes_xml(data: ExportData, scene_xml: Path, out_dir: Path, progress: bool = False) -> str:
     """The keyframe model text for a file written into ``out_dir`` (its asset paths are relative to it)."""
     spec = mujoco.MjSpec.from_file(str(scene_xml))
     for key in list(spec.keys):
@@ -53,8 +54,8 @@ def keyframes_xml(data: ExportData, scene_xml: Path, model: mujoco.MjModel, out_
         root.remove(old)
     root.insert(0, ET.Comment(f" anchorhoi-sim motion keyframes: the run's scene with one key per frame; "
                               f"fps={data.fps:.17g}; qpos/qvel in MuJoCo order, quaternions w,x,y,z, SI units; "
-                              "ctrl = the frame's hinge angles (position setpoints). "))
-    ctrl = actuator_targets(model, data.qpos)
+                              "ctrl = the position setpoints that hold the frame's pose (static equilibrium). "))
+    ctrl = holding_ctrl(scene_xml, data.qpos, progress=progress)
     keyframe = ET.SubElement(root, "keyframe")
     for t in range(len(data.qpos)):
         ET.SubElement(keyframe, "key", name=f"{KEY_PREFIX}{t:05d}", time=f"{t / data.fps:.17g}",
@@ -64,9 +65,9 @@ def keyframes_xml(data: ExportData, scene_xml: Path, model: mujoco.MjModel, out_
     return ET.tostring(root, encoding="unicode") + "\n"
 
 
-def write(run, data: ExportData, out: Path) -> Path:
+def write(run, data: ExportData, out: Path, progress: bool = False) -> Path:
     """Write the keyframe model of ``run`` (an :class:`~anchorhoi_sim.run_dir.Run`) to ``out``."""
-    text = keyframes_xml(data, run.scene_xml, run.model, out.parent.absolute())
+    text = keyframes_xml(data, run.scene_xml, out.parent.absolute(), progress)
     return write_file_atomic(out, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 

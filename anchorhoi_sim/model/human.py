@@ -40,6 +40,8 @@ if TYPE_CHECKING:                                   # trimesh loads in 0.5 s: on
 SELF_COLLISION_MIN_TREE_DISTANCE = 3
 #: A fitted capsule shorter than this (half length, metres) is written as a sphere.
 MIN_CAPSULE_HALF_LENGTH = 1e-3
+#: Damping ratio of each position servo about its joint's rest-pose inertia (see :func:`servo_damping`).
+SERVO_DAMPING_RATIO = 1.0
 
 
 def template_path(name: str) -> Path:
@@ -148,6 +150,32 @@ def add_collision_geom(body: mujoco.MjsBody, name: str, shape: CollisionShape, o
                          quat=mat_to_quat(shape.axes), size=shape.half_sizes)
 
 
+def rest_inertia(spec: mujoco.MjSpec) -> dict[str, float]:
+    """kg m^2: each hinge's joint-space inertia at the rest pose (the diagonal of the mass matrix: the
+    subtree's inertia about the hinge axis with the other joints held), from the bodies' explicit
+    inertials (the geoms and meshes are left out of the compile)."""
+    bare = spec.copy()
+    for geom in list(bare.geoms):
+        bare.delete(geom)
+    for mesh in list(bare.meshes):
+        bare.delete(mesh)
+    model = bare.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_fwdPosition(model, data)
+    M = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, M)
+    return {model.joint(j).name: float(M[model.jnt_dofadr[j], model.jnt_dofadr[j]]) for j in range(model.njnt)
+            if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE}
+
+
+def servo_damping(kp: float, inertia: float, joint_damping: float) -> float:
+    """N m s / rad: the servo's velocity gain ``kv``, so that with the joint's own damping the servo is
+    damped at :data:`SERVO_DAMPING_RATIO` about ``inertia`` (``2 zeta sqrt(kp I)``), and never below
+    ``0.2 sqrt(kp)``. Light distal joints (wrists, head) keep the floor; the trunk, hips and shoulders,
+    which carry a heavy subtree, would otherwise swing on their servos for seconds after a disturbance."""
+    return max(0.2 * kp ** 0.5, 2.0 * SERVO_DAMPING_RATIO * (kp * inertia) ** 0.5 - joint_damping)
+
+
 def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
                      total_mass: float | None = None, collision: str = DEFAULT_COLLISION) -> HumanBuild:
     """Build the human ``MjSpec`` from ``avatar`` (starts from the ``mjcf/human.xml`` template).
@@ -216,6 +244,7 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
     for a, b in excluded:
         spec.add_exclude(name=f"exclude_{a}__{b}", bodyname1=a, bodyname2=b)
 
+    inertia = rest_inertia(spec)
     for j, name in enumerate(avatar.joint_names):
         if avatar.parents[j] < 0:
             continue
@@ -224,7 +253,7 @@ def build_human_spec(avatar: RiggedAvatar, density: float | None = 1000.0,
             hinge = f"{name}_{axis}"
             act = spec.add_actuator(name=hinge, target=hinge, trntype=mujoco.mjtTrn.mjTRN_JOINT,
                                     default=spec.find_default("human"))
-            act.set_to_position(kp=js.kp, kv=0.1 * js.kp ** 0.5 * 2.0)
+            act.set_to_position(kp=js.kp, kv=servo_damping(js.kp, inertia[hinge], js.damping))
             act.ctrlrange = js.range_rad(axis)
             act.forcerange = [-2.0 * js.kp, 2.0 * js.kp]
 

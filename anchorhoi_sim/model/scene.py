@@ -4,7 +4,7 @@
 
     scene/
       scene.xml        includes human.xml and object.xml; floor, lights, camera, keyframe "static"
-                       (qpos, and ctrl = its hinge angles so the position servos hold it)
+                       (qpos, and ctrl = the servo setpoints that hold it: keyframes.holding_ctrl)
       human.xml        the human (kinematic tree, colliders, sites, actuators, excludes); attachable
       object.xml       the object (free body, visual mesh, convex hulls); attachable
       scene_mjx.xml    the same scene flattened for MJX / MuJoCo Warp: primitive colliders (human
@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from anchorhoi_sim.avatar.rig import RiggedAvatar
 from anchorhoi_sim.model.bodyfit import DEFAULT_COLLISION
 from anchorhoi_sim.model.human import build_human_spec, template_path
-from anchorhoi_sim.model.keyframes import actuator_targets, format_vector
+from anchorhoi_sim.model.keyframes import format_vector, holding_ctrl
 from anchorhoi_sim.model.mjcf_xml import write_spec
 from anchorhoi_sim.model.mjx_scene import write_mjx_scene
 from anchorhoi_sim.model.object import OBJECT_BODY, ObjectBuild, build_object_spec
@@ -151,9 +151,8 @@ def write_scene(avatar: RiggedAvatar, asset, out_dir: str | Path, *, camera=None
             write_spec(spec, stage / name)
         scene_xml = stage / "scene.xml"
         _write_scene_xml(scene_xml, camera_el, qpos, offscreen)
-        model = mujoco.MjModel.from_xml_path(str(scene_xml))
-        # the key's ctrl needs the compiled actuators: write the scene again with it
-        _write_scene_xml(scene_xml, camera_el, qpos, offscreen, actuator_targets(model, qpos))
+        # the key's ctrl (the servo setpoints that hold its pose) needs the compiled scene: write it again with it
+        _write_scene_xml(scene_xml, camera_el, qpos, offscreen, holding_ctrl(scene_xml, qpos)[0])
         model = mujoco.MjModel.from_xml_path(str(scene_xml))
         origins = {name: avatar.joints[j] for j, name in enumerate(avatar.joint_names)}
         write_mjx_scene(scene_xml, stage / MJX_SCENE, human, origins, list(asset.hulls))
