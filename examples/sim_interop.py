@@ -205,23 +205,30 @@ def mjx_numbers(run_dir: Path, float64: bool) -> None:
     model = mujoco.MjModel.from_xml_path(str(run_dir / "scene" / "scene_mjx.xml"))
     row("scene_mjx.xml", f"{model.npair} pairs, nconmax {model.nconmax}, njmax {model.njmax}",
         "primitive colliders only")
+    t0 = time.perf_counter()
     mx = mjx.put_model(model)
     states = start_states(run_dir, model)
+    dx0 = mjx.put_data(model, states[0][1])
+    shapes = jax.eval_shape(mjx.step, mx, dx0)            # the trace alone: what CI runs (tests/test_sim_interop.py)
+    row("MJX put_model + trace of mjx.step (s)", f"{time.perf_counter() - t0:.0f}", "no XLA compile")
+    # under jax_enable_x64 the step returns int64 contact indices where put_data gave int32: feed the
+    # compiled step what it returns
+    like = lambda d: jax.tree_util.tree_map(lambda x, s: x.astype(s.dtype), d, shapes)  # noqa: E731
     t0 = time.perf_counter()
-    step = jax.jit(mjx.step).lower(mx, mjx.put_data(model, states[0][1])).compile()
+    step = jax.jit(mjx.step).lower(mx, like(dx0)).compile()
     row("MJX jax.jit(mjx.step) compile (s)", f"{time.perf_counter() - t0:.0f}",
         f"jax {jax.__version__}, CPU, {'float64' if float64 else 'float32'}")
     for label, start in states:
-        dx = mjx.put_data(model, start)
+        dx = like(mjx.put_data(model, start))
         got = []
         t0 = time.perf_counter()
         for _ in range(STEPS):
             dx = step(mx, dx)
             got.append(np.asarray(dx.qpos))
         run_s = time.perf_counter() - t0
-        err = np.abs(np.array(got) - _c_rollout(model, start)).max()
-        row(f"MJX vs C MuJoCo from the {label}", f"{err:.1e}",
-            f"max |qpos| diff over {STEPS} steps (limit 1e-4); {run_s:.1f} s")
+        err = np.abs(np.array(got) - _c_rollout(model, start)).max(axis=1)
+        row(f"MJX vs C MuJoCo from the {label}", f"{err.max():.1e}",
+            f"max |qpos| diff over {STEPS} steps (limit 1e-4); after 10 steps {err[9]:.1e}; {run_s:.1f} s")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
     row("MJX peak RSS of this process (GB)", f"{peak:.2f}", "limit 8")
 
