@@ -72,6 +72,7 @@ def keys(run_dir: Path) -> None:
     pelvis, obj = model.body("pelvis").id, model.body("object").id
     frames = seated_frames(run.motion.contact_labels)
     row("seated keys of keyframes.xml", f"{len(frames)} of {model.nkey}", "all contact groups engaged at t-1, t, t+1")
+    qvel = model.key_qvel.copy()
     variants = (("ctrl = holding ctrl (exported)", model.key_ctrl.copy()),
                 ("ctrl = the key's hinge angles", actuator_targets(model, model.key_qpos)))
     for label, ctrl in variants:
@@ -81,21 +82,30 @@ def keys(run_dir: Path) -> None:
             drift = _hold_table(m, frames, rest)
             drift[:, 0] = 0.0
             k, i = np.unravel_index(drift.argmax(), drift.shape)
-            over = int((drift.max(axis=1) > HOLD_TOL).sum())
+            over = [frames[j] for j in np.flatnonzero(drift.max(axis=1) > HOLD_TOL)]
+            speeds = np.abs(qvel[over]).max(axis=1) if over else np.zeros(0)
+            which = ""
+            if 0 < len(over) <= 8:
+                which = f": frames {', '.join(map(str, over))} (key max |qvel| {speeds.min():.1f}-{speeds.max():.1f})"
             row(f"{label}, {'qvel 0' if rest else 'key qvel'}: pelvis / object / any body or site, max (mm)",
                 f"{1000 * drift[:, pelvis].max():.1f} / {1000 * drift[:, obj].max():.1f} / {1000 * drift[k, i]:.1f}",
-                f"worst: {_where(m, i)}, frame {frames[k]}; {over} of {len(frames)} keys over 10 mm")
+                f"worst: {_where(m, i)}, frame {frames[k]}; median {1000 * np.median(drift.max(axis=1)):.1f}; "
+                f"{len(over)} of {len(frames)} keys over 10 mm{which}")
     bare = mujoco.MjModel.from_xml_path(str(path))
     bare.key_ctrl[:] = 0.0
     zero = np.array([hold_drift(bare, t, HOLD_SECONDS)[pelvis] for t in frames[:5]])
     row("  pelvis drift with ctrl = 0 (mm)", f"{1000 * zero.max():.0f}", "first 5 seated keys: a key without ctrl")
     t0 = time.perf_counter()
     holding_ctrl(run.scene_xml, run.motion.qpos)
-    row("holding ctrl: time per key (ms)", f"{1000 * (time.perf_counter() - t0) / model.nkey:.0f}",
-        f"{model.nkey} keys; added to `export --format mjcf-keyframes`")
+    per_key = (time.perf_counter() - t0) / model.nkey
+    t0 = time.perf_counter()
+    hold_drift(model, frames[0], HOLD_SECONDS)
+    row("holding ctrl: time per key (ms)", f"{1000 * per_key:.0f}",
+        f"{model.nkey} keys, added to `export --format mjcf-keyframes`; "
+        f"{per_key / (time.perf_counter() - t0):.2f} x one key's 2 s hold run in this process")
     scene = mujoco.MjModel.from_xml_path(str(run.scene_xml))
     d, ds = hold_drift_all(scene, scene.key("static").id, HOLD_SECONDS)
-    row("scene.xml key 'static' (ctrl = hinge angles): pelvis / object / any (mm)",
+    row("scene.xml key 'static' (holding ctrl), key qvel: pelvis / object / any body or site (mm)",
         f"{1000 * d[pelvis]:.1f} / {1000 * d[obj]:.1f} / {1000 * max(d[1:].max(), ds.max()):.1f}", "")
 
 
