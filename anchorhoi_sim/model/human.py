@@ -171,7 +171,7 @@ def rest_inertia(spec: mujoco.MjSpec) -> dict[str, float]:
 def servo_damping(kp: float, inertia: float, joint_damping: float) -> float:
     """N m s / rad: the servo's velocity gain ``kv``, so that with the joint's own damping the servo is
     damped at :data:`SERVO_DAMPING_RATIO` about ``inertia`` (``2 zeta sqrt(kp I)``), and never below
-    ``0.2 sqrt(kp)``. Light distal joints (wrists, head) keep the floor; the trunk, hips and shoulders,
+    ``0.2 sqrt(kp)``. Light distal joints (wrists, feet) keep the floor; the trunk, hips and shoulders,
     which carry a heavy subtree, would otherwise swing on their servos for seconds after a disturbance."""
     return max(0.2 * kp ** 0.5, 2.0 * SERVO_DAMPING_RATIO * (kp * inertia) ** 0.5 - joint_damping)
 
