@@ -202,7 +202,9 @@ def test_mjx_scene_collides_through_primitive_pairs(sit_run):
     assert model.nconmax >= 4 * len(colliding) and model.njmax >= 4 * model.nconmax
     scene = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene.xml"))
     np.testing.assert_allclose(model.body_mass, scene.body_mass)              # colliders only changed
-    np.testing.assert_allclose(model.key("static").ctrl, scene.key("static").ctrl)
+    k = model.key("static").id                            # its ctrl holds the key on these colliders
+    np.testing.assert_allclose(model.key_ctrl[k], holding_ctrl(sit_run / "scene" / "scene_mjx.xml",
+                                                               model.key_qpos[k])[0], atol=1e-7)
     # the primitives sit inside the skin, so the seated human settles onto them, by centimetres at most
     drift = hold_drift(model, model.key("static").id, 1.0)
     assert drift[model.body("pelvis").id] < 0.03 and drift[model.body("object").id] < HOLD_TOL

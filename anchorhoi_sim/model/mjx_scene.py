@@ -14,6 +14,7 @@ only what collides:
 * no geom collides by ``contype``/``conaffinity``; the contact pairs are an explicit ``<pair>`` list:
   floor x human, floor x object, human x object, and the human's self pairs the scene does not exclude.
   Each pair has the friction, solref and solimp MuJoCo would mix from its two geoms;
+* each key's ``ctrl`` is :func:`~anchorhoi_sim.model.keyframes.holding_ctrl` on these colliders;
 * ``<size nconmax njmax>`` hold allocation hints for MuJoCo Warp (:func:`size_hints`); pass them to
   ``mujoco_warp.put_data(m, d, nconmax=m.nconmax, njmax=m.njmax)``.
 
@@ -32,6 +33,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.conventions import mat_to_quat
 from anchorhoi_sim.model.human import HumanBuild, add_collision_geom
+from anchorhoi_sim.model.keyframes import format_vector, holding_ctrl
 from anchorhoi_sim.model.mjcf_xml import spec_xml
 from anchorhoi_sim.model.object import OBJECT_BODY
 
@@ -136,4 +138,12 @@ def write_mjx_scene(scene_xml: Path, out: Path, human: HumanBuild, joint_origins
     root.extend(ET.parse(scene_xml).getroot().findall("keyframe"))
     ET.indent(root, "  ")
     out.write_text(ET.tostring(root, encoding="unicode") + "\n", encoding="utf-8")
+    # each key's ctrl holds its pose on this file's own colliders (a seated key, whose primitives lie
+    # inside the skin, drops onto them and keeps its hinge angles)
+    keys = root.findall("./keyframe/key")
+    if keys:
+        qpos = [[float(x) for x in k.get("qpos", "").split()] for k in keys]
+        for key, ctrl in zip(keys, holding_ctrl(out, qpos)):
+            key.set("ctrl", format_vector(ctrl))
+        out.write_text(ET.tostring(root, encoding="unicode") + "\n", encoding="utf-8")
     return out
