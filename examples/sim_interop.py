@@ -8,8 +8,10 @@ Prints one table:
 
 * keys: every seated frame of ``exports/keyframes.xml`` (all contact groups engaged at the frame and
   its neighbours) and the scene's ``static`` key, reset to the key (qpos, qvel, ctrl) and stepped
-  2 s in C MuJoCo: the largest pelvis, object and any-body displacement; and the same keys with
-  ``ctrl`` zeroed (what a key without ctrl does);
+  2 s in C MuJoCo: the largest pelvis, object and any body-origin or site displacement, with the
+  exported holding ctrl and with ctrl = the hinge angles, each with the key's qvel and at rest
+  (qvel 0); the same keys with ``ctrl`` zeroed (what a key without ctrl does); the holding ctrl's
+  cost per key;
 * attach: dm_control (two humans and the object, free joints on the attachment frames) and
   ``MjSpec.attach``; the largest body-position difference from ``scene.xml`` for the same static pose
   (the root pose shift), and whether 1 s of stepping stays finite;
@@ -35,10 +37,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from anchorhoi_sim.model.keyframes import hold_drift  # noqa: E402
+from anchorhoi_sim.model.keyframes import actuator_targets, hold_drift, hold_drift_all, holding_ctrl  # noqa: E402
 from anchorhoi_sim.run_dir import open_run  # noqa: E402
 
 HOLD_SECONDS = 2.0
+HOLD_TOL = 0.010
 STEPS = 100
 
 
@@ -51,27 +54,59 @@ def seated_frames(labels: np.ndarray) -> list[int]:
     return [t for t in range(1, len(on) - 1) if on[t - 1] and on[t] and on[t + 1]]
 
 
+def _hold_table(model: mujoco.MjModel, frames: list[int], rest: bool) -> np.ndarray:
+    """``(len(frames), nbody + nsite)`` m: each key's body-origin and site drift in 2 s (``rest``: qvel 0)."""
+    if rest:
+        model.key_qvel[:] = 0.0
+    return np.array([np.concatenate(hold_drift_all(model, t, HOLD_SECONDS)) for t in frames])
+
+
+def _where(model: mujoco.MjModel, i: int) -> str:
+    return model.body(i).name if i < model.nbody else f"site {model.site(i - model.nbody).name}"
+
+
 def keys(run_dir: Path) -> None:
     run = open_run(run_dir)
     path = run_dir / "exports" / "keyframes.xml"
     model = mujoco.MjModel.from_xml_path(str(path))
     pelvis, obj = model.body("pelvis").id, model.body("object").id
     frames = seated_frames(run.motion.contact_labels)
-    drift = np.array([hold_drift(model, t, HOLD_SECONDS) for t in frames])
-    worst = np.unravel_index(drift[:, 1:].argmax(), drift[:, 1:].shape)
     row("seated keys of keyframes.xml", f"{len(frames)} of {model.nkey}", "all contact groups engaged at t-1, t, t+1")
-    row("  pelvis drift in 2 s, max (mm)", f"{1000 * drift[:, pelvis].max():.1f}", "ctrl = the key's hinge angles")
-    row("  object drift in 2 s, max (mm)", f"{1000 * drift[:, obj].max():.1f}", "")
-    row("  any body, max (mm)", f"{1000 * drift[worst[0], worst[1] + 1]:.1f}",
-        f"{model.body(int(worst[1]) + 1).name}, frame {frames[worst[0]]}: the arms sag under gravity on their servos")
+    qvel = model.key_qvel.copy()
+    variants = (("ctrl = holding ctrl (exported)", model.key_ctrl.copy()),
+                ("ctrl = the key's hinge angles", actuator_targets(model, model.key_qpos)))
+    for label, ctrl in variants:
+        for rest in (False, True):
+            m = mujoco.MjModel.from_xml_path(str(path))
+            m.key_ctrl[:] = ctrl
+            drift = _hold_table(m, frames, rest)
+            drift[:, 0] = 0.0
+            k, i = np.unravel_index(drift.argmax(), drift.shape)
+            over = [frames[j] for j in np.flatnonzero(drift.max(axis=1) > HOLD_TOL)]
+            speeds = np.abs(qvel[over]).max(axis=1) if over else np.zeros(0)
+            which = ""
+            if 0 < len(over) <= 8:
+                which = f": frames {', '.join(map(str, over))} (key max |qvel| {speeds.min():.1f}-{speeds.max():.1f})"
+            row(f"{label}, {'qvel 0' if rest else 'key qvel'}: pelvis / object / any body or site, max (mm)",
+                f"{1000 * drift[:, pelvis].max():.1f} / {1000 * drift[:, obj].max():.1f} / {1000 * drift[k, i]:.1f}",
+                f"worst: {_where(m, i)}, frame {frames[k]}; median {1000 * np.median(drift.max(axis=1)):.1f}; "
+                f"{len(over)} of {len(frames)} keys over 10 mm{which}")
     bare = mujoco.MjModel.from_xml_path(str(path))
     bare.key_ctrl[:] = 0.0
     zero = np.array([hold_drift(bare, t, HOLD_SECONDS)[pelvis] for t in frames[:5]])
     row("  pelvis drift with ctrl = 0 (mm)", f"{1000 * zero.max():.0f}", "first 5 seated keys: a key without ctrl")
+    t0 = time.perf_counter()
+    holding_ctrl(run.scene_xml, run.motion.qpos)
+    per_key = (time.perf_counter() - t0) / model.nkey
+    t0 = time.perf_counter()
+    hold_drift(model, frames[0], HOLD_SECONDS)
+    row("holding ctrl: time per key (ms)", f"{1000 * per_key:.0f}",
+        f"{model.nkey} keys, added to `export --format mjcf-keyframes`; "
+        f"{per_key / (time.perf_counter() - t0):.2f} x one key's 2 s hold run in this process")
     scene = mujoco.MjModel.from_xml_path(str(run.scene_xml))
-    d = hold_drift(scene, scene.key("static").id, HOLD_SECONDS)
-    row("scene.xml key 'static': pelvis / object / any (mm)",
-        f"{1000 * d[pelvis]:.1f} / {1000 * d[obj]:.1f} / {1000 * d[1:].max():.1f}", "")
+    d, ds = hold_drift_all(scene, scene.key("static").id, HOLD_SECONDS)
+    row("scene.xml key 'static' (holding ctrl), key qvel: pelvis / object / any body or site (mm)",
+        f"{1000 * d[pelvis]:.1f} / {1000 * d[obj]:.1f} / {1000 * max(d[1:].max(), ds.max()):.1f}", "")
 
 
 def _scene_static(scene_dir: Path) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -142,8 +177,6 @@ def attach(run_dir: Path) -> None:
 def start_states(run_dir: Path, model: mujoco.MjModel) -> list[tuple[str, mujoco.MjData]]:
     """The comparison's start states: a standing frame of the motion (both feet down, no seat contact;
     qvel 0, ctrl = its hinge angles) and the scene's seated ``static`` key."""
-    from anchorhoi_sim.model.keyframes import actuator_targets
-
     run = open_run(run_dir)
     off = ~run.motion.contact_labels.any(axis=1)
     standing = [t for t in range(1, len(off) - 1) if off[t - 1] and off[t] and off[t + 1]]
@@ -182,23 +215,30 @@ def mjx_numbers(run_dir: Path, float64: bool) -> None:
     model = mujoco.MjModel.from_xml_path(str(run_dir / "scene" / "scene_mjx.xml"))
     row("scene_mjx.xml", f"{model.npair} pairs, nconmax {model.nconmax}, njmax {model.njmax}",
         "primitive colliders only")
+    t0 = time.perf_counter()
     mx = mjx.put_model(model)
     states = start_states(run_dir, model)
+    dx0 = mjx.put_data(model, states[0][1])
+    shapes = jax.eval_shape(mjx.step, mx, dx0)            # the trace alone: what CI runs (tests/test_sim_interop.py)
+    row("MJX put_model + trace of mjx.step (s)", f"{time.perf_counter() - t0:.0f}", "no XLA compile")
+    # under jax_enable_x64 the step returns int64 contact indices where put_data gave int32: feed the
+    # compiled step what it returns
+    like = lambda d: jax.tree_util.tree_map(lambda x, s: x.astype(s.dtype), d, shapes)  # noqa: E731
     t0 = time.perf_counter()
-    step = jax.jit(mjx.step).lower(mx, mjx.put_data(model, states[0][1])).compile()
+    step = jax.jit(mjx.step).lower(mx, like(dx0)).compile()
     row("MJX jax.jit(mjx.step) compile (s)", f"{time.perf_counter() - t0:.0f}",
         f"jax {jax.__version__}, CPU, {'float64' if float64 else 'float32'}")
     for label, start in states:
-        dx = mjx.put_data(model, start)
+        dx = like(mjx.put_data(model, start))
         got = []
         t0 = time.perf_counter()
         for _ in range(STEPS):
             dx = step(mx, dx)
             got.append(np.asarray(dx.qpos))
         run_s = time.perf_counter() - t0
-        err = np.abs(np.array(got) - _c_rollout(model, start)).max()
-        row(f"MJX vs C MuJoCo from the {label}", f"{err:.1e}",
-            f"max |qpos| diff over {STEPS} steps (limit 1e-4); {run_s:.1f} s")
+        err = np.abs(np.array(got) - _c_rollout(model, start)).max(axis=1)
+        row(f"MJX vs C MuJoCo from the {label}", f"{err.max():.1e}",
+            f"max |qpos| diff over {STEPS} steps (limit 1e-4); after 10 steps {err[9]:.1e}; {run_s:.1f} s")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
     row("MJX peak RSS of this process (GB)", f"{peak:.2f}", "limit 8")
 
