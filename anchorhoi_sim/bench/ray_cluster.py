@@ -68,7 +68,9 @@ def local_cluster(cpus: tuple[int, ...] = (1, 1), timeout: float = 240.0) -> Ite
     """A Ray cluster of ``len(cpus)`` nodes on loopback (node i with ``cpus[i]`` CPUs); yields
     ``"127.0.0.1:PORT"``. Raises ``RuntimeError`` when the nodes are not all up within ``timeout`` s."""
     tmp = tempfile.mkdtemp(prefix="ahs_ray_")             # short: Ray's socket paths must stay < 108 bytes
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OMP_NUM_THREADS": "1"}
+    # a raylet on a busy machine can take longer than Ray's default wait to register
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OMP_NUM_THREADS": "1",
+           "RAY_raylet_start_wait_time_s": os.environ.get("RAY_raylet_start_wait_time_s", "120")}
     port = free_port()
     address = f"127.0.0.1:{port}"
     common = ["--block", "--node-ip-address", "127.0.0.1", "--disable-usage-stats"]
