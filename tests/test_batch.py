@@ -209,6 +209,21 @@ def test_backend_choice_without_ray(monkeypatch, capsys, tmp_path, hostile_kit):
     assert not (tmp_path / "out").exists()
 
 
+def test_ray_that_does_not_start_is_one_line_and_leaves_no_output(monkeypatch, capsys, tmp_path, hostile_kit):
+    ray = pytest.importorskip("ray")
+
+    def fail(*args, **kwargs):
+        raise Exception("The current node timed out during startup.\nmore detail")
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", fail)
+    m = write_manifest(tmp_path / "m", hostile_kit, broken=False)
+    assert cli.main(["batch", str(m), "--out", str(tmp_path / "out"), "--backend", "ray"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "could not start Ray (The current node timed out during startup.)" in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
 # --------------------------------------------------------------------------- Ray
 
 @pytest.mark.slow

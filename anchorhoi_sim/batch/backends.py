@@ -120,10 +120,17 @@ def run_ray(clips: list[Clip], out: Path, jobs: int, address: str | None) -> Ite
     if not ray.is_initialized():
         kwargs = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING,
                       configure_logging=True)
-        if address:
-            ray.init(address=address, **kwargs)
-        else:
-            ray.init(num_cpus=jobs, **kwargs)
+        try:
+            if address:
+                ray.init(address=address, **kwargs)
+            else:
+                ray.init(num_cpus=jobs, **kwargs)
+        except Exception as err:          # Ray raises bare Exceptions for a node that does not come up
+            from anchorhoi_sim.errors import InputError
+
+            reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
+            raise InputError(f"--address {address}" if address else "ray",
+                             f"could not start Ray ({reason}); --backend process runs the clips without it") from None
         started = True
     try:
         task = ray.remote(run_clip).options(num_cpus=1, max_retries=0, runtime_env={"env_vars": dict(TASK_ENV)})

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import shutil
 import sys
 
 DESCRIPTION = """\
@@ -40,10 +42,12 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     from anchorhoi_sim.batch.manifest import read_manifest
     from anchorhoi_sim.batch.runner import prepare_out, run_batch
     from anchorhoi_sim.batch.summary import format_summary, totals_line, write_summary
+    from anchorhoi_sim.outputs import MANIFEST_NAME
 
     clips = read_manifest(args.manifest)
     backend = resolve_backend(args.backend, args.address)
     jobs = args.jobs or usable_cpus()
+    fresh = not os.path.lexists(args.out)
     out = prepare_out(args.out)
     unit = ("Ray worker" if backend == "ray" else "worker process") + ("" if jobs == 1 else "s" if backend == "ray" else "es")
     where = f"the Ray cluster at {args.address}" if args.address else f"{jobs} local {unit}"
@@ -51,6 +55,10 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     try:
         rows, wall = run_batch(clips, out, backend=backend, jobs=jobs, address=args.address,
                                echo=lambda line: print(line, flush=True))
+    except InputError:
+        if fresh and {p.name for p in out.iterdir()} <= {MANIFEST_NAME}:
+            shutil.rmtree(out)            # nothing ran (e.g. Ray did not start): leave no output behind
+        raise
     except KeyboardInterrupt:
         print(f"anchorhoi-sim: interrupted; the finished clips in {out} are kept, the others left nothing: "
               "rerun the same command to finish", file=sys.stderr)
