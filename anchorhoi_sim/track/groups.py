@@ -13,3 +13,14 @@ GRASP_BODIES = frozenset({"left_wrist", "right_wrist", "left_elbow", "right_elbo
 def grasp_mask(groups: tuple[str, ...]) -> NDArray[np.bool_]:
     """``(C,)`` whether each contact group can move the object."""
     return np.array([g in GRASP_BODIES for g in groups], dtype=bool)
+
+
+def grasping_groups(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.int_]:
+    """``(T,)`` how many grasping contact groups are engaged on each frame."""
+    mask = grasp_mask(groups)
+    return labels[:, mask].astype(int).sum(axis=1) if labels.size and mask.any() else np.zeros(len(labels), int)
+
+
+def object_held(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.bool_]:
+    """``(T,)`` frames where a grasping contact group is engaged (the object may move)."""
+    return grasping_groups(labels, groups) > 0

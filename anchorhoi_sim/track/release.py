@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.track.groups import grasp_mask
+from anchorhoi_sim.track.groups import grasp_mask, object_held
 from anchorhoi_sim.track.problem import TrackProblem
 
 #: rounds of moving releases later (each rebuilds the start and measures it again).
@@ -105,7 +105,7 @@ def hold_through_body(problem: TrackProblem, labels: NDArray[np.uint8],
     arms = {c: arm_bodies(problem.model, g) for c, g in enumerate(groups) if grasp[c]}
     added = 0
     for _ in range(MAX_ROUNDS):
-        held = (labels[:, grasp] > 0).any(axis=1)
+        held = object_held(labels, groups)
         changed = False
         for a, b in released_spans(held):
             holders = [c for c in np.flatnonzero(grasp & (labels[a - 1] > 0)) if arms[c]]

@@ -33,6 +33,7 @@ from anchorhoi_sim.track.level import level_frames
 from anchorhoi_sim.track.mask_path import (MaskPath, mask_object_path, object_path_call, observed_in_motion,
                                            with_observed_object)
 from anchorhoi_sim.track.problem import ContactPair, TrackProblem, make_layout
+from anchorhoi_sim.track.groups import grasping_groups, object_held
 from anchorhoi_sim.track.release import hold_through_body
 from anchorhoi_sim.track.settings import TrackSettings, load_settings, parse_weights
 from anchorhoi_sim.track.tangent import root_linear_dofs
@@ -205,17 +206,6 @@ class TrackResult:
 def _pair_weights(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[np.float64]:
     col = {g: i for i, g in enumerate(problem.contact_groups)}
     return np.stack([labels[:, col[c.body]] for c in problem.contacts], axis=1).astype(float)
-
-
-def grasping_groups(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.int_]:
-    """``(T,)`` how many grasping contact groups are engaged on each frame."""
-    mask = grasp_mask(groups)
-    return labels[:, mask].astype(int).sum(axis=1) if labels.size and mask.any() else np.zeros(len(labels), int)
-
-
-def object_held(labels: NDArray[np.uint8], groups: tuple[str, ...]) -> NDArray[np.bool_]:
-    """``(T,)`` frames where a grasping contact group is engaged (the object may move)."""
-    return grasping_groups(labels, groups) > 0
 
 
 def object_support(labels: NDArray[np.uint8], groups: tuple[str, ...], object_on_floor: bool) -> NDArray[np.float64]:
