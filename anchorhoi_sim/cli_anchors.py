@@ -238,7 +238,7 @@ def cmd_compose(args: argparse.Namespace) -> int:
 
         result = close_contact_gaps(result, asset, regions_for(args.interaction))
     info = C.write_composed_scene(result, asset, args.out, camera=camera, density=args.density,
-                                  total_mass=args.human_mass, overwrite=args.overwrite)
+                                  total_mass=args.human_mass, overwrite=args.overwrite, collision=args.collision)
     pen = result.metrics["penetration_mm"]
     raised = (f"; raised {result.metrics['raised_mm']:.1f} mm out of the floor (its feet dipped into it)"
               if "raised_mm" in result.metrics else "")

@@ -435,6 +435,16 @@ def test_cli_compose_static_hoi(truth, tmp_path, capsys):
     manifest = json.loads((out / "anchorhoi_sim.json").read_text())
     assert manifest["compose"]["mode"] == "joints3d" and manifest["avatar"]["bone_lengths"]
     assert manifest["avatar"]["bone_offsets"]["left_hip"]
+    # --collision reaches the written scene: the default is hulls (meshes), 'primitive' gives no human mesh
+    prim = tmp_path / "scene_primitive"
+    assert _cli([*args[:-1], str(prim), "--collision", "primitive"]) == 0
+    capsys.readouterr()
+    def human_mesh_geoms(scene):
+        mm = mujoco.MjModel.from_xml_path(str(scene / "scene.xml"))
+        root = mm.body("pelvis").id
+        return sum(1 for g in range(mm.ngeom) if mm.body_rootid[mm.geom_bodyid[g]] == mm.body_rootid[root]
+                   and mm.geom_contype[g] | mm.geom_conaffinity[g] and mm.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH)
+    assert human_mesh_geoms(out) > 10 and human_mesh_geoms(prim) == 0
     # The contacts command rebuilds the same avatar from the manifest (bone lengths) without options.
     assert _cli(["contacts", "--scene", str(out), "--interaction", "hold",
                               "--out", str(tmp_path / "c.json")]) == 0

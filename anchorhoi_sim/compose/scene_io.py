@@ -32,17 +32,18 @@ def jsonable(v):
 
 def write_composed_scene(result: ComposeResult, asset, out: str | os.PathLike[str], *, camera=None,
                          density: float | None = 1000.0, total_mass: float | None = None,
-                         overwrite: bool = False, provenance: dict | None = None):
+                         overwrite: bool = False, provenance: dict | None = None, collision: str | None = None):
     """Write a new scene directory whose ``static`` keyframe is the composed frame 0 (complete or
-    absent). The manifest records the fit metrics (and, in ``avatar``, a mannequin's bone lengths and
+    absent); ``collision`` is the human's collision shapes (``write_scene``'s, default its default). The manifest records the fit metrics (and, in ``avatar``, a mannequin's bone lengths and
     offsets, so later commands can rebuild the same avatar)."""
     from anchorhoi_sim.model.scene import write_scene
 
     prov = {"compose": jsonable(result.metrics)}
     if provenance:
         prov.update(provenance)
+    kinds = {} if collision is None else {"collision": collision}
     return write_scene(result.avatar, asset, out, camera=camera, density=density, total_mass=total_mass,
-                       object_pose=result.object_pose, human_qpos=result.human_qpos, overwrite=overwrite,
+                       **kinds, object_pose=result.object_pose, human_qpos=result.human_qpos, overwrite=overwrite,
                        provenance=prov)
 
 
