@@ -22,10 +22,31 @@ def real_dir() -> Path:
     return SHARED_REAL
 
 
+@pytest.fixture(scope="session", autouse=True)
+def cache_home(tmp_path_factory) -> Path:
+    """``XDG_CACHE_HOME`` for the whole session, set before any test runs: every command a test runs
+    (in this process, in a worker or in a subprocess) shares one object cache, and the user's
+    ``~/.cache`` is never touched."""
+    home = tmp_path_factory.mktemp("cache_home")
+    saved = os.environ.get("XDG_CACHE_HOME")
+    os.environ["XDG_CACHE_HOME"] = str(home)
+    yield home
+    if saved is None:
+        os.environ.pop("XDG_CACHE_HOME", None)
+    else:
+        os.environ["XDG_CACHE_HOME"] = saved
+
+
 @pytest.fixture(scope="session")
-def hull_cache(tmp_path_factory) -> Path:
-    """One convex-decomposition cache for the whole session (keeps the user's ~/.cache untouched)."""
-    return tmp_path_factory.mktemp("hull_cache")
+def hull_cache(cache_home) -> Path:
+    """The session's convex-decomposition cache: the directory the commands use under
+    :func:`cache_home` (``anchorhoi_sim.objects.cache.default_cache_dir``), so a mesh decomposed by a
+    test calling ``load_object(cache_dir=hull_cache)`` is a cache hit for a command, and back."""
+    from anchorhoi_sim.objects.cache import default_cache_dir
+
+    path = default_cache_dir()
+    path.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 @pytest.fixture(scope="session")

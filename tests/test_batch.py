@@ -58,7 +58,6 @@ def batch_run(tmp_path_factory, hostile_kit, hull_cache):
     manifest = write_manifest(root / "data", hostile_kit)
     (root / "cwd").mkdir()
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("XDG_CACHE_HOME", str(hull_cache))
         mp.chdir(root / "cwd")
         import contextlib
         import io
@@ -112,7 +111,6 @@ def test_resume_skips_finished_clips_and_redoes_a_partial_one(batch_run, tmp_pat
     gone.wait()
     stale = out / f".hold_b.partial-{gone.pid}-0badc0de"
     shutil.copytree(out0 / "hold_b" / "scene", stale / "scene")
-    monkeypatch.setenv("XDG_CACHE_HOME", str(hull_cache))
     code = cli.main(["batch", str(manifest), "--out", str(out), "--backend", "process", "--jobs", "1"])
     assert code == 1
     rows = summary(out)
@@ -232,7 +230,6 @@ def test_two_node_ray_cluster_gives_the_local_runs_outputs(batch_run, tmp_path, 
     from anchorhoi_sim.bench.ray_cluster import local_cluster
 
     manifest, local, _, _ = batch_run
-    monkeypatch.setenv("XDG_CACHE_HOME", str(hull_cache))
     out = tmp_path / "cluster"
     with local_cluster((1, 1)) as address:
         code = cli.main(["batch", str(manifest), "--out", str(out), "--address", address])

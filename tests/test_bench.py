@@ -67,14 +67,14 @@ def test_real_capture_inputs_present(real_dir):
 
 
 @pytest.mark.slow
-def test_real_capture_is_tracked_and_the_box_follows_the_hand(real_dir, tmp_path, hull_cache):
+def test_real_capture_is_tracked_and_the_box_follows_the_hand(real_dir, tmp_path, cache_home):
     """The real capture through the user's commands, without masks: the person walks up to the box, so
     the right hand's pairs come from the frame it reaches the box (not the static HOI); root-aligned
     MPJPE <= 60 mm, and the box, which is never observed, follows the hand that drags it about 1.2 m
     (left where it stood it would be 784 mm off on average); the hand's labels match the capture's."""
     from anchorhoi_sim.bench.real import bench_real
 
-    row = bench_real(real_dir, workdir=tmp_path, cache_dir=hull_cache, progress=False)
+    row = bench_real(real_dir, workdir=tmp_path, cache_dir=cache_home, progress=False)
     assert row["status"] == "ok" and row["notes"].startswith("right_wrist")
     assert row["mpjpe"] <= 60.0
     assert row["obj_pos"] <= 100.0

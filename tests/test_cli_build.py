@@ -17,11 +17,6 @@ from anchorhoi_sim.demo import bundled_object
 from anchorhoi_sim.outputs import MANIFEST_NAME
 
 
-@pytest.fixture(autouse=True)
-def _isolated_cache(monkeypatch, hull_cache):
-    monkeypatch.setenv("XDG_CACHE_HOME", str(hull_cache))
-
-
 def _build(tmp_path, *extra: str) -> int:
     return main(["build", "--object", str(bundled_object("box")), *extra])
 

@@ -125,7 +125,6 @@ def test_smplx_scene_has_smplx_tree(tmp_path, hull_cache, monkeypatch):
     from anchorhoi_sim.cli import main
     from anchorhoi_sim.conventions import yup_to_zup
 
-    monkeypatch.setenv("XDG_CACHE_HOME", str(hull_cache))
     path = write_npz(tmp_path / "SMPLX_NEUTRAL.npz", synth_model(S=10))
     betas = "0.8,-0.5,0.2"
     out = tmp_path / "scene"
