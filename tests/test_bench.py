@@ -187,13 +187,12 @@ def test_bench_scenario_takes_the_noise_draw_and_leaves_no_scratch_behind(tmp_pa
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     kw = dict(baselines=False, repeat=1, progress=False, cache_dir=hull_cache)
-    a, _ = bench_scenario("push", 12, **kw)
-    b, _ = bench_scenario("push", 12, noise_seed=1, **kw)
-    assert list(tmp_path.iterdir()) == []                 # the scratch directories are gone
-    assert a["mpjpe"] != b["mpjpe"] and np.isfinite([a["mpjpe"], b["mpjpe"]]).all()
     kept = tmp_path / "kept"
-    bench_scenario("push", 12, workdir=kept, **kw)
+    a, _ = bench_scenario("push", 12, workdir=kept, **kw)
     assert (kept / "run" / "motion.npz").is_file()        # a directory the caller names is kept
+    b, _ = bench_scenario("push", 12, noise_seed=1, **kw)
+    assert list(tmp_path.iterdir()) == [kept]             # the scratch directory is gone
+    assert a["mpjpe"] != b["mpjpe"] and np.isfinite([a["mpjpe"], b["mpjpe"]]).all()
 
 
 @pytest.mark.slow
