@@ -8,6 +8,7 @@ the mannequin scene in a fresh worker process), the manifest tests are not.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -224,6 +225,18 @@ def test_ray_that_does_not_start_is_one_line_and_leaves_no_output(monkeypatch, c
 
 # --------------------------------------------------------------------------- Ray
 
+def cluster_processes() -> list[str]:
+    """Pids of the processes naming a local cluster's session directory (raylets, GCS, workers, agents)."""
+    from anchorhoi_sim.bench.ray_cluster import SESSION_PREFIX
+
+    found = []
+    for proc in Path("/proc").iterdir():
+        with contextlib.suppress(OSError):
+            if proc.name.isdigit() and SESSION_PREFIX.encode() in (proc / "cmdline").read_bytes():
+                found.append(proc.name)
+    return found
+
+
 @pytest.mark.slow
 def test_two_node_ray_cluster_gives_the_local_runs_outputs(batch_run, tmp_path, hull_cache, monkeypatch):
     pytest.importorskip("ray")
@@ -232,8 +245,10 @@ def test_two_node_ray_cluster_gives_the_local_runs_outputs(batch_run, tmp_path, 
     manifest, local, _, _ = batch_run
     out = tmp_path / "cluster"
     with local_cluster((1, 1)) as address:
+        up = cluster_processes()
         code = cli.main(["batch", str(manifest), "--out", str(out), "--address", address])
     assert code == 1
+    assert len(up) >= 4 and cluster_processes() == []     # nothing of the cluster outlives it
     rows = summary(out)
     assert [rows[n]["status"] for n in ("lift_a", "hold_b", "broken_mesh")] == ["done", "done", "error"]
     assert rows["lift_a"]["node"] != rows["hold_b"]["node"]           # one clip on each node

@@ -4,8 +4,8 @@
 for each further node (each with its own ``--num-cpus``), every one in a session of its own, waits
 until all nodes are alive, yields the head's address for ``anchorhoi-sim batch --address`` and, on
 the way out, stops exactly the processes it started: SIGTERM to each node's process group (``ray
-start --block`` shuts its raylet, workers and services down), SIGKILL to what is left after a grace
-period. Nodes bind to 127.0.0.1 (``--node-ip-address``); ports are picked free, the session files go
+start --block`` begins shutting its raylet, workers and services down), SIGKILL to each group after
+:data:`STOP_GRACE`. Nodes bind to 127.0.0.1 (``--node-ip-address``); ports are picked free, the session files go
 to a temporary directory of their own, removed afterwards.
 """
 
@@ -46,7 +46,16 @@ def alive_nodes(address: str, env: dict) -> int:
     return sum(line.strip().split(" ", 1)[-1].startswith("node_") for line in active.splitlines())
 
 
-def _stop(procs: list[subprocess.Popen], grace: float = 20.0) -> None:
+#: s: how long the nodes get to exit on SIGTERM before their process groups are killed. A ``ray start
+#: --block`` node takes about 30 s to exit on SIGTERM here; killing its group (raylet, GCS, workers,
+#: agents: the node runs in a session of its own) leaves nothing behind, and the batch's outputs are
+#: written by the driver, not by the nodes.
+STOP_GRACE = 3.0
+#: Prefix of the temporary directory holding a cluster's session files (every node's processes name it).
+SESSION_PREFIX = "ahs_ray_"
+
+
+def _stop(procs: list[subprocess.Popen], grace: float = STOP_GRACE) -> None:
     for p in reversed(procs):
         with contextlib.suppress(ProcessLookupError):
             os.killpg(p.pid, signal.SIGTERM)
@@ -67,7 +76,7 @@ def _stop(procs: list[subprocess.Popen], grace: float = 20.0) -> None:
 def local_cluster(cpus: tuple[int, ...] = (1, 1), timeout: float = 240.0) -> Iterator[str]:
     """A Ray cluster of ``len(cpus)`` nodes on loopback (node i with ``cpus[i]`` CPUs); yields
     ``"127.0.0.1:PORT"``. Raises ``RuntimeError`` when the nodes are not all up within ``timeout`` s."""
-    tmp = tempfile.mkdtemp(prefix="ahs_ray_")             # short: Ray's socket paths must stay < 108 bytes
+    tmp = tempfile.mkdtemp(prefix=SESSION_PREFIX)         # short: Ray's socket paths must stay < 108 bytes
     # a raylet on a busy machine can take longer than Ray's default wait to register
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OMP_NUM_THREADS": "1",
            "RAY_raylet_start_wait_time_s": os.environ.get("RAY_raylet_start_wait_time_s", "120")}
