@@ -52,7 +52,7 @@ def qpos(run: Path) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def batch_run(tmp_path_factory, hostile_kit, hull_cache):
+def batch_run(tmp_path_factory, hostile_kit):
     """``(manifest, out, exit status, stdout)`` of a process-pool batch (2 workers) over two good clips and a
     broken mesh, run from another directory with a relative manifest path and --out."""
     root = tmp_path_factory.mktemp("batch")
@@ -60,7 +60,6 @@ def batch_run(tmp_path_factory, hostile_kit, hull_cache):
     (root / "cwd").mkdir()
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(root / "cwd")
-        import contextlib
         import io
 
         buf = io.StringIO()
@@ -101,7 +100,7 @@ def test_a_batch_clip_is_the_run_directory_check_and_export_open(batch_run, tmp_
 
 
 @pytest.mark.slow
-def test_resume_skips_finished_clips_and_redoes_a_partial_one(batch_run, tmp_path, hull_cache, monkeypatch):
+def test_resume_skips_finished_clips_and_redoes_a_partial_one(batch_run, tmp_path):
     manifest, out0, _, _ = batch_run
     out = tmp_path / "out"
     shutil.copytree(out0, out, symlinks=True)
@@ -238,7 +237,7 @@ def cluster_processes() -> list[str]:
 
 
 @pytest.mark.slow
-def test_two_node_ray_cluster_gives_the_local_runs_outputs(batch_run, tmp_path, hull_cache, monkeypatch):
+def test_two_node_ray_cluster_gives_the_local_runs_outputs(batch_run, tmp_path):
     pytest.importorskip("ray")
     from anchorhoi_sim.bench.ray_cluster import local_cluster
 

@@ -18,7 +18,7 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def demo_run(tmp_path_factory, hull_cache):
+def demo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo") / "run"
     code = run_demo(out)                        # the default: 150 frames, as a user runs it
     return out, code

@@ -117,7 +117,7 @@ def test_total_mass_option(tmp_path, hull_cache):
     assert info.human_mass == pytest.approx(80.0, rel=1e-6)
 
 
-def test_smplx_scene_has_smplx_tree(tmp_path, hull_cache, monkeypatch):
+def test_smplx_scene_has_smplx_tree(tmp_path):
     """A scene from a (synthesised, official-layout) SMPL-X file: the tree, joints and physics."""
     from smplx_synth import synth_model, write_npz
 

@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike
 from anchorhoi_sim.compose.constants import STATIC_KEY
 from anchorhoi_sim.compose.pipelines import ComposeResult
 from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.model.bodyfit import DEFAULT_COLLISION
 from anchorhoi_sim.model.keyframes import format_vector, holding_ctrl
 
 
@@ -32,18 +33,19 @@ def jsonable(v):
 
 def write_composed_scene(result: ComposeResult, asset, out: str | os.PathLike[str], *, camera=None,
                          density: float | None = 1000.0, total_mass: float | None = None,
-                         overwrite: bool = False, provenance: dict | None = None, collision: str | None = None):
+                         overwrite: bool = False, provenance: dict | None = None,
+                         collision: str = DEFAULT_COLLISION):
     """Write a new scene directory whose ``static`` keyframe is the composed frame 0 (complete or
-    absent); ``collision`` is the human's collision shapes (``write_scene``'s, default its default). The manifest records the fit metrics (and, in ``avatar``, a mannequin's bone lengths and
-    offsets, so later commands can rebuild the same avatar)."""
+    absent), with the human's ``collision`` shapes (``write_scene``'s). The manifest records the fit
+    metrics (and, in ``avatar``, a mannequin's bone lengths and offsets, so later commands can rebuild
+    the same avatar)."""
     from anchorhoi_sim.model.scene import write_scene
 
     prov = {"compose": jsonable(result.metrics)}
     if provenance:
         prov.update(provenance)
-    kinds = {} if collision is None else {"collision": collision}
     return write_scene(result.avatar, asset, out, camera=camera, density=density, total_mass=total_mass,
-                       **kinds, object_pose=result.object_pose, human_qpos=result.human_qpos, overwrite=overwrite,
+                       collision=collision, object_pose=result.object_pose, human_qpos=result.human_qpos, overwrite=overwrite,
                        provenance=prov)
 
 

@@ -27,13 +27,13 @@ from anchorhoi_sim.model.object import OBJECT_BODY
 from anchorhoi_sim.track.balance import balance_frames
 from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_with_heading
 from anchorhoi_sim.track.feet import stance_weights, still_in_image
+from anchorhoi_sim.track.groups import grasp_mask, grasping_groups, object_held
 from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, engage_weights, estimate_contact_labels, far_contacts,
-                                        grasp_mask, object_clearance, object_rest_frames)
+                                        object_clearance, object_rest_frames)
 from anchorhoi_sim.track.level import level_frames
 from anchorhoi_sim.track.mask_path import (MaskPath, mask_object_path, object_path_call, observed_in_motion,
                                            with_observed_object)
 from anchorhoi_sim.track.problem import ContactPair, TrackProblem, make_layout
-from anchorhoi_sim.track.groups import grasping_groups, object_held
 from anchorhoi_sim.track.release import hold_through_body
 from anchorhoi_sim.track.settings import TrackSettings, load_settings, parse_weights
 from anchorhoi_sim.track.tangent import root_linear_dofs
