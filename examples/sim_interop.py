@@ -17,8 +17,8 @@ Prints one table:
   (the root pose shift), and whether 1 s of stepping stays finite;
 * MJX (needs the ``gpu-sim`` extra): ``jax.jit(mjx.step)`` compile time, the process's peak RSS and
   the largest qpos difference from C MuJoCo over 100 steps, from a standing frame and from the
-  seated static key (where the human drops onto the primitives and MJX's capsule-box contacts differ
-  from C's);
+  seated static key (where the human drops onto the seat: against the object the scene's capsules
+  collide through sphere chains, since MJX's capsule-box collider differs from C's);
 * MuJoCo Warp (``gpu-sim``, CPU device): 100 steps with the scene's ``<size>`` hints and with
   MuJoCo Warp's default sizes: overflow flags, peak contacts / constraint rows, qpos difference.
 """
@@ -214,7 +214,7 @@ def mjx_numbers(run_dir: Path, float64: bool) -> None:
         jax.config.update("jax_enable_x64", True)
     model = mujoco.MjModel.from_xml_path(str(run_dir / "scene" / "scene_mjx.xml"))
     row("scene_mjx.xml", f"{model.npair} pairs, nconmax {model.nconmax}, njmax {model.njmax}",
-        "primitive colliders only")
+        "primitive colliders only (sphere chains against the object)")
     t0 = time.perf_counter()
     mx = mjx.put_model(model)
     states = start_states(run_dir, model)

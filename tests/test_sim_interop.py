@@ -3,9 +3,10 @@
 The run is the scripted ``sit`` scenario's ground truth (20 frames: seated, standing, seated again)
 saved as a run directory; scripting it solves the ground truth by IK, so the module is in the slow
 lane (about 30 s). The MJX / MuJoCo Warp tests need the ``gpu-sim`` extra (in the ``test`` extra;
-skipped without it). They check that both simulators take the exported scene; the ``jax.jit(mjx.step)``
-compile and MuJoCo Warp's first-run kernel compile take minutes on a CPU, so the 100-step parity with
-C MuJoCo is measured by ``examples/sim_interop.py``, not here.
+skipped without it). They check that both simulators take the exported scene, and that MJX under
+``jax.jit`` follows C MuJoCo over 100 steps from the seated key (its XLA compile takes about 30 s on a
+CPU). MuJoCo Warp's first-run kernel compile takes minutes on a CPU, so its 100-step run is measured by
+``examples/sim_interop.py``, not here.
 """
 
 from __future__ import annotations
@@ -195,11 +196,19 @@ def test_mjx_scene_collides_through_primitive_pairs(sit_run):
     primitive = {mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE,
                  mujoco.mjtGeom.mjGEOM_BOX}
     assert all(mujoco.mjtGeom(int(model.geom_type[g])) in primitive for g in colliding)
-    n_human = sum(1 for g in colliding if model.geom(g).name.endswith("_col"))
-    n_object = len(colliding) - n_human - 1
-    assert n_human == 22 and 1 <= n_object <= 16
-    assert model.npair <= n_human + n_object + n_human * n_object + n_human * (n_human - 1) // 2
-    assert model.nconmax >= 4 * len(colliding) and model.njmax >= 4 * model.nconmax
+    names = [model.geom(g).name for g in colliding]
+    n_human = sum(1 for n in names if n.endswith("_col"))
+    n_chain = sum(1 for n in names if "_ball_" in n)
+    n_object = sum(1 for n in names if n.startswith("object_box_"))
+    assert n_human == 22 and 1 <= n_object <= 16 and n_human + n_chain + n_object + 1 == len(colliding)
+    assert model.npair <= n_human + n_object + (n_human + n_chain) * n_object + n_human * (n_human - 1) // 2
+    assert model.nconmax >= 4 * (n_human + n_object + 1) + n_chain and model.njmax >= 4 * model.nconmax
+    # against the object a capsule collides through its sphere chain (MJX's capsule-box differs from C's)
+    capsule, box = int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_BOX)
+    obj = model.body("object").id
+    for g1, g2 in zip(model.pair_geom1, model.pair_geom2):
+        types = {int(model.geom_type[g1]), int(model.geom_type[g2])}
+        assert not (types == {capsule, box} and obj in (model.geom_bodyid[g1], model.geom_bodyid[g2]))
     scene = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene.xml"))
     np.testing.assert_allclose(model.body_mass, scene.body_mass)              # colliders only changed
     k = model.key("static").id                            # its ctrl holds the key on these colliders
@@ -229,6 +238,26 @@ def test_mjx_accepts_the_scene_and_traces_a_step(sit_run):
     out = jax.eval_shape(mjx.step, mx, dx)
     assert out.qpos.shape == (model.nq,) and out.qvel.shape == (model.nv,)
     assert out.qpos.dtype == dx.qpos.dtype
+
+
+def test_mjx_follows_c_mujoco_from_the_seated_key(sit_run):
+    """``jax.jit(mjx.step)`` on ``scene_mjx.xml`` (JAX's default float32) stays within 1e-4 of C
+    MuJoCo's qpos for 100 steps from the seated key, where the human settles onto the seat."""
+    jax = pytest.importorskip("jax")
+    mjx = pytest.importorskip("mujoco.mjx")
+    model = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene_mjx.xml"))
+    d = _static_state(model)
+    mx, dx = mjx.put_model(model), mjx.put_data(model, d)
+    step = jax.jit(mjx.step)
+    err, ncon = 0.0, 0
+    for _ in range(100):
+        dx = step(mx, dx)
+        mujoco.mj_step(model, d)
+        err, ncon = max(err, float(np.abs(np.asarray(dx.qpos) - d.qpos).max())), max(ncon, d.ncon)
+    assert any(model.geom_bodyid[c.geom2] == model.body("object").id and model.geom_bodyid[c.geom1] > 0
+               or model.geom_bodyid[c.geom1] == model.body("object").id and model.geom_bodyid[c.geom2] > 0
+               for c in d.contact[:d.ncon])                 # the human sits on the object: a contact test
+    assert err < 1e-4
 
 
 def test_mujoco_warp_takes_the_scene_with_its_size_hints(sit_run):

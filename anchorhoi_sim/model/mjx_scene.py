@@ -8,7 +8,12 @@ only what collides:
 
 * the human collides through primitives, one per body: capsules (spheres for short parts) and boxes
   for flat parts (:func:`anchorhoi_sim.model.bodyfit.fit_capsules` ``"primitive"``), whatever
-  ``scene.xml`` uses;
+  ``scene.xml`` uses. Against the object each capsule collides through a chain of spheres along its
+  segment (:func:`sphere_chain`): MJX's capsule-box collider clips the segment to a box face and
+  measures depth along that face's normal, where C MuJoCo (and MuJoCo Warp) take the exact closest
+  points, so a thigh over a seat's edge gets a different depth in MJX and the two simulators part
+  within a few steps; sphere-box is exact in all three. Against the floor and itself the human keeps
+  its capsules (capsule-plane and capsule-capsule agree);
 * the object collides through one box per convex hull: the hull's oriented bounding box, in the
   object frame (at most the decomposition's hull count, 16);
 * no geom collides by ``contype``/``conaffinity``; the contact pairs are an explicit ``<pair>`` list:
@@ -43,6 +48,10 @@ if TYPE_CHECKING:
 MJX_MODEL_NAME = "anchorhoi_scene_mjx"
 FLOOR = "floor"
 OBJECT_COLLIDER = "object_box_{:02d}"
+#: Name of sphere ``k`` of the chain standing in for body ``{0}``'s capsule against the object.
+CHAIN_SPHERE = "{0}_ball_{1:02d}"
+#: m: how far a sphere chain may fall inside its capsule's surface midway between two spheres.
+CHAIN_RIDGE = 0.001
 #: Contact points budgeted per colliding geom for MuJoCo Warp's ``nconmax`` (a foot box flat on the
 #: floor makes 4, a capsule lying on a seat 2, a chair leg on the floor up to 4).
 CONTACTS_PER_GEOM = 4
@@ -65,6 +74,15 @@ def object_boxes(hulls: list[trimesh.Trimesh]) -> list[tuple[NDArray[np.float64]
     return out
 
 
+def sphere_chain(a: NDArray[np.float64], b: NDArray[np.float64], radius: float,
+                 ridge: float = CHAIN_RIDGE) -> NDArray[np.float64]:
+    """``(n, 3)`` sphere centres (m) on the segment ``a``-``b``, ends included: spheres of the capsule's
+    ``radius`` close enough that their union falls at most ``ridge`` m inside the capsule's surface."""
+    spacing = 2.0 * np.sqrt(max(2.0 * radius * ridge - ridge * ridge, 1e-12))
+    n = max(2, int(np.ceil(np.linalg.norm(b - a) / spacing)) + 1)
+    return a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+
+
 def _mixed(g1: mujoco.MjsGeom, g2: mujoco.MjsGeom) -> dict:
     """Pair parameters as MuJoCo mixes them for a dynamic contact of ``g1`` and ``g2`` (equal solmix):
     max condim and friction, mean solref and solimp."""
@@ -75,10 +93,11 @@ def _mixed(g1: mujoco.MjsGeom, g2: mujoco.MjsGeom) -> dict:
             "solimp": 0.5 * (np.asarray(g1.solimp) + np.asarray(g2.solimp))}
 
 
-def size_hints(n_colliding_geoms: int, n_limited_dofs: int) -> tuple[int, int]:
-    """``(nconmax, njmax)`` for MuJoCo Warp: :data:`CONTACTS_PER_GEOM` contacts per colliding geom,
-    :data:`ROWS_PER_CONTACT` rows per contact plus one row per limited dof."""
-    nconmax = CONTACTS_PER_GEOM * n_colliding_geoms
+def size_hints(n_colliding_geoms: int, n_limited_dofs: int, n_chain_spheres: int = 0) -> tuple[int, int]:
+    """``(nconmax, njmax)`` for MuJoCo Warp: :data:`CONTACTS_PER_GEOM` contacts per colliding geom and
+    one per chain sphere (a sphere touches a box at one point), :data:`ROWS_PER_CONTACT` rows per
+    contact plus one row per limited dof."""
+    nconmax = CONTACTS_PER_GEOM * n_colliding_geoms + n_chain_spheres
     return nconmax, ROWS_PER_CONTACT * nconmax + n_limited_dofs
 
 
@@ -96,7 +115,7 @@ def write_mjx_scene(scene_xml: Path, out: Path, human: HumanBuild, joint_origins
         spec.delete(ex)
     dropped_meshes = set()
     collision_cls = spec.find_default("collision")
-    human_geoms = []
+    human_geoms, chain = [], []           # chain: the spheres standing in for capsules against the object
     for body, shape in zip(joint_origins, human.primitives):
         name = f"{body}_col"
         old = spec.geom(name)
@@ -107,6 +126,14 @@ def write_mjx_scene(scene_xml: Path, out: Path, human: HumanBuild, joint_origins
         geom = add_collision_geom(spec.body(body), name, shape, joint_origins[body], collision_cls)
         geom.contype = geom.conaffinity = 0
         human_geoms.append(geom)
+        if geom.type != mujoco.mjtGeom.mjGEOM_CAPSULE:
+            continue
+        for k, centre in enumerate(sphere_chain(shape.a, shape.b, shape.radius)):
+            ball = spec.body(body).add_geom(name=CHAIN_SPHERE.format(body, k), default=collision_cls,
+                                            type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=centre - joint_origins[body],
+                                            size=[shape.radius, 0, 0])
+            ball.contype = ball.conaffinity = 0
+            chain.append(ball)
     obj_body = spec.body(OBJECT_BODY)
     obj_cls = spec.find_default("object_collision")
     for g in [g for g in spec.geoms if g.name.startswith("object_hull_")]:
@@ -124,13 +151,14 @@ def write_mjx_scene(scene_xml: Path, out: Path, human: HumanBuild, joint_origins
     floor = spec.geom(FLOOR)
     excluded = set(human.excluded_pairs) | {(b, a) for a, b in human.excluded_pairs}
     pairs = [(floor, g) for g in human_geoms + obj_geoms]
-    pairs += [(h, o) for o in obj_geoms for h in human_geoms]
+    against_object = [g for g in human_geoms if g.type != mujoco.mjtGeom.mjGEOM_CAPSULE] + chain
+    pairs += [(h, o) for o in obj_geoms for h in against_object]
     pairs += [(a, b) for i, a in enumerate(human_geoms) for b in human_geoms[i + 1:]
               if (a.name[:-4], b.name[:-4]) not in excluded]
     for g1, g2 in pairs:
         spec.add_pair(name=f"{g1.name}__{g2.name}", geomname1=g1.name, geomname2=g2.name, **_mixed(g1, g2))
     n_limited = sum(1 for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_HINGE and j.range[1] > j.range[0])
-    spec.nconmax, spec.njmax = size_hints(1 + len(human_geoms) + len(obj_geoms), n_limited)
+    spec.nconmax, spec.njmax = size_hints(1 + len(human_geoms) + len(obj_geoms), n_limited, len(chain))
     spec.modelname = MJX_MODEL_NAME
     root = ET.fromstring(spec_xml(spec))
     for old in root.findall("keyframe"):               # MjSpec writes 6 digits: keep scene.xml's keys as written
