@@ -6,8 +6,9 @@ attachable MJCF, and the GPU-simulator scene under MJX and MuJoCo Warp.
 
 Prints one table:
 
-* keys: every seated frame of ``exports/keyframes.xml`` (all contact groups engaged at the frame and
-  its neighbours) and the scene's ``static`` key, reset to the key (qpos, qvel, ctrl) and stepped
+* keys: how many keys of ``exports/keyframes.xml`` are static equilibria (written at rest, their
+  root and object settled) and how far the settle moved them; every seated frame (all contact groups
+  engaged at the frame and its neighbours) and the scene's ``static`` key, reset to the key (qpos, qvel, ctrl) and stepped
   2 s in C MuJoCo: the largest pelvis, object and any body-origin or site displacement, with the
   exported holding ctrl and with ctrl = the hinge angles, each with the key's qvel and at rest
   (qvel 0); the same keys with ``ctrl`` zeroed (what a key without ctrl does); the holding ctrl's
@@ -72,6 +73,14 @@ def keys(run_dir: Path) -> None:
     pelvis, obj = model.body("pelvis").id, model.body("object").id
     frames = seated_frames(run.motion.contact_labels)
     row("seated keys of keyframes.xml", f"{len(frames)} of {model.nkey}", "all contact groups engaged at t-1, t, t+1")
+    rest = ~model.key_qvel.any(axis=1)
+    root = model.jnt_qposadr[model.joint("root").id]
+    obj_q = model.jnt_qposadr[model.joint("object_root").id]
+    shift = 1000 * np.linalg.norm(model.key_qpos[:, root:root + 3] - run.motion.qpos[:, root:root + 3], axis=1)
+    obj_shift = 1000 * np.linalg.norm(model.key_qpos[:, obj_q:obj_q + 3] - run.motion.qpos[:, obj_q:obj_q + 3], axis=1)
+    row("keys written at rest (static equilibria)", f"{rest.sum()} of {model.nkey}",
+        f"seated {rest[frames].sum()} of {len(frames)}; root moved by the settle: median {np.median(shift[rest]):.1f}, "
+        f"max {shift.max():.1f} mm; object max {obj_shift.max():.1f} mm; hinges as tracked")
     qvel = model.key_qvel.copy()
     variants = (("ctrl = holding ctrl (exported)", model.key_ctrl.copy()),
                 ("ctrl = the key's hinge angles", actuator_targets(model, model.key_qpos)))

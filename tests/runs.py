@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.conventions import mat_to_quat
+from anchorhoi_sim.export.mjcf import MAX_SETTLE
 from anchorhoi_sim.model.joints import JOINT_SPECS, matrix_to_euler
 from anchorhoi_sim.motion import Motion, load_motion, motion_from_qpos, save_motion
 from anchorhoi_sim.outputs import MANIFEST_NAME, list_files
@@ -242,3 +243,15 @@ def read_video(path) -> list[np.ndarray]:
         frames.append(frame)
     cap.release()
     return frames
+
+
+def assert_keys_follow_motion(model: mujoco.MjModel, key_qpos: NDArray[np.float64], motion_qpos: NDArray[np.float64],
+                              settle: float = MAX_SETTLE) -> None:
+    """``mjcf-keyframes`` keys ``(..., nq)`` against the tracked ``motion_qpos``: the hinge angles exactly
+    (17 digits); the free bodies' (root, object) positions and quaternions within ``settle`` (m, unit
+    quaternion entries), where a key that is a static equilibrium carries where they came to rest."""
+    free = [c for j in range(model.njnt) if int(model.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE)
+            for c in range(model.jnt_qposadr[j], model.jnt_qposadr[j] + 7)]
+    hinges = [c for c in range(model.nq) if c not in free]
+    np.testing.assert_allclose(key_qpos[..., hinges], motion_qpos[..., hinges], atol=1e-12)
+    np.testing.assert_allclose(key_qpos[..., free], motion_qpos[..., free], atol=settle)

@@ -13,7 +13,7 @@ from anchorhoi_sim.avatar.skeleton import BODY_JOINT_NAMES, BODY_PARENTS
 from anchorhoi_sim.conventions import R_YUP_FROM_ZUP, R_ZUP_FROM_YUP, axis_angle_to_mat, quat_to_mat
 from anchorhoi_sim.export import FORMATS, export_run, read_export
 from anchorhoi_sim.run_dir import open_run
-from runs import MALFORMED, make_scripted_run, malformed_run, tree_state
+from runs import MALFORMED, assert_keys_follow_motion, make_scripted_run, malformed_run, tree_state
 
 TOL = 1e-6
 OUT_NAMES = {"npz": "motion.npz", "mjcf-keyframes": "keyframes.xml", "csv": "motion.csv", "phc": "motion.pkl",
@@ -68,7 +68,7 @@ def test_round_trip(run, tmp_path, fmt):
         assert str(got["quat_order"]) == "wxyz" and "Y-up" in str(got["conventions"])
         np.testing.assert_array_equal(got["contact_labels"], m.contact_labels)
     elif fmt == "mjcf-keyframes":
-        np.testing.assert_allclose(got["qpos"], m.qpos, atol=TOL)
+        assert_keys_follow_motion(run.model, got["qpos"], m.qpos)
         np.testing.assert_allclose(got["time"], np.arange(T) / m.fps, atol=TOL)
     elif fmt == "csv":
         np.testing.assert_allclose(_qpos_from(run, got["root_pos"], got["root_quat"], got["hinge_qpos"]), m.qpos,
@@ -156,7 +156,7 @@ def test_mjcf_keyframes_are_a_model_file_that_loads_where_it_is_written(run, tmp
     T = run.motion.num_frames
     assert model.nkey == T and (model.nq, model.nu, model.nbody) == (run.model.nq, run.model.nu, run.model.nbody)
     k = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "frame_00005")
-    np.testing.assert_allclose(model.key_qpos[k], run.motion.qpos[5], atol=TOL)
+    assert_keys_follow_motion(model, model.key_qpos[k], run.motion.qpos[5])
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, k)
     mujoco.mj_step(model, data)

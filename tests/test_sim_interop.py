@@ -21,7 +21,7 @@ import pytest
 from anchorhoi_sim.export import export_run, read_export
 from anchorhoi_sim.model.keyframes import actuator_targets, hold_drift, hold_drift_all, holding_ctrl
 from anchorhoi_sim.run_dir import open_run
-from runs import save_run
+from runs import assert_keys_follow_motion, save_run
 
 pytestmark = pytest.mark.slow
 
@@ -79,7 +79,7 @@ def test_exported_keyframes_load_from_another_directory_and_hold(sit_run, tmp_pa
     run = open_run(sit_run)
     T = run.motion.num_frames
     assert model.nkey == T and model.key(0).name == "frame_00000"
-    np.testing.assert_allclose(model.key_qpos, run.motion.qpos, atol=1e-12)
+    assert_keys_follow_motion(model, model.key_qpos, run.motion.qpos)
     got = read_export("mjcf-keyframes", sit_run / "exports" / "keyframes.xml")
     assert got["ctrl"].shape == (T, model.nu)
     np.testing.assert_allclose(got["ctrl"], model.key_ctrl, atol=1e-12)
@@ -93,6 +93,29 @@ def test_exported_keyframes_load_from_another_directory_and_hold(sit_run, tmp_pa
     worst = {t: _worst(rest, t) for t in seated}       # the key's pose held: every body and site
     print({t: round(1000 * v, 1) for t, v in worst.items()})
     assert max(worst.values()) < HOLD_TOL, worst
+
+
+def test_keys_of_a_pose_floating_above_the_seat_are_written_at_rest(sit_run, tmp_path):
+    """A tracked seated pose may float millimetres above the colliders: its key is where the locked
+    human comes to rest (hinges as tracked, qvel 0), so stepping from it with its qvel holds every body
+    and site, where the tracked root would first drop onto the seat and tip the upper body."""
+    run = open_run(sit_run)
+    seated = _seated_frames(run.motion.contact_labels)
+    qpos = run.motion.qpos.copy()
+    qpos[:, run.model.joint("root").qposadr[0] + 2] += 0.008              # the whole motion 8 mm higher (Z up)
+    floating = tmp_path / "run"
+    shutil.copytree(sit_run / "scene", floating / "scene")
+    save_run(floating, run.model, qpos, run.motion.fps, run.motion.contact_names, run.motion.contact_labels)
+    out = export_run(open_run(floating), "mjcf-keyframes", tmp_path / "keys.xml")
+    model = mujoco.MjModel.from_xml_path(str(out))
+    assert_keys_follow_motion(model, model.key_qpos, qpos)
+    root_z = model.jnt_qposadr[model.joint("root").id] + 2
+    for t in seated:
+        assert qpos[t, root_z] - model.key_qpos[t, root_z] > 0.004, t           # settled onto the seat
+        assert not model.key_qvel[t].any() and _worst(model, t) < HOLD_TOL, t
+    as_tracked = mujoco.MjModel.from_xml_path(str(out))
+    as_tracked.key_qpos[:] = qpos
+    assert max(_worst(_at_rest(as_tracked), t) for t in seated) > HOLD_TOL      # the drop the settle removes
 
 
 def test_keyframes_from_a_relative_run_path(sit_run, tmp_path, monkeypatch):

@@ -5,11 +5,18 @@ actuators) flattened into one file whose ``<compiler meshdir=...>`` points at th
 ``scene/assets`` relative to the file, followed by ``<keyframe>`` with one ``<key name="frame_00000"
 time qpos qvel ctrl>`` per frame. Load it from anywhere with ``MjModel.from_xml_path`` (the relative
 path to the scene's assets must stay as exported: keep it inside the run directory, or export it where
-it should live). Keys hold qpos (MuJoCo order; quaternions w,x,y,z; metres/radians), qvel (finite
-differences), ``ctrl`` = the position servos' setpoints that make the frame's pose a static
-equilibrium against gravity and its contacts (:func:`~anchorhoi_sim.model.keyframes.holding_ctrl`:
-a reset to a key holds the pose instead of sagging onto the servos' errors) and ``time`` = frame / fps
-seconds. Numbers are written with 17 significant digits (exact round trip). The scene's own ``static`` key is not repeated here.
+it should live). Each key is the frame as a state a simulation can start from and keep
+(:func:`~anchorhoi_sim.model.keyframes.static_equilibria`): with the frame's hinges locked, the human
+settles onto the floor and the object; where it comes to rest within :data:`MAX_SETTLE` of the
+frame, the key is that rest: qpos with the frame's hinge angles and the free bodies' (the human's root,
+the object) settled poses (they move by millimetres: a tracked seated pose floats a few millimetres
+above the colliders), qvel 0, and ``ctrl`` = the position servos' setpoints that hold it against
+gravity and its contacts. Other frames keep their tracked qpos and qvel (finite differences), with the
+holding ``ctrl`` where the locked pose came to rest and the hinge angles where it did not (in the air,
+mid-step). So a reset to a key and stepping holds the pose instead of sagging onto
+the servos' errors or dropping onto the seat; the run's ``motion.npz`` keeps the tracked motion itself.
+qpos in MuJoCo order (quaternions w,x,y,z; metres/radians); ``time`` = frame / fps seconds. Numbers are
+written with 17 significant digits (exact round trip). The scene's own ``static`` key is not repeated here.
 """
 
 from __future__ import annotations
@@ -23,12 +30,16 @@ import numpy as np
 
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.export.common import ExportData, write_file_atomic
-from anchorhoi_sim.model.keyframes import format_vector, holding_ctrl
+from anchorhoi_sim.model.keyframes import format_vector, static_equilibria
 from anchorhoi_sim.model.mjcf_xml import spec_xml
 
 SUFFIXES = (".xml",)
 KEY_PREFIX = "frame_"
 MODEL_NAME = "anchorhoi_motion"
+#: m: a frame whose locked human comes to rest within this of its tracked root and object positions is
+#: written at that rest; one that rocks further (a standing frame tipping onto its other foot) is
+#: written as tracked.
+MAX_SETTLE = 0.015
 
 
 def _relative_dir(target: Path, start: Path) -> str:
@@ -54,13 +65,18 @@ def keyframes_xml(data: ExportData, scene_xml: Path, out_dir: Path, progress: bo
         root.remove(old)
     root.insert(0, ET.Comment(f" anchorhoi-sim motion keyframes: the run's scene with one key per frame; "
                               f"fps={data.fps:.17g}; qpos/qvel in MuJoCo order, quaternions w,x,y,z, SI units; "
-                              "ctrl = the position setpoints that hold the frame's pose (static equilibrium). "))
-    ctrl = holding_ctrl(scene_xml, data.qpos, progress=progress)
+                              "a frame whose locked pose comes to rest on its contacts is that rest (hinges as "
+                              "tracked, root and object settled, qvel 0) and ctrl = the position setpoints that "
+                              "hold it; other frames as tracked. "))
+    rest = static_equilibria(scene_xml, data.qpos, progress=progress)
+    settled = rest.at_rest & (rest.shift <= MAX_SETTLE)
+    qpos = np.where(settled[:, None], rest.qpos, data.qpos)
+    qvel = np.where(settled[:, None], 0.0, data.qvel)
     keyframe = ET.SubElement(root, "keyframe")
     for t in range(len(data.qpos)):
         ET.SubElement(keyframe, "key", name=f"{KEY_PREFIX}{t:05d}", time=f"{t / data.fps:.17g}",
-                      qpos=format_vector(data.qpos[t], 17), qvel=format_vector(data.qvel[t], 17),
-                      ctrl=format_vector(ctrl[t], 17))
+                      qpos=format_vector(qpos[t], 17), qvel=format_vector(qvel[t], 17),
+                      ctrl=format_vector(rest.ctrl[t], 17))
     ET.indent(root, "  ")
     return ET.tostring(root, encoding="unicode") + "\n"
 

@@ -2,7 +2,9 @@
 
 :func:`round_trip_error` returns the largest absolute difference (metres / radians / quaternion or
 rotation-matrix entries) between what the file encodes and the run: rebuilt qpos for the motion
-formats, posed vertices for ``obj``, body poses for ``gltf``.
+formats, posed vertices for ``obj``, body poses for ``gltf``. For ``mjcf-keyframes`` it compares the
+hinge angles: a key that is a static equilibrium carries its free bodies' settled poses, not the
+tracked ones (:mod:`anchorhoi_sim.export.mjcf`).
 """
 
 from __future__ import annotations
@@ -41,7 +43,10 @@ def round_trip_error(run, fmt: str, path: str | Path) -> float:
     if fmt == "npz":
         return max(_err(got["qpos"], m.qpos), _err(got["body_pos"], m.body_pos), _err(got["body_quat"], m.body_quat))
     if fmt == "mjcf-keyframes":
-        return _err(got["qpos"], m.qpos)
+        model = run.model
+        hinges = [model.jnt_qposadr[j] for j in range(model.njnt)
+                  if int(model.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_FREE)]
+        return _err(got["qpos"][:, hinges], m.qpos[:, hinges])
     if fmt == "csv":
         return _err(_qpos_from(run, got["root_pos"], got["root_quat"], got["hinge_qpos"]), m.qpos)
     if fmt == "phc":

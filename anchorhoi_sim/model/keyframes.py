@@ -19,6 +19,7 @@ Every key the project writes carries a ``ctrl``, from :func:`holding_ctrl`:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
@@ -71,14 +72,41 @@ def _locked_model(model_xml: Path) -> tuple[mujoco.MjModel, int]:
     return spec.compile(), first
 
 
+@dataclass(frozen=True)
+class Equilibria:
+    """The static equilibria of a sequence of poses (:func:`static_equilibria`).
+
+    ``ctrl`` ``(T, nu)``: the holding setpoints; ``qpos`` ``(T, nq)``: each pose with its free joints
+    (the human's root, the object) where the locked model came to rest, its hinges as given;
+    ``at_rest`` ``(T,)``: whether it came to rest (otherwise ``ctrl`` is the targets and ``qpos`` the
+    pose as given); ``shift`` ``(T,)`` m: the largest free-body origin displacement of the settle."""
+
+    ctrl: NDArray[np.float64]
+    qpos: NDArray[np.float64]
+    at_rest: NDArray[np.bool_]
+    shift: NDArray[np.float64]
+
+
 def holding_ctrl(model_xml: str | Path, qpos: ArrayLike, progress: bool = False) -> NDArray[np.float64]:
     """``ctrl`` ``(T, nu)`` under which each pose of ``qpos`` ``(T, nq)`` is a static equilibrium of the
     model in ``model_xml`` (see the module docstring); each key costs :data:`SETTLE_SECONDS` of simulation."""
+    return static_equilibria(model_xml, qpos, progress).ctrl
+
+
+def static_equilibria(model_xml: str | Path, qpos: ArrayLike, progress: bool = False) -> Equilibria:
+    """Settle each pose of ``qpos`` ``(T, nq)`` with its hinges locked in the model of ``model_xml``: the
+    holding ``ctrl`` and where the free bodies came to rest (see the module docstring and
+    :class:`Equilibria`); each pose costs :data:`SETTLE_SECONDS` of simulation."""
     q_all = np.atleast_2d(np.asarray(qpos, dtype=float))
     locked, first = _locked_model(Path(model_xml))
     targets = actuator_targets(locked, q_all)
+    at_rest = np.zeros(q_all.shape[0], dtype=bool)
+    shift = np.zeros(q_all.shape[0])
     if q_all.shape[0] == 0:
-        return targets
+        return Equilibria(targets, q_all.copy(), at_rest, shift)
+    free_adr = [int(locked.jnt_qposadr[j]) for j in range(locked.njnt)
+                if int(locked.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE)]
+    free_q = [i for a in free_adr for i in range(a, a + 7)]
     act = [a for a in range(locked.nu)
            if int(locked.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT)
            and int(locked.jnt_type[locked.actuator_trnid[a, 0]]) in _SCALAR_JOINTS]
@@ -94,7 +122,7 @@ def holding_ctrl(model_xml: str | Path, qpos: ArrayLike, progress: bool = False)
     steps = int(round(SETTLE_SECONDS / locked.opt.timestep))
     data = mujoco.MjData(locked)
     lock_force = np.zeros(locked.nv)
-    out = targets.copy()
+    out, rest_q = targets.copy(), q_all.copy()
     for t in progress_bar(range(q_all.shape[0]), desc="keyframe ctrl", unit="key", enabled=progress):
         mujoco.mj_resetData(locked, data)
         data.qpos[:] = q_all[t]
@@ -104,6 +132,10 @@ def holding_ctrl(model_xml: str | Path, qpos: ArrayLike, progress: bool = False)
         mujoco.mj_forward(locked, data)
         if not np.all(np.isfinite(data.qvel)) or (root_dofs and np.abs(data.qvel[root_dofs]).max() > REST_SPEED):
             continue
+        at_rest[t] = True
+        rest_q[t, free_q] = data.qpos[free_q]
+        if free_adr:
+            shift[t] = max(float(np.linalg.norm(data.qpos[a:a + 3] - q_all[t, a:a + 3])) for a in free_adr)
         lock_rows = (data.efc_type == int(mujoco.mjtConstraint.mjCNSTR_EQUALITY)) & (data.efc_id >= first)
         f = np.where(lock_rows, data.efc_force, 0.0)
         mujoco.mj_mulJacTVec(locked, data, lock_force, f)
@@ -115,7 +147,7 @@ def holding_ctrl(model_xml: str | Path, qpos: ArrayLike, progress: bool = False)
             if locked.actuator_ctrllimited[a]:
                 value = np.clip(value, *locked.actuator_ctrlrange[a])
             out[t, a] = value
-    return out
+    return Equilibria(out, rest_q, at_rest, shift)
 
 
 def format_vector(v: ArrayLike, digits: int = 9) -> str:
