@@ -15,6 +15,9 @@ Every key the project writes carries a ``ctrl``, from :func:`holding_ctrl`:
   (for the affine position servos; other actuators keep their targets). A key whose locked pose
   does not come to rest (mid-step, airborne) keeps its targets. Gravity compensation alone
   (``tau = qfrc_bias``) over-compensates: the seat and the floor carry much of the load.
+* :func:`static_equilibria`: the same settle, returning also where the free bodies (the human's
+  root, the object) came to rest. A tracked pose may float millimetres above a seat, and the settle
+  drops it there; a key written at that rest (hinges as given, qvel 0) holds from its first step.
 """
 
 from __future__ import annotations
