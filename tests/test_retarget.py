@@ -103,9 +103,11 @@ def test_a_tiny_mjcf_robot_retargets_into_a_run_that_check_export_and_replay_ope
     m = run.motion
     assert m.num_frames == 24 and m.qpos.shape[1] == run.model.nq
     assert run.model.joint(0).name == "root"            # the free root, renamed as in the human scene
-    # the object keeps its tracked trajectory exactly
+    # the object keeps its tracked height and rotation, and its place within the stated tolerance
     human = open_run(carry_run).motion
-    np.testing.assert_allclose(m.object_pos, human.object_pos, atol=1e-9)
+    np.testing.assert_allclose(m.object_pos[:, 2], human.object_pos[:, 2], atol=1e-9)
+    np.testing.assert_allclose(m.object_quat, human.object_quat, atol=1e-9)
+    assert np.linalg.norm(m.object_pos - human.object_pos, axis=1).max() <= 0.1 + 1e-9
     # hinges within their ranges on every frame
     for j in range(run.model.njnt):
         if run.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and run.model.jnt_limited[j]:
@@ -176,6 +178,13 @@ def test_g1_urdf_retarget_and_the_beyondmimic_csv_as_csv_to_npz_reads_it(carry_r
     metrics = report["metrics"]
     assert metrics["contact_gap_m"] <= 0.01 and metrics["penetration_duration"] <= 0.02
     assert metrics["joint_limit_violations"] == 0 and metrics["joint_velocity_violations"] == 0
+    # the smaller robot holds the box nearer: moved horizontally within the stated tolerance, no higher
+    human = open_run(carry_run).motion
+    moved = m.object_pos - human.object_pos
+    assert report["object_tolerance_m"] == 0.1 and 0.0 < metrics["object_offset_max_m"] <= 0.1 + 1e-9
+    np.testing.assert_allclose(np.linalg.norm(moved, axis=1).max(), metrics["object_offset_max_m"])
+    np.testing.assert_allclose(moved[:, 2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(m.object_quat, human.object_quat, atol=1e-12)
     # whole_body_tracking scripts/csv_to_npz.py, MotionLoader._load_motion (no frame range):
     #   motion = torch.from_numpy(np.loadtxt(self.motion_file, delimiter=","))
     #   base pos = motion[:, :3]; base rot = motion[:, 3:7][:, [3, 0, 1, 2]] (to w,x,y,z); dof = motion[:, 7:]
@@ -188,6 +197,23 @@ def test_g1_urdf_retarget_and_the_beyondmimic_csv_as_csv_to_npz_reads_it(carry_r
     np.testing.assert_allclose(motion[:, 3:7][:, [3, 0, 1, 2]], m.qpos[:, 3:7], atol=1e-8)
     adr = [run.model.jnt_qposadr[mujoco.mj_name2id(run.model, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in names]
     np.testing.assert_allclose(motion[:, 7:], m.qpos[:, adr], atol=1e-8)
+
+
+def test_object_offset_is_carried_not_teleported_and_stays_when_let_go():
+    from anchorhoi_sim.retarget.targets import object_offsets
+
+    T = 60
+    human = np.zeros((T, 1, 3))
+    scaled = np.zeros((T, 1, 3))
+    scaled[:, 0, 0] = -0.30                         # the robot's hand would be 30 cm nearer
+    held = np.zeros((T, 1), bool)
+    held[10:40] = True
+    off = object_offsets(scaled, human, held, tolerance=0.1, step=0.005)
+    assert not off[:10].any() and not off[:, 2].any()                       # untouched: where it was tracked
+    assert np.abs(np.diff(off[:, 0])).max() <= 0.005 + 1e-12                # carried, 5 mm per frame at most
+    np.testing.assert_allclose(off[39, 0], -0.1)                            # within the tolerance
+    np.testing.assert_allclose(off[40:], np.broadcast_to(off[39], (20, 3)))   # let go: it stays put
+    np.testing.assert_allclose(object_offsets(human, human, held), 0.0)     # a robot of the human's size
 
 
 @pytest.mark.slow

@@ -10,9 +10,13 @@ Writes a run directory ``check``, ``replay`` and ``export`` open like ``track``'
       exports/          gmr.pkl, beyondmimic.csv (maps with a BeyondMimic joint order),
                         intermimic.npy/.npz (and .pt) for a 52-body / 153-hinge humanoid (:mod:`.exports`)
 
-The object keeps its tracked trajectory exactly (tolerance 0): ``track`` already made it physical
-(held, resting, on the floor), and a trainer replays the object's trajectory as the reference, so the
-robot adapts to the object and not the other way round.
+The object keeps its tracked height and rotation; horizontally it may move by up to
+:data:`~anchorhoi_sim.retarget.targets.OBJECT_TOLERANCE` (10 cm) while a hand holds it
+(:func:`~anchorhoi_sim.retarget.targets.object_offsets`): a robot smaller than the human (the G1 is
+0.81 of it) cannot hold the object where the human's longer arms did without leaning out and lifting
+a planted foot off the floor. The offset changes by at most 5 mm per frame while held and stays when
+the object is let go (it was put down there); the object's own motion in ``motion.npz`` and the
+exports is the robot run's, and ``retarget.json`` records the largest offset.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from anchorhoi_sim.retarget.mapping import RobotMap, choose_map
 from anchorhoi_sim.retarget.robot import Robot, load_robot
 from anchorhoi_sim.retarget.scene import write_robot_scene
 from anchorhoi_sim.retarget.solve import Retargeter, RetargetWeights, SolveStats
-from anchorhoi_sim.retarget.targets import Targets, build_targets, standing_rest
+from anchorhoi_sim.retarget.targets import OBJECT_TOLERANCE, Targets, build_targets, standing_rest
 
 REPORT = "retarget.json"
 
@@ -126,7 +130,7 @@ def retarget(run_path: str | os.PathLike[str], robot_path: str | os.PathLike[str
         targets = build_targets(run.motion, run.model, model, rmap, rest)
         hq, hd, lo, hi, vmax = hinge_arrays(model, robot, rmap)
         m = run.motion
-        object_qpos = np.hstack([m.object_pos, m.object_quat])
+        object_qpos = np.hstack([m.object_pos + targets.object_offset, m.object_quat])
         solver = Retargeter(model, targets, robot_bodies, obj, lo, hi, vmax, hq, hd, rest, object_qpos, m.fps, weights)
         bar = progress_bar(total=m.num_frames, enabled=progress, desc="retarget", unit="frame")
         try:
@@ -141,7 +145,7 @@ def retarget(run_path: str | os.PathLike[str], robot_path: str | os.PathLike[str
                                         intermimic_name=intermimic_name, pt=pt)
         (stage / REPORT).write_text(json.dumps({
             "robot": str(robot.path), "map": rmap.source, "map_name": rmap.name, "scale": targets.scale,
-            "object_tolerance_m": 0.0, "metrics": report, "exports": written,
+            "object_tolerance_m": OBJECT_TOLERANCE, "metrics": report, "exports": written,
             "weights": asdict(solver.w), "solver": {"seconds": stats.seconds, "cpu_seconds": stats.cpu_seconds, "iterations": stats.iterations,
                                                    "evaluations": stats.evaluations,
                                                    "repaired_frames": stats.repaired,
@@ -159,7 +163,9 @@ def measure(model, motion: Motion, human: Motion, targets: Targets, solver: Reta
     hands = [rmap.side("hand", s) for s in ("left", "right")]
     out["contact_preservation"] = metrics.contact_preservation(
         human.body_pos[:, [hn.index("left_wrist"), hn.index("right_wrist")]],
-        motion.body_pos[:, [names.index(h) for h in hands]], human.object_pos, human.object_quat)
+        motion.body_pos[:, [names.index(h) for h in hands]], human.object_pos, human.object_quat,
+        motion.object_pos, motion.object_quat)
+    out["object_offset_max_m"] = float(np.linalg.norm(motion.object_pos - human.object_pos, axis=1).max())
     gaps = [max(g, 0.0) for rec in stats.log for g in rec.get("gaps", [])]
     # the gaps the solver measured are of its last evaluation of each frame: the final pose
     out["contact_gap_m"] = float(np.mean(gaps)) if gaps else 0.0

@@ -12,7 +12,10 @@ Rows of frame ``t`` (``cost = 1/2 |r|^2``; weights in :class:`RetargetWeights`):
   minus :data:`CONTACT_GAP`; derivative ``n . (J2 - J1)`` at the two nearest points;
 * ``penetration``: the tracker's penetration term (:mod:`anchorhoi_sim.track.terms.penetration`,
   rows ``sqrt(w) max(0, margin - d)``) over robot-object, robot-floor and robot self pairs;
-* ``planted``: a planted foot's pose - the pose it had on its plant's first frame;
+* ``planted``: a planted foot's horizontal place - where it was on its plant's first frame; its
+  height follows the human's at ``planted_height`` (above the mapped bodies' ``position``: a light
+  row let the legs lift a planted foot to help the arms reach), except while a body other than a
+  hand is on the object (seated: the seat carries the weight and the feet may hang);
 * ``smooth``: ``q_t - q_{t-1}`` and ``accel``: ``q_t`` - its constant-velocity prediction from
   ``q_{t-1}``, ``q_{t-2}`` (tangent space, rad / m), and unmapped hinges towards 0 (``rest``).
 
@@ -75,6 +78,7 @@ class RetargetWeights:
     contact: float = 400.0
     penetration: float = 4000.0
     planted: float = 1000.0
+    planted_height: float = 30.0
     smooth: float = 0.02
     accel: float = 0.0
     rest: float = 0.002
@@ -263,9 +267,11 @@ class Retargeter:
         if tg.held is not None:                               # a holding body: the contact rows place it
             wp[tg.held[t]] = w.held_position
         for k, b in self.foot_slots:                          # a planted foot holds its place on the
-            if tg.planted[b][t] and b in self.foot_anchor:    # floor; height and tilt: the target's
-                pos[k, :2] = self.foot_anchor[b][0][:2]       # and the floor's
+            if tg.planted[b][t] and b in self.foot_anchor:    # floor and its height over it
+                pos[k, :2] = self.foot_anchor[b][0][:2]
                 wp[k, :2] = w.planted
+                if tg.seated is None or not tg.seated[t]:     # seated, the seat carries the weight
+                    wp[k, 2] = w.planted_height
                 self.slip = max(self.slip, float(np.linalg.norm(d.xpos[b][:2] - pos[k, :2])))
         Rb = d.xmat[ids].reshape(-1, 3, 3)
         E = Rb @ R.transpose(0, 2, 1)

@@ -5,13 +5,20 @@ geom at z = 0). ``s`` is the ratio of the robots's pelvis-over-ankle height to t
 
 * Positions of a mapped body (SMPL-X joint ``j``, human pelvis ``p``): horizontally about the human's
   pelvis, ``x_y = p_xy + s (j_xy - p_xy)`` (the robot stays where the human is, next to the object);
-  vertically from the floor through the ankle, ``z = z_ankle_robot + s (j_z - z_ankle_human)``.
+  vertically from the floor through the ankle, ``z = z_ankle_robot + s (j_z - z_ankle_human)``; the
+  feet rise above their rest height by the human's, unscaled (a step's floor clearance is the
+  floor's business, not the leg's length: scaled, a low step would drag the foot along the floor).
 * Orientations: ``R_j(t) R_j,rest^T R_b,rest`` (the human joint's rotation away from its rest, applied
   to the robot body's rest frame), weighted by the map's ``orientation``.
 * Bodies carrying an engaged contact group follow the human's joint unscaled (the object is not
   scaled, so a scaled hand would miss it); the contact term then closes the gap.
 * Planted feet: while a human toe sticks (:func:`sticking`), the robot's foot holds the pose it had on
   the first frame of the plant.
+* The object (:func:`object_offsets`): a robot smaller than the human cannot hold the object where the
+  human's longer arms held it without leaning and lifting a foot off the floor. While a hand holds it,
+  the object moves horizontally towards where the robot's scaled hands are, by at most
+  :data:`OBJECT_TOLERANCE` and :data:`OBJECT_OFFSET_STEP` per frame; it keeps its offset when let go
+  (it was put down there) and its height and rotation as tracked. The holding hands' targets move with it.
 """
 
 from __future__ import annotations
@@ -30,6 +37,10 @@ from anchorhoi_sim.retarget.mapping import RobotMap
 PLANT_HEIGHT = 0.05
 #: m per frame: a sticking human toe moves less than this (holosoma's sliding threshold).
 PLANT_STEP = 0.01
+#: m: the largest horizontal offset of the retargeted object from the tracked one.
+OBJECT_TOLERANCE = 0.10
+#: m per frame: how fast that offset may change (a held object is carried, not teleported).
+OBJECT_OFFSET_STEP = 0.005
 
 
 def collision_geoms(model: mujoco.MjModel, bodies: set[int]) -> list[int]:
@@ -84,6 +95,8 @@ class Targets:
     human_planted: dict[str, NDArray[np.bool_]]  # SMPL-X toe name -> (T,) sticking (the plants)
     hand_bodies: tuple[int, ...] = ()        # the map's left and right hand bodies
     held: NDArray[np.bool_] | None = None    # (T, M) hand bodies following an engaged contact group
+    object_offset: NDArray[np.float64] | None = None  # (T, 3) m: the object's offset from the tracked one
+    seated: NDArray[np.bool_] | None = None  # (T,) a body other than a hand is on the object (it carries weight)
 
 
 def _rest_frames(model: mujoco.MjModel, data: mujoco.MjData, ids: list[int]) -> tuple[NDArray, NDArray]:
@@ -111,6 +124,29 @@ def sticking(toes: NDArray[np.float64]) -> NDArray[np.bool_]:
     return (toes[..., 2] <= toes[..., 2].min(axis=0) + PLANT_HEIGHT) & (step < PLANT_STEP)
 
 
+def object_offsets(scaled: NDArray[np.float64], human: NDArray[np.float64], held: NDArray[np.bool_],
+                   tolerance: float = OBJECT_TOLERANCE, step: float = OBJECT_OFFSET_STEP) -> NDArray[np.float64]:
+    """``(T, 3)`` m: the object's horizontal offset (module docstring) from the mapped bodies' scaled
+    targets ``(T, M, 3)``, the human's positions of the same bodies ``(T, M, 3)`` and the bodies
+    holding the object ``(T, M)``: on a frame with a holding body the offset moves towards the mean
+    ``scaled - human`` of the holding bodies by at most ``step``, and stays within ``tolerance``."""
+    T = len(held)
+    out = np.zeros((T, 3))
+    cur = np.zeros(2)
+    for t in range(T):
+        k = held[t]
+        if k.any():
+            want = (scaled[t, k, :2] - human[t, k, :2]).mean(axis=0)
+            n = float(np.linalg.norm(want))
+            if n > tolerance:
+                want *= tolerance / n
+            move = want - cur
+            m = float(np.linalg.norm(move))
+            cur = cur + (move if m <= step else move * (step / m))
+        out[t, :2] = cur
+    return out
+
+
 def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujoco.MjModel, rmap: RobotMap,
                   robot_rest: mujoco.MjData) -> Targets:
     """The :class:`Targets` of every frame (module docstring)."""
@@ -130,6 +166,9 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
     pos = np.empty_like(J)
     pos[..., :2] = pelvis[:, None, :2] + s * (J[..., :2] - pelvis[:, None, :2])
     pos[..., 2] = ank_r + s * (J[..., 2] - ank_h)
+    for k, b in enumerate(rmap.bodies):        # a foot clears the floor by the human's height, unscaled
+        if b.foot:
+            pos[:, k, 2] = r_pos0[k, 2] + J[:, k, 2] - h_pos0[b.joint][2]
     Rh = quat_to_mat(motion.body_quat[:, jidx])                       # (T, M, 3, 3)
     offset = np.array([h_rot0[b.joint].T @ r_rot0[k] for k, b in enumerate(rmap.bodies)])
     rot = Rh @ offset[None]
@@ -147,6 +186,11 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
     for side in ("left", "right"):
         hb = mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side("hand", side))
         hand_ids |= descendants(robot_model, hb)
+    scaled = pos.copy()
+    seated = np.zeros(len(J), bool)
+    for c, b in enumerate(cbody):
+        if b >= 0 and b not in hand_ids:
+            seated |= engaged[:, c]
     for c, b in enumerate(cbody):
         if b < 0:
             continue
@@ -155,6 +199,11 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
             pos[engaged[:, c], k[0]] = J[engaged[:, c], k[0]]
             if b in hand_ids:              # a hand holding the object (a seat on it keeps its weight)
                 held[engaged[:, c], k[0]] = True
+    offset = object_offsets(scaled, J, held)
+    for c, b in enumerate(cbody):          # bodies on the object follow it
+        k = np.flatnonzero(ids == b)
+        if b >= 0 and len(k):
+            pos[engaged[:, c], k[0]] += offset[engaged[:, c]]
     planted, human_planted = {}, {}
     stick = sticking(hp[:, [names.index("left_foot"), names.index("right_foot")]])
     for k, side in enumerate(("left", "right")):
@@ -163,4 +212,4 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
             planted[mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side(key, side))] = stick[:, k]
     ori = np.array([b.orientation for b in rmap.bodies])
     hands = tuple(mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side("hand", s)) for s in ("left", "right"))
-    return Targets(ids, pos, rot, ori, cbody, engaged, planted, float(s), human_planted, hands, held)
+    return Targets(ids, pos, rot, ori, cbody, engaged, planted, float(s), human_planted, hands, held, offset, seated)
