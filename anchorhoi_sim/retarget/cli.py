@@ -7,6 +7,7 @@ import argparse
 
 def cmd_retarget(args: argparse.Namespace) -> int:
     from anchorhoi_sim.retarget.run import retarget
+    from anchorhoi_sim.retarget.targets import OBJECT_TOLERANCE
 
     res = retarget(args.run, args.robot, args.out, map_file=args.map, overwrite=args.overwrite, progress=True,
                    pt=args.pt, intermimic_name=args.intermimic_name)
@@ -20,6 +21,8 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     print(f"  foot sliding {100 * m['foot_sliding']:.1f} % of floor-contact frames "
           f"(human {100 * m['human_foot_sliding']:.1f} %), "
           f"joint limit violations {m['joint_limit_violations']}, velocity {m['joint_velocity_violations']}")
+    print(f"  object moved up to {1000 * m['object_offset_max_m']:.0f} mm horizontally from its tracked trajectory "
+          f"(tolerance {1000 * OBJECT_TOLERANCE:.0f} mm, towards the robot's hands while held)")
     print(f"  exports: {', '.join(f'exports/{f}' for f in res.exports.values())}")
     if "intermimic" in res.exports and abs(res.motion.fps - 30.0) > 1e-9:
         print(f"  note: InterMimic's loader assumes 30 fps; this motion is {res.motion.fps:g} fps")
@@ -33,7 +36,8 @@ def register(subparsers) -> None:
         "follow the human's (positions scaled to the robot's proportions, orientations), engaged hand-object "
         "contacts stay in contact, robot-object, robot-floor and self penetration are pushed out (MuJoCo signed "
         "distances), joint position and velocity limits are bounds, planted feet stay planted. The object keeps "
-        "its tracked trajectory exactly. Writes RUN_ROBOT/ (scene with the robot and the object, motion.npz: "
+        "its tracked height and rotation; while a hand holds it, it moves horizontally towards the robot's "
+        "scaled hands by at most 10 cm (a smaller robot cannot reach where the human held it). Writes RUN_ROBOT/ (scene with the robot and the object, motion.npz: "
         "check, replay and export open it), retarget.json (metrics) and exports/ (GMR pkl; BeyondMimic CSV for "
         "robots whose map gives its joint order, e.g. the G1; the InterMimic [T, 591] tensor for a 52-body, "
         "153-hinge SMPL-X humanoid). Exit 2 on bad input, nothing written.")
