@@ -199,11 +199,11 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
             pos[engaged[:, c], k[0]] = J[engaged[:, c], k[0]]
             if b in hand_ids:              # a hand holding the object (a seat on it keeps its weight)
                 held[engaged[:, c], k[0]] = True
-    offset = object_offsets(scaled, J, held)
+    moved = object_offsets(scaled, J, held)
     for c, b in enumerate(cbody):          # bodies on the object follow it
         k = np.flatnonzero(ids == b)
         if b >= 0 and len(k):
-            pos[engaged[:, c], k[0]] += offset[engaged[:, c]]
+            pos[engaged[:, c], k[0]] += moved[engaged[:, c]]
     planted, human_planted = {}, {}
     stick = sticking(hp[:, [names.index("left_foot"), names.index("right_foot")]])
     for k, side in enumerate(("left", "right")):
@@ -212,4 +212,4 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
             planted[mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side(key, side))] = stick[:, k]
     ori = np.array([b.orientation for b in rmap.bodies])
     hands = tuple(mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side("hand", s)) for s in ("left", "right"))
-    return Targets(ids, pos, rot, ori, cbody, engaged, planted, float(s), human_planted, hands, held, offset, seated)
+    return Targets(ids, pos, rot, ori, cbody, engaged, planted, float(s), human_planted, hands, held, moved, seated)
