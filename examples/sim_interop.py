@@ -228,7 +228,7 @@ def mjx_numbers(run_dir: Path, float64: bool) -> None:
     mx = mjx.put_model(model)
     states = start_states(run_dir, model)
     dx0 = mjx.put_data(model, states[0][1])
-    shapes = jax.eval_shape(mjx.step, mx, dx0)            # the trace alone: what CI runs (tests/test_sim_interop.py)
+    shapes = jax.eval_shape(mjx.step, mx, dx0)            # the trace alone: its time, and the dtypes it returns
     row("MJX put_model + trace of mjx.step (s)", f"{time.perf_counter() - t0:.0f}", "no XLA compile")
     # under jax_enable_x64 the step returns int64 contact indices where put_data gave int32: feed the
     # compiled step what it returns

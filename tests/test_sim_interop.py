@@ -248,30 +248,18 @@ def _static_state(model: mujoco.MjModel) -> mujoco.MjData:
     return d
 
 
-def test_mjx_accepts_the_scene_and_traces_a_step(sit_run):
-    """MJX takes ``scene_mjx.xml`` as exported: ``put_model`` rejects options and geoms it lacks, and
-    tracing ``mjx.step`` builds every collision function of the pair list, the Newton solver and the
-    integrator. The XLA compile and the 100-step parity with C MuJoCo take minutes on a CPU
-    (``examples/sim_interop.py`` measures them)."""
-    jax = pytest.importorskip("jax")
-    mjx = pytest.importorskip("mujoco.mjx")
-    model = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene_mjx.xml"))
-    mx = mjx.put_model(model)
-    dx = mjx.put_data(model, _static_state(model))
-    out = jax.eval_shape(mjx.step, mx, dx)
-    assert out.qpos.shape == (model.nq,) and out.qvel.shape == (model.nv,)
-    assert out.qpos.dtype == dx.qpos.dtype
-
-
 def test_mjx_follows_c_mujoco_from_the_seated_key(sit_run):
-    """``jax.jit(mjx.step)`` on ``scene_mjx.xml`` (JAX's default float32) stays within 1e-4 of C
-    MuJoCo's qpos for 100 steps from the seated key, where the human settles onto the seat."""
+    """MJX takes ``scene_mjx.xml`` as exported (``put_model`` rejects options and geoms it lacks), and
+    ``jax.jit(mjx.step)`` on it (JAX's default float32) stays within 1e-4 of C MuJoCo's qpos for 100
+    steps from the seated key, where the human settles onto the seat."""
     jax = pytest.importorskip("jax")
     mjx = pytest.importorskip("mujoco.mjx")
     model = mujoco.MjModel.from_xml_path(str(sit_run / "scene" / "scene_mjx.xml"))
     d = _static_state(model)
     mx, dx = mjx.put_model(model), mjx.put_data(model, d)
     step = jax.jit(mjx.step)
+    out = step(mx, dx)
+    assert out.qpos.shape == (model.nq,) and out.qvel.shape == (model.nv,) and out.qpos.dtype == dx.qpos.dtype
     err, ncon = 0.0, 0
     for _ in range(100):
         dx = step(mx, dx)
