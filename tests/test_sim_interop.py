@@ -260,11 +260,11 @@ def test_mjx_follows_c_mujoco_from_the_seated_key(sit_run):
     step = jax.jit(mjx.step)
     out = step(mx, dx)
     assert out.qpos.shape == (model.nq,) and out.qvel.shape == (model.nv,) and out.qpos.dtype == dx.qpos.dtype
-    err, ncon = 0.0, 0
+    err = 0.0
     for _ in range(100):
         dx = step(mx, dx)
         mujoco.mj_step(model, d)
-        err, ncon = max(err, float(np.abs(np.asarray(dx.qpos) - d.qpos).max())), max(ncon, d.ncon)
+        err = max(err, float(np.abs(np.asarray(dx.qpos) - d.qpos).max()))
     assert any(model.geom_bodyid[c.geom2] == model.body("object").id and model.geom_bodyid[c.geom1] > 0
                or model.geom_bodyid[c.geom1] == model.body("object").id and model.geom_bodyid[c.geom2] > 0
                for c in d.contact[:d.ncon])                 # the human sits on the object: a contact test
