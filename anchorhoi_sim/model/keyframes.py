@@ -107,9 +107,10 @@ def static_equilibria(model_xml: str | Path, qpos: ArrayLike, progress: bool = F
     shift = np.zeros(q_all.shape[0])
     if q_all.shape[0] == 0:
         return Equilibria(targets, q_all.copy(), at_rest, shift)
-    free_adr = [int(locked.jnt_qposadr[j]) for j in range(locked.njnt)
-                if int(locked.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE)]
+    free = [j for j in range(locked.njnt) if int(locked.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE)]
+    free_adr = [int(locked.jnt_qposadr[j]) for j in free]
     free_q = [i for a in free_adr for i in range(a, a + 7)]
+    root_dofs = [d for j in free for d in range(locked.jnt_dofadr[j], locked.jnt_dofadr[j] + 6)]
     act = [a for a in range(locked.nu)
            if int(locked.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT)
            and int(locked.jnt_type[locked.actuator_trnid[a, 0]]) in _SCALAR_JOINTS]
@@ -120,8 +121,6 @@ def static_equilibria(model_xml: str | Path, qpos: ArrayLike, progress: bool = F
     joints = locked.actuator_trnid[act, 0]
     qadr, dadr = locked.jnt_qposadr[joints], locked.jnt_dofadr[joints]
     gear = locked.actuator_gear[act, 0]
-    root_dofs = [d for j in range(locked.njnt) if int(locked.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE)
-                 for d in range(locked.jnt_dofadr[j], locked.jnt_dofadr[j] + 6)]
     steps = int(round(SETTLE_SECONDS / locked.opt.timestep))
     data = mujoco.MjData(locked)
     lock_force = np.zeros(locked.nv)

@@ -80,18 +80,15 @@ def penetration_metrics(model: mujoco.MjModel, qpos: NDArray[np.float64], pen) -
 
 def contact_preservation(human_hands: NDArray[np.float64], robot_hands: NDArray[np.float64],
                          object_pos: NDArray[np.float64], object_quat: NDArray[np.float64],
-                         robot_object_pos: NDArray[np.float64] | None = None,
-                         robot_object_quat: NDArray[np.float64] | None = None) -> float:
+                         robot_object_pos: NDArray[np.float64], robot_object_quat: NDArray[np.float64]) -> float:
     """holosoma's contact preservation of hands ``(T, 2, 3)`` (module docstring): the human's about the
-    tracked object, the robot's about its own (the retargeted object; the tracked one when not given)."""
+    tracked object ``(T, 3)``, ``(T, 4)`` w,x,y,z, the robot's about the robot run's object."""
 
     def local(p, pos, quat):
         return np.einsum("tji,tkj->tki", quat_to_mat(quat), p - pos[:, None])
 
-    rpos = object_pos if robot_object_pos is None else robot_object_pos
-    rquat = object_quat if robot_object_quat is None else robot_object_quat
     demo = np.linalg.norm(local(human_hands, object_pos, object_quat), axis=-1) <= PRESERVE_RADIUS
-    robot = np.linalg.norm(local(robot_hands, rpos, rquat), axis=-1) <= PRESERVE_RADIUS
+    robot = np.linalg.norm(local(robot_hands, robot_object_pos, robot_object_quat), axis=-1) <= PRESERVE_RADIUS
     miss = (demo & ~robot).any(axis=1)
     return float(1.0 - miss.sum() / max(len(miss), 1))
 

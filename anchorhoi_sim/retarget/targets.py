@@ -186,24 +186,21 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
     for side in ("left", "right"):
         hb = mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side("hand", side))
         hand_ids |= descendants(robot_model, hb)
-    scaled = pos.copy()
     seated = np.zeros(len(J), bool)
-    for c, b in enumerate(cbody):
-        if b >= 0 and b not in hand_ids:
-            seated |= engaged[:, c]
+    on_object = []                         # (frames, mapped body) of each engaged contact group
     for c, b in enumerate(cbody):
         if b < 0:
             continue
+        if b not in hand_ids:              # a seat on the object: it carries weight
+            seated |= engaged[:, c]
         k = np.flatnonzero(ids == b)
         if len(k):
-            pos[engaged[:, c], k[0]] = J[engaged[:, c], k[0]]
-            if b in hand_ids:              # a hand holding the object (a seat on it keeps its weight)
+            on_object.append((engaged[:, c], k[0]))
+            if b in hand_ids:              # a hand holding the object
                 held[engaged[:, c], k[0]] = True
-    moved = object_offsets(scaled, J, held)
-    for c, b in enumerate(cbody):          # bodies on the object follow it
-        k = np.flatnonzero(ids == b)
-        if b >= 0 and len(k):
-            pos[engaged[:, c], k[0]] += moved[engaged[:, c]]
+    moved = object_offsets(pos, J, held)   # from the scaled targets, before the bodies on the object move
+    for frames, k in on_object:            # bodies on the object follow the human's, unscaled, and the object
+        pos[frames, k] = J[frames, k] + moved[frames]
     planted, human_planted = {}, {}
     stick = sticking(hp[:, [names.index("left_foot"), names.index("right_foot")]])
     for k, side in enumerate(("left", "right")):
