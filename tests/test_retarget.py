@@ -216,6 +216,63 @@ def test_object_offset_is_carried_not_teleported_and_stays_when_let_go():
     np.testing.assert_allclose(object_offsets(human, human, held), 0.0)     # a robot of the human's size
 
 
+def test_retarget_jacobian_matches_finite_differences_of_its_rows(carry_run, tmp_path, monkeypatch):
+    """The solver's Jacobian (built only for accepted points, from what ``rows`` recorded) is the
+    derivative of its rows: body positions and orientations, hand-object contact and penetration."""
+    from anchorhoi_sim.retarget import solve
+    from anchorhoi_sim.retarget.run import retarget
+
+    seen = {}
+    original = solve.Retargeter.solve
+
+    def keep(self, q_init, progress=None):
+        seen["solver"] = self
+        return original(self, q_init, progress)
+
+    monkeypatch.setattr(solve.Retargeter, "solve", keep)
+    (tmp_path / "tiny.xml").write_text(tiny_mjcf())
+    (tmp_path / "tiny_map.json").write_text(json.dumps(tiny_map()))
+    res = retarget(carry_run, tmp_path / "tiny.xml", tmp_path / "out", map_file=tmp_path / "tiny_map.json",
+                   progress=False)
+    s = seen["solver"]
+    Q = res.motion.qpos
+    t = int(np.flatnonzero(s.tg.engaged.any(axis=1))[len(s.tg.engaged) // 4])
+    prev = Q[t - 1]
+    q = Q[t].copy()
+    q[2] -= 0.07                                            # the feet into the floor: penetration rows
+    r, _, meas = s.rows(t, q, prev)
+    J = s.jacobian(meas)
+    assert meas["gaps"] and len(meas["lin"][2]) > 0         # contact and penetration rows both present
+    eps = 1e-6
+    fd = np.zeros_like(J)
+    for i in range(s.nv):
+        dq = np.zeros(s.model.nv)
+        dq[i] = eps
+        qp, qm = q.copy(), q.copy()
+        mujoco.mj_integratePos(s.model, qp, dq, 1.0)
+        mujoco.mj_integratePos(s.model, qm, -dq, 1.0)
+        rp, rm = s.rows(t, qp, prev)[0], s.rows(t, qm, prev)[0]
+        assert len(rp) == len(rm) == len(r)
+        fd[:, i] = (rp - rm) / (2 * eps)
+    np.testing.assert_allclose(J, fd, atol=1e-4 * max(1.0, np.abs(fd).max()))
+
+
+def test_a_foot_the_human_slides_along_the_floor_is_lifted_off_it():
+    from anchorhoi_sim.retarget.targets import PLANT_HEIGHT, shuffling, sticking
+
+    T = 30
+    toes = np.zeros((T, 2, 3))
+    toes[:, :, 2] = 0.03
+    toes[10:20, 0, 0] = 0.03 * np.arange(10)                # the left toe slides 3 cm per frame (frames 11-19)
+    toes[20:, 0, 0] = toes[19, 0, 0]
+    toes[5:15, 1, 2] = 0.03 + 2 * PLANT_HEIGHT              # the right one steps up and back: in the air
+    stick = sticking(toes)
+    lift = shuffling(toes, stick)
+    assert lift[10:21, 0].all()                                     # the slide and a frame either side
+    assert not lift[:10, 0].any() and not lift[21:, 0].any()        # planted before and after: not lifted
+    assert not lift[6:14, 1].any()                                  # a foot in the air is not sliding
+
+
 @pytest.mark.slow
 def test_intermimic_tensor_sliced_as_intermimics_load_motion(carry_run, tmp_path):
     smplx = _shared(SMPLX)

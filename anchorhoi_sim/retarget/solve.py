@@ -4,8 +4,9 @@ over the robot's qpos (free root + hinges), the object held on its tracked traje
 Rows of frame ``t`` (``cost = 1/2 |r|^2``; weights in :class:`RetargetWeights`):
 
 * ``position``: mapped body origin - its target (m); a hand holding the object (an engaged contact
-  group) follows the human's unscaled position at ``held_position`` (less than the others' weight:
-  the contact rows place it on the surface);
+  group) follows the human's unscaled position at ``held_position`` (the contact rows place it on
+  the surface; a lighter row let the hand wander along the surface, away from where the human held
+  it, and lose its grip on a chair's back);
 * ``orientation``: ``log(R_target^T R_body)`` (rad), times the map's orientation weight;
 * ``contact``: for each engaged contact group, the signed distance (``mj_geomDistance``) of the
   nearest pair of the hand's geoms (the mapped body and its descendants) and the object's hulls,
@@ -15,13 +16,18 @@ Rows of frame ``t`` (``cost = 1/2 |r|^2``; weights in :class:`RetargetWeights`):
 * ``planted``: a planted foot's horizontal place - where it was on its plant's first frame; its
   height follows the human's at ``planted_height`` (above the mapped bodies' ``position``: a light
   row let the legs lift a planted foot to help the arms reach), except while a body other than a
-  hand is on the object (seated: the seat carries the weight and the feet may hang);
+  hand is on the object (seated: the seat carries the weight and the feet may hang); a foot lifted
+  off a slide (:func:`~anchorhoi_sim.retarget.targets.shuffling`) holds its raised height at
+  ``planted_height`` too;
 * ``smooth``: ``q_t - q_{t-1}`` and ``accel``: ``q_t`` - its constant-velocity prediction from
   ``q_{t-1}``, ``q_{t-2}`` (tangent space, rad / m), and unmapped hinges towards 0 (``rest``).
 
 Bounds: the hinge ranges, intersected with ``q_{t-1} +- v_max / fps`` (the joint velocity limits).
 Dofs on a bound whose gradient points outward are frozen for the step (active set); trial points are
-clipped into the box, steps to at most ``max_step`` per dof.
+clipped into the box, steps to at most ``max_step`` per dof. A trial point's rows are evaluated
+without their Jacobian (:meth:`Retargeter.rows` keeps the nearest points of its contact and
+penetration pairs); the Jacobian is built for the points that are accepted (:meth:`Retargeter.jacobian`),
+as about half the trials are rejected.
 
 The first frame is solved from the robot's rest pose, first without the contact and penetration rows
 (the pose that follows the human, near penetration-free as the human is), then with all rows. Every
@@ -72,7 +78,7 @@ REPAIR_MU = 1e-4
 @dataclass(frozen=True)
 class RetargetWeights:
     position: float = 1.0
-    held_position: float = 0.15
+    held_position: float = 1.0
     root_position: float = 4.0
     orientation: float = 0.1
     contact: float = 400.0
@@ -253,16 +259,13 @@ class Retargeter:
         d = self.data
         d.qpos[:] = q
         mujoco.mj_kinematics(self.model, d)
-        mujoco.mj_comPos(self.model, d)
 
-    def _body_block(self, t: int) -> tuple[NDArray, NDArray]:
-        """Position and orientation rows of every mapped body at frame ``t`` (kinematics done)."""
-        m, d, tg, w = self.model, self.data, self.tg, self.w
+    def _body_block(self, t: int) -> tuple[NDArray, tuple]:
+        """Position and orientation rows of every mapped body at frame ``t`` (kinematics done), and
+        what :meth:`_body_jacobian` needs: the orientation errors' log vectors and the row weights."""
+        d, tg, w = self.data, self.tg, self.w
         ids = self.body_ids
-        Jb = self.Jb
-        for k, b in enumerate(ids):
-            mujoco.mj_jacBody(m, d, Jb[6 * k:6 * k + 3], Jb[6 * k + 3:6 * k + 6], int(b))
-        pos, R = tg.pos[t].copy(), tg.rot[t].copy()
+        pos, R = tg.pos[t].copy(), tg.rot[t]
         wp = self.wp.copy()                                   # (M, 3)
         if tg.held is not None:                               # a holding body: the contact rows place it
             wp[tg.held[t]] = w.held_position
@@ -273,6 +276,9 @@ class Retargeter:
                 if tg.seated is None or not tg.seated[t]:     # seated, the seat carries the weight
                     wp[k, 2] = w.planted_height
                 self.slip = max(self.slip, float(np.linalg.norm(d.xpos[b][:2] - pos[k, :2])))
+        for k, b in self.foot_slots:                          # a foot lifted off a slide: as firmly
+            if tg.lifted and b in tg.lifted and tg.lifted[b][t]:  # as a planted one's height
+                wp[k, 2] = w.planted_height
         Rb = d.xmat[ids].reshape(-1, 3, 3)
         E = Rb @ R.transpose(0, 2, 1)
         sp, sr = np.sqrt(wp), np.sqrt(self.wr)
@@ -281,11 +287,18 @@ class Retargeter:
         rr = phi * sr[:, None]
         r = np.concatenate([rp, rr], axis=1).ravel()
         sw = np.concatenate([sp, np.repeat(sr[:, None], 3, 1)], axis=1).ravel()[:, None]
+        return r, (phi, sw)
+
+    def _body_jacobian(self, phi: NDArray[np.float64], sw: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(6 M, nv_robot)``: the Jacobian of :meth:`_body_block`'s rows (``mj_comPos`` done)."""
+        m, d, ids, Jb = self.model, self.data, self.body_ids, self.Jb
+        for k, b in enumerate(ids):
+            mujoco.mj_jacBody(m, d, Jb[6 * k:6 * k + 3], Jb[6 * k + 3:6 * k + 6], int(b))
         Jr = Jb.reshape(len(ids), 6, -1)[:, 3:, :self.nv]
         Jrot = np.einsum("mij,mjv->miv", _left_jacobian_inv(phi), Jr)   # d log(E) = Jl^-1(phi) omega
         out = Jb[:, :self.nv].reshape(len(ids), 6, -1).copy()
         out[:, 3:] = Jrot
-        return r, out.reshape(6 * len(ids), -1) * sw
+        return out.reshape(6 * len(ids), -1) * sw
 
     def _contact_gap(self, body: int) -> tuple[float, int, int, NDArray[np.float64]]:
         """The nearest (hand geom, object hull) pair of ``body``'s hand: distance, geoms, fromto.
@@ -303,30 +316,23 @@ class Retargeter:
                 best, ga, gb, ft = dist, int(a[k]), int(b[k]), fromto.copy()
         return best, ga, gb, ft
 
-    def rows(self, t: int, q: NDArray[np.float64], q_prev: NDArray[np.float64] | None, jac: bool = True
-             ) -> tuple[NDArray, NDArray | None, float, dict]:
-        """Frame ``t``'s rows at ``q`` (module docstring): ``r``, ``J`` ``(m, nv_robot)``, cost, measures."""
+    def rows(self, t: int, q: NDArray[np.float64], q_prev: NDArray[np.float64] | None
+             ) -> tuple[NDArray, float, dict]:
+        """Frame ``t``'s rows at ``q`` (module docstring): ``r``, cost and measures; ``meas["lin"]``
+        holds what :meth:`jacobian` needs, in ``self.data``, until the next call."""
         m, d, tg, w, nv = self.model, self.data, self.tg, self.w, self.nv
         self.evaluations += 1
         self.slip = 0.0
         self._kin(q)
-        r0, J0 = self._body_block(t)
+        r0, body_lin = self._body_block(t)
         rs: list = [r0]
-        Js: list = [J0]
-        gaps = []
+        gaps, contacts = [], []
         sc = np.sqrt(w.contact)
         for c in np.flatnonzero(tg.engaged[t]) if self.physical else ():
-            b = int(tg.contact_body[c])
-            dist, ga, gb, ft = self._contact_gap(b)
+            dist, ga, gb, ft = self._contact_gap(int(tg.contact_body[c]))
             gaps.append(dist)
+            contacts.append((ga, gb, ft, dist))
             rs.append(np.array([sc * (dist - CONTACT_GAP)]))
-            p1, p2 = ft[:3], ft[3:]
-            n = (p2 - p1) / dist if abs(dist) > 1e-9 else np.zeros(3)
-            row = np.zeros(m.nv)
-            for gid, p, sign in ((gb, p2, 1.0), (ga, p1, -1.0)):
-                mujoco.mj_jac(m, d, self.jacp, None, p, int(m.geom_bodyid[gid]))
-                row += sign * (n @ self.jacp)
-            Js.append(sc * row[None, :nv])
         near = self.pen.sphere_near(m, d) if self.physical else []
         if near:                            # robot-object candidates: a tighter bound (sphere to hull box)
             k = np.asarray(near)
@@ -336,10 +342,10 @@ class Retargeter:
                 keep = np.ones(len(k), bool)
                 keep[np.flatnonzero(obj)] = lb < self.pen.margin[k[obj]] + 0.01
                 near = k[keep].tolist()
-        pr, pJ, depth = self.pen.rows(m, d, near, True)
+        points: list = []
+        pr, _, depth = self.pen.rows(m, d, near, False, points)
         if len(pr):
             rs.append(pr)
-            Js.append(pJ[:, :nv])
         # one-row-per-dof terms, kept apart: their J^T J is diagonal (weights dw, residuals rd)
         dw, rd = np.zeros(nv), np.zeros(nv)
         if q_prev is not None and w.smooth > 0:
@@ -352,28 +358,44 @@ class Retargeter:
             mujoco.mj_differentiatePos(m, da, 1.0, self.q_pred, q)
             ra = np.sqrt(w.accel) * da[:nv]
             dw += w.accel
-            self._g_acc = np.sqrt(w.accel) * ra
+            g_acc = np.sqrt(w.accel) * ra
         else:
             ra = np.zeros(0)
-            self._g_acc = 0.0
+            g_acc = 0.0
         extra = 0.5 * float(rd @ rd) + 0.5 * float(ra @ ra)
+        g_rest = np.zeros(nv)
         if len(self.rest_dofs):
             qa = q[self.rest_qpos]
             rest_r = np.sqrt(w.rest) * qa
             extra += 0.5 * float(rest_r @ rest_r)
             # both terms on a dof: weights add, the gradient is sum(sqrt(w_k) r_k)
-            self._g_rest = np.zeros(nv)
-            self._g_rest[self.rest_dofs] = np.sqrt(w.rest) * rest_r
+            g_rest[self.rest_dofs] = np.sqrt(w.rest) * rest_r
             dw[self.rest_dofs] += w.rest
-        else:
-            self._g_rest = np.zeros(nv)
         r = np.concatenate([np.ravel(x) for x in rs])
-        J = np.vstack([np.atleast_2d(x) for x in Js])
         # deepest penetration of any pair (m; the rows are sqrt(w) (margin - d), margins >= FLOOR_MARGIN)
         deepest = float(pr.max()) / np.sqrt(w.penetration) - FLOOR_MARGIN if len(pr) else 0.0
-        diag = (dw, (np.sqrt(w.smooth) * rd if q_prev is not None else 0.0) + self._g_rest + self._g_acc)
-        return r, J, 0.5 * float(r @ r) + extra, {"gaps": gaps, "depth": depth, "deepest": deepest, "diag": diag,
-                                                  "slip": self.slip}
+        diag = (dw, (np.sqrt(w.smooth) * rd if q_prev is not None else 0.0) + g_rest + g_acc)
+        return r, 0.5 * float(r @ r) + extra, {"gaps": gaps, "depth": depth, "deepest": deepest, "diag": diag,
+                                               "slip": self.slip, "lin": (body_lin, contacts, points)}
+
+    def jacobian(self, meas: dict) -> NDArray[np.float64]:
+        """``(m, nv_robot)``: the Jacobian of the rows the last :meth:`rows` call returned (its
+        ``meas``; ``self.data`` still holds its kinematics)."""
+        m, d, nv = self.model, self.data, self.nv
+        mujoco.mj_comPos(m, d)                    # mj_jac* read what it fills
+        (phi, sw), contacts, points = meas["lin"]
+        Js = [self._body_jacobian(phi, sw)]
+        sc = np.sqrt(self.w.contact)
+        for ga, gb, ft, dist in contacts:         # d(dist) = n . (J2 - J1) at the nearest points
+            n = (ft[3:] - ft[:3]) / dist if abs(dist) > 1e-9 else np.zeros(3)
+            row = np.zeros(m.nv)
+            for gid, p, sign in ((gb, ft[3:], 1.0), (ga, ft[:3], -1.0)):
+                mujoco.mj_jac(m, d, self.jacp, None, p, int(m.geom_bodyid[gid]))
+                row += sign * (n @ self.jacp)
+            Js.append(sc * row[None, :nv])
+        if points:
+            Js.append(self.pen.jacobian(m, d, points)[:, :nv])
+        return np.vstack(Js)
 
     @staticmethod
     def violates(meas: dict) -> bool:
@@ -396,7 +418,8 @@ class Retargeter:
         lo, hi = self.bounds(q_prev) if box is None else box
         q = q0.copy()
         q[self.hq] = np.clip(q[self.hq], lo, hi)
-        r, J, cost, meas = self.rows(t, q, q_prev)
+        r, cost, meas = self.rows(t, q, q_prev)
+        J = self.jacobian(meas)
         mu = self.mu
         it = 0
         dq_full = np.zeros(m.nv)
@@ -432,11 +455,11 @@ class Retargeter:
                 q_new = q.copy()
                 mujoco.mj_integratePos(m, q_new, dq_full, 1.0)
                 q_new[self.hq] = np.clip(q_new[self.hq], lo, hi)
-                r_new, J_new, c_new, meas_new = self.rows(t, q_new, q_prev)
+                r_new, c_new, meas_new = self.rows(t, q_new, q_prev)
                 if c_new < cost:
                     rel = (cost - c_new) / max(cost, 1e-300)
-                    q, r, J, cost, meas = q_new, r_new, J_new, c_new, meas_new
                     mu = max(mu / 3.0, self.w.mu_min)
+                    q, r, J, cost, meas = q_new, r_new, self.jacobian(meas_new), c_new, meas_new
                     accepted = True
                     break
                 mu *= 4.0

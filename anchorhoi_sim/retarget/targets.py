@@ -14,6 +14,10 @@ geom at z = 0). ``s`` is the ratio of the robots's pelvis-over-ankle height to t
   scaled, so a scaled hand would miss it); the contact term then closes the gap.
 * Planted feet: while a human toe sticks (:func:`sticking`), the robot's foot holds the pose it had on
   the first frame of the plant.
+* Feet that slide: where the human's toe stays as low as a planted one but moves (a tracked foot
+  that slides along the floor, :func:`shuffling`), the robot's foot and toe rise by
+  :data:`SHUFFLE_CLEARANCE` above their target: a robot foot that moves under load slides, one that
+  clears the floor steps.
 * The object (:func:`object_offsets`): a robot smaller than the human cannot hold the object where the
   human's longer arms held it without leaning and lifting a foot off the floor. While a hand holds it,
   the object moves horizontally towards where the robot's scaled hands are, by at most
@@ -37,6 +41,10 @@ from anchorhoi_sim.retarget.mapping import RobotMap
 PLANT_HEIGHT = 0.05
 #: m per frame: a sticking human toe moves less than this (holosoma's sliding threshold).
 PLANT_STEP = 0.01
+#: m: how high a robot foot clears the floor where the human's foot slides along it.
+SHUFFLE_CLEARANCE = 0.02
+#: frames before a slide that its foot starts to rise.
+LIFT_LEAD = 1
 #: m: the largest horizontal offset of the retargeted object from the tracked one.
 OBJECT_TOLERANCE = 0.10
 #: m per frame: how fast that offset may change (a held object is carried, not teleported).
@@ -97,6 +105,7 @@ class Targets:
     held: NDArray[np.bool_] | None = None    # (T, M) hand bodies following an engaged contact group
     object_offset: NDArray[np.float64] | None = None  # (T, 3) m: the object's offset from the tracked one
     seated: NDArray[np.bool_] | None = None  # (T,) a body other than a hand is on the object (it carries weight)
+    lifted: dict[int, NDArray[np.bool_]] | None = None  # robot foot/toe body id -> (T,) lifted off a slide
 
 
 def _rest_frames(model: mujoco.MjModel, data: mujoco.MjData, ids: list[int]) -> tuple[NDArray, NDArray]:
@@ -122,6 +131,20 @@ def sticking(toes: NDArray[np.float64]) -> NDArray[np.bool_]:
         step[1:] = d
         step[0] = d[0]
     return (toes[..., 2] <= toes[..., 2].min(axis=0) + PLANT_HEIGHT) & (step < PLANT_STEP)
+
+
+def shuffling(toes: NDArray[np.float64], stick: NDArray[np.bool_], lead: int | None = None) -> NDArray[np.bool_]:
+    """``(T, F)`` frames where the human toes ``(T, F, 3)`` are as low as a sticking toe
+    (:func:`sticking`) but do not stick (the foot slides along the floor), grown by ``lead`` frames
+    (default :data:`LIFT_LEAD`) before them, a foot rises before it moves, and one frame after."""
+    lead = LIFT_LEAD if lead is None else lead
+    low = toes[..., 2] <= toes[..., 2].min(axis=0) + PLANT_HEIGHT
+    out = low & ~stick
+    grown = out.copy()
+    grown[1:] |= out[:-1]
+    for k in range(1, lead + 1):
+        grown[:-k] |= out[k:]
+    return grown
 
 
 def object_offsets(scaled: NDArray[np.float64], human: NDArray[np.float64], held: NDArray[np.bool_],
@@ -169,6 +192,16 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
     for k, b in enumerate(rmap.bodies):        # a foot clears the floor by the human's height, unscaled
         if b.foot:
             pos[:, k, 2] = r_pos0[k, 2] + J[:, k, 2] - h_pos0[b.joint][2]
+    toes = hp[:, [names.index("left_foot"), names.index("right_foot")]]
+    stick = sticking(toes)
+    shuffle = shuffling(toes, stick)
+    lifted = {}
+    for k, b in enumerate(rmap.bodies):        # a foot the human slides along the floor is lifted off it
+        side = b.foot or b.toe
+        if side:
+            lift = shuffle[:, ("left", "right").index(side)]
+            pos[:, k, 2] += SHUFFLE_CLEARANCE * lift
+            lifted[int(ids[k])] = lift
     Rh = quat_to_mat(motion.body_quat[:, jidx])                       # (T, M, 3, 3)
     offset = np.array([h_rot0[b.joint].T @ r_rot0[k] for k, b in enumerate(rmap.bodies)])
     rot = Rh @ offset[None]
@@ -202,11 +235,10 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
     for frames, k in on_object:            # bodies on the object follow the human's, unscaled, and the object
         pos[frames, k] = J[frames, k] + moved[frames]
     planted, human_planted = {}, {}
-    stick = sticking(hp[:, [names.index("left_foot"), names.index("right_foot")]])
     for k, side in enumerate(("left", "right")):
         human_planted[f"{side}_foot"] = stick[:, k]
         for key in ("foot", "toe"):
             planted[mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side(key, side))] = stick[:, k]
     ori = np.array([b.orientation for b in rmap.bodies])
     hands = tuple(mujoco.mj_name2id(robot_model, mujoco.mjtObj.mjOBJ_BODY, rmap.side("hand", s)) for s in ("left", "right"))
-    return Targets(ids, pos, rot, ori, cbody, engaged, planted, float(s), human_planted, hands, held, moved, seated)
+    return Targets(ids, pos, rot, ori, cbody, engaged, planted, float(s), human_planted, hands, held, moved, seated, lifted)

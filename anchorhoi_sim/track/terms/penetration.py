@@ -77,10 +77,12 @@ class Penetration(Term):
         gap = np.where(plane1, dx[:, 2] - rb2, np.sqrt(np.einsum("ij,ij->i", dx, dx)) - rsum)
         return np.flatnonzero(gap < limit).tolist()
 
-    def rows(self, model: mujoco.MjModel, data: mujoco.MjData, near: list[int], jac: bool
-             ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
+    def rows(self, model: mujoco.MjModel, data: mujoco.MjData, near: list[int], jac: bool,
+             points: list | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
         """Rows ``(m,)``, Jacobian ``(m, nv)`` and the deepest human-object penetration (m, >= 0) of
-        the pairs ``near`` in ``data`` (kinematics done; ``mj_comPos`` too if ``jac``)."""
+        the pairs ``near`` in ``data`` (kinematics done; ``mj_comPos`` too if ``jac``). ``points``:
+        a list that receives ``(geom1, geom2, fromto (6,), dist)`` of every row, for
+        :meth:`jacobian` later (a caller that rejects most trial points needs no Jacobian for them)."""
         nv = model.nv
         s = np.sqrt(self.weight)
         fromto, jp = np.zeros(6), np.zeros((3, nv))
@@ -100,6 +102,8 @@ class Penetration(Term):
             rs.append(s * (mk - dist))
             if self.dense:
                 dense_r[k] = rs[-1]
+            if points is not None:
+                points.append((a, b, fromto.copy(), dist))
             if jac:
                 p1, p2 = fromto[:3], fromto[3:]
                 n = np.zeros(3) if abs(dist) < 1e-9 else (p2 - p1) / dist   # d(dist) = n . (dp2 - dp1)
@@ -113,6 +117,22 @@ class Penetration(Term):
         if self.dense:
             return dense_r, None, deepest
         return np.array(rs), (np.array(Js).reshape(len(rs), nv) if jac else None), deepest
+
+    def jacobian(self, model: mujoco.MjModel, data: mujoco.MjData, points: list) -> NDArray[np.float64]:
+        """``(len(points), nv)``: the Jacobian of the rows whose ``points`` :meth:`rows` recorded, in
+        the same ``data`` (``mj_comPos`` done)."""
+        s, geom_body = np.sqrt(self.weight), self.geom_body
+        J, jp = np.zeros((len(points), model.nv)), np.zeros((3, model.nv))
+        for i, (a, b, fromto, dist) in enumerate(points):
+            p1, p2 = fromto[:3], fromto[3:]
+            n = np.zeros(3) if abs(dist) < 1e-9 else (p2 - p1) / dist   # d(dist) = n . (dp2 - dp1)
+            row = np.zeros(model.nv)
+            for body, p, sign in ((geom_body[b], p2, 1.0), (geom_body[a], p1, -1.0)):
+                if body:
+                    mujoco.mj_jac(model, data, jp, None, p, body)
+                    row += sign * (n @ jp)
+            J[i] = -s * row
+        return J
 
 
 def penetration(weight: float, pairs: NDArray[np.int_], margin: NDArray[np.float64], kind: NDArray[np.int_] | None,
