@@ -134,9 +134,9 @@ def sticking(toes: NDArray[np.float64]) -> NDArray[np.bool_]:
 
 
 def shuffling(toes: NDArray[np.float64], stick: NDArray[np.bool_], lead: int | None = None) -> NDArray[np.bool_]:
-    """``(T, F)`` frames where the human toes ``(T, F, 3)`` are as low as a sticking toe
-    (:func:`sticking`) but do not stick (the foot slides along the floor), grown by ``lead`` frames
-    (default :data:`LIFT_LEAD`) before them, a foot rises before it moves, and one frame after."""
+    """``(T, F)``: the frames where the human toes ``(T, F, 3)`` are as low as a sticking toe
+    (:func:`sticking`) but do not stick (the foot slides along the floor), plus ``lead`` frames
+    (default :data:`LIFT_LEAD`) before each such frame (a foot rises before it moves) and one after."""
     lead = LIFT_LEAD if lead is None else lead
     low = toes[..., 2] <= toes[..., 2].min(axis=0) + PLANT_HEIGHT
     out = low & ~stick

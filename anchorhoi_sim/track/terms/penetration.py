@@ -86,7 +86,7 @@ class Penetration(Term):
         nv = model.nv
         s = np.sqrt(self.weight)
         fromto, jp = np.zeros(6), np.zeros((3, nv))
-        (g1, g2), margin, human_object, geom_body = self.geoms, self.margins, self.human_object, self.geom_body
+        (g1, g2), margin, human_object = self.geoms, self.margins, self.human_object
         rs, Js = [], []
         dense_r = np.zeros(len(self.pairs)) if self.dense else None
         deepest = 0.0
@@ -105,15 +105,7 @@ class Penetration(Term):
             if points is not None:
                 points.append((a, b, fromto.copy(), dist))
             if jac:
-                p1, p2 = fromto[:3], fromto[3:]
-                n = np.zeros(3) if abs(dist) < 1e-9 else (p2 - p1) / dist   # d(dist) = n . (dp2 - dp1)
-                row = np.zeros(nv)
-                for body, p, sign in ((geom_body[b], p2, 1.0), (geom_body[a], p1, -1.0)):
-                    if body == 0:
-                        continue
-                    mujoco.mj_jac(model, data, jp, None, p, body)
-                    row += sign * (n @ jp)
-                Js.append(-s * row)
+                Js.append(-s * self._distance_gradient(model, data, a, b, fromto, dist, jp))
         if self.dense:
             return dense_r, None, deepest
         return np.array(rs), (np.array(Js).reshape(len(rs), nv) if jac else None), deepest
@@ -121,18 +113,24 @@ class Penetration(Term):
     def jacobian(self, model: mujoco.MjModel, data: mujoco.MjData, points: list) -> NDArray[np.float64]:
         """``(len(points), nv)``: the Jacobian of the rows whose ``points`` :meth:`rows` recorded, in
         the same ``data`` (``mj_comPos`` done)."""
-        s, geom_body = np.sqrt(self.weight), self.geom_body
+        s = np.sqrt(self.weight)
         J, jp = np.zeros((len(points), model.nv)), np.zeros((3, model.nv))
         for i, (a, b, fromto, dist) in enumerate(points):
-            p1, p2 = fromto[:3], fromto[3:]
-            n = np.zeros(3) if abs(dist) < 1e-9 else (p2 - p1) / dist   # d(dist) = n . (dp2 - dp1)
-            row = np.zeros(model.nv)
-            for body, p, sign in ((geom_body[b], p2, 1.0), (geom_body[a], p1, -1.0)):
-                if body:
-                    mujoco.mj_jac(model, data, jp, None, p, body)
-                    row += sign * (n @ jp)
-            J[i] = -s * row
+            J[i] = -s * self._distance_gradient(model, data, a, b, fromto, dist, jp)
         return J
+
+    def _distance_gradient(self, model: mujoco.MjModel, data: mujoco.MjData, a: int, b: int,
+                           fromto: NDArray[np.float64], dist: float, jp: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(nv,)``: d(dist)/dq of geoms ``a``, ``b`` at their nearest points ``fromto``, ``n . (J2 - J1)``
+        (``jp`` a ``(3, nv)`` scratch buffer)."""
+        p1, p2 = fromto[:3], fromto[3:]
+        n = np.zeros(3) if abs(dist) < 1e-9 else (p2 - p1) / dist
+        row = np.zeros(model.nv)
+        for body, p, sign in ((self.geom_body[b], p2, 1.0), (self.geom_body[a], p1, -1.0)):
+            if body:
+                mujoco.mj_jac(model, data, jp, None, p, body)
+                row += sign * (n @ jp)
+        return row
 
 
 def penetration(weight: float, pairs: NDArray[np.int_], margin: NDArray[np.float64], kind: NDArray[np.int_] | None,
