@@ -257,6 +257,21 @@ def test_retarget_jacobian_matches_finite_differences_of_its_rows(carry_run, tmp
     np.testing.assert_allclose(J, fd, atol=1e-4 * max(1.0, np.abs(fd).max()))
 
 
+def test_a_step_keeps_out_of_a_margin_it_would_have_crossed():
+    """A pair 1 cm outside its margin, and a step that wants to go 5 cm towards it: the pair's row
+    joins the step's model, which stops near the margin; rows the step does not reach stay out."""
+    from anchorhoi_sim.retarget.solve import step_with_switching_rows
+
+    A, b = np.eye(2), np.array([0.05, 0.0])                 # unconstrained: x = (5 cm, 0)
+    s = np.sqrt(4000.0)
+    Jn = s * np.array([[1.0, 0.0], [0.0, 1.0]])             # rows s (x - 1 cm) and s (y - 1 cm) ...
+    rn = s * np.array([-0.01, -0.01])                       # ... both off at x = 0
+    x = step_with_switching_rows(A, b, Jn, rn, passes=3)
+    assert abs(x[0] - 0.01) < 1e-4 and abs(x[1]) < 1e-12   # at the margin, the other row untouched
+    np.testing.assert_allclose(step_with_switching_rows(A, b, Jn, rn, passes=0), [0.05, 0.0])
+    np.testing.assert_allclose(step_with_switching_rows(A, b, None, None), [0.05, 0.0])
+
+
 def test_a_foot_the_human_slides_along_the_floor_is_lifted_off_it():
     from anchorhoi_sim.retarget.targets import PLANT_HEIGHT, shuffling, sticking
 

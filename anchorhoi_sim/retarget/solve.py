@@ -27,7 +27,10 @@ Dofs on a bound whose gradient points outward are frozen for the step (active se
 clipped into the box, steps to at most ``max_step`` per dof. A trial point's rows are evaluated
 without their Jacobian (:meth:`Retargeter.rows` keeps the nearest points of its contact and
 penetration pairs); the Jacobian is built for the points that are accepted (:meth:`Retargeter.jacobian`),
-as about half the trials are rejected.
+as about half the trials are rejected. Most rejected trials had pushed a geom into the object: the
+penetration rows are hinges, off outside their margin, so the model did not see the pair. Pairs within
+:data:`APPROACH` outside their margin are linearised with each accepted point, and a step that would
+take them inside it is re-solved with their rows in its model (:func:`step_with_switching_rows`).
 
 The first frame is solved from the robot's rest pose, first without the contact and penetration rows
 (the pose that follows the human, near penetration-free as the human is), then with all rows. Every
@@ -73,6 +76,14 @@ SLIP = 0.004
 REPAIR_ITERATIONS = 80
 REPAIR_STARTS = 3
 REPAIR_MU = 1e-4
+#: m: pairs this far outside their margin are linearised with every accepted point; a step that
+#: would take them inside it has their rows in its model (:func:`step_with_switching_rows`).
+APPROACH = 0.005
+ACTIVE_PASSES = 3
+#: a violating frame stops once an iteration gains less than this fraction of its cost (after at
+#: least ``min(iterations, STALL_AFTER)`` iterations).
+STALL = 0.01
+STALL_AFTER = 5
 
 
 @dataclass(frozen=True)
@@ -149,6 +160,27 @@ def _left_jacobian_inv(phi: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.eye(3)[None] - 0.5 * K + c[:, None, None] * (K @ K)
 
 
+def step_with_switching_rows(A: NDArray[np.float64], b: NDArray[np.float64], Jn: NDArray[np.float64] | None,
+                             rn: NDArray[np.float64] | None, passes: int | None = None) -> NDArray[np.float64]:
+    """The damped Gauss-Newton step ``A x = b`` ``(n, n)``, ``(n,)``, with the hinge rows
+    ``max(0, rn + Jn x)`` (``(k,)``, ``(k, n)``: penetration rows now off, their pairs just outside
+    the margin) that the step would switch on added to the model, up to ``passes`` (default
+    :data:`ACTIVE_PASSES`) times: a step that ignored them went into the object and was rejected."""
+    x = np.linalg.solve(A, b)
+    passes = ACTIVE_PASSES if passes is None else passes
+    if Jn is None or not len(Jn):
+        return x
+    on = np.zeros(len(rn), bool)
+    for _ in range(passes):
+        new = (rn + Jn @ x > 0) & ~on
+        if not new.any():
+            break
+        on |= new
+        Ja = Jn[on]
+        x = np.linalg.solve(A + Ja.T @ Ja, b - Ja.T @ rn[on])
+    return x
+
+
 def sphere_box_gap(model: mujoco.MjModel, data: mujoco.MjData, a: NDArray[np.int_], b: NDArray[np.int_]
                    ) -> NDArray[np.float64]:
     """Lower bounds ``(n,)`` of the distances of geoms ``a`` to geoms ``b``: the distance of ``a``'s
@@ -204,6 +236,7 @@ class Retargeter:
         self.lo, self.hi, self.vmax, self.fps = lo, hi, vmax, fps
         self.hq, self.hd = hinge_qpos, hinge_dofs
         self.object_qpos = object_qpos
+        self.object_body = object_body
         obj_geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] == object_body
                      and model.geom(g).name.startswith("object_hull")]
         self.obj_geoms = obj_geoms
@@ -343,7 +376,8 @@ class Retargeter:
                 keep[np.flatnonzero(obj)] = lb < self.pen.margin[k[obj]] + 0.01
                 near = k[keep].tolist()
         points: list = []
-        pr, _, depth = self.pen.rows(m, d, near, False, points)
+        close: list = []
+        pr, _, depth = self.pen.rows(m, d, near, False, points, (close, APPROACH) if APPROACH > 0 else None)
         if len(pr):
             rs.append(pr)
         # one-row-per-dof terms, kept apart: their J^T J is diagonal (weights dw, residuals rd)
@@ -376,25 +410,32 @@ class Retargeter:
         deepest = float(pr.max()) / np.sqrt(w.penetration) - FLOOR_MARGIN if len(pr) else 0.0
         diag = (dw, (np.sqrt(w.smooth) * rd if q_prev is not None else 0.0) + g_rest + g_acc)
         return r, 0.5 * float(r @ r) + extra, {"gaps": gaps, "depth": depth, "deepest": deepest, "diag": diag,
-                                               "slip": self.slip, "lin": (body_lin, contacts, points)}
+                                               "slip": self.slip, "lin": (body_lin, contacts, points, close)}
 
     def jacobian(self, meas: dict) -> NDArray[np.float64]:
         """``(m, nv_robot)``: the Jacobian of the rows the last :meth:`rows` call returned (its
         ``meas``; ``self.data`` still holds its kinematics)."""
         m, d, nv = self.model, self.data, self.nv
         mujoco.mj_comPos(m, d)                    # mj_jac* read what it fills
-        (phi, sw), contacts, points = meas["lin"]
+        (phi, sw), contacts, points, close = meas["lin"]
         Js = [self._body_jacobian(phi, sw)]
         sc = np.sqrt(self.w.contact)
         for ga, gb, ft, dist in contacts:         # d(dist) = n . (J2 - J1) at the nearest points
             n = (ft[3:] - ft[:3]) / dist if abs(dist) > 1e-9 else np.zeros(3)
             row = np.zeros(m.nv)
             for gid, p, sign in ((gb, ft[3:], 1.0), (ga, ft[:3], -1.0)):
-                mujoco.mj_jac(m, d, self.jacp, None, p, int(m.geom_bodyid[gid]))
-                row += sign * (n @ self.jacp)
+                body = int(m.geom_bodyid[gid])
+                if body != self.object_body:      # the object is held on its trajectory
+                    mujoco.mj_jac(m, d, self.jacp, None, p, body)
+                    row += sign * (n @ self.jacp)
             Js.append(sc * row[None, :nv])
         if points:
-            Js.append(self.pen.jacobian(m, d, points)[:, :nv])
+            Js.append(self.pen.jacobian(m, d, points, self.object_body)[:, :nv])
+        if close:                                 # the rows a step may switch on (solve_frame)
+            self.J_close = self.pen.jacobian(m, d, close, self.object_body)[:, :nv]
+            self.r_close = np.sqrt(self.w.penetration) * np.array([mk - dist for *_, dist, mk in close])
+        else:
+            self.J_close = self.r_close = None
         return np.vstack(Js)
 
     @staticmethod
@@ -438,13 +479,15 @@ class Retargeter:
             df = np.flatnonzero(~coupled & ~frozen)
             Jc = J[:, cf]
             Hf = Jc.T @ Jc
+            Jn = None if self.J_close is None else self.J_close[:, cf]
+            rn = self.r_close
             Hf[np.diag_indices(len(cf))] += dw[cf]
             diag = np.maximum(np.diag(Hf), 1e-6)
             ddiag = np.maximum(dw[df], 1e-6)
             accepted = False
             while mu < 1e8:
                 try:
-                    step = np.linalg.solve(Hf + mu * np.diag(diag), -g[cf])
+                    step = step_with_switching_rows(Hf + mu * np.diag(diag), -g[cf], Jn, rn)
                 except np.linalg.LinAlgError:
                     mu *= 10
                     continue
@@ -466,6 +509,9 @@ class Retargeter:
             violated = self.violates(meas)
             # past the base iterations, a frame goes on while it violates or still gains 10 % per step
             if not accepted or (rel < (self.w.ftol if t else 1e-4) or it >= iterations and rel < 0.1) and not violated:
+                break
+            # a violation the iterations no longer mend (a planted foot the reach pulls off its place)
+            if violated and STALL and it >= min(iterations, STALL_AFTER) and rel < STALL:
                 break
         self.mu = min(max(mu, self.w.mu_min), 1e-1)
         return q, it, {**meas, "cost": cost}

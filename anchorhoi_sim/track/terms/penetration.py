@@ -78,11 +78,14 @@ class Penetration(Term):
         return np.flatnonzero(gap < limit).tolist()
 
     def rows(self, model: mujoco.MjModel, data: mujoco.MjData, near: list[int], jac: bool,
-             points: list | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
+             points: list | None = None, approach: tuple[list, float] | None = None
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, float]:
         """Rows ``(m,)``, Jacobian ``(m, nv)`` and the deepest human-object penetration (m, >= 0) of
         the pairs ``near`` in ``data`` (kinematics done; ``mj_comPos`` too if ``jac``). ``points``:
         a list that receives ``(geom1, geom2, fromto (6,), dist)`` of every row, for
-        :meth:`jacobian` later (a caller that rejects most trial points needs no Jacobian for them)."""
+        :meth:`jacobian` later (a caller that rejects most trial points needs no Jacobian for them).
+        ``approach``: ``(list, delta)``, the list receives ``(geom1, geom2, fromto, dist, margin)``
+        of the measured pairs within ``delta`` m outside their margin (rows a step may switch on)."""
         nv = model.nv
         s = np.sqrt(self.weight)
         fromto, jp = np.zeros(6), np.zeros((3, nv))
@@ -98,6 +101,8 @@ class Penetration(Term):
                 deepest = -dist
             mk = margin[k]
             if dist >= mk:
+                if approach is not None and dist < mk + approach[1]:
+                    approach[0].append((a, b, fromto.copy(), dist, mk))
                 continue
             rs.append(s * (mk - dist))
             if self.dense:
@@ -110,24 +115,27 @@ class Penetration(Term):
             return dense_r, None, deepest
         return np.array(rs), (np.array(Js).reshape(len(rs), nv) if jac else None), deepest
 
-    def jacobian(self, model: mujoco.MjModel, data: mujoco.MjData, points: list) -> NDArray[np.float64]:
+    def jacobian(self, model: mujoco.MjModel, data: mujoco.MjData, points: list, held_body: int = 0
+                 ) -> NDArray[np.float64]:
         """``(len(points), nv)``: the Jacobian of the rows whose ``points`` :meth:`rows` recorded, in
-        the same ``data`` (``mj_comPos`` done)."""
+        the same ``data`` (``mj_comPos`` done). ``held_body``: a body whose dofs the caller does not
+        solve for (its columns are left 0)."""
         s = np.sqrt(self.weight)
         J, jp = np.zeros((len(points), model.nv)), np.zeros((3, model.nv))
-        for i, (a, b, fromto, dist) in enumerate(points):
-            J[i] = -s * self._distance_gradient(model, data, a, b, fromto, dist, jp)
+        for i, (a, b, fromto, dist, *_) in enumerate(points):
+            J[i] = -s * self._distance_gradient(model, data, a, b, fromto, dist, jp, held_body)
         return J
 
     def _distance_gradient(self, model: mujoco.MjModel, data: mujoco.MjData, a: int, b: int,
-                           fromto: NDArray[np.float64], dist: float, jp: NDArray[np.float64]) -> NDArray[np.float64]:
+                           fromto: NDArray[np.float64], dist: float, jp: NDArray[np.float64],
+                           held_body: int = 0) -> NDArray[np.float64]:
         """``(nv,)``: d(dist)/dq of geoms ``a``, ``b`` at their nearest points ``fromto``, ``n . (J2 - J1)``
-        (``jp`` a ``(3, nv)`` scratch buffer)."""
+        (``jp`` a ``(3, nv)`` scratch buffer; the world and ``held_body`` do not move)."""
         p1, p2 = fromto[:3], fromto[3:]
         n = np.zeros(3) if abs(dist) < 1e-9 else (p2 - p1) / dist
         row = np.zeros(model.nv)
         for body, p, sign in ((self.geom_body[b], p2, 1.0), (self.geom_body[a], p1, -1.0)):
-            if body:
+            if body and body != held_body:
                 mujoco.mj_jac(model, data, jp, None, p, body)
                 row += sign * (n @ jp)
         return row
