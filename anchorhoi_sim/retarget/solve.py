@@ -36,9 +36,11 @@ The first frame is solved from the robot's rest pose, first without the contact 
 (the pose that follows the human, near penetration-free as the human is), then with all rows. Every
 later frame starts from the constant-velocity prediction and takes ``iterations`` iterations, more
 (up to ``extra_factor`` times) while it penetrates deeper than :data:`VIOLATION`, a planted foot is
-off its place by more than :data:`SLIP` or the cost still falls fast. A repair pass re-solves the
-frames that still violate, bounded by the velocity limits towards both neighbours, from up to three
-starts with the damping reset (:meth:`Retargeter.repair`).
+off its place by more than :data:`SLIP` or the cost still falls fast, and stops once an iteration
+gains less than :data:`STALL` of its cost. A repair pass re-solves the frames still deeper than
+:data:`VIOLATION`, bounded by the velocity limits towards both neighbours, from up to three starts
+with the damping reset (:meth:`Retargeter.repair`); a frame that only slips is left (a planted foot
+the reach pulls off its place: the starts did not mend one on the ten seed clips).
 
 Why not the tracker's whole-sequence solver (:mod:`anchorhoi_sim.track.solver`): its problem layout
 (:class:`~anchorhoi_sim.track.problem.TrackProblem`) is the human scene's (every non-object body is the
@@ -517,7 +519,7 @@ class Retargeter:
         return q, it, {**meas, "cost": cost}
 
     def repair(self, Q: NDArray[np.float64], anchors: list[dict], metas: list[dict], stats: SolveStats) -> int:
-        """Re-solve the frames the sweep left violating (:meth:`violates`) with more iterations, bounded
+        """Re-solve the frames the sweep left penetrating deeper than :data:`VIOLATION` with more iterations, bounded
         by the velocity limits to both neighbours, from :data:`REPAIR_STARTS` starts (the frame's pose,
         the previous frame's, the neighbours' midpoint), each with the damping reset to
         :data:`REPAIR_MU`: the sweep carries its damping from frame to frame, and a frame that arrives
@@ -526,7 +528,7 @@ class Retargeter:
         Returns the number of frames improved."""
         T, fixed = len(Q), 0
         for t in range(1, T):
-            if not self.violates(metas[t]):
+            if metas[t]["deepest"] <= VIOLATION:        # a slip alone: the starts did not mend it
                 continue
             self.foot_anchor = dict(anchors[t])
             prev = np.concatenate([Q[t - 1][:-7], self.object_qpos[t]])
