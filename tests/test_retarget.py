@@ -241,7 +241,7 @@ def test_retarget_jacobian_matches_finite_differences_of_its_rows(carry_run, tmp
     q = Q[t].copy()
     q[2] -= 0.07                                            # the feet into the floor: penetration rows
     r, _, meas = s.rows(t, q, prev)
-    J = s.jacobian(meas)
+    J, _ = s.jacobian(meas)
     assert meas["gaps"] and len(meas["lin"][2]) > 0         # contact and penetration rows both present
     eps = 1e-6
     fd = np.zeros_like(J)

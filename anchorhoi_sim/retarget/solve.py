@@ -286,7 +286,6 @@ class Retargeter:
         self.q_pred = None                            # constant-velocity prediction of the frame
         self.physical = True                          # False: the kinematic rows only (the first frame's start)
         self.jacp = np.zeros((3, model.nv))
-        self.jacr = np.zeros((3, model.nv))
         self.foot_anchor: dict[int, tuple[NDArray, NDArray]] = {}
 
     # ----------------------------------------------------------------------------------------------
@@ -414,31 +413,25 @@ class Retargeter:
         return r, 0.5 * float(r @ r) + extra, {"gaps": gaps, "depth": depth, "deepest": deepest, "diag": diag,
                                                "slip": self.slip, "lin": (body_lin, contacts, points, close)}
 
-    def jacobian(self, meas: dict) -> NDArray[np.float64]:
+    def jacobian(self, meas: dict) -> tuple[NDArray[np.float64], tuple[NDArray, NDArray] | None]:
         """``(m, nv_robot)``: the Jacobian of the rows the last :meth:`rows` call returned (its
-        ``meas``; ``self.data`` still holds its kinematics)."""
+        ``meas``; ``self.data`` still holds its kinematics), and the rows a step from there may
+        switch on (``Jn`` ``(k, nv_robot)``, ``rn`` ``(k,)``, :func:`step_with_switching_rows`; None: none)."""
         m, d, nv = self.model, self.data, self.nv
         mujoco.mj_comPos(m, d)                    # mj_jac* read what it fills
         (phi, sw), contacts, points, close = meas["lin"]
         Js = [self._body_jacobian(phi, sw)]
         sc = np.sqrt(self.w.contact)
-        for ga, gb, ft, dist in contacts:         # d(dist) = n . (J2 - J1) at the nearest points
-            n = (ft[3:] - ft[:3]) / dist if abs(dist) > 1e-9 else np.zeros(3)
-            row = np.zeros(m.nv)
-            for gid, p, sign in ((gb, ft[3:], 1.0), (ga, ft[:3], -1.0)):
-                body = int(m.geom_bodyid[gid])
-                if body != self.object_body:      # the object is held on its trajectory
-                    mujoco.mj_jac(m, d, self.jacp, None, p, body)
-                    row += sign * (n @ self.jacp)
+        for ga, gb, ft, dist in contacts:         # the object is held on its trajectory: its dofs are not solved
+            row = self.pen.distance_gradient(m, d, ga, gb, ft, dist, self.jacp, self.object_body)
             Js.append(sc * row[None, :nv])
         if points:
             Js.append(self.pen.jacobian(m, d, points, self.object_body)[:, :nv])
-        if close:                                 # the rows a step may switch on (solve_frame)
-            self.J_close = self.pen.jacobian(m, d, close, self.object_body)[:, :nv]
-            self.r_close = np.sqrt(self.w.penetration) * np.array([mk - dist for *_, dist, mk in close])
-        else:
-            self.J_close = self.r_close = None
-        return np.vstack(Js)
+        switching = None
+        if close:
+            switching = (self.pen.jacobian(m, d, close, self.object_body)[:, :nv],
+                         np.sqrt(self.w.penetration) * np.array([mk - dist for *_, dist, mk in close]))
+        return np.vstack(Js), switching
 
     @staticmethod
     def violates(meas: dict) -> bool:
@@ -462,7 +455,7 @@ class Retargeter:
         q = q0.copy()
         q[self.hq] = np.clip(q[self.hq], lo, hi)
         r, cost, meas = self.rows(t, q, q_prev)
-        J = self.jacobian(meas)
+        J, switching = self.jacobian(meas)
         mu = self.mu
         it = 0
         dq_full = np.zeros(m.nv)
@@ -481,8 +474,7 @@ class Retargeter:
             df = np.flatnonzero(~coupled & ~frozen)
             Jc = J[:, cf]
             Hf = Jc.T @ Jc
-            Jn = None if self.J_close is None else self.J_close[:, cf]
-            rn = self.r_close
+            Jn, rn = (None, None) if switching is None else (switching[0][:, cf], switching[1])
             Hf[np.diag_indices(len(cf))] += dw[cf]
             diag = np.maximum(np.diag(Hf), 1e-6)
             ddiag = np.maximum(dw[df], 1e-6)
@@ -504,7 +496,8 @@ class Retargeter:
                 if c_new < cost:
                     rel = (cost - c_new) / max(cost, 1e-300)
                     mu = max(mu / 3.0, self.w.mu_min)
-                    q, r, J, cost, meas = q_new, r_new, self.jacobian(meas_new), c_new, meas_new
+                    q, r, cost, meas = q_new, r_new, c_new, meas_new
+                    J, switching = self.jacobian(meas)
                     accepted = True
                     break
                 mu *= 4.0

@@ -110,7 +110,7 @@ class Penetration(Term):
             if points is not None:
                 points.append((a, b, fromto.copy(), dist))
             if jac:
-                Js.append(-s * self._distance_gradient(model, data, a, b, fromto, dist, jp))
+                Js.append(-s * self.distance_gradient(model, data, a, b, fromto, dist, jp))
         if self.dense:
             return dense_r, None, deepest
         return np.array(rs), (np.array(Js).reshape(len(rs), nv) if jac else None), deepest
@@ -123,10 +123,10 @@ class Penetration(Term):
         s = np.sqrt(self.weight)
         J, jp = np.zeros((len(points), model.nv)), np.zeros((3, model.nv))
         for i, (a, b, fromto, dist, *_) in enumerate(points):
-            J[i] = -s * self._distance_gradient(model, data, a, b, fromto, dist, jp, held_body)
+            J[i] = -s * self.distance_gradient(model, data, a, b, fromto, dist, jp, held_body)
         return J
 
-    def _distance_gradient(self, model: mujoco.MjModel, data: mujoco.MjData, a: int, b: int,
+    def distance_gradient(self, model: mujoco.MjModel, data: mujoco.MjData, a: int, b: int,
                            fromto: NDArray[np.float64], dist: float, jp: NDArray[np.float64],
                            held_body: int = 0) -> NDArray[np.float64]:
         """``(nv,)``: d(dist)/dq of geoms ``a``, ``b`` at their nearest points ``fromto``, ``n . (J2 - J1)``
