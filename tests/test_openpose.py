@@ -549,6 +549,21 @@ def test_mapping_tables() -> None:
         keypoint_names("COCO17")
 
 
+def test_openpose_neck_and_midhip_are_midpoints_of_their_keypoints() -> None:
+    from anchorhoi_sim.keypoints.mapping import blend_keypoints, keypoint_blends
+
+    names = keypoint_names("BODY25")
+    blends = {names[b.index]: sorted(names[k] for k in b.of) for b in keypoint_blends(names)}
+    assert blends == {"neck": ["lshoulder", "rshoulder"], "midhip": ["lhip", "rhip"]}
+    assert keypoint_blends(("nose", "neck", "rshoulder")) == ()      # a source missing: the site stands
+    pts = np.random.default_rng(0).normal(size=(2, 25, 3))
+    out = blend_keypoints(pts, keypoint_blends(names))
+    n = names.index
+    np.testing.assert_allclose(out[:, n("neck")], 0.5 * (pts[:, n("lshoulder")] + pts[:, n("rshoulder")]))
+    untouched = [k for k in range(25) if names[k] not in blends]
+    np.testing.assert_array_equal(out[:, untouched], pts[:, untouched])
+
+
 def test_coco18_from_body25() -> None:
     rng = np.random.default_rng(10)
     T = 4

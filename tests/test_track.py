@@ -862,3 +862,28 @@ def test_a_release_the_arm_then_passes_through_is_moved_later(scene):
     out, _, kept = hold_through_body(prob, labels, start_at("pelvis", range(2, 5)), 0.03)
     np.testing.assert_array_equal(out, labels)
     assert kept == 0
+
+
+def test_the_neck_keypoint_is_the_shoulders_midpoint_wherever_the_collars_move(scene):
+    """OpenPose's neck is the midpoint of its shoulders; a site fixed on the upper spine leaves it when
+    the collars shrug. The tracker, the static check and the synthetic keypoints all project the midpoint."""
+    from anchorhoi_sim.keypoints.mapping import site_names
+    from anchorhoi_sim.keypoints.static_check import static_keypoints
+
+    _, model, cam = scene
+    q = static_qpos(model).copy()
+    for side, sign in (("left", 1.0), ("right", -1.0)):        # both shoulders raised and drawn forward
+        for axis, angle in (("x", 0.25), ("z", -0.25)):
+            q[model.jnt_qposadr[model.joint(f"{side}_collar_{axis}").id]] = sign * angle
+    d = mujoco.MjData(model)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(model, d)
+    site = {n: d.site_xpos[model.site(n).id].copy() for n in site_names("COCO18")}
+    midpoint = cam.project(0.5 * (site["kp_lshoulder"] + site["kp_rshoulder"])[None])[0]
+    assert np.linalg.norm(cam.project(site["kp_neck"][None])[0] - midpoint) > 5.0   # the spine's site is off
+
+    px = static_keypoints(model, q, cam, "COCO18")
+    np.testing.assert_allclose(px[1], midpoint, atol=1e-6)
+    prob = build_problem(model, cam, "COCO18", px[None], np.ones((1, 18)))
+    ev = evaluate(prob, q[None], jac=False, terms=("keypoints",))
+    assert ev.costs["keypoints"] < 1e-12            # every keypoint, the neck too, sits on its observation

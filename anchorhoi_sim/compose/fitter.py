@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from anchorhoi_sim.compose.constants import DISTANCE_CUTOFF, MAX_ITER, OBJECT_BODY, PENETRATION_MARGIN, REPROJ_SIGMA_PX
 from anchorhoi_sim.conventions import mat_to_quat, quat_to_mat
+from anchorhoi_sim.keypoints.mapping import Blend
 
 
 def _skew(w: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -170,10 +171,12 @@ class PoseFitter:
         self.terms.append(("points", bodies, sites, np.asarray(targets, float), np.sqrt(weights), sigma))
 
     def add_reprojection(self, site_ids: NDArray[np.int_], cameras: Sequence, uv: NDArray[np.float64],
-                         weights: NDArray[np.float64], sigma_px: float = REPROJ_SIGMA_PX) -> None:
-        """2D keypoints: ``uv`` ``(V, K, 2)`` undistorted pixels, ``weights`` ``(V, K)`` (0 = unused)."""
+                         weights: NDArray[np.float64], sigma_px: float = REPROJ_SIGMA_PX,
+                         blends: Sequence[Blend] = ()) -> None:
+        """2D keypoints: ``uv`` ``(V, K, 2)`` undistorted pixels, ``weights`` ``(V, K)`` (0 = unused);
+        ``blends``: keypoints that are the mean of others' sites (OpenPose's neck)."""
         self.terms.append(("reproj", site_ids, list(cameras), np.asarray(uv, float), np.asarray(weights, float),
-                           sigma_px))
+                           sigma_px, tuple(blends)))
 
     def add_prior(self, weight: float, center: NDArray[np.float64] | None = None) -> None:
         c = np.zeros(len(self.L.hinge_qadr)) if center is None else np.asarray(center, float)
@@ -208,15 +211,24 @@ class PoseFitter:
                     r[3 * k:3 * k + 3], J[3 * k:3 * k + 3] = sw[k] * rr, sw[k] * dr @ Jp
             return r, J
         if kind == "reproj":
-            _, sites, cams, uv, w, sigma = term
+            _, sites, cams, uv, w, sigma, blends = term
             obs = np.argwhere(w > 0)
             r, J = np.zeros(2 * len(obs)), np.zeros((2 * len(obs), nx))
             pts: dict[int, tuple[NDArray, NDArray]] = {}
-            for n, (v, k) in enumerate(obs):
+            mean_of = {b.index: b.of for b in blends}
+
+            def site_point(k: int) -> tuple[NDArray, NDArray]:
                 if k not in pts:
-                    sid = int(sites[k])
-                    pts[k] = self.point(int(self.m.site_bodyid[sid]), self.d.site_xpos[sid].copy(), x, site=sid)
-                p, Jp = pts[k]
+                    if k in mean_of:
+                        src = [site_point(j) for j in mean_of[k]]
+                        pts[k] = (np.mean([p for p, _ in src], axis=0), np.mean([J for _, J in src], axis=0))
+                    else:
+                        sid = int(sites[k])
+                        pts[k] = self.point(int(self.m.site_bodyid[sid]), self.d.site_xpos[sid].copy(), x, site=sid)
+                return pts[k]
+
+            for n, (v, k) in enumerate(obs):
+                p, Jp = site_point(int(k))
                 cam = cams[v]
                 pc = cam.R @ p + cam.t
                 if pc[2] < 1e-3:

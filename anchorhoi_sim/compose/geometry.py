@@ -67,12 +67,13 @@ def project_keypoints(model: mujoco.MjModel, qpos: NDArray[np.float64], cameras:
                       ) -> NDArray[np.float64]:
     """Pixels ``(V, K, 2)`` of the model's ``kp_*`` sites of OpenPose format ``fmt`` at ``qpos`` seen by
     each camera (with its distortion; NaN behind a camera)."""
-    from anchorhoi_sim.keypoints.mapping import keypoint_names
+    from anchorhoi_sim.keypoints.mapping import blend_keypoints, keypoint_blends, keypoint_names
 
     d = mujoco.MjData(model)
     d.qpos[:] = qpos
     mujoco.mj_kinematics(model, d)
-    p = d.site_xpos[_site_ids(model, keypoint_names(fmt))]
+    names = keypoint_names(fmt)
+    p = blend_keypoints(d.site_xpos[_site_ids(model, names)], keypoint_blends(names))
     return np.stack([cam.project(p) for cam in cameras])
 
 

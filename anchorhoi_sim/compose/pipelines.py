@@ -144,7 +144,7 @@ def compose_from_views(views: Sequence, cameras: Sequence, asset, *, avatar: Rig
         fit_scale: fit a uniform scale (the avatar is rebuilt at the fitted size).
         object_pose: ``(position, quaternion wxyz)``; default from ``contacts`` or in front.
     """
-    from anchorhoi_sim.keypoints.mapping import keypoint_names
+    from anchorhoi_sim.keypoints.mapping import blend_keypoints, keypoint_blends, keypoint_names
 
     if len(views) != len(cameras) or len(views) < 1:
         raise InputError("--views", f"need one camera per view (got {len(views)} views, {len(cameras)} cameras)")
@@ -187,11 +187,13 @@ def compose_from_views(views: Sequence, cameras: Sequence, asset, *, avatar: Rig
     bar.update(1)
 
     # Stage 1: 3D sites to triangulated keypoints (robust), then stage 2: robust reprojection.
-    fitter.add_point_targets(X[ok], cX[ok], sites=sites[ok], sigma=TRIANGULATED_SIGMA_M)
+    blends = keypoint_blends(names)
+    near = ok & ~np.isin(np.arange(len(names)), [b.index for b in blends])   # a blend is no one site
+    fitter.add_point_targets(X[near], cX[near], sites=sites[near], sigma=TRIANGULATED_SIGMA_M)
     fitter.add_prior(PRIOR_WEIGHT_M)
     fitter.solve()
     fitter.clear_terms()
-    fitter.add_reprojection(sites, cameras, uv, conf)
+    fitter.add_reprojection(sites, cameras, uv, conf, blends=blends)
     fitter.add_prior(PRIOR_WEIGHT_PX)
     x = fitter.solve()
     bar.update(1)
@@ -201,7 +203,7 @@ def compose_from_views(views: Sequence, cameras: Sequence, asset, *, avatar: Rig
     fitted = rescale_avatar(avatar, s) if fit_scale else avatar
 
     def data_terms(f: PoseFitter, lift: float) -> None:     # pixels: a raise is weighed against them
-        f.add_reprojection(_site_ids(f.m, names), cameras, uv, conf)
+        f.add_reprojection(_site_ids(f.m, names), cameras, uv, conf, blends=blends)
 
     model, qfull = _finish(fitted, asset, q_h, object_pose, contacts, data_terms,
                            PENETRATION_WEIGHT_PX, PRIOR_WEIGHT_PX, metrics, bar)
@@ -209,7 +211,7 @@ def compose_from_views(views: Sequence, cameras: Sequence, asset, *, avatar: Rig
     d = mujoco.MjData(model)
     d.qpos[:] = qfull
     mujoco.mj_kinematics(model, d)
-    p = d.site_xpos[_site_ids(model, names)]
+    p = blend_keypoints(d.site_xpos[_site_ids(model, names)], blends)
     errs = [np.linalg.norm(cameras[v].project_undistorted(p[k:k + 1])[0] - uv[v, k])
             for v in range(len(views)) for k in range(len(names)) if conf[v, k] > 0]
     metrics.update(scale=s, height_m=fitted.height, reprojection_px_mean=float(np.mean(errs)),

@@ -4,6 +4,12 @@ A site for keypoint ``name`` is called ``site_prefix + name`` (``"kp_nose"``), i
 ``SiteDef.body`` and sits at rest at ``sum_j w_j * rest_joint_j + offset * height_scale``, where
 ``height_scale = avatar_height / 1.75`` and offsets are metres for the 1.75 m nominal avatar
 (canonical rest frame: Z-up, facing +X, left +Y). The table is data: edit the JSON, not this code.
+
+OpenPose defines its neck as the midpoint of the shoulders (and BODY_25's mid-hip as that of the hips).
+A site rides one body, but the shoulders move with the collars: on a reach or a shrug the shoulders'
+midpoint leaves a site fixed on the upper spine by 5-10 cm. Such keypoints are marked ``mean_of`` in the
+table, and whatever projects or fits keypoints takes them as the mean of those keypoints' sites
+(:func:`keypoint_blends`, :func:`blend_keypoints`); their own sites only mark them on the model.
 """
 
 from __future__ import annotations
@@ -12,7 +18,7 @@ import json
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,6 +34,9 @@ __all__ = [
     "site_prefix",
     "site_definitions",
     "site_rest_position",
+    "Blend",
+    "keypoint_blends",
+    "blend_keypoints",
     "coco18_from_body25",
     "format_for_count",
 ]
@@ -113,6 +122,41 @@ def site_rest_position(
             raise KeyError(f"site needs rest joint {joint!r}, which the avatar does not have")
         pos += w * np.asarray(rest_joints[joint], dtype=np.float64).reshape(3)
     return pos + defn.offset * float(height_scale)
+
+
+@dataclass(frozen=True)
+class Blend:
+    """Keypoint ``index`` is the mean of the keypoints ``of`` (indices into the same keypoint list)."""
+
+    index: int
+    of: tuple[int, ...]
+
+
+def keypoint_blends(names: Sequence[str]) -> tuple[Blend, ...]:
+    """The blended keypoints of the keypoint list ``names`` (the table's ``mean_of``), each with the
+    positions of its sources in ``names``; a keypoint whose sources are not all listed is left as its site."""
+    index = {n: k for k, n in enumerate(names)}
+    out = []
+    for k, name in enumerate(names):
+        of = _table()["sites"].get(name, {}).get("mean_of")
+        if of and all(o in index for o in of):
+            out.append(Blend(k, tuple(index[o] for o in of)))
+    return tuple(out)
+
+
+def blend_keypoints(x: NDArray[np.float64], blends: Sequence[Blend], axis: int = -2,
+                    in_place: bool = False) -> NDArray[np.float64]:
+    """``x`` (keypoints along ``axis``: positions ``(..., K, 3)``, Jacobians ``(..., K, 3, nv)`` with
+    ``axis=-3``) with each blended keypoint replaced by the mean of its sources: a copy when any is,
+    unless ``in_place``."""
+    if not blends:
+        return x
+    if not in_place:
+        x = np.array(x, dtype=float, copy=True)
+    moved = np.moveaxis(x, axis, 0)                       # a view: writes land in x
+    for b in blends:
+        moved[b.index] = moved[list(b.of)].mean(axis=0)
+    return x
 
 
 def coco18_from_body25(seq: "KeypointSequence") -> "KeypointSequence":

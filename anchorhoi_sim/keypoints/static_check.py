@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.keypoints.mapping import site_names
+from anchorhoi_sim.keypoints.mapping import blend_keypoints, keypoint_blends, keypoint_names, site_names
 from anchorhoi_sim.keypoints.openpose import KeypointSequence
 
 __all__ = ["StaticCheck", "check_static_frame", "static_keypoints"]
@@ -62,7 +62,7 @@ class StaticCheck:
 
 def static_keypoints(model: mujoco.MjModel, qpos: NDArray[np.float64], camera, fmt: str) -> NDArray[np.float64]:
     """``(K, 2)`` px: the scene's keypoint sites of ``fmt`` at ``qpos`` projected through ``camera``
-    (NaN for a site the scene lacks or behind the camera)."""
+    (blended keypoints at their sources' mean; NaN for a site the scene lacks or behind the camera)."""
     d = mujoco.MjData(model)
     d.qpos[:] = qpos
     mujoco.mj_kinematics(model, d)
@@ -70,7 +70,11 @@ def static_keypoints(model: mujoco.MjModel, qpos: NDArray[np.float64], camera, f
     out = np.full((len(sids), 2), np.nan)
     have = sids >= 0
     if have.any():
-        out[have] = camera.project(d.site_xpos[sids[have]])
+        pts = np.full((len(sids), 3), np.nan)
+        pts[have] = d.site_xpos[sids[have]]
+        pts = blend_keypoints(pts, keypoint_blends(keypoint_names(fmt)))
+        have = np.isfinite(pts).all(axis=1)
+        out[have] = camera.project(pts[have])
     return out
 
 

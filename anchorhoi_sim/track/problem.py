@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from anchorhoi_sim.keypoints.mapping import Blend, keypoint_blends
 from anchorhoi_sim.model.object import OBJECT_BODY
 from anchorhoi_sim.track.settings import TrackSettings
 
@@ -231,6 +232,12 @@ class TrackProblem:
     def keypoint_names(self) -> list[str]:
         """OpenPose keypoint names of ``site_ids`` (their ``kp_`` site names without the prefix)."""
         return [self.model.site(int(s)).name.removeprefix("kp_") for s in self.site_ids]
+
+    @property
+    def keypoint_blends(self) -> tuple[Blend, ...]:
+        """The keypoints that are means of other keypoints' sites (OpenPose's neck: the shoulders'
+        midpoint; :func:`~anchorhoi_sim.keypoints.mapping.keypoint_blends`)."""
+        return keypoint_blends(self.keypoint_names)
 
     @property
     def T(self) -> int:

@@ -3,7 +3,7 @@
 :func:`sequential_warm_start` solves the frames in order, each with a few damped Gauss-Newton steps
 from a prediction of the last two solved frames (one frame's step at their velocity per frame:
 constant for the root translation, damped by ``momentum`` elsewhere; dropped frames are held, and a
-gap's difference counts as that many frames of motion): keypoints (warp kernel) + one quadratic
+gap's difference counts as that many frames of motion): keypoints (warp kernel; OpenPose's neck at the shoulder sites' midpoint) + one quadratic
 pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
 prediction) and the velocity term (toward ``q_{t-1}``) into a single
 target, + human-floor penetration + grounding (the lowest foot, and each foot the image shows still,
@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from anchorhoi_sim.keypoints.mapping import blend_keypoints
 from anchorhoi_sim.track.feet import foot_planted, rest_foot_heights, stance_body_ids
 from anchorhoi_sim.track.groups import GRASP_BODIES
 from anchorhoi_sim.track.kernels import Reprojector, camera_intrinsics
@@ -142,6 +143,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     grounding = ground(w.ground, m, problem.ground_geoms, problem.ground_weight, problem.foot_ground)
     reproject = Reprojector(K, camera_intrinsics(problem.K, problem.dist), problem.R, problem.t, sigma)
     site_J = np.zeros((K, 3, nv))
+    blends = problem.keypoint_blends
     out = np.tile(problem.static_qpos, (T, 1))
     tmp = np.zeros(nv)
     feet = stance_body_ids(m)
@@ -180,7 +182,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
         mujoco.mj_kinematics(m, d)
         if jac:
             mujoco.mj_comPos(m, d)
-        pts = d.site_xpos[problem.site_ids]
+        pts = blend_keypoints(d.site_xpos[problem.site_ids], blends)
         r_kp, J_kp = reproject(pts, problem.kp_xy[t], w.keypoints.weight * problem.kp_conf[t])
         mujoco.mj_differentiatePos(m, tmp, 1.0, target, q)
         r_pr = sW * tmp
@@ -197,6 +199,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             return cost, None
         for k, sid in enumerate(problem.site_ids):
             mujoco.mj_jacSite(m, d, site_J[k], None, int(sid))
+        blend_keypoints(site_J, blends, axis=-3, in_place=True)
         Jk = np.einsum("kij,kjv->kiv", J_kp, site_J).reshape(2 * K, nv)[:, hum]
         H = Jk.T @ Jk
         g = Jk.T @ r_kp.ravel()

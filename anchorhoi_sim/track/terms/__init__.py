@@ -50,7 +50,8 @@ def build_terms(problem: TrackProblem, only: Collection[str] | None = None,
     masks = problem.object_masks is not None and problem.object_outline is not None
     candidates = (
         (Keypoints, True, lambda: Keypoints(w.keypoints, problem.site_ids, problem.kp_xy, problem.kp_conf,
-                                              problem.K, problem.dist, problem.R, problem.t)),
+                                              problem.K, problem.dist, problem.R, problem.t,
+                                              problem.keypoint_blends)),
         (Contact, bool(problem.contacts), lambda: Contact(
             w.contact.weight, tuple(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, c.body) for c in problem.contacts),
             lay.object_body, np.array([c.human_point for c in problem.contacts], float),
