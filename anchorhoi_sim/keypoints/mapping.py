@@ -7,7 +7,7 @@ A site for keypoint ``name`` is called ``site_prefix + name`` (``"kp_nose"``), i
 
 OpenPose defines its neck as the midpoint of the shoulders (and BODY_25's mid-hip as that of the hips).
 A site rides one body, but the shoulders move with the collars: on a reach or a shrug the shoulders'
-midpoint leaves a site fixed on the upper spine by 5-10 cm. Such keypoints are marked ``mean_of`` in the
+midpoint leaves a site fixed on the upper spine by up to 10 cm. Such keypoints are marked ``mean_of`` in the
 table, and whatever projects or fits keypoints takes them as the mean of those keypoints' sites
 (:func:`keypoint_blends`, :func:`blend_keypoints`); their own sites only mark them on the model.
 """
