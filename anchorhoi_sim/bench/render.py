@@ -21,14 +21,13 @@ def render_keypoints(model: mujoco.MjModel, qpos: NDArray[np.float64], camera, *
                      noise_px: float = 3.0, occluded_conf: float = 0.15, drop_rate: float = 0.05,
                      seed: int = 0):
     """A :class:`~anchorhoi_sim.keypoints.openpose.KeypointSequence` of ``qpos`` ``(T, nq)`` seen by ``camera``."""
-    from anchorhoi_sim.keypoints.mapping import blend_keypoints, keypoint_blends, keypoint_names, site_names
+    from anchorhoi_sim.keypoints.mapping import keypoint_names, keypoint_points, site_names
     from anchorhoi_sim.keypoints.openpose import KeypointSequence
 
     rng = np.random.default_rng(seed)
     d = mujoco.MjData(model)
     sids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n) for n in site_names(fmt)]
     T, K = len(qpos), len(sids)
-    blends = keypoint_blends(keypoint_names(fmt))
     xy = np.zeros((T, K, 2))
     conf = np.zeros((T, K))
     eye = camera.center
@@ -39,7 +38,7 @@ def render_keypoints(model: mujoco.MjModel, qpos: NDArray[np.float64], camera, *
     for t in range(T):
         d.qpos[:] = qpos[t]
         mujoco.mj_kinematics(model, d)
-        pts = blend_keypoints(d.site_xpos[sids].copy(), blends)
+        pts = keypoint_points(model, d, fmt)
         uv = camera.project(pts)
         for k, sid in enumerate(sids):
             vec = pts[k] - eye

@@ -49,16 +49,14 @@ def projected_sites(model: mujoco.MjModel, qpos: NDArray[np.float64], camera, fm
                     ) -> NDArray[np.float64]:
     """``(T, K, 2)`` pixels: the avatar's keypoint sites of ``fmt`` projected through ``camera`` (no noise),
     the truth a detection is scored against (PCK)."""
-    from anchorhoi_sim.keypoints.mapping import blend_keypoints, keypoint_blends, keypoint_names, site_names
+    from anchorhoi_sim.keypoints.mapping import keypoint_names, keypoint_points
 
-    sids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n) for n in site_names(fmt)]
-    blends = keypoint_blends(keypoint_names(fmt))
     d = mujoco.MjData(model)
-    out = np.zeros((len(qpos), len(sids), 2))
+    out = np.zeros((len(qpos), len(keypoint_names(fmt)), 2))
     for t, q in enumerate(qpos):
         d.qpos[:] = q
         mujoco.mj_kinematics(model, d)
-        out[t] = camera.project(blend_keypoints(d.site_xpos[sids], blends))
+        out[t] = camera.project(keypoint_points(model, d, fmt))
     return out
 
 

@@ -24,6 +24,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 if TYPE_CHECKING:  # pragma: no cover
+    import mujoco
+
     from anchorhoi_sim.keypoints.openpose import KeypointSequence
 
 __all__ = [
@@ -37,6 +39,7 @@ __all__ = [
     "Blend",
     "keypoint_blends",
     "blend_keypoints",
+    "keypoint_points",
     "coco18_from_body25",
     "format_for_count",
 ]
@@ -157,6 +160,20 @@ def blend_keypoints(x: NDArray[np.float64], blends: Sequence[Blend], axis: int =
     for b in blends:
         moved[b.index] = moved[list(b.of)].mean(axis=0)
     return x
+
+
+def keypoint_points(model: "mujoco.MjModel", data: "mujoco.MjData", fmt: str) -> NDArray[np.float64]:
+    """``(K, 3)`` m: the keypoints of format ``fmt`` on a posed model (``data`` after kinematics): each
+    keypoint's site, a blended keypoint at its sources' mean; NaN where the model lacks a site."""
+    import mujoco
+
+    names = keypoint_names(fmt)
+    pts = np.full((len(names), 3), np.nan)
+    for k, name in enumerate(site_names(fmt)):
+        sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name)
+        if sid >= 0:
+            pts[k] = data.site_xpos[sid]
+    return blend_keypoints(pts, keypoint_blends(names))
 
 
 def coco18_from_body25(seq: "KeypointSequence") -> "KeypointSequence":

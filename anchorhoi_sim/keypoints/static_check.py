@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.keypoints.mapping import blend_keypoints, keypoint_blends, keypoint_names, site_names
+from anchorhoi_sim.keypoints.mapping import keypoint_points
 from anchorhoi_sim.keypoints.openpose import KeypointSequence
 
 __all__ = ["StaticCheck", "check_static_frame", "static_keypoints"]
@@ -66,14 +66,10 @@ def static_keypoints(model: mujoco.MjModel, qpos: NDArray[np.float64], camera, f
     d = mujoco.MjData(model)
     d.qpos[:] = qpos
     mujoco.mj_kinematics(model, d)
-    sids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n) for n in site_names(fmt)])
-    out = np.full((len(sids), 2), np.nan)
-    have = sids >= 0
+    pts = keypoint_points(model, d, fmt)
+    out = np.full((len(pts), 2), np.nan)
+    have = np.isfinite(pts).all(axis=1)
     if have.any():
-        pts = np.full((len(sids), 3), np.nan)
-        pts[have] = d.site_xpos[sids[have]]
-        pts = blend_keypoints(pts, keypoint_blends(keypoint_names(fmt)))
-        have = np.isfinite(pts).all(axis=1)
         out[have] = camera.project(pts[have])
     return out
 

@@ -3,8 +3,8 @@
 :func:`sequential_warm_start` solves the frames in order, each with a few damped Gauss-Newton steps
 from a prediction of the last two solved frames (one frame's step at their velocity per frame:
 constant for the root translation, damped by ``momentum`` elsewhere; dropped frames are held, and a
-gap's difference counts as that many frames of motion): keypoints (warp kernel; OpenPose's neck at the shoulder sites' midpoint) + one quadratic
-pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
+gap's difference counts as that many frames of motion): keypoints (warp kernel; OpenPose's neck at
+the shoulder sites' midpoint) + one quadratic pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
 prediction) and the velocity term (toward ``q_{t-1}``) into a single
 target, + human-floor penetration + grounding (the lowest foot, and each foot the image shows still,
 on the floor) + stance (a foot planted on the previous frame is pulled to where it was, robustly)
