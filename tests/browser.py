@@ -187,6 +187,13 @@ def expected_region(run, replay, width: int, height: int, margin: int = 60) -> t
     return int(u.min()) - margin, int(v.min()) - margin, int(u.max()) + margin, int(v.max()) + margin
 
 
+def _pixels_changed(a, b, threshold: int = 40) -> int:
+    """Pixels whose colour differs by more than ``threshold`` in some channel between two screenshots."""
+    import numpy as np
+
+    return int((np.abs(a.astype(int) - b.astype(int)).max(axis=2) > threshold).sum())
+
+
 def web_viewer_check(browser: Chromium, run, replay, timeout: float = 90.0) -> dict:
     """Open the web viewer, wait for the human to be drawn, scrub to the last frame with the keyboard on
     the timeline slider (End), and measure: ``skin_inside`` / ``skin_total`` skin pixels (inside the
@@ -206,10 +213,14 @@ def web_viewer_check(browser: Chromium, run, replay, timeout: float = 90.0) -> d
         inside = np.zeros((H, W), bool)
         inside[max(y0, 0):max(y1, 0), max(x0, 0):max(x1, 0)] = True
         end = time.monotonic() + timeout
-        while True:                                                          # software WebGL: wait for a frame
+        still = 0                          # software WebGL: wait for the human, then for the view to settle
+        previous = None                    # (meshes and the start camera arrive in many messages)
+        while True:
             first = shot(page)
-            if skin_mask(first)[inside].sum() > 2000 or time.monotonic() > end:
+            still = still + 1 if previous is not None and _pixels_changed(first, previous) < 200 else 0
+            if (still >= 2 and skin_mask(first)[inside].sum() > 2000) or time.monotonic() > end:
                 break
+            previous = first
             time.sleep(0.5)
         skin = skin_mask(first)
         page.evaluate("document.querySelector('[role=slider]').focus()")
