@@ -9,7 +9,8 @@ import pytest
 
 from anchorhoi_sim.errors import InputError
 from anchorhoi_sim.keypoints.camera import PinholeCamera, look_at_camera
-from anchorhoi_sim.track.silhouette import (ObjectMasks, batched_sdf, convex_points, mask_outline, outline_terms,
+from anchorhoi_sim.track.silhouette import (DISTANCE_PAD, ObjectMasks, batched_sdf, convex_points, inside_terms, mask_distance,
+                                            mask_outline, outline_terms, surface_points,
                                             polygon_edges, positive_area, read_object_masks)
 
 
@@ -120,6 +121,11 @@ def test_read_object_masks_by_frame_number_and_one_line_errors(tmp_path):
     cv2.imwrite(str(root / "frame_000000000003_mask.png"), _square_mask(120, 220))
     masks = read_object_masks(root, 5, cam)
     assert masks.observed.tolist() == [True, False, False, True, False]
+    assert [d is not None for d in masks.distances] == masks.observed.tolist()
+    # distance to the nearest mask pixel: 0 on it, 10 px left of the square's left column (x = 100)
+    d, _ = masks.distances[0].sample(np.array([[150.0, 120.0], [90.0, 120.0], [0.0, 0.0]]))
+    np.testing.assert_allclose(d[:2], [0.0, 10.0], atol=0.05)
+    np.testing.assert_allclose(d[2], np.hypot(100, 80), rtol=0.02)     # far past the distance map's crop
     cv2.imwrite(str(root / "frame_000000000001_mask.png"), np.zeros((100, 100), np.uint8))
     with pytest.raises(InputError) as info:
         read_object_masks(root, 5, cam)
@@ -130,3 +136,147 @@ def test_read_object_masks_by_frame_number_and_one_line_errors(tmp_path):
         read_object_masks(root, 5, cam)
     with pytest.raises(InputError, match="no .png"):
         read_object_masks(tmp_path, 5, cam)
+
+
+def test_mask_distance_is_bilinear_with_its_gradient_and_extrapolates_past_its_crop():
+    dist = mask_distance(_square_mask())
+    rng = np.random.default_rng(1)
+    u = rng.uniform([0, 0], [320, 240], (400, 2))
+    d, g = dist.sample(u)
+    eps = 1e-4
+    fd = np.stack([(dist.sample(u + [eps, 0])[0] - dist.sample(u - [eps, 0])[0]) / (2 * eps),
+                   (dist.sample(u + [0, eps])[0] - dist.sample(u - [0, eps])[0]) / (2 * eps)], axis=1)
+    on_grid_line = (np.abs(u - np.round(u)) < 2 * eps).any(axis=1)       # bilinear: kinks on pixel lines
+    assert np.abs(fd - g)[~on_grid_line].max() < 1e-3
+    brute = np.hypot(np.maximum(np.maximum(100 - u[:, 0], u[:, 0] - 199), 0),
+                     np.maximum(np.maximum(80 - u[:, 1], u[:, 1] - 159), 0))
+    near = brute < DISTANCE_PAD                                           # inside the map's crop: exact
+    assert np.abs(d - brute)[near].max() < 1.0
+    assert (d[~near] >= brute[~near] - 1.0).all() and (d[~near] <= np.sqrt(2) * brute[~near] + 1.0).all()
+
+
+def test_surface_rows_cost_nothing_inside_the_mask_and_match_finite_differences(box_scene):
+    """The one-sided surface rows: zero where the object's surface projects inside its own silhouette,
+    positive once it leaves it, with the Jacobian of the object's dofs only."""
+    model, cam = box_scene
+    body = model.body("object").id
+    surface = surface_points(model, body, 128)
+    assert surface.shape == (128, 3)
+    q = model.key("static").qpos.copy()
+    d = _outline(model, cam, q)
+    u = cam.project(d.xpos[body] + convex_points(model, body) @ d.xmat[body].reshape(3, 3).T)
+    image = np.zeros((cam.height, cam.width), np.uint8)
+    cv2.fillConvexPoly(image, np.round(cv2.convexHull(u.astype(np.float32))).astype(np.int32).reshape(-1, 2), 255)
+    masks = ObjectMasks((mask_outline(image),), image_size=(cam.width, cam.height),
+                        distances=(mask_distance(image),))
+
+    def rows(data, jac):
+        terms = inside_terms(surface, masks, data.xpos[body][None].copy(), data.xmat[body][None].copy(),
+                             cam.K, cam.R, cam.t, 2.0, 5.0, jac)
+        return terms.rows(model, data, body, 0, jac)
+
+    r, _ = rows(d, False)
+    assert len(r) == 128 and np.abs(r).max() == 0.0
+    q_off = q.copy()
+    adr = model.joint("object_root").qposadr[0]
+    q_off[adr:adr + 3] += [0.04, -0.03, 0.05]
+    r, J = rows(_outline(model, cam, q_off), True)
+    assert (r > 0.5).sum() > 10
+    eps = 1e-6
+    fd = np.zeros_like(J)
+    for k in range(model.nv):
+        dq = np.zeros(model.nv)
+        dq[k] = eps
+        qp, qm = q_off.copy(), q_off.copy()
+        mujoco.mj_integratePos(model, qp, dq, 1.0)
+        mujoco.mj_integratePos(model, qm, -dq, 1.0)
+        fd[:, k] = (rows(_outline(model, cam, qp), False)[0] - rows(_outline(model, cam, qm), False)[0]) / (2 * eps)
+    assert np.abs(fd - J).max() < 1e-3 * max(1.0, np.abs(J).max())
+    assert np.abs(J[:, :model.nv - 6]).max() == 0.0
+
+
+def _boxes(parts, per_face: int = 6):
+    """Corners ``(8k, 3)`` and surface samples of axis-aligned boxes ``(centre, half-size)`` (m)."""
+    corners, surface = [], []
+    grid = np.linspace(-1, 1, per_face)
+    a, b = np.meshgrid(grid, grid)
+    face = np.stack([a.ravel(), b.ravel()], axis=1)
+    for c, h in parts:
+        c, h = np.asarray(c, float), np.asarray(h, float)
+        corners.append(c + h * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]))
+        for axis in range(3):
+            other = [i for i in range(3) if i != axis]
+            for sign in (-1, 1):
+                p = np.zeros((len(face), 3))
+                p[:, axis] = sign
+                p[:, other] = face
+                surface.append(c + h * p)
+    return np.concatenate(corners), np.concatenate(surface)
+
+
+def _render_boxes(cam, parts, pos, rot):
+    """Mask image of the union of boxes ``parts`` at pose ``pos``, ``rot`` (scipy Rotation)."""
+    image = np.zeros((cam.height, cam.width), np.uint8)
+    for c, h in parts:
+        u = cam.project(pos + rot.apply(_boxes([(c, h)])[0]))
+        hull = np.round(cv2.convexHull(u.astype(np.float32))).astype(np.int32).reshape(-1, 2)
+        cv2.fillConvexPoly(image, hull, 255)
+    return image
+
+
+def test_the_surface_rows_tell_a_quarter_turn_the_convex_outline_cannot():
+    """Four posts under a top with one side panel: its convex hull is a cube, the same a quarter-turn
+    about the vertical, so the outline rows fit both poses; the surface rows keep only the true one."""
+    from scipy.spatial.transform import Rotation
+
+    posts = [((x, y, 0.0), (0.02, 0.02, 0.2)) for x in (-0.18, 0.18) for y in (-0.18, 0.18)]
+    parts = posts + [((0, 0, 0.18), (0.2, 0.2, 0.02)), ((0, 0.18, 0.0), (0.2, 0.02, 0.2))]
+    corners, surface = _boxes(parts, 3)
+    cam = look_at_camera([1.2, -3.0, 1.6], [0.0, 0.0, 0.5], width=1280, height=720)
+    pos, true = np.array([0.0, 0.0, 0.5]), Rotation.from_euler("z", 45, degrees=True)
+    image = _render_boxes(cam, parts, pos, true)
+    masks = ObjectMasks((mask_outline(image),), image_size=(cam.width, cam.height), distances=(mask_distance(image),))
+
+    def costs(rot):
+        pose = (pos[None], rot.as_matrix().reshape(1, 9), cam.K, cam.R, cam.t)
+        outline = outline_terms(corners, masks, *pose, 1.0, 5.0, False)
+        inside = inside_terms(surface, masks, *pose, 1.0, 5.0, False)
+        return float((outline.r ** 2).sum()), float((inside.r ** 2).sum())
+
+    outline_true, surface_true = costs(true)
+    assert surface_true == 0.0
+    for turn in (90, 180, 270):
+        outline_turned, surface_turned = costs(Rotation.from_euler("z", 45 + turn, degrees=True))
+        assert abs(outline_turned - outline_true) < 0.1        # the same cube to the outline
+        assert surface_turned > 50.0                           # the panel on the wrong side leaves the mask
+
+
+def test_a_chair_turned_in_place_is_followed_by_its_masks():
+    """A chair lifted and turned a quarter-turn about the vertical: its convex hull is nearly a box and
+    fits the mask's hull at the wrong turn too; the surface rows (the chair's shape inside its mask) keep
+    the mask path on the true turn."""
+    from scipy.spatial.transform import Rotation
+
+    from anchorhoi_sim.track.mask_path import mask_object_path
+
+    legs = [((x, y, -0.225), (0.02, 0.02, 0.225)) for x in (-0.2, 0.2) for y in (-0.2, 0.2)]
+    parts = legs + [((0, 0, 0.02), (0.22, 0.22, 0.02)), ((0, 0.2, 0.27), (0.22, 0.02, 0.23))]
+    corners, surface = _boxes(parts, 3)
+    cam = look_at_camera([0.0, -3.5, 2.0], [0.0, 0.0, 0.5], width=1280, height=720)
+    T = 40
+    yaw = np.radians(85.0) * np.clip(np.arange(T) / 20.0, 0, 1)
+    pos = np.array([0.0, 0.0, 0.45]) + np.outer(np.clip(np.arange(T) / 10.0, 0, 1), [0.1, 0.0, 0.1])
+    rot = Rotation.from_euler("z", yaw[:, None])
+    polygons, distances = [], []
+    for t in range(T):
+        image = _render_boxes(cam, parts, pos[t], rot[t])
+        polygons.append(mask_outline(image))
+        distances.append(mask_distance(image))
+    masks = ObjectMasks(tuple(polygons), image_size=(cam.width, cam.height), distances=tuple(distances))
+    path = mask_object_path(corners, masks, pos[0], np.array([1.0, 0, 0, 0]), cam.K, cam.R, cam.t,
+                            floor_z=-10.0, surface=surface)
+    turned = Rotation.from_quat(path.quat[:, [1, 2, 3, 0]])
+    angle = np.degrees((turned * rot.inv()).magnitude())
+    assert angle[20:].max() < 4.0, angle.round(1)
+    assert np.linalg.norm(path.position - pos, axis=1)[20:].max() < 0.06
+    assert path.moving[15:].all()

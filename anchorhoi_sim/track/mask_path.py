@@ -10,7 +10,7 @@ still pulled in, and a frame with no mask holds the previous pose.
 A single view fixes the outline's image position and size (hence depth) but only weakly: a depth
 error of 1 cm at 3.5 m changes a box's outline by a fraction of a pixel, and depth and rotation
 trade against each other. So each frame's fit starts from, and is damped toward, the pose the last
-two observed frames predict (constant velocity across the camera rays: damping toward the previous
+two observed frames predict (constant velocity across the camera rays and constant turn rate: damping toward the previous
 pose would make a moving object lag, and motion along the rays is what the outline measures worst,
 so predicting it would carry one frame's depth error on to the next). The object's lowest hull point
 is kept above the floor and, robustly, pulled onto it: of the depths the outline leaves open, the one
@@ -32,9 +32,17 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.track.settings import LabelSettings
-from anchorhoi_sim.track.silhouette import ObjectMasks, outline_terms
+from anchorhoi_sim.track.settings import LabelSettings, TermSettings
+from anchorhoi_sim.track.silhouette import ObjectMasks, inside_terms, outline_terms
 
+#: the surface rows' scale against the outline rows' 1: the square root of the two settings' weight
+#: ratio (``mask_surface`` / ``mask``: a few hundred surface points against tens of outline vertices).
+SURFACE_SCALE = float(np.sqrt(TermSettings.mask_surface.weight / TermSettings.mask.weight))
+
+
+def surface_scale(terms: TermSettings) -> float:
+    """The sweep's surface-row scale for ``terms``: ``sqrt(mask_surface / mask)`` (0 without outline rows)."""
+    return float(np.sqrt(terms.mask_surface.weight / terms.mask.weight)) if terms.mask.weight > 0 else 0.0
 #: px: the graduated Geman-McClure scales of the per-frame fit (the last is the solve's).
 SWEEP_SIGMAS = (30.0, 5.0)
 #: m: a fitted position this far from the frame-0 fit means the object moved (settings: ``move_tol``).
@@ -51,6 +59,8 @@ REST_PX_PER_M = 300.0
 REST_SIGMA = 0.02
 #: m per frame: the fastest an object is taken to move (4.5 m/s at 30 fps) when predicting the next frame.
 MAX_SPEED = 0.15
+#: rad per frame: the fastest an object is taken to turn (4.5 rad/s at 30 fps) when predicting the next frame.
+MAX_SPIN = 0.15
 #: px: a fit whose outline stays this far from its mask (RMS) is not trusted: the pose is held.
 BAD_FIT_PX = 12.0
 
@@ -81,6 +91,15 @@ def _rotation(omega: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.eye(3) + np.sin(a) * Kx + (1 - np.cos(a)) * Kx @ Kx
 
 
+def _rotvec(M: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation vector (rad, world frame) of the rotation matrix ``M`` (the inverse of :func:`_rotation`)."""
+    c = np.clip(0.5 * (np.trace(M) - 1.0), -1.0, 1.0)
+    a = float(np.arccos(c))
+    w = 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
+    s = float(np.linalg.norm(w))
+    return w if s < 1e-12 else w * (a / s)
+
+
 def _quat_to_mat(q: NDArray[np.float64]) -> NDArray[np.float64]:
     w, x, y, z = q / np.linalg.norm(q)
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -99,13 +118,16 @@ def _mat_to_quat(R: NDArray[np.float64]) -> NDArray[np.float64]:
 def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int, pos: NDArray[np.float64],
                      R: NDArray[np.float64], K: NDArray[np.float64], Rc: NDArray[np.float64],
                      tc: NDArray[np.float64], *, floor_z: float = 0.0, damping: float = 1e3,
-                     iterations: int = 4) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                     iterations: int = 4, surface: NDArray[np.float64] | None = None,
+                     surface_scale: float = SURFACE_SCALE) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Object pose ``(position (3,), rotation (3, 3))`` fitted to frame ``frame``'s mask from ``pos``, ``R``.
 
     Gauss-Newton on the outline residuals (:func:`~anchorhoi_sim.track.silhouette.outline_terms`,
-    scale 1) through :data:`SWEEP_SIGMAS`, damped toward the start pose (the prediction) by ``damping``
-    (px^2 per m^2 and per rad^2) and a soft floor row on the lowest of ``points`` (body frame, ``(N, 3)``)."""
-    single = ObjectMasks((masks.polygons[frame],), image_size=masks.image_size)
+    scale 1) and, with ``surface`` points ``(S, 3)`` (body frame) and the masks' distance maps, the
+    surface rows (:func:`~anchorhoi_sim.track.silhouette.inside_terms`, scale ``surface_scale``), through
+    :data:`SWEEP_SIGMAS`, damped toward the start pose (the prediction) by ``damping`` (px^2 per m^2
+    and per rad^2) and a soft floor row on the lowest of ``points`` (body frame, ``(N, 3)``)."""
+    single = masks.frame(frame)
     p0, R0 = pos.copy(), R.copy()
     for sigma in SWEEP_SIGMAS:
         for _ in range(iterations):
@@ -121,6 +143,12 @@ def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int
             dw = 0.5 * np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]])
             rows = [r, np.sqrt(damping) * np.concatenate([dp, dw])]
             Js = [J, np.sqrt(damping) * np.eye(6)]
+            if surface is not None and single.distances:
+                inside = inside_terms(surface, single, pos[None], R.reshape(1, 9), K, Rc, tc, surface_scale,
+                                      sigma, True)
+                m = len(inside.idx[0])
+                rows.append(inside.r[0, :m])
+                Js.append(np.concatenate([inside.g_world[0, :m], inside.g_rot[0, :m]], axis=1))
             world = points @ R.T + pos
             low = int(np.argmin(world[:, 2]))
             clear = world[low, 2] - floor_z
@@ -149,8 +177,7 @@ def outline_rms(points: NDArray[np.float64], masks: ObjectMasks, frame: int, pos
                 R: NDArray[np.float64], K: NDArray[np.float64], Rc: NDArray[np.float64],
                 tc: NDArray[np.float64]) -> float:
     """px: RMS distance of the object's projected outline at a pose to frame ``frame``'s mask."""
-    terms = outline_terms(points, ObjectMasks((masks.polygons[frame],), image_size=masks.image_size), pos[None], R.reshape(1, 9), K, Rc, tc,
-                          1.0, 1e6, False)
+    terms = outline_terms(points, masks.frame(frame), pos[None], R.reshape(1, 9), K, Rc, tc, 1.0, 1e6, False)
     n = len(terms.idx[0])
     return float(np.sqrt(np.mean(terms.r[0, :n] ** 2))) if n else float("inf")
 
@@ -158,32 +185,41 @@ def outline_rms(points: NDArray[np.float64], masks: ObjectMasks, frame: int, pos
 def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos: NDArray[np.float64],
                      start_quat: NDArray[np.float64], K: NDArray[np.float64], Rc: NDArray[np.float64],
                      tc: NDArray[np.float64], *, floor_z: float = 0.0, move_tol: float = MOVE_TOL,
-                     min_frames: int = MIN_MOVE_FRAMES) -> MaskPath:
+                     min_frames: int = MIN_MOVE_FRAMES, surface: NDArray[np.float64] | None = None,
+                     surface_scale: float = SURFACE_SCALE) -> MaskPath:
     """The object's path from its masks (module docstring): ``points`` ``(N, 3)`` its convex outline
-    vertices (body frame), the start pose its static pose, ``K, Rc, tc`` the undistorted pinhole camera."""
+    vertices (body frame), ``surface`` ``(S, 3)`` points on its surface (body frame; ``None``: outline
+    only), the start pose its static pose, ``K, Rc, tc`` the undistorted pinhole camera."""
     T = len(masks.polygons)
     observed = masks.observed
     pos, R = np.asarray(start_pos, float).copy(), _quat_to_mat(np.asarray(start_quat, float))
     P, Q = np.zeros((T, 3)), np.zeros((T, 4))
     velocity = np.zeros(3)                       # m per frame, of the last two observed frames
+    spin = np.zeros(3)                           # rad per frame (world rotation vector), the same
     eye = -np.asarray(Rc).T @ np.asarray(tc)      # the camera centre
     last = None
     for t in range(T):
         if observed[t]:
-            pred = pos + velocity * (t - last if last is not None else 0)
-            new, R_new = fit_pose_to_mask(points, masks, t, pred, R, K, Rc, tc, floor_z=floor_z)
+            dt = t - last if last is not None else 0
+            pred, R_pred = pos + velocity * dt, _rotation(spin * dt) @ R
+            new, R_new = fit_pose_to_mask(points, masks, t, pred, R_pred, K, Rc, tc, floor_z=floor_z,
+                                          surface=surface, surface_scale=surface_scale)
             if outline_rms(points, masks, t, new, R_new, K, Rc, tc) <= BAD_FIT_PX:
                 if last is not None:
-                    velocity = (new - pos) / (t - last)
+                    velocity = (new - pos) / dt
                     ray = new - eye
                     ray /= np.linalg.norm(ray)
                     velocity -= (velocity @ ray) * ray          # the image measures motion across the rays
                     speed = float(np.linalg.norm(velocity))
                     if speed > MAX_SPEED:
                         velocity *= MAX_SPEED / speed
+                    spin = _rotvec(R_new @ R.T) / dt
+                    rate = float(np.linalg.norm(spin))
+                    if rate > MAX_SPIN:
+                        spin *= MAX_SPIN / rate
                 pos, R, last = new, R_new, t
             else:
-                velocity = np.zeros(3)
+                velocity, spin = np.zeros(3), np.zeros(3)
         P[t], Q[t] = pos, _mat_to_quat(R)
     first = int(np.argmax(observed)) if observed.any() else 0
     away = observed & (np.linalg.norm(P - P[first], axis=1) > move_tol)
@@ -221,7 +257,8 @@ def object_path_call(problem) -> tuple[tuple, dict] | None:
     start = problem.static_qpos[oq]
     lab = problem.settings.labels
     return ((problem.object_outline, problem.object_masks, start[:3], start[3:], problem.K, problem.R, problem.t),
-            {"floor_z": floor_height(problem.model), "move_tol": lab.move_tol, "min_frames": lab.move_frames})
+            {"floor_z": floor_height(problem.model), "move_tol": lab.move_tol, "min_frames": lab.move_frames,
+             "surface": problem.object_surface, "surface_scale": surface_scale(problem.settings.terms)})
 
 
 def observed_in_motion(observed: MaskPath | None, speed: float = MOTION_SPEED) -> NDArray[np.bool_] | None:

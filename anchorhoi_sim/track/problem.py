@@ -132,8 +132,9 @@ class TrackProblem:
         held: ``(T-1,)`` in [0, 1] per frame interval: 1 where two grasping groups hold the object on
             either end (carried, or pushed with both hands), so it moves with the shoulders
             (:mod:`~anchorhoi_sim.track.terms.held`); ``None`` = no rows.
-        object_masks / object_outline: per-frame object mask outlines and the object's convex hull
-            vertices for the silhouette term (:mod:`~anchorhoi_sim.track.silhouette`); ``None`` = no term.
+        object_masks / object_outline / object_surface: per-frame object masks, the object's convex hull
+            vertices and points on its surface for the silhouette term
+            (:mod:`~anchorhoi_sim.track.silhouette`); ``None`` = no term (no surface rows).
         drag_heading: ``(T,)`` rad: where one grasping group drags the object along the floor, its yaw
             relative to the pelvis heading, held from the grasp's first frame
             (:mod:`~anchorhoi_sim.track.heading`); NaN elsewhere; ``None`` = no rows.
@@ -178,6 +179,7 @@ class TrackProblem:
     held: NDArray[np.float64] | None = field(default=None, metadata=PER_INTERVAL)        # (T-1,)
     object_masks: ObjectMasks | None = None            # per-frame object mask outlines (silhouette term)
     object_outline: NDArray[np.float64] | None = None  # (N, 3) m object-frame convex hull vertices
+    object_surface: NDArray[np.float64] | None = None  # (S, 3) m object-frame points on its surface
     drag_heading: NDArray[np.float64] | None = field(default=None, metadata=PER_FRAME)   # (T,) rad
     object_level: NDArray[np.float64] | None = field(default=None, metadata=PER_FRAME)   # (T,)
     balance: NDArray[np.float64] | None = field(default=None, metadata=PER_FRAME)        # (T,)
@@ -202,7 +204,7 @@ class TrackProblem:
         masks = self.object_masks
         return dataclasses.replace(
             self, data=mujoco.MjData(self.model), first_frame=self.first_frame + lo, **cut,
-            object_masks=None if masks is None else dataclasses.replace(masks, polygons=masks.polygons[lo:hi]))
+            object_masks=None if masks is None else masks.select(range(lo, hi)))
 
     def prior_targets(self) -> NDArray[np.float64]:
         """``(T, nq)`` per-frame prior targets (the static pose unless set)."""

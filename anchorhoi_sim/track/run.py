@@ -38,7 +38,7 @@ from anchorhoi_sim.track.release import hold_through_body
 from anchorhoi_sim.track.settings import TrackSettings, load_settings, parse_weights
 from anchorhoi_sim.track.tangent import root_linear_dofs
 from anchorhoi_sim.track.terms.penetration import penetration_pairs
-from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks
+from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks, surface_points
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
 
 STATIC_KEY = "static"
@@ -165,7 +165,7 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
     contacts = list(contacts or [])
     T = len(kp_xy)
     layout = make_layout(model)
-    outline = None
+    outline = surface = None
     if object_masks is not None:
         if len(object_masks.polygons) != T:
             raise InputError(object_masks.source or "masks", f"has {len(object_masks.polygons)} frames, the "
@@ -173,12 +173,13 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
         if layout.object_body < 0 or len(outline := convex_points(model, layout.object_body)) < 4:
             raise InputError(object_masks.source or "masks", "the scene has no object collision mesh to match "
                                                              "the masks with")
+        surface = surface_points(model, layout.object_body)
     return TrackProblem(model, mujoco.MjData(model), layout,
                         static_qpos(model) if static is None else np.asarray(static, float),
                         np.asarray(camera.K, float), dist[:5], np.asarray(camera.R, float), np.asarray(camera.t, float),
                         np.array(ids), np.asarray(kp_xy, float), np.asarray(kp_conf, float), contacts,
                         np.ones((T, len(contacts))), pairs, margin, w, pen_kind=kind,
-                        object_masks=object_masks, object_outline=outline)
+                        object_masks=object_masks, object_outline=outline, object_surface=surface)
 
 
 # --------------------------------------------------------------------------- tracking
@@ -490,7 +491,7 @@ def _frames_of(camera, kp_format: str, kp_xy, kp_conf, contacts: list[ContactPai
     decide how long each stays engaged going back in time)."""
     reverse = len(order) > 1 and order[1] < order[0]
     pairs = [dataclasses.replace(p, engage_from=0 if reverse else max(0, p.engage_from - start)) for p in contacts]
-    sub = None if masks is None else dataclasses.replace(masks, polygons=tuple(masks.polygons[i] for i in order))
+    sub = None if masks is None else masks.select(order)
     return camera, kp_format, kp_xy[order], kp_conf[order], pairs, sub
 
 

@@ -14,6 +14,15 @@ the object's image position and its apparent size, hence its depth; both directi
 Convex hulls on both sides keep the comparison consistent for non-convex objects and make a hand
 occluding part of the object move the mask outline only where the hand crosses it. Outline vertices
 that project past the image's edge are not measured: there the mask is cut off by the frame.
+
+Convex hulls lose the shape inside the outline: a chair's hull is nearly a box, and a chair turned a
+quarter-turn about the vertical fits its mask's hull within the mask's ragged edge, 30-40 cm off. So
+a second set of rows keeps the object's *surface* inside the mask itself (:func:`inside_terms`):
+points sampled on the visual mesh (:func:`surface_points`), projected, pay their distance (px) to the
+nearest mask pixel, read from the mask's distance transform (:class:`MaskDistance`), one-sided (inside
+the mask they cost nothing, wherever they are) and Geman-McClure robust (a hand covering the object
+hides part of its mask). Every surface point projects inside the object's true silhouette, hidden
+ones included, so no visibility test is needed.
 """
 
 from __future__ import annotations
@@ -38,19 +47,87 @@ MIN_MASK_PIXELS = 30
 _FRAME_NUMBER = re.compile(r"(\d+)(?!.*\d)")
 
 
+#: px: the distance maps cover the mask's bounding box grown by this much (past it, they extrapolate).
+DISTANCE_PAD = 48
+#: px: a surface point this close to the mask costs nothing (the mask's edge is ragged by 0-2 px).
+INSIDE_DEAD_ZONE = 1.0
+
+
+@dataclass(frozen=True)
+class MaskDistance:
+    """Distance (px) from each pixel to the nearest mask pixel (0 on the mask), in the undistorted
+    image, over the crop ``values`` ``(h, w)`` float32 whose top-left pixel is ``origin`` ``(x, y)``."""
+
+    origin: tuple[int, int]
+    values: NDArray[np.float32]
+
+    def sample(self, u: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Distance ``(N,)`` px at image points ``u`` ``(N, 2)`` px (bilinear) and its gradient
+        ``(N, 2)``; past the crop, the value at its edge plus the distance to it."""
+        h, w = self.values.shape
+        local = np.asarray(u, float) - np.asarray(self.origin, float)
+        clamped = np.clip(local, 0.0, [w - 1.000001, h - 1.000001])
+        beyond = local - clamped
+        extra = np.linalg.norm(beyond, axis=1)
+        i = clamped.astype(int)
+        f = clamped - i
+        v = self.values
+        v00, v01 = v[i[:, 1], i[:, 0]], v[i[:, 1], i[:, 0] + 1]
+        v10, v11 = v[i[:, 1] + 1, i[:, 0]], v[i[:, 1] + 1, i[:, 0] + 1]
+        fx, fy = f[:, 0], f[:, 1]
+        top, bottom = v00 + fx * (v01 - v00), v10 + fx * (v11 - v10)
+        d = top + fy * (bottom - top)
+        grad = np.stack([(1 - fy) * (v01 - v00) + fy * (v11 - v10), bottom - top], axis=1)
+        grad[beyond != 0] = 0.0                        # along a clamped axis the edge value is constant
+        out = extra > 0
+        grad[out] += beyond[out] / extra[out, None]
+        return d + extra, grad
+
+
+def mask_distance(mask: NDArray, undistort: tuple[NDArray, NDArray] | None = None) -> MaskDistance | None:
+    """:class:`MaskDistance` of the nonzero pixels of ``mask`` ``(H, W)``, remapped first into the
+    undistorted image by ``undistort`` (OpenCV ``initUndistortRectifyMap`` maps) when given; ``None``
+    below :data:`MIN_MASK_PIXELS` pixels."""
+    binary = (np.asarray(mask) > 0).astype(np.uint8)
+    if undistort is not None:
+        binary = cv2.remap(binary, undistort[0], undistort[1], cv2.INTER_NEAREST)
+    if cv2.countNonZero(binary) < MIN_MASK_PIXELS:
+        return None
+    x, y, w, h = cv2.boundingRect(binary)
+    H, W = binary.shape
+    x0, y0 = max(x - DISTANCE_PAD, 0), max(y - DISTANCE_PAD, 0)
+    x1, y1 = min(x + w + DISTANCE_PAD, W), min(y + h + DISTANCE_PAD, H)
+    crop = np.ascontiguousarray(binary[y0:y1, x0:x1])
+    values = cv2.distanceTransform((crop == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return MaskDistance((x0, y0), values.astype(np.float32))
+
+
 @dataclass(frozen=True)
 class ObjectMasks:
-    """Per-frame object mask outlines.
+    """Per-frame object masks: convex outlines, and distance maps for the surface rows.
 
     Attributes:
         polygons: ``T`` entries, each the convex mask outline ``(K, 2)`` px in the undistorted
             (ideal pinhole) image, positive signed area, or ``None`` where the frame has no mask.
         source: where they came from (directory), for messages and logs.
+        image_size: ``(width, height)`` px: outline vertices past it are not measured.
+        distances: ``T`` :class:`MaskDistance` entries (``None`` where the frame has no mask), or empty
+            when only the outlines are known (then there are no surface rows).
     """
 
     polygons: tuple[NDArray[np.float64] | None, ...]
     source: str = ""
-    image_size: tuple[int, int] | None = None      # (width, height) px: outline vertices outside are unseen
+    image_size: tuple[int, int] | None = None
+    distances: tuple[MaskDistance | None, ...] = ()
+
+    def frame(self, t: int) -> "ObjectMasks":
+        """Frame ``t``'s masks alone, as a one-frame :class:`ObjectMasks`."""
+        return self.select([t])
+
+    def select(self, frames) -> "ObjectMasks":
+        """The masks of ``frames`` (indices, in that order; a ``range`` for a slice)."""
+        return ObjectMasks(tuple(self.polygons[i] for i in frames), self.source, self.image_size,
+                           tuple(self.distances[i] for i in frames) if self.distances else ())
 
     @property
     def observed(self) -> NDArray[np.bool_]:
@@ -145,7 +222,13 @@ def read_object_masks(directory: str | Path, frames: int, camera, first: int = 0
             frame_of[path] = int(m.group(1)) - first
             check_input_file(path, "mask")
 
-    def outline_of(path: Path) -> NDArray[np.float64] | None:
+    undistort = None
+    if np.any(np.asarray(camera.dist) != 0):
+        undistort = cv2.initUndistortRectifyMap(np.asarray(camera.K, float), np.asarray(camera.dist, float), None,
+                                                np.asarray(camera.K, float), (int(camera.width), int(camera.height)),
+                                                cv2.CV_32FC1)
+
+    def outline_of(path: Path) -> tuple[NDArray[np.float64] | None, MaskDistance | None]:
         data = read_bytes_file(path, "mask")
         _quiet_opencv()
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) if data else None
@@ -154,14 +237,15 @@ def read_object_masks(directory: str | Path, frames: int, camera, first: int = 0
         if image.shape != (camera.height, camera.width):
             raise InputError(path, f"mask is {image.shape[1]}x{image.shape[0]}, the camera is "
                                    f"{camera.width}x{camera.height}")
-        return mask_outline(image, camera)
+        return mask_outline(image, camera), mask_distance(image, undistort)
 
     polygons: list[NDArray[np.float64] | None] = [None] * frames
+    distances: list[MaskDistance | None] = [None] * frames
     # PNG decoding dominates and OpenCV releases the GIL: one thread per core (errors in file order)
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        for path, poly in zip(frame_of, pool.map(outline_of, frame_of)):
-            polygons[frame_of[path]] = poly
-    return ObjectMasks(tuple(polygons), str(root), (int(camera.width), int(camera.height)))
+        for path, (poly, dist) in zip(frame_of, pool.map(outline_of, frame_of)):
+            polygons[frame_of[path]], distances[frame_of[path]] = poly, dist
+    return ObjectMasks(tuple(polygons), str(root), (int(camera.width), int(camera.height)), tuple(distances))
 
 
 def batched_sdf(edges: PolygonEdges, pts: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -181,6 +265,38 @@ def batched_sdf(edges: PolygonEdges, pts: NDArray[np.float64]) -> tuple[NDArray[
     g_out = gap[tt, nn, k_out] / np.maximum(dist[tt, nn, k_out], 1e-12)[..., None]
     grad = np.where(inside[..., None], edges.normal[tt, k_in], g_out)
     return d, grad
+
+
+def surface_points(model: mujoco.MjModel, body: int, count: int = 256) -> NDArray[np.float64]:
+    """``(count, 3)`` m (body frame) points spread over the object's visual mesh (geom ``object_visual``;
+    the vertices of its collision hulls without one): farthest-point samples of the mesh's vertices and
+    of points drawn on its faces by area (a fixed seed: the same model gives the same points)."""
+    from anchorhoi_sim.model.object import hull_vertices
+
+    gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "object_visual")
+    if gid >= 0 and model.geom_bodyid[gid] == body and model.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH:
+        mid = int(model.geom_dataid[gid])
+        a, n = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
+        fa, fn = int(model.mesh_faceadr[mid]), int(model.mesh_facenum[mid])
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, model.geom_quat[gid])
+        verts = model.mesh_vert[a:a + n].astype(np.float64) @ rot.reshape(3, 3).T + model.geom_pos[gid]
+        tri = verts[model.mesh_face[fa:fa + fn]]                                  # (F, 3, 3)
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        rng = np.random.default_rng(0)
+        pick = rng.choice(len(tri), 8 * count, p=area / area.sum())
+        w = rng.dirichlet(np.ones(3), 8 * count)
+        verts = np.concatenate([verts, np.einsum("nk,nkc->nc", w, tri[pick])])
+    else:
+        verts = hull_vertices(model, body).astype(np.float64)
+    if len(verts) <= count:
+        return verts
+    chosen = [int(np.argmax(np.linalg.norm(verts - verts.mean(axis=0), axis=1)))]
+    gap = np.linalg.norm(verts - verts[chosen[0]], axis=1)
+    for _ in range(count - 1):
+        chosen.append(int(np.argmax(gap)))
+        gap = np.minimum(gap, np.linalg.norm(verts - verts[chosen[-1]], axis=1))
+    return verts[chosen]
 
 
 def convex_points(model: mujoco.MjModel, body: int) -> NDArray[np.float64]:
@@ -219,6 +335,50 @@ class OutlineTerms:
         return self.r[t, :n], self.g_world[t, :n] @ jacp + self.g_rot[t, :n] @ jacr
 
 
+def _project(points: NDArray[np.float64], body_pos: NDArray[np.float64], body_mat: NDArray[np.float64],
+             K: NDArray[np.float64], R: NDArray[np.float64], t: NDArray[np.float64]):
+    """World ``(T, N, 3)``, camera ``(T, N, 3)`` points, depth ``(T, N)`` (1 behind the camera), pixels
+    ``(T, N, 2)`` and in-front mask ``(T, N)`` of body-frame ``points`` at body poses ``(T, 3)``, ``(T, 9)``."""
+    T = len(body_pos)
+    xw = body_pos[:, None] + np.einsum("tij,nj->tni", body_mat.reshape(T, 3, 3), points)
+    xc = xw @ R.T + t
+    front = xc[..., 2] > 1e-3
+    z = np.where(front, xc[..., 2], 1.0)
+    u = (xc[..., :2] / z[..., None]) @ K[:2, :2].T + K[:2, 2]
+    return xw, xc, z, u, front
+
+
+def _robust_rows(d: NDArray[np.float64], grad: NDArray[np.float64], xw, xc, z, body_pos, K, R, scale: float,
+                 sigma: float, jac: bool):
+    """Geman-McClure square-root rows ``r = scale sigma d / sqrt(d^2 + sigma^2)`` of pixel distances
+    ``d`` ``(T, M)`` with image gradients ``grad`` ``(T, M, 2)``, and their world and rotational factors
+    ``(T, M, 3)`` through the pinhole projection (``None`` without ``jac``)."""
+    s2 = sigma * sigma
+    denom = d * d + s2
+    r = scale * sigma * d / np.sqrt(denom)                             # GMoF-sqrt: r^2 = s^2 rho_GM(d)
+    if not jac:
+        return r, None, None
+    dr_dd = scale * sigma * s2 / denom ** 1.5
+    x, y = xc[..., 0], xc[..., 1]
+    gx, gy = grad[..., 0], grad[..., 1]
+    g_cam = np.stack([gx * K[0, 0] / z, (gx * K[0, 1] + gy * K[1, 1]) / z,
+                      -(gx * (K[0, 0] * x + K[0, 1] * y) + gy * K[1, 1] * y) / (z * z)], axis=-1)
+    g_world = (dr_dd[..., None] * g_cam) @ R
+    return r, g_world, np.cross(xw - body_pos[:, None], g_world)
+
+
+def _gather(idx: list[NDArray[np.int_]], *arrays):
+    """``arrays`` ``(T, N, ...)`` gathered at each frame's ``idx`` into ``(T, M, ...)`` (``M`` the longest;
+    padding repeats point 0, never read)."""
+    T = len(idx)
+    M = max((len(i) for i in idx), default=0)
+    sel = np.zeros((T, max(M, 1)), dtype=int)
+    for f, i in enumerate(idx):
+        sel[f, :len(i)] = i
+    rows_t = np.arange(T)[:, None]
+    return [a[rows_t, sel] for a in arrays]
+
+
 def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDArray[np.float64],
                   body_mat: NDArray[np.float64], K: NDArray[np.float64], R: NDArray[np.float64],
                   t: NDArray[np.float64], scale: float, sigma: float, jac: bool) -> OutlineTerms:
@@ -226,11 +386,7 @@ def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDA
     ``(T, 9)``, against ``masks``; ``K, R, t``: pinhole camera (world -> camera);
     ``scale = sqrt(lambda_mask)``; ``sigma`` px. Only the outline vertices are measured."""
     T = len(body_pos)
-    xw = body_pos[:, None] + np.einsum("tij,nj->tni", body_mat.reshape(T, 3, 3), points)
-    xc = xw @ R.T + t
-    front = xc[..., 2] > 1e-3
-    z = np.where(front, xc[..., 2], 1.0)
-    u = (xc[..., :2] / z[..., None]) @ K[:2, :2].T + K[:2, 2]
+    xw, xc, z, u, front = _project(points, body_pos, body_mat, K, R, t)
     idx: list[NDArray[np.int_]] = []
     for f in range(T):
         keep = np.flatnonzero(front[f])
@@ -243,26 +399,35 @@ def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDA
             seen = (u[f, hull, 0] >= 0) & (u[f, hull, 0] <= W) & (u[f, hull, 1] >= 0) & (u[f, hull, 1] <= H)
             hull = hull[seen]
         idx.append(hull)
-    M = max((len(i) for i in idx), default=0)
-    sel = np.zeros((T, max(M, 1)), dtype=int)              # padding repeats point 0, never read
-    for f, i in enumerate(idx):
-        sel[f, :len(i)] = i
-    rows_t = np.arange(T)[:, None]
-    xw, xc, z, u = xw[rows_t, sel], xc[rows_t, sel], z[rows_t, sel], u[rows_t, sel]
+    xw, xc, z, u = _gather(idx, xw, xc, z, u)
     d, grad = batched_sdf(masks.edges if len(masks.polygons) == T else polygon_edges(masks.polygons[:T]), u)
-    s2 = sigma * sigma
-    denom = d * d + s2
-    r = scale * sigma * d / np.sqrt(denom)                             # GMoF-sqrt: r^2 = s^2 rho_GM(d)
-    g_world = g_rot = None
-    if jac:
-        dr_dd = scale * sigma * s2 / denom ** 1.5
-        x, y = xc[..., 0], xc[..., 1]
-        gx, gy = grad[..., 0], grad[..., 1]
-        g_cam = np.stack([gx * K[0, 0] / z, (gx * K[0, 1] + gy * K[1, 1]) / z,
-                          -(gx * (K[0, 0] * x + K[0, 1] * y) + gy * K[1, 1] * y) / (z * z)], axis=-1)
-        g_world = (dr_dd[..., None] * g_cam) @ R
-        g_rot = np.cross(xw - body_pos[:, None], g_world)
-    return OutlineTerms(idx, r, g_world, g_rot)
+    return OutlineTerms(idx, *_robust_rows(d, grad, xw, xc, z, body_pos, K, R, scale, sigma, jac))
+
+
+def inside_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDArray[np.float64],
+                 body_mat: NDArray[np.float64], K: NDArray[np.float64], R: NDArray[np.float64],
+                 t: NDArray[np.float64], scale: float, sigma: float, jac: bool,
+                 dead_zone: float = INSIDE_DEAD_ZONE) -> OutlineTerms:
+    """Surface rows (module docstring) of the object's surface ``points`` ``(N, 3)`` (body frame) at body
+    poses ``(T, 3)``, ``(T, 9)``: each point in front of the camera and inside the image pays its
+    distance to frame t's mask beyond ``dead_zone`` px, robust with scale ``sigma`` px, times ``scale``.
+    Frames without a distance map (or all frames, when ``masks`` has none) have no rows."""
+    T = len(body_pos)
+    xw, xc, z, u, front = _project(points, body_pos, body_mat, K, R, t)
+    seen = front
+    if masks.image_size is not None:
+        W, H = masks.image_size
+        seen = front & (u[..., 0] >= 0) & (u[..., 0] <= W) & (u[..., 1] >= 0) & (u[..., 1] <= H)
+    maps = masks.distances[:T] if masks.distances else (None,) * T
+    idx = [np.flatnonzero(seen[f]) if maps[f] is not None else np.zeros(0, dtype=int) for f in range(T)]
+    xw, xc, z, u = _gather(idx, xw, xc, z, u)
+    d, grad = np.zeros(u.shape[:2]), np.zeros(u.shape)
+    for f, i in enumerate(idx):
+        if len(i):
+            d[f, :len(i)], grad[f, :len(i)] = maps[f].sample(u[f, :len(i)])
+    grad[d <= dead_zone] = 0.0
+    d = np.maximum(d - dead_zone, 0.0)
+    return OutlineTerms(idx, *_robust_rows(d, grad, xw, xc, z, body_pos, K, R, scale, sigma, jac))
 
 
 def positive_area(poly: NDArray[np.float64]) -> NDArray[np.float64]:
