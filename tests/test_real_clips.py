@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from anchorhoi_sim.bench.real_suite import case_commands, run_command, score_run
+from anchorhoi_sim.bench.real_suite import case_commands, interaction_of, run_command, score_run
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "real"
 
@@ -76,3 +76,47 @@ def test_a_static_hoi_from_the_middle_of_the_clip_is_its_frame_k(tmp_path):
     r = run_command(["track", "--scene", str(scene), "--keypoints", kp, "--camera", cam, "--static-frame", "999",
                      "--out", str(tmp_path / "bad")])
     assert r.code == 2 and "--static-frame" in r.stderr and not (tmp_path / "bad").exists()
+
+
+def _object_errors(case: Path, run: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame object position (mm) and rotation (deg) errors of ``run`` against ``gt.npz``."""
+    from scipy.spatial.transform import Rotation
+
+    gt, m = np.load(case / "gt.npz"), np.load(run / "motion.npz")
+    T = min(len(gt["obj_pos"]), len(m["object_pos"]))
+    pos = 1000 * np.linalg.norm(m["object_pos"][:T] - gt["obj_pos"][:T], axis=1)
+    quat = lambda q: Rotation.from_quat(np.asarray(q)[:, [1, 2, 3, 0]])          # noqa: E731 (w,x,y,z)
+    rot = np.degrees((quat(m["object_quat"][:T]) * quat(gt["obj_quat_wxyz"][:T]).inv()).magnitude())
+    return pos, rot
+
+
+def _track_case(case: Path, tmp_path: Path, interaction: str) -> Path:
+    """``RUN/`` of the case through the commands a user runs, with its object masks."""
+    cmds = case_commands(case, tmp_path, masks=True, interaction=interaction)
+    for step, cmd in cmds.items():
+        r = run_command(cmd)
+        assert not r.traceback and r.code in ((0, 1) if step == "check" else (0,)), f"{step}: {r.stderr}"
+    return Path(cmds["check"][-1])
+
+
+@pytest.mark.slow
+def test_a_chair_lifted_and_turned_follows_its_masks_shape(tmp_path):
+    """woodchair_003_seed: one hand lifts the chair and turns it 85 degrees about the vertical. Its convex
+    hull fits the mask's hull a quarter-turn off; its surface inside the mask keeps the true turn."""
+    case = _case("woodchair_003_seed")
+    pos, rot = _object_errors(case, _track_case(case, tmp_path, interaction_of(case)))
+    assert np.median(rot) < 10.0 and rot.max() < 30.0, rot.round(0)
+    assert pos.mean() < 80.0
+
+
+@pytest.mark.slow
+def test_a_chair_stays_put_until_its_masks_show_it_move(tmp_path):
+    """woodchair_001: the hands are on the chair from frame 45, it leaves the floor at frame 80. Until
+    its masks show it move, the hands on it do not drag it."""
+    case = _case("woodchair_001")
+    pos, _ = _object_errors(case, _track_case(case, tmp_path, interaction_of(case)))
+    gt = np.load(case / "gt.npz")["obj_pos"]
+    still = np.flatnonzero(np.linalg.norm(gt - gt[0], axis=1) < 0.02)
+    before = still[still < np.argmax(np.linalg.norm(gt - gt[0], axis=1) >= 0.02)]
+    assert len(before) > 60
+    assert pos[before].max() < 50.0, pos[before].round(0)

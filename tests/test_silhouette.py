@@ -280,3 +280,25 @@ def test_a_chair_turned_in_place_is_followed_by_its_masks():
     assert angle[20:].max() < 4.0, angle.round(1)
     assert np.linalg.norm(path.position - pos, axis=1)[20:].max() < 0.06
     assert path.moving[15:].all()
+
+
+def test_the_object_may_be_behind_the_person_where_its_mask_has_a_hole():
+    """A box held in front of the torso: the arm across it cuts a hole in its mask. With the person's
+    region drawn from the keypoints, a surface point in the hole is inside (the object is behind the
+    arm there); a point off the object and off the person still pays its distance."""
+    from anchorhoi_sim.track.silhouette import with_person
+
+    mask = _square_mask(100, 220, 60, 180)
+    mask[110:130, 100:220] = 0                                   # the forearm's band across the box
+    names = ["neck", "rshoulder", "lshoulder", "rhip", "lhip", "relbow", "rwrist"]
+    xy = np.array([[160.0, 20.0], [120.0, 25.0], [200.0, 25.0], [130.0, 220.0], [190.0, 220.0],
+                   [90.0, 120.0], [230.0, 120.0]])            # 200 px neck-to-hips: 400 px per m
+    conf = np.ones(len(names))
+    plain = ObjectMasks((mask_outline(mask),), distances=(mask_distance(mask),))
+    seen = with_person(plain, xy[None], conf[None], names)
+    hole, off = np.array([[160.0, 120.0]]), np.array([[310.0, 230.0]])
+    assert plain.distances[0].sample(hole)[0][0] > 5.0
+    assert seen.distances[0].sample(hole)[0][0] == 0.0
+    assert seen.distances[0].sample(off)[0][0] > 20.0
+    lost = with_person(plain, xy[None], np.zeros((1, len(names))), names)       # no torso seen: unchanged
+    np.testing.assert_array_equal(lost.distances[0].values, plain.distances[0].values)

@@ -10,7 +10,7 @@ still pulled in, and a frame with no mask holds the previous pose.
 A single view fixes the outline's image position and size (hence depth) but only weakly: a depth
 error of 1 cm at 3.5 m changes a box's outline by a fraction of a pixel, and depth and rotation
 trade against each other. So each frame's fit starts from, and is damped toward, the pose the last
-two observed frames predict (constant velocity across the camera rays and constant turn rate: damping toward the previous
+two observed frames predict (constant velocity across the camera rays: damping toward the previous
 pose would make a moving object lag, and motion along the rays is what the outline measures worst,
 so predicting it would carry one frame's depth error on to the next). The object's lowest hull point
 is kept above the floor and, robustly, pulled onto it: of the depths the outline leaves open, the one
@@ -32,17 +32,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from anchorhoi_sim.track.settings import LabelSettings, TermSettings
+from anchorhoi_sim.track.settings import LabelSettings
 from anchorhoi_sim.track.silhouette import ObjectMasks, inside_terms, outline_terms
 
-#: the surface rows' scale against the outline rows' 1: the square root of the two settings' weight
-#: ratio (``mask_surface`` / ``mask``: a few hundred surface points against tens of outline vertices).
-SURFACE_SCALE = float(np.sqrt(TermSettings.mask_surface.weight / TermSettings.mask.weight))
-
-
-def surface_scale(terms: TermSettings) -> float:
-    """The sweep's surface-row scale for ``terms``: ``sqrt(mask_surface / mask)`` (0 without outline rows)."""
-    return float(np.sqrt(terms.mask_surface.weight / terms.mask.weight)) if terms.mask.weight > 0 else 0.0
+#: the surface rows' scale against the outline rows' 1 in the per-frame fit (a few hundred surface
+#: points against tens of outline vertices: about as much weight in all).
+SURFACE_SCALE = float(np.sqrt(0.2))
 #: px: the graduated Geman-McClure scales of the per-frame fit (the last is the solve's).
 SWEEP_SIGMAS = (30.0, 5.0)
 #: m: a fitted position this far from the frame-0 fit means the object moved (settings: ``move_tol``).
@@ -59,8 +54,6 @@ REST_PX_PER_M = 300.0
 REST_SIGMA = 0.02
 #: m per frame: the fastest an object is taken to move (4.5 m/s at 30 fps) when predicting the next frame.
 MAX_SPEED = 0.15
-#: rad per frame: the fastest an object is taken to turn (4.5 rad/s at 30 fps) when predicting the next frame.
-MAX_SPIN = 0.15
 #: px: a fit whose outline stays this far from its mask (RMS) is not trusted: the pose is held.
 BAD_FIT_PX = 12.0
 
@@ -89,15 +82,6 @@ def _rotation(omega: NDArray[np.float64]) -> NDArray[np.float64]:
     k = omega / a
     Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     return np.eye(3) + np.sin(a) * Kx + (1 - np.cos(a)) * Kx @ Kx
-
-
-def _rotvec(M: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation vector (rad, world frame) of the rotation matrix ``M`` (the inverse of :func:`_rotation`)."""
-    c = np.clip(0.5 * (np.trace(M) - 1.0), -1.0, 1.0)
-    a = float(np.arccos(c))
-    w = 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
-    s = float(np.linalg.norm(w))
-    return w if s < 1e-12 else w * (a / s)
 
 
 def _quat_to_mat(q: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -195,14 +179,12 @@ def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos:
     pos, R = np.asarray(start_pos, float).copy(), _quat_to_mat(np.asarray(start_quat, float))
     P, Q = np.zeros((T, 3)), np.zeros((T, 4))
     velocity = np.zeros(3)                       # m per frame, of the last two observed frames
-    spin = np.zeros(3)                           # rad per frame (world rotation vector), the same
     eye = -np.asarray(Rc).T @ np.asarray(tc)      # the camera centre
     last = None
     for t in range(T):
         if observed[t]:
             dt = t - last if last is not None else 0
-            pred, R_pred = pos + velocity * dt, _rotation(spin * dt) @ R
-            new, R_new = fit_pose_to_mask(points, masks, t, pred, R_pred, K, Rc, tc, floor_z=floor_z,
+            new, R_new = fit_pose_to_mask(points, masks, t, pos + velocity * dt, R, K, Rc, tc, floor_z=floor_z,
                                           surface=surface, surface_scale=surface_scale)
             if outline_rms(points, masks, t, new, R_new, K, Rc, tc) <= BAD_FIT_PX:
                 if last is not None:
@@ -213,13 +195,9 @@ def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos:
                     speed = float(np.linalg.norm(velocity))
                     if speed > MAX_SPEED:
                         velocity *= MAX_SPEED / speed
-                    spin = _rotvec(R_new @ R.T) / dt
-                    rate = float(np.linalg.norm(spin))
-                    if rate > MAX_SPIN:
-                        spin *= MAX_SPIN / rate
                 pos, R, last = new, R_new, t
             else:
-                velocity, spin = np.zeros(3), np.zeros(3)
+                velocity = np.zeros(3)
         P[t], Q[t] = pos, _mat_to_quat(R)
     first = int(np.argmax(observed)) if observed.any() else 0
     away = observed & (np.linalg.norm(P - P[first], axis=1) > move_tol)
@@ -258,7 +236,7 @@ def object_path_call(problem) -> tuple[tuple, dict] | None:
     lab = problem.settings.labels
     return ((problem.object_outline, problem.object_masks, start[:3], start[3:], problem.K, problem.R, problem.t),
             {"floor_z": floor_height(problem.model), "move_tol": lab.move_tol, "min_frames": lab.move_frames,
-             "surface": problem.object_surface, "surface_scale": surface_scale(problem.settings.terms)})
+             "surface": problem.object_surface})
 
 
 def observed_in_motion(observed: MaskPath | None, speed: float = MOTION_SPEED) -> NDArray[np.bool_] | None:

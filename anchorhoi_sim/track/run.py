@@ -38,7 +38,7 @@ from anchorhoi_sim.track.release import hold_through_body
 from anchorhoi_sim.track.settings import TrackSettings, load_settings, parse_weights
 from anchorhoi_sim.track.tangent import root_linear_dofs
 from anchorhoi_sim.track.terms.penetration import penetration_pairs
-from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks, surface_points
+from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks, surface_points, with_person
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
 
 STATIC_KEY = "static"
@@ -174,6 +174,14 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
             raise InputError(object_masks.source or "masks", "the scene has no object collision mesh to match "
                                                              "the masks with")
         surface = surface_points(model, layout.object_body)
+        names = [site.removeprefix("kp_") for site in site_names(kp_format)]
+        seen = np.asarray(kp_xy, float)
+        if np.any(dist[:5] != 0):                 # the distance maps are in the undistorted image
+            import cv2
+
+            seen = cv2.undistortPoints(seen.reshape(-1, 1, 2), np.asarray(camera.K, float), dist[:5],
+                                       P=np.asarray(camera.K, float)).reshape(seen.shape)
+        object_masks = with_person(object_masks, seen, np.asarray(kp_conf, float), names)
     return TrackProblem(model, mujoco.MjData(model), layout,
                         static_qpos(model) if static is None else np.asarray(static, float),
                         np.asarray(camera.K, float), dist[:5], np.asarray(camera.R, float), np.asarray(camera.t, float),
@@ -447,7 +455,8 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
                              "keypoints alone had it let go")
             rest = object_rest_frames(problem)     # the final solve holds a resting object still
             if moving is not None and moving.any():
-                rest = min(rest, int(np.argmax(moving)))    # the masks show it move: it no longer rests
+                # the masks show when it starts to move: until then it rests, hands on it or not
+                rest = int(np.argmax(moving))
             q = rest_at_static_pose(problem, q, rest)
             stages["labels"] = time.perf_counter() - t1
         else:

@@ -123,7 +123,7 @@ class TermSettings:
     #: 1 / px^2: the object's outline on its mask; sigma px (occluding hands cost a bounded amount).
     mask: Robust = Robust(10.0, 5.0)
     #: 1 / px^2: each of the object's surface points inside its mask (one-sided); sigma px.
-    mask_surface: Robust = Robust(2.0, 5.0)
+    mask_surface: Robust = Robust(1.0, 5.0)
     #: 1 / sin^2: the hip line stays horizontal; sigma on its tilt's sine (off by default).
     pelvis_roll: Robust = Robust(0.0, 0.2)
 

@@ -22,7 +22,10 @@ points sampled on the visual mesh (:func:`surface_points`), projected, pay their
 nearest mask pixel, read from the mask's distance transform (:class:`MaskDistance`), one-sided (inside
 the mask they cost nothing, wherever they are) and Geman-McClure robust (a hand covering the object
 hides part of its mask). Every surface point projects inside the object's true silhouette, hidden
-ones included, so no visibility test is needed.
+ones included, so no visibility test is needed. Where the person stands in front of the object, the
+mask has a hole the object is behind: the distance maps count the person's region as the object's
+(:func:`with_person`, from the frame's keypoints), so a box held against the body is not pulled out
+from behind it.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from __future__ import annotations
 import os
 import re
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -100,6 +103,68 @@ def mask_distance(mask: NDArray, undistort: tuple[NDArray, NDArray] | None = Non
     crop = np.ascontiguousarray(binary[y0:y1, x0:x1])
     values = cv2.distanceTransform((crop == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     return MaskDistance((x0, y0), values.astype(np.float32))
+
+
+#: OpenPose keypoint pairs whose segments the person's body covers (limbs, shoulders, torso sides).
+PERSON_SEGMENTS = (("neck", "rshoulder"), ("neck", "lshoulder"), ("rshoulder", "relbow"), ("relbow", "rwrist"),
+                   ("lshoulder", "lelbow"), ("lelbow", "lwrist"), ("rshoulder", "rhip"), ("lshoulder", "lhip"),
+                   ("rhip", "lhip"), ("rhip", "rknee"), ("rknee", "rankle"), ("lhip", "lknee"), ("lknee", "lankle"),
+                   ("neck", "nose"))
+#: m: half a limb's thickness, and the reach of a hand past its wrist keypoint.
+LIMB_RADIUS, HAND_RADIUS = 0.07, 0.12
+#: m: the neck-to-hips length that sets a frame's pixels per metre from its keypoints.
+TORSO_LENGTH = 0.5
+#: keypoints below this confidence are not drawn.
+PERSON_MIN_CONF = 0.2
+
+
+def person_region(xy: NDArray[np.float64], conf: NDArray[np.float64], names: list[str], origin: tuple[int, int],
+                  shape: tuple[int, int]) -> NDArray[np.bool_] | None:
+    """Pixels ``shape`` ``(h, w)`` (top-left at ``origin``) the person covers, from one frame's OpenPose
+    keypoints ``xy`` ``(K, 2)`` px (undistorted image) with confidences ``(K,)``: thick segments along the
+    limbs and torso, a disc at each wrist, the torso's quadrilateral, at the scale of the neck-to-hips
+    length; ``None`` when the frame shows no torso."""
+    at = {n: xy[i] - origin for i, n in enumerate(names) if conf[i] >= PERSON_MIN_CONF}
+    hips = [at[n] for n in ("rhip", "lhip") if n in at]
+    if "neck" not in at or not hips:
+        return None
+    ppm = float(np.linalg.norm(at["neck"] - np.mean(hips, axis=0))) / TORSO_LENGTH
+    if ppm <= 0:
+        return None
+    canvas = np.zeros(shape, np.uint8)
+    pt = lambda p: (int(round(p[0])), int(round(p[1])))                  # noqa: E731
+    for a, b in PERSON_SEGMENTS:
+        if a in at and b in at:
+            cv2.line(canvas, pt(at[a]), pt(at[b]), 1, max(1, int(round(2 * LIMB_RADIUS * ppm))))
+    for w in ("rwrist", "lwrist"):
+        if w in at:
+            cv2.circle(canvas, pt(at[w]), max(1, int(round(HAND_RADIUS * ppm))), 1, -1)
+    quad = [at[n] for n in ("rshoulder", "lshoulder", "lhip", "rhip") if n in at]
+    if len(quad) == 4:
+        cv2.fillConvexPoly(canvas, np.round(cv2.convexHull(np.float32(quad))).astype(np.int32).reshape(-1, 2), 1)
+    return canvas.astype(bool)
+
+
+def with_person(masks: "ObjectMasks", kp_xy: NDArray[np.float64], kp_conf: NDArray[np.float64],
+                names: list[str]) -> "ObjectMasks":
+    """``masks`` whose distance maps count the person's region (:func:`person_region` of each frame's
+    keypoints ``(T, K, 2)`` px in the undistorted image, ``(T, K)``) as the object's: the object may be
+    behind the person there, so its surface is not pulled out of it. Outlines are unchanged."""
+    if not masks.distances:
+        return masks
+    out = []
+    for t, dist in enumerate(masks.distances):
+        if dist is None or t >= len(kp_xy):
+            out.append(dist)
+            continue
+        person = person_region(kp_xy[t], kp_conf[t], names, dist.origin, dist.values.shape)
+        if person is None:
+            out.append(dist)
+            continue
+        free = ((dist.values > 0) & ~person).astype(np.uint8)
+        values = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        out.append(MaskDistance(dist.origin, values.astype(np.float32)))
+    return replace(masks, distances=tuple(out))
 
 
 @dataclass(frozen=True)
