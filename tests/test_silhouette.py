@@ -79,6 +79,19 @@ def _outline(model, cam, q):
     return d
 
 
+def _fd_jacobian(model, q, residuals, eps: float = 1e-6):
+    """Central finite differences ``(m, nv)`` of ``residuals(data)`` (posed by :func:`_outline`) at ``q``."""
+    cols = []
+    for k in range(model.nv):
+        dq = np.zeros(model.nv)
+        dq[k] = eps
+        qp, qm = q.copy(), q.copy()
+        mujoco.mj_integratePos(model, qp, dq, 1.0)
+        mujoco.mj_integratePos(model, qm, -dq, 1.0)
+        cols.append((residuals(_outline(model, None, qp)) - residuals(_outline(model, None, qm))) / (2 * eps))
+    return np.stack(cols, axis=1)
+
+
 def test_outline_rows_vanish_on_the_true_pose_and_match_finite_differences(box_scene):
     model, cam = box_scene
     body = model.body("object").id
@@ -97,17 +110,8 @@ def test_outline_rows_vanish_on_the_true_pose_and_match_finite_differences(box_s
     d = _outline(model, cam, q_off)
     r, J = outline_rows(model, d, body, pts, poly, cam.K, cam.R, cam.t, 2.0, 5.0, True)
     assert np.abs(r).max() > 0.5
-    eps = 1e-6
-    fd = np.zeros_like(J)
-    for k in range(model.nv):
-        dq = np.zeros(model.nv)
-        dq[k] = eps
-        qp, qm = q_off.copy(), q_off.copy()
-        mujoco.mj_integratePos(model, qp, dq, 1.0)
-        mujoco.mj_integratePos(model, qm, -dq, 1.0)
-        rp, _ = outline_rows(model, _outline(model, cam, qp), body, pts, poly, cam.K, cam.R, cam.t, 2.0, 5.0, False)
-        rm, _ = outline_rows(model, _outline(model, cam, qm), body, pts, poly, cam.K, cam.R, cam.t, 2.0, 5.0, False)
-        fd[:, k] = (rp - rm) / (2 * eps)
+    fd = _fd_jacobian(model, q_off, lambda d: outline_rows(model, d, body, pts, poly, cam.K, cam.R, cam.t,
+                                                            2.0, 5.0, False)[0])
     assert np.abs(fd - J).max() < 1e-4 * max(1.0, np.abs(J).max())
     assert np.abs(J[:, :model.nv - 6]).max() == 0.0      # only the object's own dofs move its outline
 
@@ -182,15 +186,7 @@ def test_surface_rows_cost_nothing_inside_the_mask_and_match_finite_differences(
     q_off[adr:adr + 3] += [0.04, -0.03, 0.05]
     r, J = rows(_outline(model, cam, q_off), True)
     assert (r > 0.5).sum() > 10
-    eps = 1e-6
-    fd = np.zeros_like(J)
-    for k in range(model.nv):
-        dq = np.zeros(model.nv)
-        dq[k] = eps
-        qp, qm = q_off.copy(), q_off.copy()
-        mujoco.mj_integratePos(model, qp, dq, 1.0)
-        mujoco.mj_integratePos(model, qm, -dq, 1.0)
-        fd[:, k] = (rows(_outline(model, cam, qp), False)[0] - rows(_outline(model, cam, qm), False)[0]) / (2 * eps)
+    fd = _fd_jacobian(model, q_off, lambda d: rows(d, False)[0])
     assert np.abs(fd - J).max() < 1e-3 * max(1.0, np.abs(J).max())
     assert np.abs(J[:, :model.nv - 6]).max() == 0.0
 

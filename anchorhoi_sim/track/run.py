@@ -148,7 +148,7 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
     (``object_masks``: per-frame object mask outlines for the silhouette term); ``weights``: the
     settings, or term weights by flat name over the defaults
     (:data:`~anchorhoi_sim.track.settings.WEIGHT_KEYS`)."""
-    from anchorhoi_sim.keypoints.mapping import site_names
+    from anchorhoi_sim.keypoints.mapping import keypoint_names, site_names
 
     dist = np.asarray(camera.dist, float)
     if dist.size > 5 and np.any(dist[5:] != 0):
@@ -174,7 +174,7 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
             raise InputError(object_masks.source or "masks", "the scene has no object collision mesh to match "
                                                              "the masks with")
         surface = surface_points(model, layout.object_body)
-        names = [site.removeprefix("kp_") for site in site_names(kp_format)]
+        names = keypoint_names(kp_format)
         seen = np.asarray(kp_xy, float)
         if np.any(dist[:5] != 0):                 # the distance maps are in the undistorted image
             import cv2

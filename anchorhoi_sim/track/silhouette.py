@@ -337,16 +337,13 @@ def surface_points(model: mujoco.MjModel, body: int, count: int = 256) -> NDArra
     the vertices of its collision hulls without one): farthest-point samples of the mesh's vertices and
     of points drawn on its faces by area (a fixed seed: the same model gives the same points)."""
     from anchorhoi_sim.model.object import hull_vertices
+    from anchorhoi_sim.physics.surfaces import mesh_geom_piece
 
     gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "object_visual")
     if gid >= 0 and model.geom_bodyid[gid] == body and model.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH:
-        mid = int(model.geom_dataid[gid])
-        a, n = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
-        fa, fn = int(model.mesh_faceadr[mid]), int(model.mesh_facenum[mid])
-        rot = np.zeros(9)
-        mujoco.mju_quat2Mat(rot, model.geom_quat[gid])
-        verts = model.mesh_vert[a:a + n].astype(np.float64) @ rot.reshape(3, 3).T + model.geom_pos[gid]
-        tri = verts[model.mesh_face[fa:fa + fn]]                                  # (F, 3, 3)
+        piece = mesh_geom_piece(model, gid)
+        verts = piece.vertices
+        tri = verts[piece.faces]                                                  # (F, 3, 3)
         area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
         rng = np.random.default_rng(0)
         pick = rng.choice(len(tri), 8 * count, p=area / area.sum())
@@ -432,6 +429,15 @@ def _robust_rows(d: NDArray[np.float64], grad: NDArray[np.float64], xw, xc, z, b
     return r, g_world, np.cross(xw - body_pos[:, None], g_world)
 
 
+def _in_image(u: NDArray[np.float64], image_size: tuple[int, int] | None) -> NDArray[np.bool_]:
+    """``u.shape[:-1]`` whether pixels ``u`` (..., 2) lie inside an image of ``image_size`` ``(width,
+    height)`` (edges included; all, when the size is unknown)."""
+    if image_size is None:
+        return np.ones(u.shape[:-1], bool)
+    W, H = image_size
+    return (u[..., 0] >= 0) & (u[..., 0] <= W) & (u[..., 1] >= 0) & (u[..., 1] <= H)
+
+
 def _gather(idx: list[NDArray[np.int_]], *arrays):
     """``arrays`` ``(T, N, ...)`` gathered at each frame's ``idx`` into ``(T, M, ...)`` (``M`` the longest;
     padding repeats point 0, never read)."""
@@ -459,11 +465,7 @@ def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDA
             idx.append(np.zeros(0, dtype=int))
             continue
         hull = keep[cv2.convexHull(u[f, keep].astype(np.float32), returnPoints=False).reshape(-1)]
-        if masks.image_size is not None:     # past the image's edge the mask is cut off: not measured
-            W, H = masks.image_size
-            seen = (u[f, hull, 0] >= 0) & (u[f, hull, 0] <= W) & (u[f, hull, 1] >= 0) & (u[f, hull, 1] <= H)
-            hull = hull[seen]
-        idx.append(hull)
+        idx.append(hull[_in_image(u[f, hull], masks.image_size)])   # past the edge the mask is cut off
     xw, xc, z, u = _gather(idx, xw, xc, z, u)
     d, grad = batched_sdf(masks.edges if len(masks.polygons) == T else polygon_edges(masks.polygons[:T]), u)
     return OutlineTerms(idx, *_robust_rows(d, grad, xw, xc, z, body_pos, K, R, scale, sigma, jac))
@@ -479,10 +481,7 @@ def inside_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDAr
     Frames without a distance map (or all frames, when ``masks`` has none) have no rows."""
     T = len(body_pos)
     xw, xc, z, u, front = _project(points, body_pos, body_mat, K, R, t)
-    seen = front
-    if masks.image_size is not None:
-        W, H = masks.image_size
-        seen = front & (u[..., 0] >= 0) & (u[..., 0] <= W) & (u[..., 1] >= 0) & (u[..., 1] <= H)
+    seen = front & _in_image(u, masks.image_size)
     maps = masks.distances[:T] if masks.distances else (None,) * T
     idx = [np.flatnonzero(seen[f]) if maps[f] is not None else np.zeros(0, dtype=int) for f in range(T)]
     xw, xc, z, u = _gather(idx, xw, xc, z, u)
