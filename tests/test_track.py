@@ -256,6 +256,27 @@ def test_lm_stops_after_several_slow_steps_in_a_row_however_they_were_predicted(
     assert on.reason != "slow_progress" and on.iterations > slow.iterations
 
 
+def test_a_final_solve_stopped_at_its_cap_while_still_falling_warns(scene):
+    """A final solve cut off by its iteration cap while its cost still falls faster than the solver's
+    own stopping rule is named in the result's warnings (the command prints them), with the rate; a
+    solve that ran to convergence is not."""
+    from anchorhoi_sim.track.run import still_falling, track
+
+    _, model, cam = scene
+    prob, _ = _problem(model, cam, T=8)
+    cut = track(prob, iterations=1, hypothesis_iterations=1, progress=False)
+    last = cut.passes[-1]
+    assert last.reason == "max_iterations"
+    costs = [e["cost"] for e in last.log if e["accepted"]]
+    rel = (costs[-2] - costs[-1]) / costs[-2]
+    assert rel > prob.settings.solver.ftol
+    assert [w for w in cut.warnings if "not converged" in w and f"{100 * rel:.1f} %" in w]
+    done = track(prob, iterations=200, hypothesis_iterations=1, progress=False)
+    assert done.passes[-1].reason != "max_iterations"
+    assert not [w for w in done.warnings if "not converged" in w]
+    assert still_falling(done.passes[-1], prob.settings.solver.ftol) is None
+
+
 def test_zero_confidence_sequence_is_smooth_and_warns(scene):
     from anchorhoi_sim.track.run import track
 

@@ -484,6 +484,10 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
     res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
     passes.append(res)
     stages["final solve"] = time.perf_counter() - t1
+    if (still := still_falling(res, solver.ftol)) is not None:
+        notes.append(f"the final solve stopped at its cap of {res.iterations} iterations while its cost still fell "
+                     f"{100 * still:.1f} % per iteration: the motion is not converged (raise the cap with "
+                     "--iterations or the settings' solver.iterations)")
     if not problem.contacts:
         notes.append("no contact pairs were given: nothing holds the object"
                      + (" (its masks move it)" if moving is not None and moving.any() else ""))
@@ -491,6 +495,18 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
         notes.append("no contact pair was ever engaged: nothing held the object"
                      + (" (its masks move it)" if moving is not None and moving.any() else ""))
     return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q, problem)
+
+
+def still_falling(res: SolveResult, ftol: float) -> float | None:
+    """The relative cost decrease of the last accepted step of a solve ``res`` that stopped at its
+    iteration cap while that decrease was above ``ftol`` (the solver's own stopping rule); else None."""
+    if res.reason != "max_iterations":
+        return None
+    costs = [e["cost"] for e in res.log if e.get("accepted")]
+    if len(costs) < 2 or costs[-2] <= 0:
+        return None
+    rel = (costs[-2] - costs[-1]) / costs[-2]
+    return rel if rel > ftol else None
 
 
 def _frames_of(camera, kp_format: str, kp_xy, kp_conf, contacts: list[ContactPair], masks: ObjectMasks | None,
