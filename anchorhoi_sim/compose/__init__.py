@@ -77,8 +77,8 @@ from anchorhoi_sim.compose.geometry import (  # noqa: F401
     rescale_avatar,
     triangulate,
     umeyama,
-    undistort_pixels,
 )
+from anchorhoi_sim.keypoints.camera import undistort_pixels  # noqa: F401
 from anchorhoi_sim.compose.inputs import (  # noqa: F401
     SMPLXParams,
     StaticHOI,

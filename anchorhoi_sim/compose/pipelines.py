@@ -33,12 +33,12 @@ from anchorhoi_sim.compose.geometry import (
     rescale_avatar,
     triangulate,
     umeyama,
-    undistort_pixels,
 )
 from anchorhoi_sim.compose.inputs import SMPLXParams
 from anchorhoi_sim.compose.placement import object_in_front, place_object_from_contacts, push_object_out
 from anchorhoi_sim.conventions import R_ZUP_FROM_YUP, axis_angle_to_mat, mat_to_quat
 from anchorhoi_sim.errors import InputError
+from anchorhoi_sim.keypoints.camera import undistort_pixels
 from anchorhoi_sim.model.joints import JOINT_SPECS, matrix_to_euler
 from anchorhoi_sim.model.object import floor_clearance
 from anchorhoi_sim.progress import progress_bar

@@ -187,6 +187,24 @@ class PinholeCamera:
         return out
 
 
+def undistort_pixels(camera, uv: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Pixels ``(N, 2)`` of ``camera`` without lens distortion (ideal pinhole with the same ``K``)."""
+    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    if not np.any(camera.dist):
+        return uv.copy()
+    import cv2
+
+    K = np.array(camera.K)
+    skew = K[0, 1]
+    K0 = K.copy()
+    K0[0, 1] = 0.0
+    pts = uv.copy()
+    pts[:, 0] -= skew * (pts[:, 1] - K[1, 2]) / K[1, 1]
+    out = cv2.undistortPoints(pts.reshape(-1, 1, 2), K0, np.asarray(camera.dist), P=K0).reshape(-1, 2)
+    out[:, 0] += skew * (out[:, 1] - K[1, 2]) / K[1, 1]
+    return out
+
+
 # -- validation -----------------------------------------------------------------------------------
 #: Plausibility bounds: focal length / skew (px), camera translation (m), distortion coefficients.
 MAX_FOCAL_PX = 1e6

@@ -148,6 +148,7 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
     (``object_masks``: per-frame object mask outlines for the silhouette term); ``weights``: the
     settings, or term weights by flat name over the defaults
     (:data:`~anchorhoi_sim.track.settings.WEIGHT_KEYS`)."""
+    from anchorhoi_sim.keypoints.camera import undistort_pixels
     from anchorhoi_sim.keypoints.mapping import keypoint_names, site_names
 
     dist = np.asarray(camera.dist, float)
@@ -175,12 +176,8 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
                                                              "the masks with")
         surface = surface_points(model, layout.object_body)
         names = keypoint_names(kp_format)
-        seen = np.asarray(kp_xy, float)
-        if np.any(dist[:5] != 0):                 # the distance maps are in the undistorted image
-            import cv2
-
-            seen = cv2.undistortPoints(seen.reshape(-1, 1, 2), np.asarray(camera.K, float), dist[:5],
-                                       P=np.asarray(camera.K, float)).reshape(seen.shape)
+        # the distance maps are in the undistorted image
+        seen = undistort_pixels(camera, np.asarray(kp_xy, float)).reshape(np.shape(kp_xy))
         object_masks = with_person(object_masks, seen, np.asarray(kp_conf, float), names)
     return TrackProblem(model, mujoco.MjData(model), layout,
                         static_qpos(model) if static is None else np.asarray(static, float),
