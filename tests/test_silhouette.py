@@ -278,6 +278,42 @@ def test_a_chair_turned_in_place_is_followed_by_its_masks():
     assert path.moving[15:].all()
 
 
+def test_frames_without_a_mask_lie_between_the_fits_around_them():
+    """A segmenter loses frames: the mask path puts them on the way between the frames fitted before
+    and after (position linear in time, rotation on the shorter arc), and holds the first / last fit
+    beyond the ends, instead of holding the previous pose and jumping."""
+    from scipy.spatial.transform import Rotation
+
+    from anchorhoi_sim.track.mask_path import bridge_unfitted, mask_object_path
+
+    P = np.array([[0.0, 0, 0], [9, 9, 9], [9, 9, 9], [0.3, 0, 0], [9, 9, 9]])
+    half = Rotation.from_euler("z", 90, degrees=True).as_quat()[[3, 0, 1, 2]]
+    Q = np.array([[1.0, 0, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0], -half, [1, 0, 0, 0]])    # -q: the same turn
+    fitted = np.array([True, False, False, True, False])
+    Pb, Qb = bridge_unfitted(P, Q, fitted)
+    np.testing.assert_allclose(Pb[:, 0], [0.0, 0.1, 0.2, 0.3, 0.3])
+    yaw = Rotation.from_quat(Qb[:, [1, 2, 3, 0]]).as_euler("xyz", degrees=True)[:, 2]
+    np.testing.assert_allclose(yaw, [0.0, 30.0, 60.0, 90.0, 90.0], atol=1e-9)
+    np.testing.assert_array_equal(bridge_unfitted(P, Q, np.zeros(5, bool))[0], P)
+
+    parts = [((0, 0, 0), (0.2, 0.15, 0.1))]
+    corners, surface = _boxes(parts, 3)
+    cam = look_at_camera([0.0, -3.5, 2.0], [0.0, 0.0, 0.5], width=1280, height=720)
+    T = 20
+    pos = np.array([-0.3, 0.0, 0.6]) + np.outer(np.arange(T) * 0.03, [1.0, 0.0, 0.0])   # carried sideways
+    still = Rotation.identity()
+    polygons = []
+    for t in range(T):
+        polygons.append(None if t in (9, 10, 11) else mask_outline(_render_boxes(cam, parts, pos[t], still)))
+    masks = ObjectMasks(tuple(polygons), image_size=(cam.width, cam.height))
+    path = mask_object_path(corners, masks, pos[0], np.array([1.0, 0, 0, 0]), cam.K, cam.R, cam.t, floor_z=-10.0)
+    assert not path.fitted[[9, 10, 11]].any() and path.fitted[[8, 12]].all()
+    err = np.linalg.norm(path.position - pos, axis=1)
+    assert err[9:12].max() < 0.02, err.round(3)              # held at frame 8 it would be 30-90 mm off
+    steps = np.linalg.norm(np.diff(path.position[7:14], axis=0), axis=1)
+    assert steps.max() < 0.045, steps.round(3)               # no stop-and-jump across the gap
+
+
 def test_the_object_may_be_behind_the_person_where_its_mask_has_a_hole():
     """A box held in front of the torso: the arm across it cuts a hole in its mask. With the person's
     region drawn from the keypoints, a surface point in the hole is inside (the object is behind the

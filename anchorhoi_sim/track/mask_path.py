@@ -5,7 +5,11 @@ Geman-McClure scale of a few pixels (:mod:`~anchorhoi_sim.track.silhouette`): fr
 off, the outline's residuals saturate and the object stays put. This module gives those solves a
 start and a schedule: a sweep over the frames fits the object pose alone to each mask, starting from
 the previous frame's pose, with graduated scales (wide, then the solve's own) so a pose far off is
-still pulled in, and a frame with no mask holds the previous pose.
+still pulled in. A frame without an accepted fit (no mask, or an outline left more than
+:data:`BAD_FIT_PX` off) lies on the way between the fits before and after it (position linear,
+rotation slerp; before the first fit and after the last, their poses): holding the previous pose
+would make a moving object stop and jump, and whatever else a later solve takes in its place (the
+hands' pose for a held object) can be far off on exactly those frames.
 
 A single view fixes the outline's image position and size (hence depth) but only weakly: a depth
 error of 1 cm at 3.5 m changes a box's outline by a fraction of a pixel, and depth and rotation
@@ -66,12 +70,14 @@ class MaskPath:
         position: ``(T, 3)`` m; quat ``(T, 4)`` w,x,y,z.
         moving: ``(T,)`` frames where the masks show the object away from where it started.
         observed: ``(T,)`` frames with a mask.
+        fitted: ``(T,)`` frames whose pose is the mask's fit (the others are bridged between fits).
     """
 
     position: NDArray[np.float64]
     quat: NDArray[np.float64]
     moving: NDArray[np.bool_]
     observed: NDArray[np.bool_]
+    fitted: NDArray[np.bool_]
 
 
 def _rotation(omega: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -97,6 +103,37 @@ def _mat_to_quat(R: NDArray[np.float64]) -> NDArray[np.float64]:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).ravel())
     return q
+
+
+def bridge_unfitted(position: NDArray[np.float64], quat: NDArray[np.float64], fitted: NDArray[np.bool_]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Poses ``(T, 3)``, ``(T, 4)`` (w, x, y, z) with every frame outside ``fitted`` ``(T,)`` set on
+    the way between the fitted frames around it: position linear in time, rotation along the shorter
+    great arc; before the first fitted frame and after the last, that frame's pose. Without a fitted
+    frame the poses are returned as they are."""
+    P, Q = np.array(position, float), np.array(quat, float)
+    idx = np.flatnonzero(fitted)
+    if not len(idx):
+        return P, Q
+    T = len(P)
+    after = np.searchsorted(idx, np.arange(T))             # the first fitted frame at or after t
+    for t in np.flatnonzero(~np.asarray(fitted, bool)):
+        k = after[t]
+        if k == 0 or k == len(idx):                        # before the first fit, after the last
+            src = idx[min(k, len(idx) - 1)]
+            P[t], Q[t] = P[src], Q[src]
+            continue
+        a, b = idx[k - 1], idx[k]
+        s = (t - a) / (b - a)
+        P[t] = (1 - s) * P[a] + s * P[b]
+        qa, qb = Q[a], Q[b] if Q[a] @ Q[b] >= 0 else -Q[b]
+        angle = np.arccos(np.clip(qa @ qb, -1.0, 1.0))
+        if angle < 1e-9:
+            q = qa
+        else:
+            q = (np.sin((1 - s) * angle) * qa + np.sin(s * angle) * qb) / np.sin(angle)
+        Q[t] = q / np.linalg.norm(q)
+    return P, Q
 
 
 def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int, pos: NDArray[np.float64],
@@ -180,6 +217,7 @@ def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos:
     P, Q = np.zeros((T, 3)), np.zeros((T, 4))
     velocity = np.zeros(3)                       # m per frame, of the last two observed frames
     eye = -np.asarray(Rc).T @ np.asarray(tc)      # the camera centre
+    fitted = np.zeros(T, bool)
     last = None
     for t in range(T):
         if observed[t]:
@@ -196,11 +234,13 @@ def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos:
                     if speed > MAX_SPEED:
                         velocity *= MAX_SPEED / speed
                 pos, R, last = new, R_new, t
+                fitted[t] = True
             else:
                 velocity = np.zeros(3)
         P[t], Q[t] = pos, _mat_to_quat(R)
-    first = int(np.argmax(observed)) if observed.any() else 0
-    away = observed & (np.linalg.norm(P - P[first], axis=1) > move_tol)
+    P, Q = bridge_unfitted(P, Q, fitted)
+    first = int(np.argmax(fitted)) if fitted.any() else 0
+    away = fitted & (np.linalg.norm(P - P[first], axis=1) > move_tol)     # fits only: bridges are no evidence
     moving = np.zeros(T, bool)
     run = 0
     for t in range(T):
@@ -209,7 +249,7 @@ def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos:
             moving[t - run + 1:t + 1] = True
     if moving.any():                   # once moved, an object is where the masks put it from then on
         moving[int(np.argmax(moving)):] = True
-    return MaskPath(P, Q, moving, observed)
+    return MaskPath(P, Q, moving, observed, fitted)
 
 
 #: m per frame: the masks' path moving this fast (median over 5 frames) shows the object in motion.

@@ -302,7 +302,8 @@ def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free
                    observed: MaskPath | None = None) -> NDArray[np.float64]:
     """Start of the final solve ``(T, nq)``: the all-engaged solution on frames where every group is
     engaged, the contact-free one elsewhere; the object follows its masks' path (``observed``) on the
-    frames they show it moved, held or not, else the engaged solution while a grasping group holds it,
+    frames they show it moved, held or not (a frame without a mask on the way between its neighbours'
+    fits), else the engaged solution while a grasping group holds it,
     and stays where it was last held (at rest) otherwise: the masks place the object in the image to a
     few pixels, where the hands, a few centimetres off in depth, would turn a large object about its
     grip. An object that started on the floor (``object_on_floor``) is lowered onto it where it was
@@ -312,7 +313,7 @@ def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free
     held = object_held(labels, problem.contact_groups)
     pose = problem.static_qpos[oq]
     for t in range(len(out)):
-        if observed is not None and observed.moving[t] and observed.observed[t]:
+        if observed is not None and observed.moving[t]:
             pose = np.concatenate([observed.position[t], observed.quat[t]])
         elif held[t]:
             pose = q_engaged[t, oq]
