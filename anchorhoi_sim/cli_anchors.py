@@ -119,17 +119,14 @@ def cmd_contacts(args: argparse.Namespace) -> int:
     for p in cs.pairs:
         per_body[p.body] = per_body.get(p.body, 0) + 1
     summary = ", ".join(f"{b} {n}" for b, n in per_body.items()) or "none"
-    bound = max([max_contact_distance(cs.sigma, cs.tau_d)] + [f.bound for f in found or () if f.pairs])
-    print(f"wrote {path}: {len(cs.pairs)} contact pairs within {100 * bound:.1f} cm ({summary})")
+    print(f"wrote {path}: {len(cs.pairs)} contact pairs within "
+          f"{100 * max_contact_distance(cs.sigma, cs.tau_d):.1f} cm ({summary})")
     for f in found or ():
         if f.frame is None:
             print(f"  {f.region}: never within {100 * args.reach_tol:.0f} cm of the object "
                   f"(closest {100 * f.closest:.1f} cm)")
         else:
-            wide = (f" within {100 * f.bound:.1f} cm (the object samples' spacing: none within "
-                    f"{100 * max_contact_distance(cs.sigma, cs.tau_d):.1f} cm)"
-                    if f.pairs and f.bound > max_contact_distance(cs.sigma, cs.tau_d) + 1e-9 else "")
-            print(f"  {f.region}: reaches the object at frame {f.frame} (gap {100 * f.gap:.1f} cm): {f.pairs} pairs{wide}")
+            print(f"  {f.region}: reaches the object at frame {f.frame} (gap {100 * f.gap:.1f} cm): {f.pairs} pairs")
     if not cs.pairs:
         print("note: no human vertex of the chosen regions is near the object with antiparallel normals")
     return 0

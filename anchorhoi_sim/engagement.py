@@ -34,8 +34,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar
-from anchorhoi_sim.contacts import (DEFAULT_NUM_OBJECT_POINTS, DEFAULT_SIGMA, DEFAULT_TAU_D, ContactSet,
-                                    extract_contacts, max_contact_distance, regions_for)
+from anchorhoi_sim.contacts import (DEFAULT_SIGMA, DEFAULT_TAU_D, ContactSet, extract_contacts,
+                                    max_contact_distance, regions_for)
 from anchorhoi_sim.model.object import OBJECT_BODY
 from anchorhoi_sim.model.proximity import closest_points, object_hull_geoms, region_distances, region_geoms
 
@@ -56,16 +56,13 @@ FREE_PASS_ITERATIONS = 8
 
 @dataclass(frozen=True)
 class RegionEngagement:
-    """Where one region reaches the object: ``frame`` (None if never), the gap there (m), its pairs
-    and the distance bound they passed (m; wider than the extraction's when only the fallback of
-    :func:`_first_pairs` found them)."""
+    """Where one region reaches the object: ``frame`` (None if never), the gap there (m), its pairs."""
 
     region: str
     frame: int | None
     gap: float
     closest: float
     pairs: int = 0
-    bound: float = float("nan")
 
 
 def engagement_frame(dist: NDArray[np.float64], touch_tol: float = TOUCH_TOL,
@@ -123,8 +120,7 @@ def sequence_contacts(model: mujoco.MjModel, qpos: NDArray[np.float64], avatar: 
         t, cs = _first_pairs(model, qpos, dist, t, r, avatar, object_mesh, sigma, tau_d, reach_tol, extract)
         gap = float(max(dist[t], 0.0))
         pairs.extend(replace(p, frame=t) for p in cs.pairs)
-        found.append(RegionEngagement(r, t, gap, float(dist.min()), len(cs.pairs),
-                                      max_contact_distance(cs.sigma, cs.tau_d)))
+        found.append(RegionEngagement(r, t, gap, float(dist.min()), len(cs.pairs)))
         base = base or cs
     if base is None:
         base = extract_contacts(model, qpos[0], avatar, object_mesh, regions=names, sigma=sigma, tau_d=tau_d,
@@ -146,30 +142,14 @@ PAIR_SEARCH_FRAMES = 12
 FALLBACK_TAU_N = 1.0
 
 
-def sample_spacing(mesh: trimesh.Trimesh, num_object_points: int) -> float:
-    """m: the mean spacing of ``num_object_points`` points spread evenly over ``mesh``'s surface
-    (``sqrt(area / N)``): a skin vertex touching the surface can be this far from every sample."""
-    return float(np.sqrt(float(mesh.area) / max(int(num_object_points), 1)))
-
-
-def tau_d_for(distance: float, sigma: float) -> float:
-    """The proximity threshold ``tau_d`` whose distance bound
-    (:func:`~anchorhoi_sim.contacts.max_contact_distance`) is ``distance`` (m)."""
-    return distance * distance / (distance * distance + sigma * sigma)
-
-
 def _first_pairs(model, qpos, dist, t0: int, region: str, avatar, mesh, sigma: float, tau_d: float,
                  reach_tol: float, extract: dict) -> tuple[int, ContactSet]:
     """The first frame from ``t0`` on (within :data:`PAIR_SEARCH_FRAMES`, the region no farther than at
     ``t0`` or ``reach_tol``) whose extraction finds pairs with the region moved onto the object by its
-    gap (:func:`region_shift`), else ``t0`` with the normal test relaxed to :data:`FALLBACK_TAU_N`,
-    and last with the distance bound widened to the object samples' spacing (:func:`sample_spacing`):
-    the region reaches the object, and a skin vertex on the surface can be that far from every sample
-    (35-52 mm at the default 512 samples on the real clips' objects, against the 24 mm bound), so a
-    hand that holds the object would otherwise get no pair at all."""
+    gap (:func:`region_shift`), else ``t0`` with the normal test relaxed to :data:`FALLBACK_TAU_N`."""
     def at(t: int, **kw) -> ContactSet:
-        return extract_contacts(model, qpos[t], avatar, mesh, regions=[region], sigma=sigma,
-                                shift=region_shift(model, qpos[t], region), **{"tau_d": tau_d, **extract, **kw})
+        return extract_contacts(model, qpos[t], avatar, mesh, regions=[region], sigma=sigma, tau_d=tau_d,
+                                shift=region_shift(model, qpos[t], region), **{**extract, **kw})
 
     for t in range(t0, min(t0 + PAIR_SEARCH_FRAMES, len(qpos))):
         if dist[t] > max(reach_tol, dist[t0]):
@@ -177,12 +157,7 @@ def _first_pairs(model, qpos, dist, t0: int, region: str, avatar, mesh, sigma: f
         cs = at(t)
         if cs.pairs:
             return t, cs
-    relaxed = max(FALLBACK_TAU_N, float(extract.get("tau_n", 0.0)))
-    cs = at(t0, tau_n=relaxed)
-    spacing = sample_spacing(mesh, int(extract.get("num_object_points", DEFAULT_NUM_OBJECT_POINTS)))
-    if not cs.pairs and spacing > max_contact_distance(sigma, tau_d):
-        cs = at(t0, tau_n=relaxed, tau_d=tau_d_for(spacing, sigma))
-    return t0, cs
+    return t0, at(t0, tau_n=max(FALLBACK_TAU_N, float(extract.get("tau_n", 0.0))))
 
 
 def region_shift(model: mujoco.MjModel, qpos: NDArray[np.float64], region: str) -> NDArray[np.float64]:

@@ -313,30 +313,3 @@ def test_open_badly_wound_visual_mesh_gets_outward_normals(seat):
     assert np.all(outward > 0)
     pts, nrm = C.sample_object_surface(fixed, 64)
     assert np.all(np.einsum("ij,ij->i", pts - seat.mesh.centroid, nrm) > 0)
-
-
-def test_a_hand_on_the_object_gets_a_pair_however_sparse_the_object_samples(holding, avatar, box):
-    """The object is paired at sampled surface points: with few samples, a palm flat on the box can be
-    farther than the distance bound from every one. A region that reaches the object (here it
-    touches) still gets a pair, within the samples' spacing, from the sequence extraction's fallback."""
-    from anchorhoi_sim.engagement import _first_pairs, sample_spacing, tau_d_for
-
-    model, q, squeeze = holding
-    mesh = box.mesh.copy()
-    mesh.apply_scale(squeeze)
-    sparse = {"num_object_points": 12, "seed": 1}
-    for tau_n in (C.DEFAULT_TAU_N, 1.0):                       # none within the 24 mm bound, whatever the normals
-        assert not C.extract_contacts(model, q, avatar, mesh, regions=["right_hand"], tau_n=tau_n, **sparse).pairs
-    spacing = sample_spacing(mesh, 12)
-    assert spacing > C.max_contact_distance()
-    assert C.max_contact_distance(C.DEFAULT_SIGMA, tau_d_for(spacing, C.DEFAULT_SIGMA)) == pytest.approx(spacing)
-    qpos, dist = np.tile(q, (3, 1)), np.zeros(3)               # the hand touches on every frame
-    t, cs = _first_pairs(model, qpos, dist, 0, "right_hand", avatar, mesh, C.DEFAULT_SIGMA, C.DEFAULT_TAU_D,
-                         0.06, dict(sparse))
-    assert t == 0 and cs.pairs and {p.body for p in cs.pairs} == {"right_wrist"}
-    assert all(p.distance <= spacing for p in cs.pairs)
-    dense = C.extract_contacts(model, q, avatar, mesh, regions=["right_hand"])
-    t, cs = _first_pairs(model, qpos, dist, 0, "right_hand", avatar, mesh, C.DEFAULT_SIGMA, C.DEFAULT_TAU_D,
-                         0.06, {})
-    assert dense.pairs and len(cs.pairs) == len(dense.pairs)   # enough samples: the plain bound, unchanged
-    assert all(p.distance < C.max_contact_distance() for p in cs.pairs)

@@ -83,8 +83,10 @@ def test_the_masks_path_follows_an_object_pushed_along_the_floor_and_says_where_
     err = np.linalg.norm(mp.position - path, axis=1)
     assert err[masks.observed].max() < 0.06 and np.median(err[masks.observed]) < 0.03   # lags in depth
     assert _ray_angles_deg(mp.position, path, cam)[masks.observed].max() < 0.2
-    np.testing.assert_allclose(mp.position[20], 0.5 * (mp.position[19] + mp.position[21]))   # an unobserved
-    assert np.linalg.norm(mp.position[20] - path[20]) < 0.06          # frame lies between its neighbours' fits
+    np.testing.assert_allclose(mp.position[20], mp.position[19])     # an unobserved frame holds its pose
+    bridged = mp.bridged()[0]                                         # or lies between its neighbours' fits
+    np.testing.assert_allclose(bridged[20], 0.5 * (mp.position[19] + mp.position[21]))
+    assert np.linalg.norm(bridged[20] - path[20]) < 0.06
     first = int(np.argmax(mp.moving))
     assert 10 < first <= 16 and mp.moving[first:].all() and not mp.moving[:first].any()
     motion = observed_in_motion(mp)

@@ -279,9 +279,9 @@ def test_a_chair_turned_in_place_is_followed_by_its_masks():
 
 
 def test_frames_without_a_mask_lie_between_the_fits_around_them():
-    """A segmenter loses frames: the mask path puts them on the way between the frames fitted before
-    and after (position linear in time, rotation on the shorter arc), and holds the first / last fit
-    beyond the ends, instead of holding the previous pose and jumping."""
+    """A segmenter loses frames: the mask path's bridge puts them on the way between the frames fitted
+    before and after (position linear in time, rotation on the shorter arc), and holds the first / last
+    fit beyond the ends, where the path itself holds the previous pose and jumps."""
     from scipy.spatial.transform import Rotation
 
     from anchorhoi_sim.track.mask_path import bridge_unfitted, mask_object_path
@@ -308,9 +308,11 @@ def test_frames_without_a_mask_lie_between_the_fits_around_them():
     masks = ObjectMasks(tuple(polygons), image_size=(cam.width, cam.height))
     path = mask_object_path(corners, masks, pos[0], np.array([1.0, 0, 0, 0]), cam.K, cam.R, cam.t, floor_z=-10.0)
     assert not path.fitted[[9, 10, 11]].any() and path.fitted[[8, 12]].all()
-    err = np.linalg.norm(path.position - pos, axis=1)
-    assert err[9:12].max() < 0.02, err.round(3)              # held at frame 8 it would be 30-90 mm off
-    steps = np.linalg.norm(np.diff(path.position[7:14], axis=0), axis=1)
+    bridged = path.bridged()[0]
+    err = np.linalg.norm(bridged - pos, axis=1)
+    assert err[9:12].max() < 0.02, err.round(3)
+    assert np.linalg.norm(path.position[11] - pos[11]) > 0.08     # held at frame 8's fit
+    steps = np.linalg.norm(np.diff(bridged[7:14], axis=0), axis=1)
     assert steps.max() < 0.045, steps.round(3)               # no stop-and-jump across the gap
 
 

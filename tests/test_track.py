@@ -435,6 +435,32 @@ def test_a_put_down_object_is_free_and_starts_on_the_floor(scene):
     assert np.allclose(kept[5:, prob.layout.object_qpos], q_held[4, prob.layout.object_qpos])
 
 
+def test_a_held_object_on_a_frame_without_a_mask_starts_on_the_masks_path_when_the_hands_lose_it(scene):
+    """The final solve's start takes the engaged solution's object on a held frame the masks miss,
+    unless it lies more than BRIDGE_TOL from the masks' path bridged between the fits around it
+    (an engaged solution that let a chair drift 0.7 m between two masks)."""
+    from anchorhoi_sim.track.mask_path import MaskPath
+    from anchorhoi_sim.track.run import BRIDGE_TOL, labelled_start
+
+    _, model, cam = scene
+    T = 6
+    prob, q = _problem(model, cam, T=T)
+    oq = prob.layout.object_qpos
+    labels = np.ones((T, 2), np.uint8)                           # held throughout
+    seen = np.array([True, True, True, False, True, True])       # frame 3's mask is missing
+    pos = prob.static_qpos[oq[:3]] + np.outer(np.arange(T), [0.05, 0.0, 0.0])
+    quat = np.tile(prob.static_qpos[oq[3:]], (T, 1))
+    path = MaskPath(np.where(seen[:, None], pos, pos[2]), quat, np.ones(T, bool), seen, seen)
+    q_held = q.copy()
+    q_held[:, oq[:3]] = pos + [0.0, 0.0, 0.02]                   # the hands' pose, 2 cm above the masks'
+    start = labelled_start(prob, q_held, q, labels, observed=path)
+    np.testing.assert_allclose(start[seen][:, oq[:3]], pos[seen])              # the masks' fits
+    np.testing.assert_allclose(start[3, oq[:3]], q_held[3, oq[:3]])            # the hands' pose: near
+    q_held[3, oq[:3]] += [0.0, 1.5 * BRIDGE_TOL, 0.0]                           # the hands' pose far off
+    start = labelled_start(prob, q_held, q, labels, observed=path)
+    np.testing.assert_allclose(start[3, oq[:3]], pos[3], atol=1e-12)           # between frames 2 and 4
+
+
 def test_warm_start_follows_noiseless_keypoints(scene):
     from anchorhoi_sim.bench.render import render_keypoints
     from anchorhoi_sim.track.warmstart import sequential_warm_start

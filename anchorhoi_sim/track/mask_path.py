@@ -6,10 +6,9 @@ off, the outline's residuals saturate and the object stays put. This module give
 start and a schedule: a sweep over the frames fits the object pose alone to each mask, starting from
 the previous frame's pose, with graduated scales (wide, then the solve's own) so a pose far off is
 still pulled in. A frame without an accepted fit (no mask, or an outline left more than
-:data:`BAD_FIT_PX` off) lies on the way between the fits before and after it (position linear,
-rotation slerp; before the first fit and after the last, their poses): holding the previous pose
-would make a moving object stop and jump, and whatever else a later solve takes in its place (the
-hands' pose for a held object) can be far off on exactly those frames.
+:data:`BAD_FIT_PX` off) holds the previous pose; :meth:`MaskPath.bridged` puts such frames on the
+way between the fits before and after them instead (position linear, rotation slerp), which the
+final solve's start compares the hands' pose for a held object with.
 
 A single view fixes the outline's image position and size (hence depth) but only weakly: a depth
 error of 1 cm at 3.5 m changes a box's outline by a fraction of a pixel, and depth and rotation
@@ -78,6 +77,11 @@ class MaskPath:
     moving: NDArray[np.bool_]
     observed: NDArray[np.bool_]
     fitted: NDArray[np.bool_]
+
+    def bridged(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Positions ``(T, 3)`` and quaternions ``(T, 4)`` with every frame outside :attr:`fitted` on the
+        way between the fits around it (:func:`bridge_unfitted`)."""
+        return bridge_unfitted(self.position, self.quat, self.fitted)
 
 
 def _rotation(omega: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -238,9 +242,8 @@ def mask_object_path(points: NDArray[np.float64], masks: ObjectMasks, start_pos:
             else:
                 velocity = np.zeros(3)
         P[t], Q[t] = pos, _mat_to_quat(R)
-    P, Q = bridge_unfitted(P, Q, fitted)
-    first = int(np.argmax(fitted)) if fitted.any() else 0
-    away = fitted & (np.linalg.norm(P - P[first], axis=1) > move_tol)     # fits only: bridges are no evidence
+    first = int(np.argmax(observed)) if observed.any() else 0
+    away = observed & (np.linalg.norm(P - P[first], axis=1) > move_tol)
     moving = np.zeros(T, bool)
     run = 0
     for t in range(T):

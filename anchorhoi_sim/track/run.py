@@ -297,13 +297,21 @@ def rest_at_static_pose(problem: TrackProblem, qpos: NDArray[np.float64], rest: 
     return out
 
 
+#: m: on a frame without a mask, the engaged solution's object farther than this from the masks' path
+#: (bridged between the fits around the frame) is not taken as the start. On woodchair_002_seed the engaged
+#: solution put the chair 650-840 mm off on such frames; on the scripted carry, whose masks the person cuts,
+#: the bridge is the worse of the two 0.15-0.3 m apart (0.15 / 0.3 m made its pen. 1 -> 14 / 8 mm).
+BRIDGE_TOL = 0.5
+
+
 def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free: NDArray[np.float64],
                    labels: NDArray[np.uint8], object_on_floor: bool = False,
                    observed: MaskPath | None = None) -> NDArray[np.float64]:
     """Start of the final solve ``(T, nq)``: the all-engaged solution on frames where every group is
     engaged, the contact-free one elsewhere; the object follows its masks' path (``observed``) on the
-    frames they show it moved, held or not (a frame without a mask on the way between its neighbours'
-    fits), else the engaged solution while a grasping group holds it,
+    frames they show it moved, held or not, else the engaged solution while a grasping group holds it
+    (on a frame without a mask that the masks show moved, the masks' path bridged between the fits
+    around it where the engaged solution lies more than :data:`BRIDGE_TOL` from it),
     and stays where it was last held (at rest) otherwise: the masks place the object in the image to a
     few pixels, where the hands, a few centimetres off in depth, would turn a large object about its
     grip. An object that started on the floor (``object_on_floor``) is lowered onto it where it was
@@ -312,9 +320,13 @@ def labelled_start(problem: TrackProblem, q_engaged: NDArray[np.float64], q_free
     oq = problem.layout.object_qpos
     held = object_held(labels, problem.contact_groups)
     pose = problem.static_qpos[oq]
+    bridge = observed.bridged() if observed is not None else None
     for t in range(len(out)):
-        if observed is not None and observed.moving[t]:
+        if observed is not None and observed.moving[t] and observed.observed[t]:
             pose = np.concatenate([observed.position[t], observed.quat[t]])
+        elif held[t] and observed is not None and observed.moving[t] and (
+                np.linalg.norm(q_engaged[t, oq[:3]] - bridge[0][t]) > BRIDGE_TOL):
+            pose = np.concatenate([bridge[0][t], bridge[1][t]])
         elif held[t]:
             pose = q_engaged[t, oq]
         out[t, oq] = pose
