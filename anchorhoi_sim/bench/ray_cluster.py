@@ -7,12 +7,18 @@ the way out, stops exactly the processes it started: SIGTERM to each node's proc
 start --block`` begins shutting its raylet, workers and services down), SIGKILL to each group after
 :data:`STOP_GRACE`. Nodes bind to 127.0.0.1 (``--node-ip-address``); ports are picked free, the session files go
 to a temporary directory of their own, removed afterwards.
+
+Ray 2.61 and later require a token on every cluster (``RAY_AUTH_MODE=token`` by default). The
+cluster gets a fresh random token of its own, passed to its nodes in their environment and to this
+process's Ray clients (``RAY_AUTH_TOKEN`` set in ``os.environ`` while the cluster is up, restored
+after): nothing is written to the user's ``~/.ray``. Older Ray versions ignore the variable.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -78,8 +84,10 @@ def local_cluster(cpus: tuple[int, ...] = (1, 1), timeout: float = 240.0) -> Ite
     ``"127.0.0.1:PORT"``. Raises ``RuntimeError`` when the nodes are not all up within ``timeout`` s."""
     tmp = tempfile.mkdtemp(prefix=SESSION_PREFIX)         # short: Ray's socket paths must stay < 108 bytes
     # a raylet on a busy machine can take longer than Ray's default wait to register
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OMP_NUM_THREADS": "1",
+    token = secrets.token_hex(32)
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "OMP_NUM_THREADS": "1", "RAY_AUTH_TOKEN": token,
            "RAY_raylet_start_wait_time_s": os.environ.get("RAY_raylet_start_wait_time_s", "120")}
+    saved = os.environ.get("RAY_AUTH_TOKEN")
     port = free_port()
     address = f"127.0.0.1:{port}"
     common = ["--block", "--node-ip-address", "127.0.0.1", "--disable-usage-stats"]
@@ -103,7 +111,12 @@ def local_cluster(cpus: tuple[int, ...] = (1, 1), timeout: float = 240.0) -> Ite
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"the Ray cluster's node {i} was not up within {timeout:.0f} s")
                 time.sleep(1.0)
+        os.environ["RAY_AUTH_TOKEN"] = token          # this process's clients (ray.init(address=...))
         yield address
     finally:
+        if saved is None:
+            os.environ.pop("RAY_AUTH_TOKEN", None)
+        else:
+            os.environ["RAY_AUTH_TOKEN"] = saved
         _stop(procs)
         shutil.rmtree(tmp, ignore_errors=True)
