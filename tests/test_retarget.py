@@ -288,6 +288,18 @@ def test_a_foot_the_human_slides_along_the_floor_is_lifted_off_it():
     assert not lift[6:14, 1].any()                                  # a foot in the air is not sliding
 
 
+def test_a_lifted_foot_clears_its_rest_height_even_where_the_human_foot_sank():
+    from anchorhoi_sim.retarget.targets import SHUFFLE_CLEARANCE, lifted_heights
+
+    rest = 0.05
+    z = np.array([0.05, 0.035, 0.035, 0.09, 0.05])               # frames 1-2: the tracked foot 15 mm sunk
+    lift = np.array([False, True, True, True, False])
+    out = lifted_heights(z, rest, lift)
+    np.testing.assert_allclose(out, [0.05, rest + SHUFFLE_CLEARANCE, rest + SHUFFLE_CLEARANCE,
+                                     0.09 + SHUFFLE_CLEARANCE, 0.05])
+    np.testing.assert_array_equal(z, [0.05, 0.035, 0.035, 0.09, 0.05])      # the input is left as it is
+
+
 @pytest.mark.slow
 def test_intermimic_tensor_sliced_as_intermimics_load_motion(carry_run, tmp_path):
     smplx = _shared(SMPLX)

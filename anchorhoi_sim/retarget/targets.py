@@ -16,8 +16,8 @@ geom at z = 0). ``s`` is the ratio of the robots's pelvis-over-ankle height to t
   the first frame of the plant.
 * Feet that slide: where the human's toe stays as low as a planted one but moves (a tracked foot
   that slides along the floor, :func:`shuffling`), the robot's foot and toe rise by
-  :data:`SHUFFLE_CLEARANCE` above their target: a robot foot that moves under load slides, one that
-  clears the floor steps.
+  :data:`SHUFFLE_CLEARANCE` above their target, and above their rest height (:func:`lifted_heights`):
+  a robot foot that moves under load slides, one that clears the floor steps.
 * The object (:func:`object_offsets`): a robot smaller than the human cannot hold the object where the
   human's longer arms held it without leaning and lifting a foot off the floor. While a hand holds it,
   the object moves horizontally towards where the robot's scaled hands are, by at most
@@ -147,6 +147,17 @@ def shuffling(toes: NDArray[np.float64], stick: NDArray[np.bool_], lead: int | N
     return grown
 
 
+def lifted_heights(z: NDArray[np.float64], rest_z: float, lift: NDArray[np.bool_],
+                   clearance: float = SHUFFLE_CLEARANCE) -> NDArray[np.float64]:
+    """``(T,)`` m: a foot body's target heights ``z`` ``(T,)`` raised by ``clearance`` on the ``lift``
+    frames ``(T,)``, from no lower than its standing rest height ``rest_z``: the human's tracked foot can
+    sit below its own rest height (sunk into the floor by a centimetre or two), and a lift from there
+    leaves the robot's foot low enough to count as on the floor while it moves (holosoma's sliding)."""
+    out = np.array(z, dtype=float, copy=True)
+    out[lift] = np.maximum(out[lift], rest_z) + clearance
+    return out
+
+
 def object_offsets(scaled: NDArray[np.float64], human: NDArray[np.float64], held: NDArray[np.bool_],
                    tolerance: float = OBJECT_TOLERANCE, step: float = OBJECT_OFFSET_STEP) -> NDArray[np.float64]:
     """``(T, 3)`` m: the object's horizontal offset (module docstring) from the mapped bodies' scaled
@@ -200,7 +211,7 @@ def build_targets(motion: Motion, human_model: mujoco.MjModel, robot_model: mujo
         side = b.foot or b.toe
         if side:
             lift = shuffle[:, ("left", "right").index(side)]
-            pos[:, k, 2] += SHUFFLE_CLEARANCE * lift
+            pos[:, k, 2] = lifted_heights(pos[:, k, 2], float(r_pos0[k, 2]), lift)
             lifted[int(ids[k])] = lift
     Rh = quat_to_mat(motion.body_quat[:, jidx])                       # (T, M, 3, 3)
     offset = np.array([h_rot0[b.joint].T @ r_rot0[k] for k, b in enumerate(rmap.bodies)])
