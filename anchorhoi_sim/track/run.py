@@ -298,9 +298,9 @@ def rest_at_static_pose(problem: TrackProblem, qpos: NDArray[np.float64], rest: 
 
 
 #: m: on a frame without a mask, the engaged solution's object farther than this from the masks' path
-#: (bridged between the fits around the frame) is not taken as the start. On woodchair_002_seed the engaged
-#: solution put the chair 650-840 mm off on such frames; on the scripted carry, whose masks the person cuts,
-#: the bridge is the worse of the two 0.15-0.3 m apart (0.15 / 0.3 m made its pen. 1 -> 14 / 8 mm).
+#: (bridged between the fits around the frame) is not taken as the start. The hypothesis solve can let a
+#: held chair drift most of a metre between two masks; where a person cuts the masks, the bridge itself
+#: can be a few decimetres off and the hands are the better guess (measurements: CHANGELOG.md).
 BRIDGE_TOL = 0.5
 
 
