@@ -68,14 +68,9 @@ def _scene_avatar(scene_dir: Path, args: argparse.Namespace):
         raise InputError(manifest_path, "cannot tell which avatar built this scene; pass the avatar options "
                                         "(--avatar/--skeleton/--bone-lengths/--smplx-model) it was built with") from None
     if kind == "mannequin":
-        from anchorhoi_sim.avatar.mannequin import mannequin
-        from anchorhoi_sim.avatar.skeleton import NOMINAL_HEIGHT
+        from anchorhoi_sim.avatar.mannequin import mannequin_from_source
 
-        lengths = info.get("bone_lengths") or manifest.get("avatar_bone_lengths")   # (older composed scenes)
-        offsets = info.get("bone_offsets")
-        if lengths or offsets:
-            return mannequin(bone_lengths=lengths, bone_offsets=offsets)
-        return mannequin(height=NOMINAL_HEIGHT * float(info.get("size_factor", 1.0)))
+        return mannequin_from_source({"avatar_bone_lengths": manifest.get("avatar_bone_lengths"), **info})
     if kind == "smplx" and info.get("model"):
         from anchorhoi_sim.avatar.smplx import smplx_avatar
 
@@ -242,6 +237,8 @@ def cmd_compose(args: argparse.Namespace) -> int:
     pen = result.metrics["penetration_mm"]
     raised = (f"; raised {result.metrics['raised_mm']:.1f} mm out of the floor (its feet dipped into it)"
               if "raised_mm" in result.metrics else "")
+    raised += (f"; the mannequin's soles made {result.metrics['sole_mm']:.1f} mm thick (its feet stood that far over "
+               f"the floor)" if "sole_mm" in result.metrics else "")
     print(f"wrote {info.scene_xml}: {line}; penetration {pen['object']:.1f} mm into the object, "
           f"{pen['floor']:.1f} mm into the floor{raised}; object pose {result.metrics['object_pose_from']}")
     for region, g in result.metrics.get("gaps_closed", {}).items():

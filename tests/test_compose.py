@@ -203,6 +203,44 @@ def test_joints3d_mannequin_keeps_the_skeleton_hip_width_and_collars(box):
     assert np.allclose(twice.joints - twice.joints[0], 2.0 * (res.avatar.joints - res.avatar.joints[0]), atol=1e-9)
 
 
+def test_a_mannequin_sole_raises_the_ankles_and_reaches_the_floor():
+    plain, shod = mannequin(1.7), mannequin(1.7, sole=0.03)
+    assert shod.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-9)
+    assert np.allclose(shod.joints - plain.joints, [0.0, 0.0, 0.03], atol=1e-9)
+    assert shod.source["sole_m"] == 0.03
+    with pytest.raises(InputError, match="sole"):
+        mannequin(1.7, sole=0.5)
+
+
+@pytest.mark.slow
+def test_joints3d_standing_over_the_floor_get_a_sole(box):
+    """Captured joints whose feet stand 30 mm over the floor (shoes, or a capture's own floor): the
+    mannequin built from them gets a 30 mm sole, so it stands on the floor at the joints' heights
+    (the tracker's grounding pulled such a body 20-30 mm down, and the camera then put it ~100 mm
+    farther away); a body well off the floor (a jump) is left alone. The sole travels with the scene."""
+    shod = mannequin(1.7, sole=0.03)
+    far = (np.array([2.0, 1.5, 0.14]), np.array([1.0, 0, 0, 0]))
+    model = C.build_scene_model(shod, box, far)
+    q = on_floor(model, posed(model, POSE, yaw=0.4), shod.joint_names)
+    res = C.compose_from_joints(_joints_of(model, q, shod.joint_names), box, object_pose=far)
+    assert res.metrics["sole_mm"] == pytest.approx(30.0, abs=2.0)
+    assert res.metrics["joint_error_mm_max"] < 3.0
+    fitted = C.build_scene_model(res.avatar, box, far)
+    assert abs(C.floor_gap(fitted, res.qpos, res.avatar.joint_names)) < 0.002
+    plain = mannequin(1.7)
+    jump = C.build_scene_model(plain, box, far)
+    q = on_floor(jump, posed(jump, POSE, yaw=0.4), plain.joint_names)
+    q[2] += 0.12
+    up = C.compose_from_joints(_joints_of(jump, q, plain.joint_names), box, object_pose=far)
+    assert "sole_mm" not in up.metrics and up.avatar.source["sole_m"] == 0.0
+    from anchorhoi_sim.avatar.mannequin import mannequin_from_source
+
+    again = mannequin_from_source(res.avatar.source)
+    assert np.allclose(again.joints, res.avatar.joints) and np.allclose(again.vertices, res.avatar.vertices)
+    twice = C.rescale_avatar(res.avatar, 2.0)
+    assert twice.source["sole_m"] == pytest.approx(2 * res.avatar.source["sole_m"])
+
+
 @pytest.mark.slow
 def test_real_static_hoi(real_dir, hull_cache):
     hoi = C.read_static_hoi(real_dir / "static_hoi.json")

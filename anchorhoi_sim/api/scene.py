@@ -173,13 +173,9 @@ def avatar_from_manifest(manifest: dict) -> RiggedAvatar | None:
         return smplx_avatar(info["model"], info.get("betas"))
     if info.get("name") != "mannequin":
         return None
-    from anchorhoi_sim.avatar.mannequin import mannequin
-    from anchorhoi_sim.avatar.skeleton import NOMINAL_HEIGHT
+    from anchorhoi_sim.avatar.mannequin import mannequin_from_source
 
-    lengths = info.get("bone_lengths") or manifest.get("avatar_bone_lengths")   # (older composed scenes)
-    if lengths or info.get("bone_offsets"):
-        return mannequin(bone_lengths=lengths, bone_offsets=info.get("bone_offsets"))
-    return mannequin(height=NOMINAL_HEIGHT * float(info.get("size_factor", 1.0)))
+    return mannequin_from_source({"avatar_bone_lengths": manifest.get("avatar_bone_lengths"), **info})
 
 
 def _object(obj: ObjectAsset | PathLike) -> ObjectAsset:

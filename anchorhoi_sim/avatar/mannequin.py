@@ -10,6 +10,10 @@ by a posed skeleton (world joint positions keyed by SMPL-X name): bone lengths a
 the joints that ride rigidly on one parent body (:data:`RIGID_GROUPS`: the hips and the lower spine on
 the pelvis, the neck and the collars on the upper spine) keep the skeleton's offsets too (its hip
 width, not the nominal one), rotated into the rest frame.
+
+A ``sole`` (m) raises the ankles that far above the floor the soles stand on, and the heel and foot
+pieces reach down to it: a shoe, or a capture whose planted feet stand that high over its floor
+(compose fits it to the static HOI, :func:`anchorhoi_sim.compose.pipelines.compose_from_joints`).
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ CIRCULAR_SEGMENTS = 28
 #: Longest surface edge after refinement, metres (at 1.75 m), so the skin bends smoothly.
 EDGE_LENGTH = 0.03
 #: Joints rigidly attached to one parent body (their offsets from it move together in every pose).
+#: Thickest sole :func:`mannequin` builds, metres.
+MAX_SOLE = 0.1
 RIGID_GROUPS: dict[str, tuple[str, ...]] = {
     "pelvis": ("left_hip", "right_hip", "spine1"),
     "spine3": ("neck", "left_collar", "right_collar"),
@@ -210,7 +216,7 @@ def _height_scale(lengths: Mapping[str, float]) -> float:
 
 def mannequin(height: float = NOMINAL_HEIGHT, bone_lengths: Mapping[str, float] | None = None,
               skeleton: Mapping[str, object] | None = None,
-              bone_offsets: Mapping[str, object] | None = None) -> RiggedAvatar:
+              bone_offsets: Mapping[str, object] | None = None, sole: float = 0.0) -> RiggedAvatar:
     """Build the mannequin.
 
     Args:
@@ -223,12 +229,16 @@ def mannequin(height: float = NOMINAL_HEIGHT, bone_lengths: Mapping[str, float] 
             (:func:`rigid_offsets_from_skeleton`).
         bone_offsets: rest-frame offsets from the parent joint (m, keyed by child joint name) that
             replace the nominal direction and the length of those bones (as recorded in ``source``).
+        sole: metres (0 to :data:`MAX_SOLE`) the ankles stand higher over the floor than the
+            nominal skeleton's, the heel and foot pieces reaching down to it.
 
     Returns:
         A :class:`RiggedAvatar` in T-pose, Z-up, facing +X, feet on z = 0.
     """
     if not np.isfinite(height) or not 0.5 <= height <= 2.5:
         raise InputError("mannequin", f"height {height!r} m is outside 0.5-2.5 m")
+    if not np.isfinite(sole) or not 0.0 <= sole <= MAX_SOLE:
+        raise InputError("mannequin", f"sole {sole!r} m is outside 0-{MAX_SOLE} m")
     if skeleton is not None:
         bone_lengths = bone_lengths_from_skeleton(skeleton)
         bone_offsets = rigid_offsets_from_skeleton({n: np.asarray(v, dtype=float) for n, v in skeleton.items()})
@@ -239,8 +249,8 @@ def mannequin(height: float = NOMINAL_HEIGHT, bone_lengths: Mapping[str, float] 
     else:
         size = height / NOMINAL_HEIGHT
         joints = nominal_rest_joints(height)
-    # Keep the feet on the floor: the ankles sit at the nominal height above z = 0.
-    ankle_z = nominal_rest_joints(NOMINAL_HEIGHT * size)[BODY_JOINT_NAMES.index("left_ankle"), 2]
+    # Keep the feet on the floor: the ankles sit at the nominal height (plus the sole) above z = 0.
+    ankle_z = nominal_rest_joints(NOMINAL_HEIGHT * size)[BODY_JOINT_NAMES.index("left_ankle"), 2] + sole
     joints[:, 2] += ankle_z - min(joints[BODY_JOINT_NAMES.index("left_ankle"), 2],
                                   joints[BODY_JOINT_NAMES.index("right_ankle"), 2])
     named = {n: joints[i] for i, n in enumerate(BODY_JOINT_NAMES)}
@@ -268,5 +278,19 @@ def mannequin(height: float = NOMINAL_HEIGHT, bone_lengths: Mapping[str, float] 
         source={"kind": "mannequin", "size_factor": size,
                 "bone_lengths": dict(bone_lengths) if bone_lengths else None,
                 "bone_offsets": ({k: [float(x) for x in np.asarray(v, dtype=float)] for k, v in bone_offsets.items()}
-                                 if bone_offsets else None)},
+                                 if bone_offsets else None),
+                "sole_m": float(sole)},
     )
+
+
+def mannequin_from_source(source: Mapping[str, object], scale: float = 1.0) -> RiggedAvatar:
+    """The mannequin a ``source`` record (:attr:`RiggedAvatar.source`, or a scene manifest's
+    ``avatar``) describes, every length times ``scale``: bone lengths and offsets, else its size factor;
+    and its sole. ``avatar_bone_lengths`` is where older composed scenes kept the lengths."""
+    lengths = source.get("bone_lengths") or source.get("avatar_bone_lengths") or {}
+    offsets = source.get("bone_offsets") or {}
+    sole = float(source.get("sole_m") or 0.0) * scale
+    if lengths or offsets:
+        return mannequin(bone_lengths={k: float(v) * scale for k, v in lengths.items()},
+                         bone_offsets={k: [float(x) * scale for x in v] for k, v in offsets.items()}, sole=sole)
+    return mannequin(height=NOMINAL_HEIGHT * float(source.get("size_factor", 1.0)) * scale, sole=sole)

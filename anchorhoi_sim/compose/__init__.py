@@ -72,6 +72,7 @@ from anchorhoi_sim.compose.fitter import (  # noqa: F401
 from anchorhoi_sim.compose.geometry import (  # noqa: F401
     body_positions,
     build_scene_model,
+    floor_gap,
     penetration_depths,
     project_keypoints,
     rescale_avatar,
@@ -109,4 +110,4 @@ from anchorhoi_sim.compose.scene_io import (  # noqa: F401
     write_composed_scene,
 )
 
-__all__ = ['StaticHOI', 'parse_object_pose', 'static_hoi_from_dict', 'static_hoi_to_dict', 'read_static_hoi', 'SMPLXParams', 'smplx_params_from_arrays', 'read_smplx_params', 'right_jacobian_so3', 'PoseFitter', 'rescale_avatar', 'build_scene_model', 'penetration_depths', 'project_keypoints', 'body_positions', 'umeyama', 'triangulate', 'undistort_pixels', 'place_object_from_contacts', 'push_object_out', 'object_in_front', 'ComposeResult', 'compose_from_views', 'compose_from_joints', 'smplx_to_local_rotations', 'hinge_angles_from_rotations', 'compose_from_smplx', 'write_composed_scene', 'compose_static_hoi', 'set_static_keyframe']
+__all__ = ['StaticHOI', 'parse_object_pose', 'static_hoi_from_dict', 'static_hoi_to_dict', 'read_static_hoi', 'SMPLXParams', 'smplx_params_from_arrays', 'read_smplx_params', 'right_jacobian_so3', 'PoseFitter', 'rescale_avatar', 'build_scene_model', 'floor_gap', 'penetration_depths', 'project_keypoints', 'body_positions', 'umeyama', 'triangulate', 'undistort_pixels', 'place_object_from_contacts', 'push_object_out', 'object_in_front', 'ComposeResult', 'compose_from_views', 'compose_from_joints', 'smplx_to_local_rotations', 'hinge_angles_from_rotations', 'compose_from_smplx', 'write_composed_scene', 'compose_static_hoi', 'set_static_keyframe']

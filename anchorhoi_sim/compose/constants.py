@@ -32,6 +32,13 @@ PENETRATION_GROWTH = 4.0
 
 PENETRATION_ROUNDS = 4
 
+#: A mannequin built from a static HOI's joints whose lowest piece stands at most this high (m) over
+#: the floor gets that much sole, so its feet stand on the floor where the joints put them.
+SOLE_FIT_MAX = 0.05
+
+#: Refits of that sole at most (each adds the gap still left; a tilted foot's lowest point rises less).
+SOLE_FIT_ROUNDS = 3
+
 #: Pairs farther than this are not even measured (m).
 DISTANCE_CUTOFF = 0.05
 

@@ -12,7 +12,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar
-from anchorhoi_sim.avatar.skeleton import NOMINAL_HEIGHT
 from anchorhoi_sim.compose.constants import DISTANCE_CUTOFF, MIN_CONFIDENCE
 from anchorhoi_sim.compose.fitter import _layout
 from anchorhoi_sim.errors import InputError
@@ -27,14 +26,9 @@ def rescale_avatar(avatar: RiggedAvatar, s: float) -> RiggedAvatar:
     if abs(s - 1.0) < 1e-12:
         return avatar
     if avatar.name == "mannequin":
-        from anchorhoi_sim.avatar.mannequin import mannequin
+        from anchorhoi_sim.avatar.mannequin import mannequin_from_source
 
-        bones = avatar.source.get("bone_lengths")
-        offsets = avatar.source.get("bone_offsets") or {}
-        if bones or offsets:
-            return mannequin(bone_lengths={k: v * s for k, v in (bones or {}).items()},
-                             bone_offsets={k: [x * s for x in v] for k, v in offsets.items()})
-        return mannequin(height=NOMINAL_HEIGHT * float(avatar.source.get("size_factor", 1.0)) * s)
+        return mannequin_from_source(avatar.source, s)
     return replace(avatar, joints=avatar.joints * s, vertices=avatar.vertices * s,
                    rest_offset=avatar.rest_offset * s, source={**avatar.source, "uniform_scale": float(s)})
 
@@ -46,6 +40,21 @@ def build_scene_model(avatar: RiggedAvatar, asset, object_pose=None) -> mujoco.M
     with tempfile.TemporaryDirectory(prefix="anchorhoi_compose_") as tmp:
         info = write_scene(avatar, asset, Path(tmp) / "scene", object_pose=object_pose)
         return mujoco.MjModel.from_xml_path(str(info.scene_xml))
+
+
+def floor_gap(model: mujoco.MjModel, qpos: NDArray[np.float64], joint_names: Sequence[str],
+              cutoff: float = DISTANCE_CUTOFF) -> float:
+    """Height (m) of the human's lowest collision geom over the floor: negative when it dips in,
+    ``cutoff`` when every geom is at least that high (or there is no floor)."""
+    L = _layout(model, joint_names)
+    if L.floor_geom < 0:
+        return cutoff
+    d = mujoco.MjData(model)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(model, d)
+    ft = np.zeros(6)
+    return min([cutoff] + [mujoco.mj_geomDistance(model, d, L.floor_geom, int(g), cutoff, ft)
+                           for g in L.capsule_geoms])
 
 
 def penetration_depths(model: mujoco.MjModel, qpos: NDArray[np.float64], joint_names: Sequence[str]

@@ -21,6 +21,8 @@ from anchorhoi_sim.compose.constants import (
     PENETRATION_WEIGHT_PX,
     PRIOR_WEIGHT_M,
     PRIOR_WEIGHT_PX,
+    SOLE_FIT_MAX,
+    SOLE_FIT_ROUNDS,
     TORSO_KEYPOINTS,
     TRIANGULATED_SIGMA_M,
 )
@@ -29,6 +31,7 @@ from anchorhoi_sim.compose.geometry import (
     _site_ids,
     body_positions,
     build_scene_model,
+    floor_gap,
     penetration_depths,
     rescale_avatar,
     triangulate,
@@ -245,11 +248,16 @@ def compose_from_joints(joints3d: Mapping[str, ArrayLike], asset, *, object_pose
                         avatar: RiggedAvatar | None = None, contacts=None, progress: bool = False) -> ComposeResult:
     """Case (b): IK of the avatar's bodies to 3D joints by SMPL-X name (m, Z-up world).
 
-    The default avatar is the mannequin with bone lengths from ``joints3d``.
+    The default avatar is the mannequin with bone lengths from ``joints3d``. When its fitted pose
+    leaves the lowest piece of the body up to :data:`SOLE_FIT_MAX` over the floor (a capture whose
+    joints stand over its floor, as shoes put them), it is rebuilt with that much sole and refitted,
+    so its feet stand on the floor at the joints' heights (``metrics["sole_mm"]``); the tracker's
+    grounding would otherwise pull the whole body down that far on every frame.
     """
     j3d = {n: np.asarray(v, dtype=float) for n, v in joints3d.items() if n in BODY_JOINT_NAMES}
     if "pelvis" not in j3d:
         raise InputError("joints3d", "needs the pelvis")
+    fit_sole = avatar is None
     if avatar is None:
         from anchorhoi_sim.avatar.mannequin import mannequin
 
@@ -258,6 +266,34 @@ def compose_from_joints(joints3d: Mapping[str, ArrayLike], asset, *, object_pose
     names = [n for n in avatar.joint_names if n in j3d]
     targets = np.array([j3d[n] for n in names])
     metrics: dict = {"mode": "joints3d", "joints": len(names)}
+    base, q_h, iterations = _fit_joints(avatar, asset, object_pose, names, targets)
+    gap = floor_gap(base, np.concatenate([q_h, base.key_qpos[0][-7:]]), avatar.joint_names, SOLE_FIT_MAX)
+    if fit_sole and PENETRATION_TOL < gap < SOLE_FIT_MAX:
+        from anchorhoi_sim.avatar.mannequin import mannequin
+
+        sole = 0.0
+        for _ in range(SOLE_FIT_ROUNDS):     # a tilted foot's lowest point rises less than its sole
+            sole = min(sole + gap, SOLE_FIT_MAX)
+            avatar = mannequin(skeleton=j3d, sole=sole)
+            base, q_h, more = _fit_joints(avatar, asset, object_pose, names, targets)
+            iterations += more
+            gap = floor_gap(base, np.concatenate([q_h, base.key_qpos[0][-7:]]), avatar.joint_names, SOLE_FIT_MAX)
+            if abs(gap) <= PENETRATION_TOL:
+                break
+        metrics["sole_mm"] = 1000 * sole
+    metrics["iterations"] = iterations
+    metrics["joint_error_before_penetration_mm"] = float(1000 * np.mean(np.linalg.norm(
+        body_positions(base, np.concatenate([q_h, base.key_qpos[0][-7:]]), names) - targets, axis=1)))
+    bar.update(1)
+
+    return _finish_joint_targets(avatar, asset, q_h, object_pose, contacts, names, targets, PRIOR_WEIGHT_M,
+                                 metrics, bar, base)
+
+
+def _fit_joints(avatar: RiggedAvatar, asset, object_pose, names: Sequence[str], targets: NDArray[np.float64]
+                ) -> tuple[mujoco.MjModel, NDArray[np.float64], int]:
+    """IK of ``avatar``'s bodies ``names`` to ``targets`` ``(J, 3)`` m: a rigid fit of the torso joints,
+    then every hinge. Returns the scene model, the human qpos ``(70,)`` and the iterations taken."""
     base = build_scene_model(avatar, asset, object_pose)
     q0 = base.key_qpos[0].copy()
     rest = np.array([avatar.joints[avatar.joint_index(n)] - avatar.joints[0] for n in names])
@@ -268,18 +304,10 @@ def compose_from_joints(joints3d: Mapping[str, ArrayLike], asset, *, object_pose
     q0[:3] = t0
     q0[3:7] = mat_to_quat(R0)
     fitter = PoseFitter(base, q0, avatar.joint_names)
-    bodies = np.array([base.body(n).id for n in names])
-    fitter.add_point_targets(targets, np.ones(len(names)), bodies=bodies)
+    fitter.add_point_targets(targets, np.ones(len(names)), bodies=np.array([base.body(n).id for n in names]))
     fitter.add_prior(PRIOR_WEIGHT_M)
     x = fitter.solve()
-    q_h = fitter.qpos_of(x)[:70]
-    metrics["iterations"] = fitter.iterations
-    metrics["joint_error_before_penetration_mm"] = float(
-        1000 * np.mean(np.linalg.norm(body_positions(base, fitter.qpos_of(x), names) - targets, axis=1)))
-    bar.update(1)
-
-    return _finish_joint_targets(avatar, asset, q_h, object_pose, contacts, names, targets, PRIOR_WEIGHT_M,
-                                 metrics, bar, base)
+    return base, fitter.qpos_of(x)[:70], fitter.iterations
 
 
 def smplx_to_local_rotations(params: SMPLXParams) -> NDArray[np.float64]:
