@@ -151,7 +151,8 @@ def _sequence_contacts(args: argparse.Namespace, observed, model, avatar, mesh, 
     cam, seq, masks = observed
     free, grip = contact_free_motion(model, cam, seq, masks, progress=True, static_frame=args.static_frame)
     return sequence_contacts(model, free, avatar, mesh, interaction=args.interaction, regions=args.regions,
-                             touch_tol=args.touch_tol, reach_tol=args.reach_tol, grip=grip, **options)
+                             touch_tol=args.touch_tol, reach_tol=args.reach_tol, grip=grip,
+                             camera_center=cam.center, static_frame=args.static_frame, **options)
 
 
 # --------------------------------------------------------------------------- compose

@@ -19,8 +19,15 @@ with no ground truth:
 4. the region's pairs at that frame, as the static extraction makes them
    (:func:`~anchorhoi_sim.contacts.extract_contacts`, antiparallel normals, the same distance bound)
    with the region moved onto the object by its gap there, so a hand that stops short of the object
-   gets the pairs a touching hand would, on the face it reaches for. Each pair carries its frame: the tracker keeps it released before then and
-   its hypothesis test decides engagement from then on (several regions and phases in one run).
+   gets the pairs a touching hand would, on the face it reaches for. With the camera known, a region
+   farther off than ``reach_tol`` on a frame other than the static one (whose pose is the static
+   HOI's, not the single view's) is first slid along its viewing ray to where it meets the object
+   (:func:`region_shift`): one view fixes a hand's place in the image but not its depth, so a hand
+   that a depth error holds 10-30 cm off a large object reaches the face it covers in the image,
+   not the face nearest to it in 3D, which can be the one the other hand holds (where no frame of
+   the search has pairs that way, as on a chair's thin bars, the region moves by its gap alone). Each pair carries its frame: the tracker keeps it
+   released before then and its hypothesis test decides engagement from then on (several regions and
+   phases in one run).
 """
 
 from __future__ import annotations
@@ -52,6 +59,11 @@ LOOSE_TOL = 0.3
 GRIP_RUN = 3
 #: LM iterations of the contact-free pass (its hands only need to be near where the keypoints put them).
 FREE_PASS_ITERATIONS = 8
+#: m: how far along its viewing ray, toward and away from the camera, a region's depth is searched
+#: for the object; samples on that interval (then bisection to the first touch).
+RAY_SEARCH = 0.5
+RAY_SAMPLES = 41
+RAY_BISECTIONS = 8
 
 
 @dataclass(frozen=True)
@@ -96,10 +108,13 @@ def sequence_contacts(model: mujoco.MjModel, qpos: NDArray[np.float64], avatar: 
                       object_mesh: trimesh.Trimesh, *, interaction: str | None = "hold",
                       regions: Sequence[str] | None = None, touch_tol: float = TOUCH_TOL,
                       reach_tol: float = REACH_TOL, grip: dict[str, NDArray[np.float64]] | None = None,
+                      camera_center: NDArray[np.float64] | None = None, static_frame: int = 0,
                       **extract) -> tuple[ContactSet, list[RegionEngagement]]:
     """Contact pairs of every region of the interaction at the frame it reaches the object in the
     contact-free motion ``qpos`` ``(T, nq)`` (module docstring); ``grip``: per region the image's grip
-    score ``(T,)`` (:func:`image_reach_frames`); ``extract``: options of
+    score ``(T,)`` (:func:`image_reach_frames`); ``camera_center`` ``(3,)`` m: the camera the motion
+    was tracked from, whose rays a region farther off than ``reach_tol`` slides along onto the object
+    on every frame but ``static_frame``; ``extract``: options of
     :func:`~anchorhoi_sim.contacts.extract_contacts` (``num_object_points``, ``seed``, ``sigma``, ``tau_n``)."""
     names = regions_for(interaction, regions)
     hulls = object_hull_geoms(model)
@@ -117,7 +132,8 @@ def sequence_contacts(model: mujoco.MjModel, qpos: NDArray[np.float64], avatar: 
         if t is None:
             found.append(RegionEngagement(r, None, float("nan"), float(dist.min()) if len(dist) else float("nan")))
             continue
-        t, cs = _first_pairs(model, qpos, dist, t, r, avatar, object_mesh, sigma, tau_d, reach_tol, extract)
+        t, cs = _first_pairs(model, qpos, dist, t, r, avatar, object_mesh, sigma, tau_d, reach_tol, extract,
+                             camera_center, static_frame)
         gap = float(max(dist[t], 0.0))
         pairs.extend(replace(p, frame=t) for p in cs.pairs)
         found.append(RegionEngagement(r, t, gap, float(dist.min()), len(cs.pairs)))
@@ -143,31 +159,85 @@ FALLBACK_TAU_N = 1.0
 
 
 def _first_pairs(model, qpos, dist, t0: int, region: str, avatar, mesh, sigma: float, tau_d: float,
-                 reach_tol: float, extract: dict) -> tuple[int, ContactSet]:
+                 reach_tol: float, extract: dict, camera_center=None, static_frame: int = 0
+                 ) -> tuple[int, ContactSet]:
     """The first frame from ``t0`` on (within :data:`PAIR_SEARCH_FRAMES`, the region no farther than at
-    ``t0`` or ``reach_tol``) whose extraction finds pairs with the region moved onto the object by its
-    gap (:func:`region_shift`), else ``t0`` with the normal test relaxed to :data:`FALLBACK_TAU_N`."""
-    def at(t: int, **kw) -> ContactSet:
+    ``t0`` or ``reach_tol``) whose extraction finds pairs with the region moved onto the object
+    (:func:`region_shift`: along the camera's ray when given, then, if no frame has pairs that way, by
+    its gap alone), else ``t0`` with the normal test relaxed to :data:`FALLBACK_TAU_N`."""
+    def at(t: int, center, **kw) -> ContactSet:
         return extract_contacts(model, qpos[t], avatar, mesh, regions=[region], sigma=sigma, tau_d=tau_d,
-                                shift=region_shift(model, qpos[t], region), **{**extract, **kw})
+                                shift=region_shift(model, qpos[t], region, None if t == static_frame else center,
+                                                   reach_tol), **{**extract, **kw})
 
-    for t in range(t0, min(t0 + PAIR_SEARCH_FRAMES, len(qpos))):
-        if dist[t] > max(reach_tol, dist[t0]):
-            continue
-        cs = at(t)
-        if cs.pairs:
-            return t, cs
-    return t0, at(t0, tau_n=max(FALLBACK_TAU_N, float(extract.get("tau_n", 0.0))))
+    frames = [t for t in range(t0, min(t0 + PAIR_SEARCH_FRAMES, len(qpos))) if dist[t] <= max(reach_tol, dist[t0])]
+    for center in ([camera_center, None] if camera_center is not None else [None]):
+        for t in frames:
+            cs = at(t, center)
+            if cs.pairs:
+                return t, cs
+    return t0, at(t0, None, tau_n=max(FALLBACK_TAU_N, float(extract.get("tau_n", 0.0))))
 
 
-def region_shift(model: mujoco.MjModel, qpos: NDArray[np.float64], region: str) -> NDArray[np.float64]:
+def region_shift(model: mujoco.MjModel, qpos: NDArray[np.float64], region: str,
+                 camera_center: NDArray[np.float64] | None = None, ray_gap: float = REACH_TOL
+                 ) -> NDArray[np.float64]:
     """``(3,)`` m: the translation that brings the region's collision geoms onto the object at ``qpos``
-    (zero where they touch or overlap)."""
+    (zero where they touch or overlap). With ``camera_center`` ``(3,)`` m, a region farther off than
+    ``ray_gap`` (m; nearer, the avatar's misfit explains the gap better than depth) first slides
+    along the camera's ray through its nearest point to where it first meets the object
+    (:func:`depth_to_touch`), then by the gap still left there; where that ray misses the object
+    within :data:`RAY_SEARCH`, by its gap alone."""
     d = mujoco.MjData(model)
     d.qpos[:] = qpos
     mujoco.mj_kinematics(model, d)
-    gap, p_region, p_object, _ = closest_points(model, d, region_geoms(model, region), object_hull_geoms(model))
-    return p_object - p_region if gap > 0 else np.zeros(3)
+    geoms, hulls = region_geoms(model, region), object_hull_geoms(model)
+    gap, p_region, p_object, _ = closest_points(model, d, geoms, hulls)
+    if gap <= 0:
+        return np.zeros(3)
+    if camera_center is not None and gap > ray_gap:
+        ray = p_region - np.asarray(camera_center, dtype=float)
+        s = depth_to_touch(model, qpos, geoms, hulls, ray / np.linalg.norm(ray))
+        if s is not None:
+            slid = ray / np.linalg.norm(ray) * s
+            q = np.array(qpos, copy=True)
+            q[:3] += slid
+            d.qpos[:] = q
+            mujoco.mj_kinematics(model, d)
+            left, a, b, _ = closest_points(model, d, geoms, hulls)
+            return slid + (b - a if left > 0 else 0.0)
+    return p_object - p_region
+
+
+def depth_to_touch(model: mujoco.MjModel, qpos: NDArray[np.float64], geoms: Sequence[int],
+                   hulls: Sequence[int], direction: NDArray[np.float64], reach: float = RAY_SEARCH
+                   ) -> float | None:
+    """The shift ``s`` (m, smallest ``|s|`` within ``reach``) of the human along the unit ``direction``
+    ``(3,)`` (its root translated by ``s * direction``) at which ``geoms`` first touch ``hulls``;
+    ``None`` if they touch nowhere on that interval. :data:`RAY_SAMPLES` samples, then
+    :data:`RAY_BISECTIONS` bisections toward the untouched side."""
+    d = mujoco.MjData(model)
+    q = np.array(qpos, copy=True)
+
+    def gap(s: float) -> float:
+        q[:3] = qpos[:3] + s * direction
+        d.qpos[:] = q
+        mujoco.mj_kinematics(model, d)
+        return closest_points(model, d, geoms, hulls)[0]
+
+    samples = np.linspace(-reach, reach, RAY_SAMPLES)
+    touching = [s for s in samples if gap(s) <= 0.0]
+    if not touching:
+        return None
+    hit = min(touching, key=abs)
+    lo = hit - np.sign(hit) * (samples[1] - samples[0])      # the untouched sample next to it, toward 0
+    for _ in range(RAY_BISECTIONS):                  # lo untouched (or 0), hit touching
+        mid = 0.5 * (lo + hit)
+        if gap(mid) <= 0.0:
+            hit = mid
+        else:
+            lo = mid
+    return float(hit)
 
 
 def contact_free_motion(model: mujoco.MjModel, camera, keypoints, masks=None, *, weights=None,

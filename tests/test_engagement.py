@@ -134,3 +134,68 @@ def test_the_grip_score_reads_a_wrist_on_the_outline_as_holding_and_one_far_off_
     assert np.isnan(gaps[2, 0]) and np.isnan(gaps[:, 1]).all()
     s = grip_score(gaps, np.full(4, 40.0))
     assert s[0, 0] == -1.0 and s[1, 0] < 0 and s[3, 0] == 1.0 and s[2, 0] == 0.0 and (s[:, 1] == 0).all()
+
+
+@pytest.fixture(scope="module")
+def hand_and_box(hull_cache):
+    """The mannequin in its rest pose, the bundled box (far away) and the right hand's collision geoms."""
+    from anchorhoi_sim import compose as C
+    from anchorhoi_sim.avatar.mannequin import mannequin
+    from anchorhoi_sim.demo import bundled_object
+    from anchorhoi_sim.model.proximity import region_geoms
+    from anchorhoi_sim.objects import load_object
+
+    box = load_object(bundled_object("box"), density=500.0, cache_dir=hull_cache)
+    far = (np.array([3.0, 3.0, 0.3]), np.array([1.0, 0, 0, 0]))
+    model = C.build_scene_model(mannequin(1.75), box, far)
+    return model, region_geoms(model, "right_hand")
+
+
+def _placed(model, q, position):
+    q = q.copy()
+    q[-7:-4] = position
+    return q
+
+
+def _gap(model, q, geoms):
+    import mujoco
+
+    from anchorhoi_sim.model.proximity import closest_points, object_hull_geoms
+
+    d = mujoco.MjData(model)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(model, d)
+    return closest_points(model, d, geoms, object_hull_geoms(model))
+
+
+def test_a_hand_held_off_the_object_in_depth_slides_along_its_camera_ray_onto_it(hand_and_box):
+    """One view fixes where a hand is in the image, not its depth: a hand that the contact-free fit
+    holds 10 cm in front of the box (toward an oblique camera) is moved along the camera's ray
+    through it onto the face it covers in the image, not straight onto the nearest face (15 degrees
+    apart here); where that ray misses the box, the hand moves by its gap, as without a camera."""
+    from anchorhoi_sim.engagement import region_shift
+
+    import mujoco
+
+    model, geoms = hand_and_box
+    q0 = model.key_qpos[0].copy()
+    d = mujoco.MjData(model)
+    d.qpos[:] = q0
+    mujoco.mj_kinematics(model, d)
+    hand = d.xpos[model.body("right_wrist").id].copy()
+    eye = hand + np.array([-2.2, 2.2, 0.8])
+    u = (hand - eye) / np.linalg.norm(hand - eye)
+    side = np.cross(u, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    q = _placed(model, q0, hand + 0.52 * u + 0.05 * side)
+    assert _gap(model, q, geoms)[0] > 0.08
+    slid = region_shift(model, q, "right_hand", camera_center=eye)
+    nearest = region_shift(model, q, "right_hand")
+    assert np.degrees(np.arccos(slid @ u / np.linalg.norm(slid))) < 2.0
+    assert np.degrees(np.arccos(nearest @ slid / np.linalg.norm(nearest) / np.linalg.norm(slid))) > 10.0
+    moved = q.copy()
+    moved[:3] += slid
+    assert -0.003 < _gap(model, moved, geoms)[0] <= 1e-6
+    # the same box seen from the side: the ray through the hand passes it by
+    eye_side = hand - 3.0 * side
+    assert np.allclose(region_shift(model, q, "right_hand", camera_center=eye_side), nearest)

@@ -385,4 +385,4 @@ def extract_contacts(scene: Scene | ComposedHOI, interaction: str | None = None,
     masks = read_object_masks(object_masks, len(seq.xy), cam, seq.first_number) if object_masks is not None else None
     free, grip = contact_free_motion(scene.model, cam, seq, masks, progress=False)
     return sequence_contacts(scene.model, free, scene.avatar, mesh, interaction=interaction, regions=regions,
-                             grip=grip, **options)[0]
+                             grip=grip, camera_center=cam.center, **options)[0]
