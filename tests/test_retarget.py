@@ -419,3 +419,37 @@ def test_urdf_mesh_paths_resolve_as_the_urdf_means_them(tmp_path):
     assert m.nmesh == 2 and robot.velocity_limits == {"elbow": 7.5}
     files = sorted(Path(mesh.file).resolve() for mesh in robot.spec.meshes)
     assert files == sorted([(pkg / "meshes" / "base.obj").resolve(), (pkg / "urdf" / "arm.obj").resolve()])
+
+
+def test_the_repair_pass_mends_a_first_frame_left_penetrating(carry_run, tmp_path, monkeypatch):
+    """Frame 0 is solved from the robot's rest pose and can settle with a hand inside the object
+    (the SMPL-X humanoid, 16 mm into largebox_001_seed's box); the repair pass re-solves it too, from
+    its own pose and the next frame's, as it does every later frame left penetrating."""
+    from anchorhoi_sim.retarget import solve
+    from anchorhoi_sim.retarget.run import retarget
+
+    seen = {}
+    original = solve.Retargeter.solve
+
+    def keep(self, q_init, progress=None):
+        seen["solver"] = self
+        return original(self, q_init, progress)
+
+    monkeypatch.setattr(solve.Retargeter, "solve", keep)
+    (tmp_path / "tiny.xml").write_text(tiny_mjcf())
+    (tmp_path / "tiny_map.json").write_text(json.dumps(tiny_map()))
+    res = retarget(carry_run, tmp_path / "tiny.xml", tmp_path / "out", map_file=tmp_path / "tiny_map.json",
+                   progress=False)
+    s = seen["solver"]
+    Q = res.motion.qpos.copy()
+    T = len(Q)
+    Q[0, 2] -= 0.05                                         # frame 0's feet 5 cm into the floor
+    metas = []
+    for t in range(T):
+        _, cost, meas = s.rows(t, Q[t], None if t == 0 else Q[t - 1])
+        metas.append({**meas, "cost": cost})
+    assert metas[0]["deepest"] > solve.VIOLATION
+    stats = solve.SolveStats(frames=T)
+    stats.log = [{} for _ in range(T)]
+    assert s.repair(Q, [{} for _ in range(T)], metas, stats) >= 1
+    assert stats.log[0].get("repaired") and metas[0]["deepest"] <= solve.VIOLATION

@@ -514,17 +514,18 @@ class Retargeter:
     def repair(self, Q: NDArray[np.float64], anchors: list[dict], metas: list[dict], stats: SolveStats) -> int:
         """Re-solve the frames the sweep left penetrating deeper than :data:`VIOLATION` with more iterations, bounded
         by the velocity limits to both neighbours, from :data:`REPAIR_STARTS` starts (the frame's pose,
-        the previous frame's, the neighbours' midpoint), each with the damping reset to
+        the previous frame's, the neighbours' midpoint; on frame 0, which the sweep solves from the
+        robot's rest pose, its pose and the next frame's), each with the damping reset to
         :data:`REPAIR_MU`: the sweep carries its damping from frame to frame, and a frame that arrives
         with the damping at its cap creeps instead of leaving a hull. The best
         result (no violation first, then the lower cost) replaces the frame if it is better.
         Returns the number of frames improved."""
         T, fixed = len(Q), 0
-        for t in range(1, T):
+        for t in range(T):
             if metas[t]["deepest"] <= VIOLATION:        # a slip alone: the starts did not mend it
                 continue
             self.foot_anchor = dict(anchors[t])
-            prev = np.concatenate([Q[t - 1][:-7], self.object_qpos[t]])
+            prev = np.concatenate([Q[t - 1][:-7], self.object_qpos[t]]) if t > 0 else None
             lo, hi = self.bounds(prev)
             if t + 1 < T:
                 lo2, hi2 = self.bounds(Q[t + 1])
@@ -549,7 +550,13 @@ class Retargeter:
         return fixed
 
     def _repair_starts(self, Q: NDArray[np.float64], t: int) -> list[NDArray[np.float64]]:
-        """Starts of frame ``t``'s repair: its pose, the previous frame's, the neighbours' midpoint."""
+        """Starts of frame ``t``'s repair: its pose, the previous frame's, the neighbours' midpoint (frame 0:
+        its pose and the next frame's)."""
+        if t == 0:
+            starts = [Q[0].copy()] + ([Q[1].copy()] if len(Q) > 1 else [])
+            for q in starts:
+                q[-7:] = self.object_qpos[0]
+            return starts
         starts = [Q[t].copy(), Q[t - 1].copy()]
         if t + 1 < len(Q):
             mid = Q[t - 1].copy()
