@@ -216,9 +216,8 @@ def test_object_offset_is_carried_not_teleported_and_stays_when_let_go():
     np.testing.assert_allclose(object_offsets(human, human, held), 0.0)     # a robot of the human's size
 
 
-def test_retarget_jacobian_matches_finite_differences_of_its_rows(carry_run, tmp_path, monkeypatch):
-    """The solver's Jacobian (built only for accepted points, from what ``rows`` recorded) is the
-    derivative of its rows: body positions and orientations, hand-object contact and penetration."""
+def _retargeted_tiny(carry_run, tmp_path, monkeypatch):
+    """The tiny robot retargeted to the carry: the result and the :class:`Retargeter` that solved it."""
     from anchorhoi_sim.retarget import solve
     from anchorhoi_sim.retarget.run import retarget
 
@@ -234,7 +233,13 @@ def test_retarget_jacobian_matches_finite_differences_of_its_rows(carry_run, tmp
     (tmp_path / "tiny_map.json").write_text(json.dumps(tiny_map()))
     res = retarget(carry_run, tmp_path / "tiny.xml", tmp_path / "out", map_file=tmp_path / "tiny_map.json",
                    progress=False)
-    s = seen["solver"]
+    return res, seen["solver"]
+
+
+def test_retarget_jacobian_matches_finite_differences_of_its_rows(carry_run, tmp_path, monkeypatch):
+    """The solver's Jacobian (built only for accepted points, from what ``rows`` recorded) is the
+    derivative of its rows: body positions and orientations, hand-object contact and penetration."""
+    res, s = _retargeted_tiny(carry_run, tmp_path, monkeypatch)
     Q = res.motion.qpos
     t = int(np.flatnonzero(s.tg.engaged.any(axis=1))[len(s.tg.engaged) // 4])
     prev = Q[t - 1]
@@ -426,21 +431,8 @@ def test_the_repair_pass_mends_a_first_frame_left_penetrating(carry_run, tmp_pat
     (the SMPL-X humanoid, 16 mm into largebox_001_seed's box); the repair pass re-solves it too, from
     its own pose and the next frame's, as it does every later frame left penetrating."""
     from anchorhoi_sim.retarget import solve
-    from anchorhoi_sim.retarget.run import retarget
 
-    seen = {}
-    original = solve.Retargeter.solve
-
-    def keep(self, q_init, progress=None):
-        seen["solver"] = self
-        return original(self, q_init, progress)
-
-    monkeypatch.setattr(solve.Retargeter, "solve", keep)
-    (tmp_path / "tiny.xml").write_text(tiny_mjcf())
-    (tmp_path / "tiny_map.json").write_text(json.dumps(tiny_map()))
-    res = retarget(carry_run, tmp_path / "tiny.xml", tmp_path / "out", map_file=tmp_path / "tiny_map.json",
-                   progress=False)
-    s = seen["solver"]
+    res, s = _retargeted_tiny(carry_run, tmp_path, monkeypatch)
     Q = res.motion.qpos.copy()
     T = len(Q)
     Q[0, 2] -= 0.05                                         # frame 0's feet 5 cm into the floor
