@@ -25,9 +25,9 @@ with no ground truth:
    (:func:`region_shift`): one view fixes a hand's place in the image but not its depth, so a hand
    that a depth error holds 10-30 cm off a large object reaches the face it covers in the image,
    not the face nearest to it in 3D, which can be the one the other hand holds (where no frame of
-   the search has pairs that way, as on a chair's thin bars, the region moves by its gap alone). Each pair carries its frame: the tracker keeps it
-   released before then and its hypothesis test decides engagement from then on (several regions and
-   phases in one run).
+   the search has pairs that way, as on a chair's thin bars, the region moves by its gap alone).
+   Each pair carries its frame: the tracker keeps it released before then and its hypothesis test
+   decides engagement from then on (several regions and phases in one run).
 """
 
 from __future__ import annotations
@@ -41,8 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.avatar.rig import RiggedAvatar
-from anchorhoi_sim.contacts import (DEFAULT_SIGMA, DEFAULT_TAU_D, ContactSet, extract_contacts,
-                                    max_contact_distance, regions_for)
+from anchorhoi_sim.contacts import DEFAULT_SIGMA, DEFAULT_TAU_D, ContactSet, extract_contacts, regions_for
 from anchorhoi_sim.model.object import OBJECT_BODY
 from anchorhoi_sim.model.proximity import closest_points, object_hull_geoms, region_distances, region_geoms
 
@@ -197,9 +196,10 @@ def region_shift(model: mujoco.MjModel, qpos: NDArray[np.float64], region: str,
         return np.zeros(3)
     if camera_center is not None and gap > ray_gap:
         ray = p_region - np.asarray(camera_center, dtype=float)
-        s = depth_to_touch(model, qpos, geoms, hulls, ray / np.linalg.norm(ray))
+        ray /= np.linalg.norm(ray)
+        s = depth_to_touch(model, qpos, geoms, hulls, ray)
         if s is not None:
-            slid = ray / np.linalg.norm(ray) * s
+            slid = ray * s
             q = np.array(qpos, copy=True)
             q[:3] += slid
             d.qpos[:] = q

@@ -40,9 +40,9 @@ SKIN_BLEND = 0.012
 CIRCULAR_SEGMENTS = 28
 #: Longest surface edge after refinement, metres (at 1.75 m), so the skin bends smoothly.
 EDGE_LENGTH = 0.03
-#: Joints rigidly attached to one parent body (their offsets from it move together in every pose).
 #: Thickest sole :func:`mannequin` builds, metres.
 MAX_SOLE = 0.1
+#: Joints rigidly attached to one parent body (their offsets from it move together in every pose).
 RIGID_GROUPS: dict[str, tuple[str, ...]] = {
     "pelvis": ("left_hip", "right_hip", "spine1"),
     "spine3": ("neck", "left_collar", "right_collar"),

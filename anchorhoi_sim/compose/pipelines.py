@@ -258,7 +258,7 @@ def compose_from_joints(joints3d: Mapping[str, ArrayLike], asset, *, object_pose
     if "pelvis" not in j3d:
         raise InputError("joints3d", "needs the pelvis")
     fit_sole = avatar is None
-    if avatar is None:
+    if fit_sole:
         from anchorhoi_sim.avatar.mannequin import mannequin
 
         avatar = mannequin(skeleton=j3d)
@@ -267,27 +267,30 @@ def compose_from_joints(joints3d: Mapping[str, ArrayLike], asset, *, object_pose
     targets = np.array([j3d[n] for n in names])
     metrics: dict = {"mode": "joints3d", "joints": len(names)}
     base, q_h, iterations = _fit_joints(avatar, asset, object_pose, names, targets)
-    gap = floor_gap(base, np.concatenate([q_h, base.key_qpos[0][-7:]]), avatar.joint_names, SOLE_FIT_MAX)
+    gap = floor_gap(base, _with_key_object(base, q_h), avatar.joint_names, SOLE_FIT_MAX)
     if fit_sole and PENETRATION_TOL < gap < SOLE_FIT_MAX:
-        from anchorhoi_sim.avatar.mannequin import mannequin
-
         sole = 0.0
         for _ in range(SOLE_FIT_ROUNDS):     # a tilted foot's lowest point rises less than its sole
             sole = min(sole + gap, SOLE_FIT_MAX)
             avatar = mannequin(skeleton=j3d, sole=sole)
             base, q_h, more = _fit_joints(avatar, asset, object_pose, names, targets)
             iterations += more
-            gap = floor_gap(base, np.concatenate([q_h, base.key_qpos[0][-7:]]), avatar.joint_names, SOLE_FIT_MAX)
+            gap = floor_gap(base, _with_key_object(base, q_h), avatar.joint_names, SOLE_FIT_MAX)
             if abs(gap) <= PENETRATION_TOL:
                 break
         metrics["sole_mm"] = 1000 * sole
     metrics["iterations"] = iterations
     metrics["joint_error_before_penetration_mm"] = float(1000 * np.mean(np.linalg.norm(
-        body_positions(base, np.concatenate([q_h, base.key_qpos[0][-7:]]), names) - targets, axis=1)))
+        body_positions(base, _with_key_object(base, q_h), names) - targets, axis=1)))
     bar.update(1)
 
     return _finish_joint_targets(avatar, asset, q_h, object_pose, contacts, names, targets, PRIOR_WEIGHT_M,
                                  metrics, bar, base)
+
+
+def _with_key_object(model: mujoco.MjModel, q_h: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The scene qpos ``(nq,)`` of human qpos ``q_h`` ``(70,)`` with the object at ``model``'s keyframe pose."""
+    return np.concatenate([q_h, model.key_qpos[0][-7:]])
 
 
 def _fit_joints(avatar: RiggedAvatar, asset, object_pose, names: Sequence[str], targets: NDArray[np.float64]

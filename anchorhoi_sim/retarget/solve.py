@@ -554,11 +554,9 @@ class Retargeter:
         its pose and the next frame's)."""
         if t == 0:
             starts = [Q[0].copy()] + ([Q[1].copy()] if len(Q) > 1 else [])
-            for q in starts:
-                q[-7:] = self.object_qpos[0]
-            return starts
-        starts = [Q[t].copy(), Q[t - 1].copy()]
-        if t + 1 < len(Q):
+        else:
+            starts = [Q[t].copy(), Q[t - 1].copy()]
+        if 0 < t and t + 1 < len(Q):
             mid = Q[t - 1].copy()
             dq = np.zeros(self.model.nv)
             mujoco.mj_differentiatePos(self.model, dq, 1.0, Q[t - 1], Q[t + 1])
