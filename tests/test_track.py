@@ -576,6 +576,47 @@ def test_fit_switches_finds_one_change_point_and_respects_support():
     assert lab.all()
 
 
+def test_an_ambiguous_image_grip_leaves_the_label_to_the_3d_evidence():
+    from anchorhoi_sim.track.labels import with_image_grip
+
+    diff = np.array([3000.0, 3000.0, 3000.0, -200.0])      # > 0: forcing the contact costs that much
+    grip = np.array([-1.0, -0.1, 0.0, 1.0])                # wrist on the outline .. plainly away from it
+    out = with_image_grip(diff, grip, 900.0)
+    assert out[0] == -900.0                                # on the outline: the image decides (held)
+    assert out[1] > 2000.0                                 # about a reach off: 3D still says let go
+    assert out[2] == 3000.0                                # unseen: 3D alone
+    assert out[3] == 900.0                                 # plainly away: let go, whatever 3D says
+
+
+def test_hands_forced_onto_an_object_the_masks_show_resting_are_released_where_they_lift_it(scene):
+    """The engaged hypothesis drags a resting object up with hands that have let go of it; where the
+    masks show it still on the floor, that lift counts against the contact and the hand is released
+    (without the masks, the lifted object forbids the release)."""
+    from anchorhoi_sim.model.object import floor_clearance
+    from anchorhoi_sim.track.labels import estimate_contact_labels, hypothesis_evidence
+
+    _, model, cam = scene
+    T = 40
+    q = np.tile(static_qpos(model), (T, 1))
+    kp = np.zeros((T, 18, 2))
+    pairs = [ContactPair("left_wrist", np.array([0.0, 0.09, 0.0]), np.array([0.0, -0.16, 0.05]))]
+    prob = build_problem(model, cam, "COCO18", kp, np.zeros((T, 18)), pairs, {"contact": 0.0})
+    oz = prob.layout.object_qpos[2]
+    q_engaged = q.copy()
+    q_engaged[:, oz] -= floor_clearance(model, q[:1])[0]   # standing on the floor ...
+    q_engaged[20:, oz] += 0.2                              # ... lifted 20 cm from frame 20 on
+    resting_seen = np.zeros(T)                             # the masks: on the floor throughout
+    ev = hypothesis_evidence(prob, q_engaged, q, resting_seen)
+    assert ev.resting.all() and (ev.seen_lift[:20] == 0).all() and (ev.seen_lift[20:] > 1e3).all()
+    unseen = hypothesis_evidence(prob, q_engaged, q, np.full(T, np.nan))
+    assert not unseen.resting[20:].any() and not unseen.seen_lift.any()
+
+    labels, _ = estimate_contact_labels(prob, q_engaged, q, resting_seen)
+    assert labels[:20, 0].all() and not labels[21:, 0].any()
+    labels, _ = estimate_contact_labels(prob, q_engaged, q)
+    assert labels[:, 0].all()
+
+
 def test_cli_track_copies_contacts_into_the_run(scene, tmp_path, monkeypatch):
     import json
 

@@ -26,6 +26,11 @@ Physics, from the object's clearance above the floor under E (lowest hull vertex
 * a grasping group (hands) can let go only while the object rests on its support (clearance
   <= ``lift_tol``): an engaged -> released switch is allowed only on such frames.
 
+With the object's masks, where they fit it (:class:`~anchorhoi_sim.track.mask_path.MaskPath`) and
+show it resting while E holds it more than ``seen_lift_tol`` higher, the object rests (hands may let
+go) and every grasping group pays the object-support cost of that lift; the wrists' image grip
+(:func:`image_grip`) weighs in by its confidence (:func:`with_image_grip`).
+
 Labels are then fitted per group as the state sequence that minimises the summed evidence plus
 ``switch_penalty`` per switch (dynamic programming over frames), starting engaged at frame 0 where the
 group's contacts meet in the static HOI (they were taken from it; else frame 0 follows the evidence):
@@ -43,6 +48,7 @@ from numpy.typing import NDArray
 
 from anchorhoi_sim.model.object import floor_clearance
 from anchorhoi_sim.track.groups import GRASP_BODIES, grasp_mask
+from anchorhoi_sim.track.mask_path import MaskPath
 from anchorhoi_sim.track.problem import TrackProblem
 from anchorhoi_sim.track.residuals import evaluate
 from anchorhoi_sim.track.settings import LabelSettings
@@ -79,17 +85,38 @@ class LabelEvidence:
         engaged_cost / released_cost: ``(T, C)`` cost of each state per frame and group.
         clearance: ``(T,)`` m, lowest object hull point above the floor under hypothesis E.
         grasp: ``(C,)`` whether each group can grasp.
+        resting: ``(T,)`` frames the object rests on its support: as hypothesis E has it, and where
+            the masks show it resting while E holds it more than ``seen_lift_tol`` higher.
+        seen_lift: ``(T,)`` cost units: the object-support cost of E's clearance more than
+            ``seen_lift_tol`` above the masks' on the frames they show the object resting (hands
+            forced onto it lifted it off its support; 0 without masks). It counts against every
+            grasping group's engagement.
     """
 
     engaged_cost: NDArray[np.float64]
     released_cost: NDArray[np.float64]
     clearance: NDArray[np.float64]
     grasp: NDArray[np.bool_]
+    resting: NDArray[np.bool_]
+    seen_lift: NDArray[np.float64]
 
 
 def object_clearance(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
     """``(T,)`` m: lowest object hull vertex above the floor (:func:`~anchorhoi_sim.model.object.floor_clearance`)."""
     return floor_clearance(problem.model, qpos)
+
+
+def seen_object_clearance(problem: TrackProblem, observed: MaskPath | None) -> NDArray[np.float64] | None:
+    """``(T,)`` m: the object's clearance above the floor at the pose its masks fit on each frame
+    (:class:`~anchorhoi_sim.track.mask_path.MaskPath`), NaN where no fit was accepted; ``None``
+    without masks. On the real clips this tells a resting object from a lifted one on 97-100 % of
+    the frames, where the engaged hypothesis lifts an object the hands were forced onto."""
+    if observed is None or not len(problem.layout.object_qpos):
+        return None
+    oq = problem.layout.object_qpos
+    q = np.tile(problem.static_qpos, (problem.T, 1))
+    q[:, oq[:3]], q[:, oq[3:]] = observed.position[:problem.T], observed.quat[:problem.T]
+    return np.where(observed.fitted[:problem.T], object_clearance(problem, q), np.nan)
 
 
 def _chain_columns(problem: TrackProblem, group: str) -> NDArray[np.int_]:
@@ -114,12 +141,16 @@ def far_contacts(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np
 
 
 def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
-                        q_released: NDArray[np.float64]) -> LabelEvidence:
+                        q_released: NDArray[np.float64],
+                        seen_clearance: NDArray[np.float64] | None = None) -> LabelEvidence:
     """Evidence (see module docstring) from the all-engaged solution and the contact-free one.
 
+    ``seen_clearance`` ``(T,)`` m: the object's clearance as its masks show it (NaN on frames without
+    a fit; :func:`seen_object_clearance`), or ``None`` without masks.
     ``problem.contact_weight`` is ignored (all pairs count under hypothesis E)."""
     groups = problem.contact_groups
-    lift_tol = problem.settings.labels.lift_tol
+    lab = problem.settings.labels
+    lift_tol = lab.lift_tol
     engaged = dataclasses.replace(problem, contact_weight=np.ones((problem.T, len(problem.contacts))))
     ev_e = evaluate(engaged, q_engaged, jac=False, terms=("keypoints", "contact"))
     ev_r = evaluate(problem, q_released, jac=False, terms=("keypoints",))
@@ -139,9 +170,16 @@ def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
     if problem.object_support is not None and grasp.any():   # one hand cannot hold the object up
         lam = w.object_support.weight * problem.object_support[:problem.T]
         E[:, grasp] += (0.5 * lam * np.maximum(clear - lift_tol, 0.0) ** 2)[:, None]
+    resting, seen_lift = ~lifted, np.zeros(problem.T)
+    if seen_clearance is not None:
+        seen = np.isfinite(seen_clearance)
+        seen_resting = seen & (np.where(seen, seen_clearance, np.inf) <= lift_tol)
+        above = np.where(seen_resting, clear - np.maximum(seen_clearance, 0.0) - lab.seen_lift_tol, 0.0)
+        resting |= above > 0                   # E lifted it off where the masks show it resting
+        seen_lift = 0.5 * w.object_support.weight * np.maximum(above, 0.0) ** 2
     if (~grasp).any():                         # support contacts cannot hold a lifted object
         E[:, ~grasp] = np.where(lifted[:, None], np.inf, E[:, ~grasp])
-    return LabelEvidence(E, Rc, clear, grasp)
+    return LabelEvidence(E, Rc, clear, grasp, resting, seen_lift)
 
 
 def fit_switches(engaged_cost: NDArray[np.float64], released_cost: NDArray[np.float64],
@@ -178,8 +216,10 @@ def fit_switches(engaged_cost: NDArray[np.float64], released_cost: NDArray[np.fl
 
 
 def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64],
-                            q_released: NDArray[np.float64]) -> tuple[NDArray[np.uint8], LabelEvidence]:
-    """Labels ``(T, C)`` (1 = engaged) per contact group and the evidence (see module docstring).
+                            q_released: NDArray[np.float64], seen_clearance: NDArray[np.float64] | None = None
+                            ) -> tuple[NDArray[np.uint8], LabelEvidence]:
+    """Labels ``(T, C)`` (1 = engaged) per contact group and the evidence (see module docstring;
+    ``seen_clearance``: :func:`hypothesis_evidence`).
 
     The per-frame cost of staying engaged is ``clip(E - R - margin, -margin, inf)`` (released: 0):
     forcing a contact must cost clearly more than the keypoint noise (``margin``, cost units; the
@@ -191,8 +231,8 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
     """
     lab = problem.settings.labels
     margin, switch_penalty = lab.label_margin, lab.switch_penalty
-    ev = hypothesis_evidence(problem, q_engaged, q_released)
-    resting = ev.clearance <= lab.lift_tol
+    ev = hypothesis_evidence(problem, q_engaged, q_released, seen_clearance)
+    resting = ev.resting
     labels = np.ones((problem.T, len(problem.contact_groups)), np.uint8)
     held0 = static_contact_held(problem, lab.static_contact_tol)
     first = engage_frames(problem)
@@ -202,12 +242,25 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
         diff = np.clip(ev.engaged_cost[:, c] - ev.released_cost[:, c] - margin, -margin, 1e12)
         diff = np.where(np.isfinite(diff), diff, 1e12)
         if grip is not None and ev.grasp[c]:
-            seen = grip[:, c] != 0
-            diff = np.where(seen, lab.image_grip_weight * margin * grip[:, c], diff)
+            diff = with_image_grip(diff, grip[:, c], lab.image_grip_weight * margin)
+        if ev.grasp[c]:
+            diff = diff + ev.seen_lift
         diff[:first[c]] = 1e12                       # the region had not reached the object yet
         labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty,
                                     start_engaged=bool(held0[c]) and first[c] == 0)
     return labels, ev
+
+
+def with_image_grip(diff: NDArray[np.float64], grip: NDArray[np.float64], weight: float) -> NDArray[np.float64]:
+    """``(T,)`` per-frame label evidence (cost units, > 0 favours released) of a grasping group with the
+    image's grip scores ``grip`` ``(T,)`` in [-1, 1] (:func:`image_grip`) weighed in by their confidence:
+    ``(1 - |g|) diff + weight g``. A wrist plainly on the object's outline or plainly away from it
+    (``|g|`` = 1) is decided by the image alone (single-view depth leaves a holding hand 10-20 cm off
+    the object in 3D); one about a hand's reach from it (``g`` near 0: in the image it may or may not
+    touch) leaves the 3D evidence nearly whole, so a hand that let go and stays by the object in the
+    image is still released where forcing the contact costs thousands."""
+    g = np.asarray(grip, float)
+    return (1.0 - np.abs(g)) * diff + weight * g
 
 
 def image_grip(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np.float64] | None:

@@ -29,7 +29,7 @@ from anchorhoi_sim.track.heading import drag_frames, drag_heading_targets, turn_
 from anchorhoi_sim.track.feet import stance_weights, still_in_image
 from anchorhoi_sim.track.groups import grasp_mask, grasping_groups, object_held
 from anchorhoi_sim.track.labels import (STATIC_CONTACT_TOL, engage_weights, estimate_contact_labels, far_contacts,
-                                        object_clearance, object_rest_frames)
+                                        object_clearance, object_rest_frames, seen_object_clearance)
 from anchorhoi_sim.track.level import level_frames
 from anchorhoi_sim.track.mask_path import (MaskPath, mask_object_path, object_path_call, observed_in_motion,
                                            with_observed_object)
@@ -455,7 +455,7 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
             passes.append(hyp)
             stages["hypothesis solve"] = time.perf_counter() - t1
             t1 = time.perf_counter()
-            labels, _ = estimate_contact_labels(problem, hyp.qpos, q)
+            labels, _ = estimate_contact_labels(problem, hyp.qpos, q, seen_object_clearance(problem, observed))
             q_free = q
             labels, q, kept = hold_through_body(
                 problem, labels, lambda lab_: labelled_start(problem, hyp.qpos, q_free, lab_, on_floor, observed),

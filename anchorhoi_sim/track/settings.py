@@ -139,6 +139,11 @@ class LabelSettings:
     #: m: an object whose lowest point is this far above the floor under the engaged hypothesis is
     #: lifted (the hypothesis solve is not converged, so a margin above the floor).
     lift_tol: float = 0.04
+    #: m: where the object's masks show it resting, the engaged hypothesis may hold it this much higher
+    #: than they do before the lift counts against the hands (the solve is not converged, and a hand's
+    #: depth error tilts a chair it holds a few cm more than the masks do; hands that let go and stand
+    #: up drag it 0.2-1 m).
+    seen_lift_tol: float = 0.1
     #: cost units: forcing a contact must cost this much more than releasing it (keypoint noise)
     #: before the frame counts against it.
     label_margin: float = 300.0
@@ -174,8 +179,9 @@ class LabelSettings:
     #: evidence compares the wrist keypoint's distance to the object's outline with it.
     hand_reach: float = 0.15
     #: label margins: the weight of that evidence where the object's masks are given and the wrist is
-    #: seen (it replaces the 3D evidence there: single-view depth leaves a holding hand 10-20 cm off
-    #: the object in 3D, so forcing the contact bends the arm by more than the keypoints' noise).
+    #: seen; a clear score replaces the 3D evidence, an ambiguous one leaves it its share
+    #: (:func:`~anchorhoi_sim.track.labels.with_image_grip`: single-view depth leaves a holding hand
+    #: 10-20 cm off the object in 3D, so forcing the contact bends the arm by more than the keypoints' noise).
     image_grip_weight: float = 3.0
     #: m: the masks' path this far from its first fit for ``move_frames`` frames: the object moved.
     move_tol: float = 0.04
