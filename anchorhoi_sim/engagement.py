@@ -188,10 +188,8 @@ def region_shift(model: mujoco.MjModel, qpos: NDArray[np.float64], region: str,
     (:func:`depth_to_touch`), then by the gap still left there; where that ray misses the object
     within :data:`RAY_SEARCH`, by its gap alone."""
     d = mujoco.MjData(model)
-    d.qpos[:] = qpos
-    mujoco.mj_kinematics(model, d)
     geoms, hulls = region_geoms(model, region), object_hull_geoms(model)
-    gap, p_region, p_object, _ = closest_points(model, d, geoms, hulls)
+    gap, p_region, p_object, _ = _closest_shifted(model, d, qpos, geoms, hulls, np.zeros(3))
     if gap <= 0:
         return np.zeros(3)
     if camera_center is not None and gap > ray_gap:
@@ -200,13 +198,20 @@ def region_shift(model: mujoco.MjModel, qpos: NDArray[np.float64], region: str,
         s = depth_to_touch(model, qpos, geoms, hulls, ray)
         if s is not None:
             slid = ray * s
-            q = np.array(qpos, copy=True)
-            q[:3] += slid
-            d.qpos[:] = q
-            mujoco.mj_kinematics(model, d)
-            left, a, b, _ = closest_points(model, d, geoms, hulls)
+            left, a, b, _ = _closest_shifted(model, d, qpos, geoms, hulls, slid)
             return slid + (b - a if left > 0 else 0.0)
     return p_object - p_region
+
+
+def _closest_shifted(model: mujoco.MjModel, d: mujoco.MjData, qpos: NDArray[np.float64], geoms: Sequence[int],
+                     hulls: Sequence[int], shift: NDArray[np.float64]):
+    """:func:`~anchorhoi_sim.model.proximity.closest_points` of ``geoms`` and ``hulls`` with the human's
+    root translated by ``shift`` ``(3,)`` m from ``qpos`` (kinematics in ``d``)."""
+    q = np.array(qpos, copy=True)
+    q[:3] += shift
+    d.qpos[:] = q
+    mujoco.mj_kinematics(model, d)
+    return closest_points(model, d, geoms, hulls)
 
 
 def depth_to_touch(model: mujoco.MjModel, qpos: NDArray[np.float64], geoms: Sequence[int],
@@ -217,13 +222,9 @@ def depth_to_touch(model: mujoco.MjModel, qpos: NDArray[np.float64], geoms: Sequ
     ``None`` if they touch nowhere on that interval. :data:`RAY_SAMPLES` samples, then
     :data:`RAY_BISECTIONS` bisections toward the untouched side."""
     d = mujoco.MjData(model)
-    q = np.array(qpos, copy=True)
 
     def gap(s: float) -> float:
-        q[:3] = qpos[:3] + s * direction
-        d.qpos[:] = q
-        mujoco.mj_kinematics(model, d)
-        return closest_points(model, d, geoms, hulls)[0]
+        return _closest_shifted(model, d, qpos, geoms, hulls, s * direction)[0]
 
     samples = np.linspace(-reach, reach, RAY_SAMPLES)
     touching = [s for s in samples if gap(s) <= 0.0]

@@ -172,8 +172,7 @@ def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
         E[:, grasp] += (0.5 * lam * np.maximum(clear - lift_tol, 0.0) ** 2)[:, None]
     resting, seen_lift = ~lifted, np.zeros(problem.T)
     if seen_clearance is not None:
-        seen = np.isfinite(seen_clearance)
-        seen_resting = seen & (np.where(seen, seen_clearance, np.inf) <= lift_tol)
+        seen_resting = np.where(np.isfinite(seen_clearance), seen_clearance, np.inf) <= lift_tol
         above = np.where(seen_resting, clear - np.maximum(seen_clearance, 0.0) - lab.seen_lift_tol, 0.0)
         resting |= above > 0                   # E lifted it off where the masks show it resting
         seen_lift = 0.5 * w.object_support.weight * np.maximum(above, 0.0) ** 2
@@ -232,18 +231,17 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
     lab = problem.settings.labels
     margin, switch_penalty = lab.label_margin, lab.switch_penalty
     ev = hypothesis_evidence(problem, q_engaged, q_released, seen_clearance)
-    resting = ev.resting
     labels = np.ones((problem.T, len(problem.contact_groups)), np.uint8)
     held0 = static_contact_held(problem, lab.static_contact_tol)
     first = engage_frames(problem)
     grip = image_grip(problem, q_engaged)
     for c in range(labels.shape[1]):
-        can = resting if ev.grasp[c] else np.ones(problem.T, bool)
+        can = ev.resting if ev.grasp[c] else np.ones(problem.T, bool)
         diff = np.clip(ev.engaged_cost[:, c] - ev.released_cost[:, c] - margin, -margin, 1e12)
         diff = np.where(np.isfinite(diff), diff, 1e12)
-        if grip is not None and ev.grasp[c]:
-            diff = with_image_grip(diff, grip[:, c], lab.image_grip_weight * margin)
         if ev.grasp[c]:
+            if grip is not None:
+                diff = with_image_grip(diff, grip[:, c], lab.image_grip_weight * margin)
             diff = diff + ev.seen_lift
         diff[:first[c]] = 1e12                       # the region had not reached the object yet
         labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty,
