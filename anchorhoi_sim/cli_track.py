@@ -119,7 +119,7 @@ def register(subparsers) -> None:
                         "tracked forward from it and K..0 backward")
     t.add_argument("--config", metavar="track.json",
                    help="settings over the defaults: term weights and scales, label thresholds, solver stopping "
-                        "rules (sections terms, labels, solver; anchorhoi_sim/track/settings.py)")
+                        "rules (sections terms, labels, solver, clearance; anchorhoi_sim/track/settings.py)")
     t.add_argument("--weights", metavar="k=v,...", help="term weights and scales over the defaults (and --config), e.g. "
                    "keypoints=1,contact=1e5,held_sigma=0.02 (names and units: WEIGHT_KEYS in "
                    "anchorhoi_sim/track/settings.py)")

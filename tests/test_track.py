@@ -975,3 +975,38 @@ def test_the_neck_keypoint_is_the_shoulders_midpoint_wherever_the_collars_move(s
     prob = build_problem(model, cam, "COCO18", px[None], np.ones((1, 18)))
     ev = evaluate(prob, q[None], jac=False, terms=("keypoints",))
     assert ev.costs["keypoints"] < 1e-12            # every keypoint, the neck too, sits on its observation
+
+
+def test_skin_pushed_into_the_object_is_lifted_out_where_it_touches(scenario):
+    """The skin clearance pass: with the box moved 3 cm towards the reaching left hand on four frames
+    (into the hand and the thighs by 10-13 mm), the skin ends outside the box's visual mesh there.
+    The hand moves most, the head hardly, no body beyond ``max_move``; the object does not move,
+    and every other frame is returned bit for bit."""
+    from anchorhoi_sim.physics.surfaces import trajectory
+    from anchorhoi_sim.track.problem import make_layout
+    from anchorhoi_sim.track.settings import ClearanceSettings
+    from anchorhoi_sim.track.skin_clearance import SkinClearance
+
+    sc = scenario("carry", 40)
+    model, layout = sc.model, make_layout(sc.model)
+    q = np.array(sc.qpos)
+    d = mujoco.MjData(model)
+    d.qpos[:] = q[10]
+    mujoco.mj_kinematics(model, d)
+    towards_hand = d.xpos[model.body("left_wrist").id] - d.xpos[layout.object_body]
+    pushed = range(8, 12)
+    for t in pushed:
+        q[t, layout.object_qpos[:3]] += 0.03 * towards_hand / np.linalg.norm(towards_hand)
+    clearance = SkinClearance(model, layout)
+    before = clearance.depths(q)
+    assert before[list(pushed)].min() > 0.005 and np.delete(before, list(pushed)).max() == 0.0
+
+    out, report = clearance.clear(q, ClearanceSettings())
+    assert set(report.frames) == set(pushed)
+    assert report.depth_after.max() <= 0.0015
+    np.testing.assert_allclose(report.depth_after, clearance.depths(out))
+    np.testing.assert_array_equal(np.delete(out, list(pushed), axis=0), np.delete(q, list(pushed), axis=0))
+    np.testing.assert_array_equal(out[:, layout.object_qpos], q[:, layout.object_qpos])
+    moved = np.linalg.norm(trajectory(model, out, 30).xpos - trajectory(model, q, 30).xpos, axis=2)
+    assert moved.max() <= ClearanceSettings().max_move
+    assert moved[:, model.body("left_wrist").id].max() > 0.008 and moved[:, model.body("head").id].max() < 0.003

@@ -38,6 +38,7 @@ from anchorhoi_sim.track.release import hold_through_body
 from anchorhoi_sim.track.settings import TrackSettings, load_settings, parse_weights
 from anchorhoi_sim.track.tangent import root_linear_dofs
 from anchorhoi_sim.track.terms.penetration import penetration_pairs
+from anchorhoi_sim.track.skin_clearance import ClearanceReport, clear_skin
 from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks, surface_points, with_person
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
 
@@ -195,7 +196,8 @@ class TrackResult:
 
     ``stages``: seconds per stage (warm start, hypothesis solve, labels, final solve);
     ``final_start``: ``(T, nq)`` the start of the final solve (baselines start there too);
-    ``problem``: the problem with the labels, fixed dofs, stance and support weights of the final solve.
+    ``problem``: the problem with the labels, fixed dofs, stance and support weights of the final solve;
+    ``clearance``: what the skin clearance pass (:mod:`~anchorhoi_sim.track.skin_clearance`) moved.
     """
 
     qpos: NDArray[np.float64]                     # (T, nq)
@@ -207,6 +209,7 @@ class TrackResult:
     stages: dict[str, float] = field(default_factory=dict)
     final_start: NDArray[np.float64] | None = None
     problem: TrackProblem | None = None           # the problem as configured for the final solve
+    clearance: ClearanceReport | None = None      # the skin clearance pass after the final solve
 
 
 def _pair_weights(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[np.float64]:
@@ -278,6 +281,13 @@ def without_object_penetration(problem: TrackProblem) -> TrackProblem:
     keep = kind != 0
     return dataclasses.replace(problem, pen_pairs=problem.pen_pairs[keep], pen_margin=problem.pen_margin[keep],
                                pen_kind=kind[keep])
+
+
+def keeps_out_of_object(problem: TrackProblem) -> bool:
+    """Whether ``problem``'s objective keeps the human out of the object (human-object penetration
+    pairs with a positive weight)."""
+    kind = problem.pen_kind if problem.pen_kind is not None else np.zeros(len(problem.pen_pairs), int)
+    return bool(np.any(kind == 0)) and problem.settings.terms.penetration.weight > 0
 
 
 def rest_at_static_pose(problem: TrackProblem, qpos: NDArray[np.float64], rest: int) -> NDArray[np.float64]:
@@ -494,6 +504,11 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
     res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
     passes.append(res)
     stages["final solve"] = time.perf_counter() - t1
+    qpos, clearance = res.qpos, None
+    if keeps_out_of_object(problem):          # not in a contact-free pass, which lets the body through
+        t1 = time.perf_counter()
+        qpos, clearance = clear_skin(problem.model, problem.layout, res.qpos, problem.settings.clearance, progress)
+        stages["skin clearance"] = time.perf_counter() - t1
     if (still := still_falling(res, solver.ftol)) is not None:
         notes.append(f"the final solve stopped at its cap of {res.iterations} iterations while its cost still fell "
                      f"{100 * still:.1f} % per iteration: the motion is not converged (raise the cap with "
@@ -504,7 +519,7 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
     elif not labels.any():
         notes.append("no contact pair was ever engaged: nothing held the object"
                      + (" (its masks move it)" if moving is not None and moving.any() else ""))
-    return TrackResult(res.qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q, problem)
+    return TrackResult(qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q, problem, clearance)
 
 
 def still_falling(res: SolveResult, ftol: float) -> float | None:
@@ -555,14 +570,31 @@ def track_from_frame(model: mujoco.MjModel, camera, kp_format: str, kp_xy, kp_co
     notes = [f"static HOI at frame {static_frame}: frames {static_frame}..{T - 1} tracked forward, "
              f"{static_frame}..0 backward"] + fwd.warnings + [w for w in back.warnings if w not in fwd.warnings]
     return TrackResult(qpos, labels, fwd.groups, back.passes + fwd.passes, notes, fwd.seconds + back.seconds,
-                       stages, start, fwd.problem)
+                       stages, start, fwd.problem, _joined_clearance(back.clearance, fwd.clearance))
+
+
+def _joined_clearance(back: ClearanceReport | None, fwd: ClearanceReport | None) -> ClearanceReport | None:
+    """The clearance reports of the backward and forward halves of :func:`track_from_frame` as one."""
+    if back is None or fwd is None:
+        return back or fwd
+    n = len(back.depth_before)
+    frames = sorted({n - 1 - t for t in back.frames} | {n - 1 + t for t in fwd.frames})
+    join = lambda a, b: np.concatenate([a[::-1][:-1], np.maximum(a[0], b[:1]), b[1:]])  # noqa: E731
+    return ClearanceReport(tuple(frames), join(back.depth_before, fwd.depth_before),
+                           join(back.depth_after, fwd.depth_after))
 
 
 def solver_log(result: TrackResult) -> dict:
     """The ``solver_log.json`` content."""
-    return {"seconds": result.seconds, "stages": result.stages, "warnings": result.warnings,
-            "passes": [{"iterations": p.iterations, "termination": p.reason, "final_cost": p.cost,
-                        "final_costs": p.costs, "seconds": p.seconds, "log": p.log} for p in result.passes]}
+    out = {"seconds": result.seconds, "stages": result.stages, "warnings": result.warnings,
+           "passes": [{"iterations": p.iterations, "termination": p.reason, "final_cost": p.cost,
+                       "final_costs": p.costs, "seconds": p.seconds, "log": p.log} for p in result.passes]}
+    if result.clearance is not None:
+        c = result.clearance
+        out["skin_clearance"] = {"frames_moved": len(c.frames),
+                                 "deepest_before_mm": round(1000 * float(c.depth_before.max(initial=0.0)), 3),
+                                 "deepest_after_mm": round(1000 * float(c.depth_after.max(initial=0.0)), 3)}
+    return out
 
 
 def bundle_files(scene_dir: Path, out: Path) -> list[str]:

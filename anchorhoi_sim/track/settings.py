@@ -1,5 +1,6 @@
 """Every setting of ``anchorhoi-sim track``: the objective's weights and scales, the label and
-schedule thresholds and the solver's stopping rules, in one frozen :class:`TrackSettings`.
+schedule thresholds, the solver's stopping rules and the skin clearance pass after it, in one frozen
+:class:`TrackSettings`.
 
 A ``--config track.json`` file holds any subset of the sections and keys below, e.g.
 ``{"terms": {"held": {"weight": 1e6, "sigma": 0.01}}, "solver": {"iterations": 40}}``; unknown keys,
@@ -219,12 +220,36 @@ class SolverSettings:
 
 
 @dataclass(frozen=True)
+class ClearanceSettings:
+    """The last pass that lifts the skin out of the object's visual mesh
+    (:mod:`~anchorhoi_sim.track.skin_clearance`)."""
+
+    #: Gauss-Newton steps per frame (0: no pass).
+    iterations: int = 12
+    #: m: frames whose deepest skin vertex is inside the object by no more than this are left as solved.
+    tolerance: float = 0.0005
+    #: m: vertices inside the object (or nearer than this outside) are pushed to this far outside.
+    margin: float = 0.001
+    #: weight of keeping every human body origin where the solve put it (per m^2; the pushes weigh 1).
+    keep: float = 0.01
+    #: m^2 per rad^2 (or per m^2): damping of every joint step.
+    damping: float = 1e-3
+    #: the deepest this many vertices of a frame are pushed per step.
+    max_vertices: int = 400
+    #: rad or m: largest move of one dof per step.
+    max_step: float = 0.2
+    #: m: no body origin moves farther than this from where the solve put it.
+    max_move: float = 0.05
+
+
+@dataclass(frozen=True)
 class TrackSettings:
     """All settings of a track run (defaults: ``TrackSettings()``)."""
 
     terms: TermSettings = field(default_factory=TermSettings)
     labels: LabelSettings = field(default_factory=LabelSettings)
     solver: SolverSettings = field(default_factory=SolverSettings)
+    clearance: ClearanceSettings = field(default_factory=ClearanceSettings)
 
     def with_weights(self, **values: float) -> "TrackSettings":
         """These settings with term weights and scales replaced by their flat names (:data:`WEIGHT_KEYS`)."""
