@@ -979,10 +979,12 @@ def test_the_neck_keypoint_is_the_shoulders_midpoint_wherever_the_collars_move(s
 
 def test_skin_pushed_into_the_object_is_lifted_out_where_it_touches(scenario):
     """The skin clearance pass: with the box moved 3 cm towards the reaching left hand on four frames
-    (into the hand and the thighs by 10-13 mm), the skin ends outside the box's visual mesh there.
+    (into the hand and the thighs by 10-13 mm, as the check measures it), the skin ends outside the
+    box's visual mesh there.
     The hand moves most, the head hardly, no body beyond ``max_move``; the object does not move,
     and every other frame is returned bit for bit."""
-    from anchorhoi_sim.physics.surfaces import trajectory
+    from anchorhoi_sim.physics.penetration import human_object_distances
+    from anchorhoi_sim.physics.surfaces import object_surface, trajectory
     from anchorhoi_sim.track.problem import make_layout
     from anchorhoi_sim.track.settings import ClearanceSettings
     from anchorhoi_sim.track.skin_clearance import SkinClearance
@@ -1000,6 +1002,8 @@ def test_skin_pushed_into_the_object_is_lifted_out_where_it_touches(scenario):
     clearance = SkinClearance(model, layout)
     before = clearance.depths(q)
     assert before[list(pushed)].min() > 0.005 and np.delete(before, list(pushed)).max() == 0.0
+    check = human_object_distances(model, trajectory(model, q, 30), clearance.surface, object_surface(model), 0.0)
+    np.testing.assert_array_equal(before, check.depth)         # the pass measures what the check does
 
     out, report = clearance.clear(q, ClearanceSettings())
     assert set(report.frames) == set(pushed)
