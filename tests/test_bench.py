@@ -204,8 +204,9 @@ def test_bench_baselines_run_on_the_final_objective_and_report_where_they_end(hu
     methods = [b["method"] for b in base]
     assert methods == ["LM (ours)", "LM from ground truth", "Adam-30", "LM (ours, reduced)", "scipy trf FD (reduced)"]
     ours, truth, adam = base[:3]
-    # the baseline LM run is the tracked motion's own final solve: same start, same objective, same motion
-    assert ours["mpjpe"] == pytest.approx(row["mpjpe"]) and ours["obj_pos"] == pytest.approx(row["obj_pos"])
+    # the baseline LM run is the tracked motion's own final solve (before the skin clearance pass):
+    # same start, same objective, same motion
+    assert ours["mpjpe"] == pytest.approx(row["solve_mpjpe"]) and ours["obj_pos"] == pytest.approx(row["solve_obj_pos"])
     assert truth["loss_ratio"] == pytest.approx(truth["cost"] / ours["cost"])
     assert adam["loss_ratio"] > 1.0                       # 30 Adam steps do not reach LM's minimum
     for b in (ours, truth, adam):

@@ -981,8 +981,8 @@ def test_skin_pushed_into_the_object_is_lifted_out_where_it_touches(scenario):
     """The skin clearance pass: with the box moved 3 cm towards the reaching left hand on four frames
     (into the hand and the thighs by 10-13 mm, as the check measures it), the skin ends outside the
     box's visual mesh there.
-    The hand moves most, the head hardly, no body beyond ``max_move``; the object does not move,
-    and every other frame is returned bit for bit."""
+    The hand moves most, the head hardly, no body beyond ``max_move``; the object does not move.
+    The two frames either side ease in and out; every other frame is returned bit for bit."""
     from anchorhoi_sim.physics.penetration import human_object_distances
     from anchorhoi_sim.physics.surfaces import object_surface, trajectory
     from anchorhoi_sim.track.problem import make_layout
@@ -1006,10 +1006,11 @@ def test_skin_pushed_into_the_object_is_lifted_out_where_it_touches(scenario):
     np.testing.assert_array_equal(before, check.depth)         # the pass measures what the check does
 
     out, report = clearance.clear(q, ClearanceSettings())
-    assert set(report.frames) == set(pushed)
+    eased = range(pushed.start - 2, pushed.stop + 2)            # the neighbours ease in and out
+    assert set(pushed) <= set(report.frames) <= set(eased)
     assert report.depth_after.max() <= 0.0015
     np.testing.assert_allclose(report.depth_after, clearance.depths(out))
-    np.testing.assert_array_equal(np.delete(out, list(pushed), axis=0), np.delete(q, list(pushed), axis=0))
+    np.testing.assert_array_equal(np.delete(out, list(eased), axis=0), np.delete(q, list(eased), axis=0))
     np.testing.assert_array_equal(out[:, layout.object_qpos], q[:, layout.object_qpos])
     moved = np.linalg.norm(trajectory(model, out, 30).xpos - trajectory(model, q, 30).xpos, axis=2)
     assert moved.max() <= ClearanceSettings().max_move

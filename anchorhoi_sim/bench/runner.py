@@ -100,6 +100,8 @@ def bench_scenario(name: str, frames: int = 150, *, workdir: str | Path | None =
 
             base_rows.append({"scenario": name, "frames": frames, "method": "LM (ours)", "cost": lm_cost,
                               "seconds": lm_time, "speedup": 1.0, "loss_ratio": 1.0, **accuracy(lm.qpos)})
+            # the tracked motion is that solve's, then the skin clearance pass
+            row.update({f"solve_{k}": v for k, v in accuracy(result.passes[-1].qpos).items()})
             # the same objective started at the ground truth: a lower cost there would blame the optimiser
             # (a better minimum it missed), a higher one the objective (it prefers what we found); its
             # accuracy is how far the objective's own minimum near the truth lies from it

@@ -38,7 +38,7 @@ from anchorhoi_sim.track.release import hold_through_body
 from anchorhoi_sim.track.settings import TrackSettings, load_settings, parse_weights
 from anchorhoi_sim.track.tangent import root_linear_dofs
 from anchorhoi_sim.track.terms.penetration import penetration_pairs
-from anchorhoi_sim.track.skin_clearance import ClearanceReport, clear_skin
+from anchorhoi_sim.track.skin_clearance import ClearanceReport, EngagedContacts, clear_skin
 from anchorhoi_sim.track.silhouette import ObjectMasks, convex_points, read_object_masks, surface_points, with_person
 from anchorhoi_sim.track.solver import SolveResult, levenberg_marquardt
 
@@ -283,6 +283,15 @@ def without_object_penetration(problem: TrackProblem) -> TrackProblem:
                                pen_kind=kind[keep])
 
 
+def engaged_contacts(problem: TrackProblem) -> EngagedContacts | None:
+    """The anchor contacts' human points and the frames the final solve engages them on."""
+    if not problem.contacts or problem.contact_weight is None:
+        return None
+    bodies = np.array([problem.model.body(c.body).id for c in problem.contacts], dtype=np.int64)
+    return EngagedContacts(bodies, np.array([c.human_point for c in problem.contacts], float),
+                           np.asarray(problem.contact_weight, float))
+
+
 def keeps_out_of_object(problem: TrackProblem) -> bool:
     """Whether ``problem``'s objective keeps the human out of the object (human-object penetration
     pairs with a positive weight)."""
@@ -507,7 +516,8 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
     qpos, clearance = res.qpos, None
     if keeps_out_of_object(problem):          # not in a contact-free pass, which lets the body through
         t1 = time.perf_counter()
-        qpos, clearance = clear_skin(problem.model, problem.layout, res.qpos, problem.settings.clearance, progress)
+        qpos, clearance = clear_skin(problem.model, problem.layout, res.qpos, problem.settings.clearance, progress,
+                                     engaged_contacts(problem))
         stages["skin clearance"] = time.perf_counter() - t1
     if (still := still_falling(res, solver.ftol)) is not None:
         notes.append(f"the final solve stopped at its cap of {res.iterations} iterations while its cost still fell "

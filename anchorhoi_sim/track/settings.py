@@ -225,7 +225,7 @@ class ClearanceSettings:
     (:mod:`~anchorhoi_sim.track.skin_clearance`)."""
 
     #: Gauss-Newton steps per frame (0: no pass).
-    iterations: int = 12
+    iterations: int = 20
     #: m: frames whose deepest skin vertex is inside the object by no more than this are left as solved.
     tolerance: float = 0.0005
     #: m: vertices inside the object (or nearer than this outside) are pushed to this far outside.
