@@ -232,6 +232,8 @@ class ClearanceSettings:
     margin: float = 0.001
     #: weight of keeping every human body origin where the solve put it (per m^2; the pushes weigh 1).
     keep: float = 0.01
+    #: weight of keeping each engaged contact's human point where the solve put it (a grip stays on).
+    hold: float = 1.0
     #: m^2 per rad^2 (or per m^2): damping of every joint step.
     damping: float = 1e-3
     #: the deepest this many vertices of a frame are pushed per step.

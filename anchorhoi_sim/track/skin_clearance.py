@@ -13,8 +13,9 @@ a vertex is inside by more than ``tolerance``, it takes damped Gauss-Newton step
 dofs (the object does not move): every vertex inside is pushed along its outward direction to
 ``margin`` outside, while every human body origin is kept near where the solve put it (weight
 ``keep``, at most ``max_move`` away), so the joints next to the contact move and the rest of the pose
-stays, and no skin sinks lower into the floor than the solve had it. Steps respect the joint
-limits. Frames that are clear come back bit for bit.
+stays; the engaged contacts' human points stay, and no skin sinks lower into the floor than the
+solve had it. Steps respect the joint limits. The corrections then ease over two frames either side
+(:meth:`SkinClearance._eased`); frames farther from a corrected one come back bit for bit.
 
 A signed distance changes no faster than its point moves, so a vertex's distance at one pose, less
 how far it has moved since, bounds it at the next: the sweep over the frames and each frame's
@@ -41,9 +42,6 @@ DONE_DEPTH = 1e-4
 #: Weight of keeping the skin above the floor (or no lower than the solve had it), the pushes out
 #: of the object weighing 1.
 FLOOR_WEIGHT = 10.0
-#: Weight of keeping each engaged contact's human point where the solve put it (a hand that holds
-#: the object keeps its grip), the pushes weighing 1.
-CONTACT_WEIGHT = 10.0
 #: m: no step may take the skin this much lower than that.
 FLOOR_SLACK = 5e-4
 #: Weights by which a frame's correction reaches the frames 2 and 1 before it, itself, and 1 and 2
@@ -90,11 +88,11 @@ class Pushes:
     x: NDArray[np.float64]                # (B, 3) m, human body origins
     held: NDArray[np.float64]             # (A, 3) m, the engaged contacts' human points
 
-    def cost(self, x0: NDArray[np.float64], held0: NDArray[np.float64], keep: float) -> float:
-        """The pushes' squares, ``keep`` times the squared body-origin moves from ``x0`` and
-        :data:`CONTACT_WEIGHT` times the squared contact-point moves from ``held0``."""
+    def cost(self, x0: NDArray[np.float64], held0: NDArray[np.float64], keep: float, hold: float) -> float:
+        """The pushes' squares, ``keep`` times the squared body-origin moves from ``x0`` and ``hold``
+        times the squared contact-point moves from ``held0``."""
         return float(np.sum(self.need ** 2) + keep * np.sum((self.x - x0) ** 2)
-                     + CONTACT_WEIGHT * np.sum((self.held - held0) ** 2))
+                     + hold * np.sum((self.held - held0) ** 2))
 
 
 @dataclass(frozen=True)
@@ -246,7 +244,7 @@ class SkinClearance:
         floor = min(0.0, float(np.min(self._below(np.inf)[1][:, 2], initial=0.0)))   # the solve's lowest skin
         state = self._pushes(q, settings.margin, bound, floor, contacts)
         x0, held0 = state.x, state.held
-        cost = state.cost(x0, held0, settings.keep)
+        cost = state.cost(x0, held0, settings.keep, settings.hold)
         jp = np.zeros((3, m.nv))
         best, best_deepest = q, state.deepest
         for _ in range(settings.iterations):
@@ -272,9 +270,9 @@ class SkinClearance:
                 mujoco.mj_jac(m, d, jp, None, point, b)
                 hold_rows[3 * k:3 * k + 3] = jp[:, dofs]
             H = (rows.T @ rows + settings.keep * keep_rows.T @ keep_rows
-                 + CONTACT_WEIGHT * hold_rows.T @ hold_rows + settings.damping * np.eye(len(dofs)))
+                 + settings.hold * hold_rows.T @ hold_rows + settings.damping * np.eye(len(dofs)))
             g = (rows.T @ need - settings.keep * keep_rows.T @ (state.x - x0).reshape(-1)
-                 - CONTACT_WEIGHT * hold_rows.T @ (state.held - held0).reshape(-1))
+                 - settings.hold * hold_rows.T @ (state.held - held0).reshape(-1))
             step = np.linalg.solve(H, g)
             step *= min(1.0, settings.max_step / max(float(np.abs(step).max()), 1e-12))
             for _halving in range(HALVINGS + 1):
@@ -284,7 +282,7 @@ class SkinClearance:
                 mujoco.mj_integratePos(m, trial, v, 1.0)
                 trial[lay.hinge_qpos] = np.clip(trial[lay.hinge_qpos], lay.hinge_lo, lay.hinge_hi)
                 trial_state = self._pushes(trial, settings.margin, bound, floor, contacts)
-                trial_cost = trial_state.cost(x0, held0, settings.keep)
+                trial_cost = trial_state.cost(x0, held0, settings.keep, settings.hold)
                 moved = float(np.linalg.norm(trial_state.x - x0, axis=1).max())
                 if trial_cost < cost and moved <= settings.max_move and trial_state.sink <= FLOOR_SLACK:
                     break
