@@ -236,7 +236,7 @@ class ClearanceSettings:
     hold: float = 1.0
     #: m^2 per rad^2 (or per m^2): damping of every joint step.
     damping: float = 1e-3
-    #: the deepest this many vertices of a frame are pushed per step.
+    #: at most this many vertices push per step (those farthest from where they must be).
     max_vertices: int = 400
     #: rad or m: largest move of one dof per step.
     max_step: float = 0.2
