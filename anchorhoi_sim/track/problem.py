@@ -212,6 +212,10 @@ class TrackProblem:
             return self.prior_qpos
         return np.broadcast_to(self.static_qpos, (self.T, len(self.static_qpos)))
 
+    def pen_kinds(self) -> NDArray[np.int_]:
+        """``(G,)`` each penetration pair's kind: 0 human-object, 1 floor, 2 self (all 0 when unset)."""
+        return self.pen_kind if self.pen_kind is not None else np.zeros(len(self.pen_pairs), int)
+
     def prior_weights(self) -> NDArray[np.float64]:
         """``(nv,)`` prior weight per dof, unless set: the prior's ``weight`` on hinges, its
         ``ends`` on the wrist hinges (body keypoints do not see a hand turn about its

@@ -52,7 +52,7 @@ def arm_object_depth(problem: TrackProblem, qpos: NDArray[np.float64], bodies: f
     """``(T,)`` m: deepest penetration of the collision geoms of ``bodies`` into the object per frame
     of ``qpos`` ``(T, nq)`` (exact ``mj_geomDistance``; 0 where apart)."""
     m = problem.model
-    kind = problem.pen_kind if problem.pen_kind is not None else np.zeros(len(problem.pen_pairs), int)
+    kind = problem.pen_kinds()
     pairs = [(int(a), int(b)) for (a, b), k in zip(problem.pen_pairs, kind)
              if k == 0 and (m.geom_bodyid[a] in bodies or m.geom_bodyid[b] in bodies)]
     depth = np.zeros(len(qpos))

@@ -277,7 +277,7 @@ def without_object_penetration(problem: TrackProblem) -> TrackProblem:
     the object it drags along ends up in the body, and resolving that penetration would dominate the
     hypothesis solve. Its evidence is the arm chains' keypoint fit and the contact stretch, so the
     hypothesis is solved without those pairs (floor and self pairs stay)."""
-    kind = problem.pen_kind if problem.pen_kind is not None else np.zeros(len(problem.pen_pairs), int)
+    kind = problem.pen_kinds()
     keep = kind != 0
     return dataclasses.replace(problem, pen_pairs=problem.pen_pairs[keep], pen_margin=problem.pen_margin[keep],
                                pen_kind=kind[keep])
@@ -295,8 +295,7 @@ def engaged_contacts(problem: TrackProblem) -> EngagedContacts | None:
 def keeps_out_of_object(problem: TrackProblem) -> bool:
     """Whether ``problem``'s objective keeps the human out of the object (human-object penetration
     pairs with a positive weight)."""
-    kind = problem.pen_kind if problem.pen_kind is not None else np.zeros(len(problem.pen_pairs), int)
-    return bool(np.any(kind == 0)) and problem.settings.terms.penetration.weight > 0
+    return bool(np.any(problem.pen_kinds() == 0)) and problem.settings.terms.penetration.weight > 0
 
 
 def rest_at_static_pose(problem: TrackProblem, qpos: NDArray[np.float64], rest: int) -> NDArray[np.float64]:

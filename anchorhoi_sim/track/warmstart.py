@@ -135,7 +135,7 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     sigma = sigma_scale * w.keypoints.sigma
     T, nv, K = problem.T, m.nv, len(problem.site_ids)
     hum = lay.human_dofs
-    kind = problem.pen_kind if problem.pen_kind is not None else np.zeros(len(problem.pen_pairs), int)
+    kind = problem.pen_kinds()
     human_geom = np.isin(problem.pen_pairs[:, 1], np.flatnonzero(
         ~np.isin(m.geom_bodyid, [lay.object_body])))
     sel = ((kind == 1) & human_geom) | ((kind == 0) & static_object)   # (floor, human) | (human, object)
