@@ -311,6 +311,36 @@ def test_signed_distance_inside_outside_and_open_mesh():
     assert d_open[0] < 0
 
 
+@pytest.mark.parametrize("open_top", [False, True])
+def test_bounded_skin_search_gives_what_an_unbounded_one_gives_where_the_check_reads_it(open_top):
+    """Deep inside, near the surface, far away, beyond 100 m: every vertex within the near radius or
+    inside has its exact signed distance, and every group (a skin piece on a frame) its exact closest."""
+    import trimesh
+
+    from anchorhoi_sim.physics.penetration import skin_distances
+
+    box = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    faces = box.faces[box.vertices[box.faces].mean(axis=1)[:, 2] < 0.25] if open_top else box.faces
+    sdf = MeshDistance(box.vertices, faces)
+    rng = np.random.default_rng(3)
+    centres = [[0, 0, 0], [0.25, 0, 0], [0.31, 0.05, 0], [0.8, 0.1, 0.2], [2.0, -1.0, 0.5], [150.0, 0, 0],
+               [0, 0, 0.29]]
+    pts = np.concatenate([c + rng.normal(0, 0.03, (100, 3)) for c in centres])
+    group = np.repeat(np.arange(len(centres)), 100)
+    d, c, f = skin_distances(sdf, pts, group, near=0.05)
+    ref, ref_c, ref_f = sdf.query(pts)
+    exact = (np.abs(ref) <= 0.05) | (ref < 0)
+    assert exact.sum() > 100 and (ref < 0).sum() > 100
+    np.testing.assert_array_equal(d[exact], ref[exact])
+    np.testing.assert_array_equal(f[exact], ref_f[exact])
+    np.testing.assert_array_equal(c[exact], ref_c[exact])
+    for g in range(len(centres)):
+        sel = group == g
+        assert d[sel].min() == ref[sel].min()
+    skipped = ~np.isfinite(d)
+    assert skipped.sum() > 150 and (ref[skipped] > 0.05).all() and (f[skipped] == -1).all()
+    assert (ref[skipped] >= np.array([ref[group == g].min() for g in group[skipped]])).all()
+
 def test_omomo_foot_sliding_and_skating_ratio():
     T, fps = 31, 30.0
     planted = np.zeros((T, 3))

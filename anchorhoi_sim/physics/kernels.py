@@ -3,6 +3,10 @@
 The sign comes from the mesh's generalised winding number (``wp.mesh_query_point_sign_winding_number``,
 threshold 0.5), which is robust for open or badly oriented scanned meshes; the magnitude is the exact
 distance to the closest surface point. Negative = inside.
+
+A query is bounded by a distance per point: the BVH search skips every node farther than it, so a
+bound near the answer costs a small fraction of an unbounded one, and a point with nothing within its
+bound reports the bound and face -1. The unsigned query leaves out the winding number.
 """
 
 from __future__ import annotations
@@ -18,18 +22,35 @@ MAX_QUERY_DISTANCE = 100.0
 
 
 @wp.kernel
-def signed_distance(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), max_dist: float,
+def signed_distance(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), max_dist: wp.array(dtype=float),
                     dist: wp.array(dtype=float), closest: wp.array(dtype=wp.vec3), face: wp.array(dtype=int)):
     i = wp.tid()
     p = points[i]
-    q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, 2.0, 0.5)
+    q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist[i], 2.0, 0.5)
     if q.result:
         c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
         dist[i] = q.sign * wp.length(p - c)
         closest[i] = c
         face[i] = q.face
     else:
-        dist[i] = max_dist
+        dist[i] = max_dist[i]
+        closest[i] = p
+        face[i] = -1
+
+
+@wp.kernel
+def unsigned_distance(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), max_dist: wp.array(dtype=float),
+                      dist: wp.array(dtype=float), closest: wp.array(dtype=wp.vec3), face: wp.array(dtype=int)):
+    i = wp.tid()
+    p = points[i]
+    q = wp.mesh_query_point_no_sign(mesh, p, max_dist[i])
+    if q.result:
+        c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+        dist[i] = wp.length(p - c)
+        closest[i] = c
+        face[i] = q.face
+    else:
+        dist[i] = max_dist[i]
         closest[i] = p
         face[i] = -1
 
@@ -48,16 +69,27 @@ class MeshDistance:
                              indices=wp.array(self.faces.astype(np.int32).reshape(-1), dtype=int, device="cpu"),
                              support_winding_number=True)
 
-    def query(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int_]]:
-        """Signed distance ``(N,)`` m (negative inside), closest surface point ``(N, 3)`` and its face ``(N,)``."""
+    @property
+    def box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The mesh's axis-aligned bounds ``(3,)``, ``(3,)`` m. A point outside them is outside the
+        convex hull, where the winding number stays below 0.5: it is outside the mesh."""
+        return self.vertices.min(axis=0), self.vertices.max(axis=0)
+
+    def query(self, points: NDArray[np.float64], max_dist: float | NDArray[np.float64] = MAX_QUERY_DISTANCE,
+              signed: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int_]]:
+        """Signed distance ``(N,)`` m (negative inside; ``signed=False``: unsigned), closest surface point
+        ``(N, 3)`` and its face ``(N,)``, searching within ``max_dist`` m (scalar or ``(N,)``) of each
+        point: a point with no surface that close reports ``max_dist``, itself and face -1."""
         pts = np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
         n = len(pts)
         if n == 0:
             return np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64)
+        bound = np.ascontiguousarray(np.broadcast_to(np.asarray(max_dist, dtype=np.float32), (n,)))
         p = wp.array(pts, dtype=wp.vec3, device="cpu")
+        r = wp.array(bound, dtype=float, device="cpu")
         d = wp.zeros(n, dtype=float, device="cpu")
         c = wp.zeros(n, dtype=wp.vec3, device="cpu")
         f = wp.zeros(n, dtype=int, device="cpu")
-        wp.launch(signed_distance, dim=n, inputs=[self._mesh.id, p, MAX_QUERY_DISTANCE], outputs=[d, c, f],
-                  device="cpu")
+        wp.launch(signed_distance if signed else unsigned_distance, dim=n, inputs=[self._mesh.id, p, r],
+                  outputs=[d, c, f], device="cpu")
         return d.numpy().astype(np.float64), c.numpy().astype(np.float64), f.numpy().astype(np.int64)

@@ -6,6 +6,8 @@ and human ∩ object volume (manifold3d).
   distance (:mod:`.kernels`); a vertex inside the object is penetrating by its distance to the
   object surface. Per frame we keep the deepest vertex, the closest approach of every body, and the
   vertices within ``support_distance`` of the surface (contact candidates for the dynamics check).
+  Only those need exact distances, so the search is bounded (:func:`skin_distances`): the result is
+  the same as querying every vertex without bound, in a fraction of the time.
 * **Self-penetration**: every pair of human collision geoms MuJoCo would collide (contype/conaffinity,
   not excluded, not parent-child) gets an exact ``mj_geomDistance``; negative = overlap.
 * **Volume**: convex hull of each human skin piece (watertight) ∩ union of the object's convex
@@ -22,11 +24,16 @@ import numpy as np
 from numpy.typing import NDArray
 from anchorhoi_sim.progress import progress_bar
 
-from anchorhoi_sim.physics.kernels import MeshDistance
+from anchorhoi_sim.physics.kernels import MAX_QUERY_DISTANCE, MeshDistance
 from anchorhoi_sim.physics.surfaces import HumanSurface, Piece, Trajectory, to_local
 
 #: Frames per warp launch (bounds the memory of long clips).
 FRAMES_PER_LAUNCH = 32
+#: m: the first search radius of every skin vertex (at least the support distance).
+NEAR_SEARCH = 0.05
+#: Every this-many-th vertex of a skin piece with nothing within :data:`NEAR_SEARCH` is searched
+#: without bound, to bound the piece's closest approach for the search of its other vertices.
+PIECE_SAMPLE = 32
 
 
 @dataclass(frozen=True)
@@ -56,9 +63,49 @@ class HumanObjectDistances:
         return self.body_distance.min(axis=1) if self.body_distance.size else np.full(len(self.depth), np.inf)
 
 
+def skin_distances(sdf: MeshDistance, points: NDArray[np.float64], group: NDArray[np.int_], near: float
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int_]]:
+    """Signed distances ``(N,)`` m, closest surface points ``(N, 3)`` and faces ``(N,)`` of skin vertices
+    ``points`` ``(N, 3)`` (the mesh's frame), in groups ``group`` ``(N,)`` (a skin piece on one frame,
+    consecutive), exact where the checks read them: every vertex within ``near`` m of the surface or
+    inside the mesh, and the closest vertex of every group. The others report ``inf`` and face -1; they
+    are farther than ``near`` and than their group's closest.
+
+    1. every vertex, searched within ``near``;
+    2. those inside the mesh's box with nothing that close, without bound (they may be deep inside;
+       outside the box nothing is inside: :attr:`~anchorhoi_sim.physics.kernels.MeshDistance.box`);
+    3. in groups with nothing within ``near``, every :data:`PIECE_SAMPLE`-th vertex without bound
+       (outside the box, unsigned), then the rest within the closest distance found so far.
+    """
+    d, c, f = sdf.query(points, near)
+    lo, hi = sdf.box
+    deep = (f < 0) & np.all((points >= lo) & (points <= hi), axis=1)
+    if deep.any():
+        d[deep], c[deep], f[deep] = sdf.query(points[deep])
+    d[f < 0] = np.inf
+    if not len(d):
+        return d, c, f
+    start = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])      # groups are consecutive
+    size = np.diff(np.r_[start, len(group)])
+    closest = np.repeat(np.minimum.reduceat(d, start), size)          # (N,) the group's closest so far
+    left = np.flatnonzero((f < 0) & (closest >= near))
+    if len(left):
+        sample = (left - np.repeat(start, size)[left]) % PIECE_SAMPLE == 0
+        s_idx, rest = left[sample], left[~sample]
+        d[s_idx], c[s_idx], f[s_idx] = sdf.query(points[s_idx], signed=False)
+        closest = np.repeat(np.minimum.reduceat(d, start), size)
+        bound = closest[rest]
+        d[rest], c[rest], f[rest] = sdf.query(points[rest], np.minimum(bound, MAX_QUERY_DISTANCE), signed=False)
+        d[rest[f[rest] < 0]] = np.inf
+    return d, c, f
+
+
 def human_object_distances(model: mujoco.MjModel, traj: Trajectory, human: HumanSurface, obj: Piece,
-                           support_distance: float, progress: bool = False) -> HumanObjectDistances:
-    """Signed distances of all human skin vertices to the object's full mesh, every frame."""
+                           support_distance: float, progress: bool = False, bounded: bool = True
+                           ) -> HumanObjectDistances:
+    """Signed distances of all human skin vertices to the object's full mesh, every frame
+    (``bounded=False``: every vertex searched without bound, the reference :func:`skin_distances`
+    reproduces)."""
     T, P = traj.num_frames, len(human.pieces)
     sdf = MeshDistance(obj.vertices, obj.faces)
     starts = np.cumsum([0] + [len(p.vertices) for p in human.pieces[:-1]]) if P else np.zeros(0, np.int64)
@@ -73,9 +120,14 @@ def human_object_distances(model: mujoco.MjModel, traj: Trajectory, human: Human
         frames = range(t0, min(T, t0 + FRAMES_PER_LAUNCH))
         world = [human.world_vertices(traj, t) for t in frames]
         local = [to_local(w, traj.xpos[t, obj.body], traj.xmat[t, obj.body]) for w, t in zip(world, frames)]
-        d, c, f = (sdf.query(np.concatenate(local)) if human.num_vertices   # no skin (a robot of primitives)
-                   else (np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64)))
         V = human.num_vertices
+        group = (np.arange(len(frames))[:, None] * max(P, 1) + human.owner[None, :]).ravel()
+        if not V:                                                   # no skin (a robot of primitives)
+            d, c, f = np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64)
+        elif bounded:
+            d, c, f = skin_distances(sdf, np.concatenate(local), group, max(NEAR_SEARCH, support_distance))
+        else:
+            d, c, f = sdf.query(np.concatenate(local))
         for k, t in enumerate(frames):
             dt, ct, ft = d[k * V:(k + 1) * V], c[k * V:(k + 1) * V], f[k * V:(k + 1) * V]
             if V:
