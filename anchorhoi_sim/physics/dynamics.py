@@ -92,12 +92,19 @@ def _fps_subsample(points: NDArray[np.float64], k: int) -> NDArray[np.int_]:
     return np.array(chosen)
 
 
+def _cross(u, v) -> tuple[float, float, float]:
+    """``u x v`` of two 3-vectors as floats (``np.cross`` costs ~40x more on one pair)."""
+    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+
+
 def _pyramid(normal: NDArray[np.float64], mu: float) -> NDArray[np.float64]:
     """(4, 3) edges of the linearised friction cone around unit ``normal``."""
-    a = np.array([1.0, 0, 0]) if abs(normal[0]) < 0.9 else np.array([0, 1.0, 0])
-    t1 = np.cross(normal, a)
+    n = [float(x) for x in normal]
+    a = (1.0, 0.0, 0.0) if abs(n[0]) < 0.9 else (0.0, 1.0, 0.0)
+    t1 = np.array(_cross(n, a))
     t1 /= np.linalg.norm(t1)
-    t2 = np.cross(normal, t1)
+    t2 = np.array(_cross(n, t1))
+    normal = np.asarray(normal, dtype=float)
     return np.stack([normal + mu * t1, normal - mu * t1, normal + mu * t2, normal - mu * t2])
 
 
