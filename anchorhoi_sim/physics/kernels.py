@@ -65,15 +65,13 @@ class MeshDistance:
         tri = self.vertices[self.faces]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.face_normals = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-18)
+        #: the mesh's axis-aligned bounds ``(3,)``, ``(3,)`` m. A point outside them is outside the
+        #: convex hull, where the winding number stays below 0.5: it is outside the mesh.
+        self.box: tuple[NDArray[np.float64], NDArray[np.float64]] = (self.vertices.min(axis=0),
+                                                                     self.vertices.max(axis=0))
         self._mesh = wp.Mesh(points=wp.array(self.vertices.astype(np.float32), dtype=wp.vec3, device="cpu"),
                              indices=wp.array(self.faces.astype(np.int32).reshape(-1), dtype=int, device="cpu"),
                              support_winding_number=True)
-
-    @property
-    def box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The mesh's axis-aligned bounds ``(3,)``, ``(3,)`` m. A point outside them is outside the
-        convex hull, where the winding number stays below 0.5: it is outside the mesh."""
-        return self.vertices.min(axis=0), self.vertices.max(axis=0)
 
     def query(self, points: NDArray[np.float64], max_dist: float | NDArray[np.float64] = MAX_QUERY_DISTANCE,
               signed: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int_]]:

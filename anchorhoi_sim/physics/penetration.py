@@ -121,10 +121,10 @@ def human_object_distances(model: mujoco.MjModel, traj: Trajectory, human: Human
         world = [human.world_vertices(traj, t) for t in frames]
         local = [to_local(w, traj.xpos[t, obj.body], traj.xmat[t, obj.body]) for w, t in zip(world, frames)]
         V = human.num_vertices
-        group = (np.arange(len(frames))[:, None] * max(P, 1) + human.owner[None, :]).ravel()
         if not V:                                                   # no skin (a robot of primitives)
             d, c, f = np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64)
         elif bounded:
+            group = (np.arange(len(frames))[:, None] * P + human.owner[None, :]).ravel()   # piece on a frame
             d, c, f = skin_distances(sdf, np.concatenate(local), group, max(NEAR_SEARCH, support_distance))
         else:
             d, c, f = sdf.query(np.concatenate(local))

@@ -118,8 +118,6 @@ class SkinClearance:
         self.surface = HumanSurface.from_pieces(human_pieces(model, list(layout.human_bodies)))
         obj = object_surface(model)
         self.sdf = MeshDistance(obj.vertices, obj.faces)
-        #: object frame box round the mesh: skin outside it is outside the object
-        self.box = (obj.vertices.min(axis=0), obj.vertices.max(axis=0)) if len(obj.vertices) else None
         pieces = self.surface.pieces
         piece_bodies = np.array([p.body for p in pieces], dtype=np.int64)
         self.vertex_body = piece_bodies[self.surface.owner] if pieces else np.zeros(0, np.int64)
@@ -159,9 +157,9 @@ class SkinClearance:
         distance to the box (a lower bound), their face -1."""
         n = len(local)
         dist, closest, face = np.full(n, np.inf), np.zeros((n, 3)), np.full(n, -1, np.int64)
-        if self.box is None or not n:
+        if not n:
             return dist, closest, face
-        lo, hi = self.box
+        lo, hi = self.sdf.box                                  # skin outside it is outside the object
         dist = np.linalg.norm(np.maximum(np.maximum(lo - local, local - hi), 0.0), axis=1)
         near = np.flatnonzero(dist <= reach)
         if len(near):
