@@ -64,7 +64,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="*", type=Path, help="tracked run directories (default: the demo's)")
     ap.add_argument("--repeat", type=int, default=3, help="measurements of each search per run (median)")
     args = ap.parse_args(argv)
+    if args.repeat < 1:
+        ap.error(f"--repeat must be at least 1, got {args.repeat}")
     runs = list(args.runs)
+    from anchorhoi_sim.errors import InputError
+    from anchorhoi_sim.run_dir import open_run
+
+    for run in runs:                                   # every run readable before any is measured
+        try:
+            open_run(run)
+        except InputError as exc:
+            ap.exit(2, f"{ap.prog}: error: {exc}\n")
     if not runs:
         from anchorhoi_sim.demo import run_demo
 
