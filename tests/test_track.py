@@ -617,6 +617,99 @@ def test_hands_forced_onto_an_object_the_masks_show_resting_are_released_where_t
     assert labels[:, 0].all()
 
 
+def test_put_down_relift_flags_a_second_lift_not_the_first():
+    from anchorhoi_sim.track.labels import put_down_relift
+    from anchorhoi_sim.track.settings import LabelSettings
+
+    lab = LabelSettings()
+    T = 50
+    static = np.zeros(3)
+    pos = np.zeros((T, 3))
+    clear = np.zeros(T)
+    clear[10:20] = 0.3                                     # lifted, put down at 20, lifted again at 35
+    clear[35:] = 0.3
+    assert np.array_equal(np.flatnonzero(put_down_relift(clear, pos, static, lab)), np.arange(35, T))
+    first = np.where(np.arange(T) >= 35, 0.3, 0.0)         # one lift only
+    assert not put_down_relift(first, pos, static, lab).any()
+    pos[10:35, 0] = np.linspace(0.0, 1.0, 25)              # dragged 1 m along the floor, then lifted
+    assert put_down_relift(first, pos, static, lab)[35:].all()
+    sunk = np.where(np.arange(T) < 35, -0.3, 0.3)          # "slid" 30 cm under the floor: no drag
+    assert not put_down_relift(sunk, pos, static, lab).any()
+    pos[:] = [0.0, 0.0, -1.4]                              # lowered from a static pose in the air: no drag
+    assert not put_down_relift(first, pos, static, lab).any()
+
+
+def test_hands_forced_onto_an_object_put_down_are_released_where_they_would_lift_it_again(scene):
+    """Without masks, hands forced onto an object that was put down carry it up again as the person
+    stands. Keypoints that fit that carry somewhat worse than a release (by less than the label
+    margin) release the hand at the put-down; the same evidence on a first lift keeps it."""
+    from anchorhoi_sim.model.object import floor_clearance
+    from anchorhoi_sim.track.labels import estimate_contact_labels, hypothesis_evidence
+
+    _, model, cam = scene
+    T = 60
+    q = np.tile(static_qpos(model), (T, 1))
+    d = mujoco.MjData(model)
+    d.qpos[:] = q[0]
+    mujoco.mj_kinematics(model, d)
+    kp, conf = np.zeros((T, 18, 2)), np.zeros((T, 18))
+    for k, site in ((5, "kp_lshoulder"), (6, "kp_lelbow"), (7, "kp_lwrist")):   # the left arm, seen
+        kp[:, k] = cam.project(d.site(site).xpos[None])[0]
+        conf[:, k] = 1.0
+    pairs = [ContactPair("left_wrist", np.array([0.0, 0.09, 0.0]), np.array([0.0, -0.16, 0.05]))]
+    prob = build_problem(model, cam, "COCO18", kp, conf, pairs, {"contact": 0.0})
+    oz = prob.layout.object_qpos[2]
+    elbow = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "left_elbow_z")]
+    on_floor = q.copy()
+    on_floor[:, oz] -= floor_clearance(model, q[:1])[0]
+    relift = on_floor.copy()
+    relift[10:25, oz] += 0.2                               # carried, put down at 25 ...
+    relift[40:, oz] += 0.2                                 # ... and carried up again from 40 ...
+    relift[40:, elbow] += 0.4                              # ... by an arm the keypoints see elsewhere
+    ev = hypothesis_evidence(prob, relift, q)
+    cost = ev.engaged_cost[:, 0] - ev.released_cost[:, 0]
+    assert np.array_equal(np.flatnonzero(ev.relifted), np.arange(40, T))
+    assert (cost[40:] > 100.0).all() and (cost[40:] < prob.settings.labels.label_margin).all()
+    labels, _ = estimate_contact_labels(prob, relift, q)
+    assert labels[:39, 0].all() and not labels[39:, 0].any()      # let go on the last frame it rests
+
+    first = on_floor.copy()                                # the same arm on a first lift
+    first[40:, oz] += 0.2
+    first[40:, elbow] += 0.4
+    assert not hypothesis_evidence(prob, first, q).relifted.any()
+    labels, _ = estimate_contact_labels(prob, first, q)
+    assert labels[:, 0].all()
+
+
+def test_a_hand_left_holding_alone_pays_for_the_lift_two_hands_made(scene):
+    """Where the other hand has let go, the engaged hypothesis' lift (it had both hands on the object)
+    counts against the hand left holding, as against a one-hand grasp; nothing where both still hold,
+    where E keeps the object on the floor, or for an object that did not stand on the floor."""
+    from anchorhoi_sim.model.object import floor_clearance
+    from anchorhoi_sim.track.labels import LabelEvidence, left_alone_lift
+
+    _, model, cam = scene
+    T = 40
+    pairs = [ContactPair("left_wrist", np.array([0.0, 0.09, 0.0]), np.array([0.0, -0.16, 0.05])),
+             ContactPair("right_wrist", np.array([0.0, -0.09, 0.0]), np.array([0.1, 0.16, 0.0]))]
+    prob = build_problem(model, cam, "COCO18", np.zeros((T, 18, 2)), np.zeros((T, 18)), pairs)
+    prob.object_support = np.zeros(T)                      # both hands engaged in the hypothesis
+    oz = prob.layout.object_qpos[2]
+    standing = prob.static_qpos.copy()
+    standing[oz] -= floor_clearance(model, standing[None])[0]
+    on_floor = dataclasses.replace(prob, static_qpos=standing)
+    clear = np.where(np.arange(T) >= 20, 0.2, 0.0)         # E lifts the object from frame 20
+    ev = LabelEvidence(np.zeros((T, 2)), np.zeros((T, 2)), clear, np.array([True, True]), clear <= 0.04,
+                       np.zeros(T), np.zeros(T, bool))
+    labels = np.ones((T, 2), np.uint8)
+    labels[10:, 1] = 0                                     # the right hand let go at frame 10
+    lift = left_alone_lift(on_floor, labels, ev)
+    expected = 0.5 * prob.settings.terms.object_support.weight * (0.2 - prob.settings.labels.lift_tol) ** 2
+    assert np.allclose(lift[20:, 0], expected) and not lift[:20].any() and not lift[:, 1].any()
+    assert not left_alone_lift(on_floor, np.ones((T, 2), np.uint8), ev).any()      # both hold
+    assert not left_alone_lift(prob, labels, ev).any()     # the static object is held up in the air
+
+
 def test_cli_track_copies_contacts_into_the_run(scene, tmp_path, monkeypatch):
     import json
 

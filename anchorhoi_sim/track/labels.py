@@ -26,6 +26,14 @@ Physics, from the object's clearance above the floor under E (lowest hull vertex
 * a grasping group (hands) can let go only while the object rests on its support (clearance
   <= ``lift_tol``): an engaged -> released switch is allowed only on such frames.
 
+Once hypothesis E has put the object down (it came back to its support after being lifted, or after
+sliding along it, :func:`put_down_relift`), a frame where E lifts it again gives the hands no margin:
+its evidence counts from zero, so only keypoints that fit a carry as well as a release keep the hands
+on it. Nothing observes an object without masks, and hands forced onto one that was put down carry it
+up as the person stands; a real second lift, which fits the keypoints, stays engaged. And where the
+labels leave one hand holding an object that stood on the floor while E had others on it too, that
+hand pays for E's lift as a one-hand grasp does from the start (:func:`left_alone_lift`; one pass).
+
 With the object's masks, where they fit it (:class:`~anchorhoi_sim.track.mask_path.MaskPath`) and
 show it resting while E holds it more than ``seen_lift_tol`` higher, the object rests (hands may let
 go) and every grasping group pays the object-support cost of that lift; the wrists' image grip
@@ -91,6 +99,8 @@ class LabelEvidence:
             ``seen_lift_tol`` above the masks' on the frames they show the object resting (hands
             forced onto it lifted it off its support; 0 without masks). It counts against every
             grasping group's engagement.
+        relifted: ``(T,)`` frames where E lifts the object again after putting it down
+            (:func:`put_down_relift`).
     """
 
     engaged_cost: NDArray[np.float64]
@@ -99,6 +109,7 @@ class LabelEvidence:
     grasp: NDArray[np.bool_]
     resting: NDArray[np.bool_]
     seen_lift: NDArray[np.float64]
+    relifted: NDArray[np.bool_]
 
 
 def object_clearance(problem: TrackProblem, qpos: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -178,7 +189,26 @@ def hypothesis_evidence(problem: TrackProblem, q_engaged: NDArray[np.float64],
         seen_lift = 0.5 * w.object_support.weight * np.maximum(above, 0.0) ** 2
     if (~grasp).any():                         # support contacts cannot hold a lifted object
         E[:, ~grasp] = np.where(lifted[:, None], np.inf, E[:, ~grasp])
-    return LabelEvidence(E, Rc, clear, grasp, resting, seen_lift)
+    relifted = np.zeros(problem.T, bool)
+    if len(problem.layout.object_qpos):
+        oq = problem.layout.object_qpos[:3]
+        relifted = put_down_relift(clear, q_engaged[:, oq], problem.static_qpos[oq], lab)
+    return LabelEvidence(E, Rc, clear, grasp, resting, seen_lift, relifted)
+
+
+def put_down_relift(clearance: NDArray[np.float64], position: NDArray[np.float64], static_position: NDArray[np.float64],
+                    lab: LabelSettings) -> NDArray[np.bool_]:
+    """``(T,)`` frames where an object is lifted (``clearance`` ``(T,)`` m above ``lab.lift_tol``) after it
+    was put down: back within ``lift_tol`` of its support on an earlier frame, having risen more than
+    ``lab.put_down_lift`` before it or lying more than ``lab.put_down_drag`` horizontally from
+    ``static_position`` ``(3,)`` (slid along the floor; ``position`` ``(T, 3)`` m) and sunk no deeper
+    than ``lab.put_down_sink`` (an unconverged hypothesis can push an object through the floor)."""
+    resting = clearance <= lab.lift_tol
+    was_lifted = np.maximum.accumulate(clearance > lab.put_down_lift)
+    along = np.linalg.norm((position - static_position)[:, :2], axis=1)        # horizontal, m
+    slid = (clearance >= -lab.put_down_sink) & (along > lab.put_down_drag)
+    put_down = np.cumsum(resting & (was_lifted | slid)) > 0
+    return put_down & ~resting
 
 
 def fit_switches(engaged_cost: NDArray[np.float64], released_cost: NDArray[np.float64],
@@ -235,18 +265,52 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
     held0 = static_contact_held(problem, lab.static_contact_tol)
     first = engage_frames(problem)
     grip = image_grip(problem, q_engaged)
+    diffs = np.zeros(labels.shape)
     for c in range(labels.shape[1]):
-        can = ev.resting if ev.grasp[c] else np.ones(problem.T, bool)
         diff = np.clip(ev.engaged_cost[:, c] - ev.released_cost[:, c] - margin, -margin, 1e12)
         diff = np.where(np.isfinite(diff), diff, 1e12)
         if ev.grasp[c]:
+            diff = np.where(ev.relifted, diff + margin, diff)     # no benefit of the doubt for a re-lift
             if grip is not None:
                 diff = with_image_grip(diff, grip[:, c], lab.image_grip_weight * margin)
             diff = diff + ev.seen_lift
         diff[:first[c]] = 1e12                       # the region had not reached the object yet
-        labels[:, c] = fit_switches(diff, np.zeros(problem.T), can, switch_penalty,
-                                    start_engaged=bool(held0[c]) and first[c] == 0)
+        diffs[:, c] = diff
+
+    def fit(c: int) -> NDArray[np.uint8]:
+        can = ev.resting if ev.grasp[c] else np.ones(problem.T, bool)
+        return fit_switches(diffs[:, c], np.zeros(problem.T), can, switch_penalty,
+                            start_engaged=bool(held0[c]) and first[c] == 0)
+
+    for c in range(labels.shape[1]):
+        labels[:, c] = fit(c)
+    lift = left_alone_lift(problem, labels, ev)
+    for c in np.flatnonzero(lift.any(axis=0)):       # one pass: a hand left holding alone pays for E's lift
+        diffs[:, c] += lift[:, c]
+        labels[:, c] = fit(c)
     return labels, ev
+
+
+def left_alone_lift(problem: TrackProblem, labels: NDArray[np.uint8], ev: LabelEvidence) -> NDArray[np.float64]:
+    """``(T, C)`` cost units: on frames where a grasping group is the only one engaged in ``labels``
+    ``(T, C)`` while the engaged hypothesis had others holding the object too, the object-support
+    cost of E's lift beyond ``lift_tol`` (:class:`LabelEvidence` ``ev``), which a one-hand grasp pays
+    from the start (:func:`hypothesis_evidence`): one hand drags an object that stood on the floor,
+    it does not lift what two held up (0 for an object that did not stand on the floor)."""
+    lab = problem.settings.labels
+    out = np.zeros(labels.shape)
+    grasp = np.flatnonzero(ev.grasp)
+    if len(grasp) < 2 or problem.object_support is None:
+        return out
+    if object_clearance(problem, problem.static_qpos[None])[0] > lab.on_floor:
+        return out
+    counted = problem.object_support[:problem.T] > 0            # already in E's evidence there
+    lift = 0.5 * problem.settings.terms.object_support.weight * np.maximum(ev.clearance - lab.lift_tol, 0.0) ** 2
+    held = labels[:, grasp].astype(bool)
+    for k, c in enumerate(grasp):
+        alone = held[:, k] & ~np.delete(held, k, axis=1).any(axis=1) & ~counted
+        out[:, c] = np.where(alone, lift, 0.0)
+    return out
 
 
 def with_image_grip(diff: NDArray[np.float64], grip: NDArray[np.float64], weight: float) -> NDArray[np.float64]:

@@ -145,6 +145,17 @@ class LabelSettings:
     #: depth error tilts a chair it holds a few cm more than the masks do; hands that let go and stand
     #: up drag it 0.2-1 m).
     seen_lift_tol: float = 0.1
+    #: m: once the engaged hypothesis has put the object down (its lowest point came back within
+    #: ``lift_tol`` of the floor after rising more than ``put_down_lift`` above it, or after sliding
+    #: ``put_down_drag`` from its static place on the floor, sunk no deeper than ``put_down_sink``),
+    #: a frame where it lifts the object again gives the hands no margin (:func:`~anchorhoi_sim.track.
+    #: labels.put_down_relift`): without masks nothing observes an object that was put down, and hands
+    #: forced onto it carry it up as the person stands.
+    put_down_lift: float = 0.1
+    #: m: see ``put_down_lift``.
+    put_down_drag: float = 0.3
+    #: m: see ``put_down_lift`` (an unconverged hypothesis can push an object through the floor).
+    put_down_sink: float = 0.05
     #: cost units: forcing a contact must cost this much more than releasing it (keypoint noise)
     #: before the frame counts against it.
     label_margin: float = 300.0
