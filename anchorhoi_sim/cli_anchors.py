@@ -121,7 +121,9 @@ def cmd_contacts(args: argparse.Namespace) -> int:
             print(f"  {f.region}: never within {100 * args.reach_tol:.0f} cm of the object "
                   f"(closest {100 * f.closest:.1f} cm)")
         else:
-            print(f"  {f.region}: reaches the object at frame {f.frame} (gap {100 * f.gap:.1f} cm): {f.pairs} pairs")
+            where = " where the pairs found first carry it" if f.carried else ""
+            print(f"  {f.region}: reaches the object{where} at frame {f.frame} (gap {100 * f.gap:.1f} cm): "
+                  f"{f.pairs} pairs")
     if not cs.pairs:
         print("note: no human vertex of the chosen regions is near the object with antiparallel normals")
     return 0
@@ -146,13 +148,12 @@ def _read_observations(args: argparse.Namespace):
 
 def _sequence_contacts(args: argparse.Namespace, observed, model, avatar, mesh, options: dict):
     """Pairs over the whole sequence (:mod:`anchorhoi_sim.engagement`) from the keypoints, camera and masks."""
-    from anchorhoi_sim.engagement import contact_free_motion, sequence_contacts
+    from anchorhoi_sim.engagement import whole_sequence_contacts
 
     cam, seq, masks = observed
-    free, grip = contact_free_motion(model, cam, seq, masks, progress=True, static_frame=args.static_frame)
-    return sequence_contacts(model, free, avatar, mesh, interaction=args.interaction, regions=args.regions,
-                             touch_tol=args.touch_tol, reach_tol=args.reach_tol, grip=grip,
-                             camera_center=cam.center, static_frame=args.static_frame, **options)
+    return whole_sequence_contacts(model, cam, seq, masks, avatar, mesh, interaction=args.interaction,
+                                   regions=args.regions, touch_tol=args.touch_tol, reach_tol=args.reach_tol,
+                                   static_frame=args.static_frame, progress=True, **options)
 
 
 # --------------------------------------------------------------------------- compose
@@ -294,7 +295,8 @@ def register(sub) -> None:
     c.add_argument("--keypoints", metavar="DIR",
                    help="OpenPose JSON directory of the clip: find the pairs over the whole sequence instead of "
                         "at the static pose (a contact-free track, then each region's pairs at the first frame it "
-                        "touches the object, else at its closest approach); needs --camera")
+                        "touches the object, else at its closest approach; a region with no pairs while a hand "
+                        "has some is searched again on the motion tracked with those pairs); needs --camera")
     c.add_argument("--camera", metavar="CAM.json", help="OpenCV camera of --keypoints")
     c.add_argument("--object-masks", metavar="DIR",
                    help="per-frame object masks (as for track): with --keypoints the object follows them in the "

@@ -27,7 +27,11 @@ with no ground truth:
    not the face nearest to it in 3D, which can be the one the other hand holds (where no frame of
    the search has pairs that way, as on a chair's thin bars, the region moves by its gap alone).
    Each pair carries its frame: the tracker keeps it released before then and its hypothesis test
-   decides engagement from then on (several regions and phases in one run).
+   decides engagement from then on (several regions and phases in one run);
+5. regions that get no pairs from the contact-free pass are searched again, the same way, on
+   the motion tracked with the pairs found so far (:func:`carried_contacts`): without masks the
+   object rests at its static pose in that pass, so a second hand that joins once the first has
+   moved the object (a box dragged along by one hand, then by both) meets it only where it is carried.
 """
 
 from __future__ import annotations
@@ -74,6 +78,8 @@ class RegionEngagement:
     gap: float
     closest: float
     pairs: int = 0
+    #: found on the motion tracked with the other regions' pairs (:func:`carried_contacts`)
+    carried: bool = False
 
 
 def engagement_frame(dist: NDArray[np.float64], touch_tol: float = TOUCH_TOL,
@@ -274,3 +280,64 @@ def contact_free_motion(model: mujoco.MjModel, camera, keypoints, masks=None, *,
     gaps = keypoint_gaps(problem.kp_xy, problem.kp_conf, problem.keypoint_names, groups, polygons)
     score = grip_score(gaps, reach_pixels(problem.K, problem.R, problem.t, qpos[:, lay.object_qpos[:3]]))
     return qpos, {r: score[:, c] for c, r in enumerate(bodies)}
+
+
+def carried_contacts(model: mujoco.MjModel, qpos: NDArray[np.float64], contact_set: ContactSet,
+                     found: Sequence[RegionEngagement], avatar: RiggedAvatar, object_mesh: trimesh.Trimesh, *,
+                     touch_tol: float = TOUCH_TOL, reach_tol: float = REACH_TOL,
+                     camera_center: NDArray[np.float64] | None = None, static_frame: int = 0,
+                     **extract) -> tuple[ContactSet, list[RegionEngagement]]:
+    """``contact_set`` with the pairs of the regions of ``found`` that had not reached the object (or
+    reached it without pairs), searched on ``qpos`` ``(T, nq)``, the motion tracked with
+    ``contact_set``'s pairs (the object carried by them), as :func:`sequence_contacts` searches the contact-free pass (no image grip:
+    that needs the object where the masks put it); their :class:`RegionEngagement` say ``carried``.
+    ``extract``: options of :func:`~anchorhoi_sim.contacts.extract_contacts`."""
+    hulls = object_hull_geoms(model)
+    pairs, out = list(contact_set.pairs), []
+    for f in found:
+        if f.pairs:
+            out.append(f)
+            continue
+        dist = region_distances(model, qpos, region_geoms(model, f.region), hulls)
+        t = engagement_frame(dist, touch_tol, reach_tol)
+        if t is None:
+            out.append(f)
+            continue
+        t, cs = _first_pairs(model, qpos, dist, t, f.region, avatar, object_mesh, contact_set.sigma,
+                             contact_set.tau_d, reach_tol, dict(extract), camera_center, static_frame)
+        pairs.extend(replace(p, frame=t) for p in cs.pairs)
+        out.append(RegionEngagement(f.region, t, float(max(dist[t], 0.0)), float(dist.min()), len(cs.pairs), True))
+    return replace(contact_set, pairs=tuple(pairs)), out
+
+
+def whole_sequence_contacts(model: mujoco.MjModel, camera, keypoints, masks, avatar: RiggedAvatar,
+                            object_mesh: trimesh.Trimesh, *, interaction: str | None = "hold",
+                            regions: Sequence[str] | None = None, touch_tol: float = TOUCH_TOL,
+                            reach_tol: float = REACH_TOL, static_frame: int = 0, progress: bool = True,
+                            **extract) -> tuple[ContactSet, list[RegionEngagement]]:
+    """Contact pairs of a keypoint sequence (``keypoints``: an
+    :class:`~anchorhoi_sim.keypoints.openpose.OpenPoseSequence` seen by ``camera``; ``masks``: its
+    :class:`~anchorhoi_sim.track.silhouette.ObjectMasks` or ``None``): :func:`sequence_contacts` on the
+    contact-free pass (:func:`contact_free_motion`), then, where some region got no pairs while a
+    grasping one did, :func:`carried_contacts` on the motion ``track`` makes of those pairs."""
+    from anchorhoi_sim.track.groups import GRASP_BODIES
+
+    free, grip = contact_free_motion(model, camera, keypoints, masks, progress=progress, static_frame=static_frame)
+    cs, found = sequence_contacts(model, free, avatar, object_mesh, interaction=interaction, regions=regions,
+                                  touch_tol=touch_tol, reach_tol=reach_tol, grip=grip,
+                                  camera_center=camera.center, static_frame=static_frame, **extract)
+    if all(f.pairs for f in found) or not any(p.body in GRASP_BODIES for p in cs.pairs):
+        return cs, found
+    from anchorhoi_sim.track.run import build_problem, cap_pairs, track, track_from_frame, tracker_pairs
+
+    pairs, _ = cap_pairs(tracker_pairs(cs, model))
+    kp = keypoints
+    if static_frame:
+        carried = track_from_frame(model, camera, kp.format, kp.xy, kp.conf, pairs, None, masks, static_frame,
+                                   progress=progress).qpos
+    else:
+        carried = track(build_problem(model, camera, kp.format, kp.xy, kp.conf, pairs, None, object_masks=masks),
+                        progress=progress).qpos
+    extract.pop("sigma", None), extract.pop("tau_d", None)
+    return carried_contacts(model, carried, cs, found, avatar, object_mesh, touch_tol=touch_tol, reach_tol=reach_tol,
+                            camera_center=camera.center, static_frame=static_frame, **extract)

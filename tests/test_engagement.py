@@ -199,3 +199,45 @@ def test_a_hand_held_off_the_object_in_depth_slides_along_its_camera_ray_onto_it
     # the same box seen from the side: the ray through the hand passes it by
     eye_side = hand - 3.0 * side
     assert np.allclose(region_shift(model, q, "right_hand", camera_center=eye_side), nearest)
+
+
+def test_a_hand_that_meets_the_object_only_where_it_is_carried_gets_pairs_from_the_carried_motion(hand_and_box,
+                                                                                               hull_cache):
+    """Without masks the contact-free pass leaves the object at its static pose, so a second hand that
+    joins once the first has moved the object never meets it there. Searched again on the motion
+    tracked with the first hand's pairs, it engages on the first frame it touches the carried object;
+    a region that stays away gets nothing, and the pairs found first are kept."""
+    import mujoco
+
+    from anchorhoi_sim.avatar.mannequin import mannequin
+    from anchorhoi_sim.contacts import ContactPair, ContactSet
+    from anchorhoi_sim.demo import bundled_object
+    from anchorhoi_sim.engagement import RegionEngagement, carried_contacts
+    from anchorhoi_sim.objects import load_object
+
+    model, geoms = hand_and_box
+    q0 = model.key_qpos[0].copy()
+    d = mujoco.MjData(model)
+    d.qpos[:] = q0
+    mujoco.mj_kinematics(model, d)
+    hand = d.xpos[model.body("right_wrist").id]
+    near = _placed(model, q0, hand + np.array([0.0, -0.3, 0.0]))
+    gap, p_hand, p_box, _ = _gap(model, near, geoms)
+    touching = _placed(model, q0, near[-7:-4] + (p_hand - p_box))            # moved onto the hand
+    assert abs(_gap(model, touching, geoms)[0]) < 2e-3
+    T = 10
+    carried = np.tile(q0, (T, 1))
+    carried[6:] = touching                                 # the first hand brings the box to it at frame 6
+    first = ContactPair("left_wrist", "left_hand", np.zeros(3), np.array([0, 0, 1.0]), np.ones(3),
+                        np.array([0, 0, -1.0]), 0.0, 0.0, 0, 0, frame=2)
+    cs = ContactSet((first,), "carry", ("left_hand", "right_hand", "left_foot"), 0.02, 0.6, 0.35, 0, 128)
+    found = [RegionEngagement("left_hand", 2, 0.0, 0.0, 1), RegionEngagement("right_hand", None, np.nan, 0.5),
+             RegionEngagement("left_foot", None, np.nan, 1.0)]
+    box = load_object(bundled_object("box"), density=500.0, cache_dir=hull_cache)
+    out, engaged = carried_contacts(model, carried, cs, found, mannequin(1.75), box.mesh, num_object_points=128)
+    assert out.pairs[0] == first
+    added = out.pairs[1:]
+    assert added and {p.region for p in added} == {"right_hand"} and {p.frame for p in added} == {6}
+    right = engaged[1]
+    assert right.carried and right.frame == 6 and right.pairs == len(added)
+    assert engaged[0] == found[0] and engaged[2] == found[2]       # found first, and never near: as they were

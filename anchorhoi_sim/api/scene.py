@@ -375,7 +375,7 @@ def extract_contacts(scene: Scene | ComposedHOI, interaction: str | None = None,
         return C.extract_contacts(scene.model, scene.static_qpos, scene.avatar, mesh, interaction=interaction,
                                   regions=regions, **options)
     from anchorhoi_sim.api.run import _keypoints
-    from anchorhoi_sim.engagement import contact_free_motion, sequence_contacts
+    from anchorhoi_sim.engagement import whole_sequence_contacts
     from anchorhoi_sim.track.silhouette import read_object_masks
 
     cam = as_camera(camera) if camera is not None else scene.camera
@@ -383,6 +383,5 @@ def extract_contacts(scene: Scene | ComposedHOI, interaction: str | None = None,
         raise InputError("camera", "the scene has no camera; pass the camera the keypoints were seen by")
     seq = _keypoints(keypoints, cam)
     masks = read_object_masks(object_masks, len(seq.xy), cam, seq.first_number) if object_masks is not None else None
-    free, grip = contact_free_motion(scene.model, cam, seq, masks, progress=False)
-    return sequence_contacts(scene.model, free, scene.avatar, mesh, interaction=interaction, regions=regions,
-                             grip=grip, camera_center=cam.center, **options)[0]
+    return whole_sequence_contacts(scene.model, cam, seq, masks, scene.avatar, mesh, interaction=interaction,
+                                   regions=regions, progress=False, **options)[0]
