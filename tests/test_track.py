@@ -684,7 +684,8 @@ def test_hands_forced_onto_an_object_put_down_are_released_where_they_would_lift
 def test_a_hand_left_holding_alone_pays_for_the_lift_two_hands_made(scene):
     """Where the other hand has let go, the engaged hypothesis' lift (it had both hands on the object)
     counts against the hand left holding, as against a one-hand grasp; nothing where both still hold,
-    where E keeps the object on the floor, or for an object that did not stand on the floor."""
+    where E keeps the object on the floor, for a hand that held it alone from the start, or for an
+    object that did not stand on the floor."""
     from anchorhoi_sim.model.object import floor_clearance
     from anchorhoi_sim.track.labels import LabelEvidence, left_alone_lift
 
@@ -707,6 +708,9 @@ def test_a_hand_left_holding_alone_pays_for_the_lift_two_hands_made(scene):
     expected = 0.5 * prob.settings.terms.object_support.weight * (0.2 - prob.settings.labels.lift_tol) ** 2
     assert np.allclose(lift[20:, 0], expected) and not lift[:20].any() and not lift[:, 1].any()
     assert not left_alone_lift(on_floor, np.ones((T, 2), np.uint8), ev).any()      # both hold
+    one_hand = labels.copy()
+    one_hand[:, 1] = 0                                     # the right hand never held it: a one-hand grasp
+    assert not left_alone_lift(on_floor, one_hand, ev).any()
     assert not left_alone_lift(prob, labels, ev).any()     # the static object is held up in the air
 
 

@@ -293,7 +293,8 @@ def estimate_contact_labels(problem: TrackProblem, q_engaged: NDArray[np.float64
 
 def left_alone_lift(problem: TrackProblem, labels: NDArray[np.uint8], ev: LabelEvidence) -> NDArray[np.float64]:
     """``(T, C)`` cost units: on frames where a grasping group is the only one engaged in ``labels``
-    ``(T, C)`` while the engaged hypothesis had others holding the object too, the object-support
+    ``(T, C)`` after others that held the object with it let go (the engaged hypothesis had them
+    holding it there too), the object-support
     cost of E's lift beyond ``lift_tol`` (:class:`LabelEvidence` ``ev``), which a one-hand grasp pays
     from the start (:func:`hypothesis_evidence`): one hand drags an object that stood on the floor,
     it does not lift what two held up (0 for an object that did not stand on the floor)."""
@@ -308,8 +309,9 @@ def left_alone_lift(problem: TrackProblem, labels: NDArray[np.uint8], ev: LabelE
     lift = 0.5 * problem.settings.terms.object_support.weight * np.maximum(ev.clearance - lab.lift_tol, 0.0) ** 2
     held = labels[:, grasp].astype(bool)
     for k, c in enumerate(grasp):
-        alone = held[:, k] & ~np.delete(held, k, axis=1).any(axis=1) & ~counted
-        out[:, c] = np.where(alone, lift, 0.0)
+        others = np.delete(held, k, axis=1).any(axis=1)
+        left_alone = held[:, k] & ~others & np.maximum.accumulate(others) & ~counted   # the others let go
+        out[:, c] = np.where(left_alone, lift, 0.0)
     return out
 
 
