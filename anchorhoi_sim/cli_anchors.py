@@ -295,8 +295,9 @@ def register(sub) -> None:
     c.add_argument("--keypoints", metavar="DIR",
                    help="OpenPose JSON directory of the clip: find the pairs over the whole sequence instead of "
                         "at the static pose (a contact-free track, then each region's pairs at the first frame it "
-                        "touches the object, else at its closest approach; a region with no pairs while a hand "
-                        "has some is searched again on the motion tracked with those pairs); needs --camera")
+                        "touches the object, else at its closest approach; without --object-masks, a region with "
+                        "no pairs while a hand has some is searched again on the motion tracked with those pairs); "
+                        "needs --camera")
     c.add_argument("--camera", metavar="CAM.json", help="OpenCV camera of --keypoints")
     c.add_argument("--object-masks", metavar="DIR",
                    help="per-frame object masks (as for track): with --keypoints the object follows them in the "

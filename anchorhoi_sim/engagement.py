@@ -28,9 +28,9 @@ with no ground truth:
    the search has pairs that way, as on a chair's thin bars, the region moves by its gap alone).
    Each pair carries its frame: the tracker keeps it released before then and its hypothesis test
    decides engagement from then on (several regions and phases in one run);
-5. regions that get no pairs from the contact-free pass are searched again, the same way, on
-   the motion tracked with the pairs found so far (:func:`carried_contacts`): without masks the
-   object rests at its static pose in that pass, so a second hand that joins once the first has
+5. without masks, regions that get no pairs from the contact-free pass are searched again, the same
+   way, on the motion tracked with the pairs found so far (:func:`carried_contacts`): the object
+   rests at its static pose in that pass, so a second hand that joins once the first has
    moved the object (a box dragged along by one hand, then by both) meets it only where it is carried.
 """
 
@@ -318,16 +318,16 @@ def whole_sequence_contacts(model: mujoco.MjModel, camera, keypoints, masks, ava
     """Contact pairs of a keypoint sequence (``keypoints``: an
     :class:`~anchorhoi_sim.keypoints.openpose.OpenPoseSequence` seen by ``camera``; ``masks``: its
     :class:`~anchorhoi_sim.track.silhouette.ObjectMasks` or ``None``): :func:`sequence_contacts` on the
-    contact-free pass (:func:`contact_free_motion`), then, where some region got no pairs while a
-    grasping one did, :func:`carried_contacts` on the motion ``track`` makes of those pairs."""
+    contact-free pass (:func:`contact_free_motion`), then, without masks, where some region got no
+    pairs while a grasping one did, :func:`carried_contacts` on the motion ``track`` makes of those pairs."""
     from anchorhoi_sim.track.groups import GRASP_BODIES
 
     free, grip = contact_free_motion(model, camera, keypoints, masks, progress=progress, static_frame=static_frame)
     cs, found = sequence_contacts(model, free, avatar, object_mesh, interaction=interaction, regions=regions,
                                   touch_tol=touch_tol, reach_tol=reach_tol, grip=grip,
                                   camera_center=camera.center, static_frame=static_frame, **extract)
-    if all(f.pairs for f in found) or not any(p.body in GRASP_BODIES for p in cs.pairs):
-        return cs, found
+    if masks is not None or all(f.pairs for f in found) or not any(p.body in GRASP_BODIES for p in cs.pairs):
+        return cs, found                       # with masks the object already moved in the contact-free pass
     from anchorhoi_sim.track.run import build_problem, cap_pairs, track, track_from_frame, tracker_pairs
 
     pairs, _ = cap_pairs(tracker_pairs(cs, model))
