@@ -342,7 +342,9 @@ def extract_contacts(scene: Scene | ComposedHOI, interaction: str | None = None,
     With ``keypoints`` (a ``KeypointSequence`` or an OpenPose directory; ``camera`` defaults to the
     scene's) the pairs are found over the whole sequence (``contacts --keypoints``,
     :mod:`anchorhoi_sim.engagement`): each region's pairs at the frame it reaches the object in a
-    contact-free track, the object following ``object_masks`` (a mask directory) if given.
+    contact-free track, the object following ``object_masks`` (a mask directory) if given; without
+    masks, a region with no pairs while a hand has some is searched again on the motion tracked with
+    those pairs.
 
     ``interaction``: a verb choosing the human regions (``hold``, ``carry``, ``sit``, ...; see
     ``anchorhoi_sim/data/contact_regions.json``) and/or explicit ``regions``. ``sigma`` (m), ``tau_d``,
