@@ -328,8 +328,15 @@ def whole_sequence_contacts(model: mujoco.MjModel, camera, keypoints, masks, ava
                                   camera_center=camera.center, static_frame=static_frame, **extract)
     if masks is not None or all(f.pairs for f in found) or not any(p.body in GRASP_BODIES for p in cs.pairs):
         return cs, found                       # with masks the object already moved in the contact-free pass
+    from anchorhoi_sim.progress import show_progress
     from anchorhoi_sim.track.run import build_problem, cap_pairs, track, track_from_frame, tracker_pairs
 
+    if show_progress(progress):
+        import sys
+
+        missing = ", ".join(f.region for f in found if not f.pairs)
+        print(f"{missing}: no pairs from the contact-free track; tracking with the pairs found so far to "
+              "search again where they carry the object", file=sys.stderr)
     pairs, _ = cap_pairs(tracker_pairs(cs, model))
     kp = keypoints
     if static_frame:
