@@ -36,6 +36,7 @@ with no ground truth:
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -289,8 +290,9 @@ def carried_contacts(model: mujoco.MjModel, qpos: NDArray[np.float64], contact_s
                      **extract) -> tuple[ContactSet, list[RegionEngagement]]:
     """``contact_set`` with the pairs of the regions of ``found`` that had not reached the object (or
     reached it without pairs), searched on ``qpos`` ``(T, nq)``, the motion tracked with
-    ``contact_set``'s pairs (the object carried by them), as :func:`sequence_contacts` searches the contact-free pass (no image grip:
-    that needs the object where the masks put it); their :class:`RegionEngagement` say ``carried``.
+    ``contact_set``'s pairs (the object carried by them), as :func:`sequence_contacts` searches the
+    contact-free pass (no image grip: that needs the object where the masks put it); their
+    :class:`RegionEngagement` say ``carried``.
     ``extract``: options of :func:`~anchorhoi_sim.contacts.extract_contacts`."""
     hulls = object_hull_geoms(model)
     pairs, out = list(contact_set.pairs), []
@@ -322,29 +324,23 @@ def whole_sequence_contacts(model: mujoco.MjModel, camera, keypoints, masks, ava
     pairs while a grasping one did, :func:`carried_contacts` on the motion ``track`` makes of those pairs."""
     from anchorhoi_sim.track.groups import GRASP_BODIES
 
+    sigma = float(extract.pop("sigma", DEFAULT_SIGMA))       # carried_contacts reads them from the set
+    tau_d = float(extract.pop("tau_d", DEFAULT_TAU_D))
     free, grip = contact_free_motion(model, camera, keypoints, masks, progress=progress, static_frame=static_frame)
     cs, found = sequence_contacts(model, free, avatar, object_mesh, interaction=interaction, regions=regions,
-                                  touch_tol=touch_tol, reach_tol=reach_tol, grip=grip,
-                                  camera_center=camera.center, static_frame=static_frame, **extract)
+                                  touch_tol=touch_tol, reach_tol=reach_tol, grip=grip, camera_center=camera.center,
+                                  static_frame=static_frame, sigma=sigma, tau_d=tau_d, **extract)
     if masks is not None or all(f.pairs for f in found) or not any(p.body in GRASP_BODIES for p in cs.pairs):
         return cs, found                       # with masks the object already moved in the contact-free pass
     from anchorhoi_sim.progress import show_progress
-    from anchorhoi_sim.track.run import build_problem, cap_pairs, track, track_from_frame, tracker_pairs
+    from anchorhoi_sim.track.run import cap_pairs, track_keypoints, tracker_pairs
 
     if show_progress(progress):
-        import sys
-
         missing = ", ".join(f.region for f in found if not f.pairs)
         print(f"{missing}: no pairs from the contact-free track; tracking with the pairs found so far to "
               "search again where they carry the object", file=sys.stderr)
     pairs, _ = cap_pairs(tracker_pairs(cs, model))
-    kp = keypoints
-    if static_frame:
-        carried = track_from_frame(model, camera, kp.format, kp.xy, kp.conf, pairs, None, masks, static_frame,
-                                   progress=progress).qpos
-    else:
-        carried = track(build_problem(model, camera, kp.format, kp.xy, kp.conf, pairs, None, object_masks=masks),
-                        progress=progress).qpos
-    extract.pop("sigma", None), extract.pop("tau_d", None)
+    carried = track_keypoints(model, camera, keypoints.format, keypoints.xy, keypoints.conf, pairs, None, masks,
+                              static_frame, progress=progress).qpos
     return carried_contacts(model, carried, cs, found, avatar, object_mesh, touch_tol=touch_tol, reach_tol=reach_tol,
                             camera_center=camera.center, static_frame=static_frame, **extract)

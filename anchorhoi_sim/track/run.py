@@ -582,6 +582,18 @@ def track_from_frame(model: mujoco.MjModel, camera, kp_format: str, kp_xy, kp_co
                        stages, start, fwd.problem, _joined_clearance(back.clearance, fwd.clearance))
 
 
+def track_keypoints(model: mujoco.MjModel, camera, kp_format: str, kp_xy, kp_conf, contacts: list[ContactPair],
+                    weights, masks: ObjectMasks | None, static_frame: int = 0, *, iterations: int | None = None,
+                    progress: bool = True) -> TrackResult:
+    """Track a keypoint sequence whose static HOI is frame ``static_frame``: :func:`track` of its
+    problem, or :func:`track_from_frame` when that frame is not the first."""
+    if static_frame:
+        return track_from_frame(model, camera, kp_format, kp_xy, kp_conf, contacts, weights, masks, static_frame,
+                                iterations=iterations, progress=progress)
+    problem = build_problem(model, camera, kp_format, kp_xy, kp_conf, contacts, weights, object_masks=masks)
+    return track(problem, iterations=iterations, progress=progress)
+
+
 def _joined_clearance(back: ClearanceReport | None, fwd: ClearanceReport | None) -> ClearanceReport | None:
     """The clearance reports of the backward and forward halves of :func:`track_from_frame` as one."""
     if back is None or fwd is None:
@@ -678,12 +690,8 @@ def run_track(scene: str | Path, keypoints: str | Path, camera_path: str | Path,
     seq, detector_notes = adapt_to_detector(model, keypoints, seq, cam, static_frame)
     pairs, pair_notes = cap_pairs(tracker_pairs(contact_set, model, str(contacts)) if contact_set is not None else [],
                                   str(contacts))
-    if static_frame:
-        result = track_from_frame(model, cam, seq.format, seq.xy, seq.conf, pairs, w, masks, static_frame,
-                                  iterations=iterations, progress=progress)
-    else:
-        problem = build_problem(model, cam, seq.format, seq.xy, seq.conf, pairs, w, object_masks=masks)
-        result = track(problem, iterations=iterations, progress=progress)
+    result = track_keypoints(model, cam, seq.format, seq.xy, seq.conf, pairs, w, masks, static_frame,
+                             iterations=iterations, progress=progress)
     result.warnings[:0] = list(seq.warnings) + detector_notes + pair_notes
     motion = motion_from_qpos(model, result.qpos, fps, result.groups, result.labels)
     scene_files = bundle_files(scene_xml.parent, Path(os.path.abspath(out)))
