@@ -210,6 +210,8 @@ class TrackResult:
     final_start: NDArray[np.float64] | None = None
     problem: TrackProblem | None = None           # the problem as configured for the final solve
     clearance: ClearanceReport | None = None      # the skin clearance pass after the final solve
+    warm_starts: dict[str, float] = field(default_factory=dict)   # final cost from each warm start
+    kept_start: str = ""                          # the warm start whose solve was kept
 
 
 def _pair_weights(problem: TrackProblem, labels: NDArray[np.uint8]) -> NDArray[np.float64]:
@@ -395,17 +397,25 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
        (:mod:`~anchorhoi_sim.track.heading`, also in the start); standing on both feet with nothing
        else bearing weight, the centre of mass stays over them (:mod:`~anchorhoi_sim.track.balance`).
 
+    With ``solver.warm_starts`` 2 (the default), steps 2-3 run from two sweeps: one whose prediction
+    carries all motion on with the same momentum, and one that holds the motion the keypoints do not see
+    (``solver.unseen_momentum``: a limb turning along the camera rays). A single view leaves that depth
+    free, and a sweep that carries it on past a pose where it is ambiguous (an arm swinging through the
+    plane of the camera rays) settles on the wrong side, which the whole-sequence solves do not leave.
+    The run with the lower final cost is kept (each under its own labels); the skin clearance pass
+    (:mod:`~anchorhoi_sim.track.skin_clearance`) then runs on it.
+
     Both LM solves of a sequence of :data:`~anchorhoi_sim.track.banded.MIN_SPLIT_FRAMES` frames or more
     run in two halves (:mod:`~anchorhoi_sim.track.partition`); the worker process that takes the
     second half (:mod:`~anchorhoi_sim.track.worker`) is started here, to boot during the warm start.
     """
     from anchorhoi_sim.track import worker
     from anchorhoi_sim.track.banded import MIN_SPLIT_FRAMES
-    from anchorhoi_sim.track.warmstart import object_path, sequential_warm_start
+    from anchorhoi_sim.track.warmstart import sequential_warm_start
 
     t0 = time.perf_counter()
     problem = dataclasses.replace(problem, data=mujoco.MjData(problem.model))   # the caller's stays as it is
-    lab, solver = problem.settings.labels, problem.settings.solver
+    solver = problem.settings.solver
     iterations = solver.iterations if iterations is None else iterations
     hypothesis_iterations = solver.hypothesis_iterations if hypothesis_iterations is None else hypothesis_iterations
     if problem.T >= MIN_SPLIT_FRAMES:
@@ -435,16 +445,56 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
     static_object = not grasp_mask(groups).any() and not (moving is not None and moving.any())
     still = still_in_image(problem, np.tile(problem.static_qpos, (T, 1)))
     problem.foot_ground = still.astype(float)
-    q = sequential_warm_start(problem, static_object=static_object, still=still)
+    starts = {"momentum": sequential_warm_start(problem, static_object=static_object, still=still)}
+    if solver.warm_starts > 1:
+        starts["unseen held"] = sequential_warm_start(problem, static_object=static_object, still=still,
+                                                      unseen_momentum=solver.unseen_momentum)
     if job is not None:
         t1 = time.perf_counter()
         observed = job.result()
-        moving = observed.moving
         stages["object masks"] += time.perf_counter() - t1
+    stages["warm start"] = time.perf_counter() - t0
+    branches = {name: _solve_from_warm_start(dataclasses.replace(problem, data=mujoco.MjData(problem.model)), q,
+                                             observed, static_object, iterations=iterations,
+                                             hypothesis_iterations=hypothesis_iterations,
+                                             estimate_labels=estimate_labels, progress=progress,
+                                             start=f" [{name} start]" if len(starts) > 1 else "")
+                for name, q in starts.items()}
+    kept = min(branches, key=lambda name: branches[name].passes[-1].cost)
+    best = branches[kept]
+    for branch in branches.values():
+        for stage, seconds in branch.stages.items():
+            stages[stage] = stages.get(stage, 0.0) + seconds
+    if keeps_out_of_object(best.problem):     # not in a contact-free pass, which lets the body through
+        t1 = time.perf_counter()
+        best.qpos, best.clearance = clear_skin(problem.model, problem.layout, best.qpos, problem.settings.clearance,
+                                               progress, engaged_contacts(best.problem))
+        stages["skin clearance"] = time.perf_counter() - t1
+    best.warm_starts = {name: branch.passes[-1].cost for name, branch in branches.items()}
+    best.kept_start = kept
+    best.stages = stages
+    best.warnings = notes + best.warnings
+    best.seconds = time.perf_counter() - t0
+    return best
+
+
+def _solve_from_warm_start(problem: TrackProblem, q: NDArray[np.float64], observed: MaskPath | None,
+                           static_object: bool, *, iterations: int, hypothesis_iterations: int,
+                           estimate_labels: bool, progress: bool, start: str = "") -> TrackResult:
+    """Steps 2-3 of :func:`track` from the warm start ``q`` ``(T, nq)`` on
+    ``problem`` (its own copy: the labels, weights and targets are set on it); ``observed``: the
+    object's path from its masks, or None."""
+    from anchorhoi_sim.track.warmstart import object_path
+
+    lab, solver = problem.settings.labels, problem.settings.solver
+    T = problem.T
+    groups = problem.contact_groups
+    stages: dict[str, float] = {}
+    notes: list[str] = []
+    moving = observed.moving if observed is not None else None
     in_motion = observed_in_motion(observed)
     if observed is not None:
         q = with_observed_object(problem, q, observed)
-    stages["warm start"] = time.perf_counter() - t0
     still = still_in_image(problem, q)
     problem.foot_ground = still.astype(float)
     problem.stance = stance_weights(problem.model, q, still, lab)
@@ -469,7 +519,7 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
             if far.any() or (reach < 1).any():
                 hyp_problem = dataclasses.replace(hyp_problem, contact_weight=np.where(far, 0.0, reach))
             hyp = levenberg_marquardt(hyp_problem, q_e, max_iterations=hypothesis_iterations,
-                                      progress=progress, desc="track (hypothesis: engaged)")
+                                      progress=progress, desc=f"track{start} (hypothesis: engaged)")
             passes.append(hyp)
             stages["hypothesis solve"] = time.perf_counter() - t1
             t1 = time.perf_counter()
@@ -509,15 +559,9 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
     if w.balance.weight > 0:
         problem.balance, problem.balance_object = balance_targets(problem, q, labels)
     t1 = time.perf_counter()
-    res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc="track")
+    res = levenberg_marquardt(problem, q, max_iterations=iterations, progress=progress, desc=f"track{start}")
     passes.append(res)
     stages["final solve"] = time.perf_counter() - t1
-    qpos, clearance = res.qpos, None
-    if keeps_out_of_object(problem):          # not in a contact-free pass, which lets the body through
-        t1 = time.perf_counter()
-        qpos, clearance = clear_skin(problem.model, problem.layout, res.qpos, problem.settings.clearance, progress,
-                                     engaged_contacts(problem))
-        stages["skin clearance"] = time.perf_counter() - t1
     if (still := still_falling(res, solver.ftol)) is not None:
         notes.append(f"the final solve stopped at its cap of {res.iterations} iterations while its cost still fell "
                      f"{100 * still:.1f} % per iteration: the motion is not converged (raise the cap with "
@@ -528,7 +572,7 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
     elif not labels.any():
         notes.append("no contact pair was ever engaged: nothing held the object"
                      + (" (its masks move it)" if moving is not None and moving.any() else ""))
-    return TrackResult(qpos, labels, groups, passes, notes, time.perf_counter() - t0, stages, q, problem, clearance)
+    return TrackResult(res.qpos, labels, groups, passes, notes, 0.0, stages, q, problem)
 
 
 def still_falling(res: SolveResult, ftol: float) -> float | None:
@@ -578,8 +622,11 @@ def track_from_frame(model: mujoco.MjModel, camera, kp_format: str, kp_xy, kp_co
     stages = {k: fwd.stages.get(k, 0.0) + back.stages.get(k, 0.0) for k in {**fwd.stages, **back.stages}}
     notes = [f"static HOI at frame {static_frame}: frames {static_frame}..{T - 1} tracked forward, "
              f"{static_frame}..0 backward"] + fwd.warnings + [w for w in back.warnings if w not in fwd.warnings]
+    starts = {f"{part} {name}": cost for part, r in (("backward", back), ("forward", fwd))
+              for name, cost in r.warm_starts.items()}
     return TrackResult(qpos, labels, fwd.groups, back.passes + fwd.passes, notes, fwd.seconds + back.seconds,
-                       stages, start, fwd.problem, _joined_clearance(back.clearance, fwd.clearance))
+                       stages, start, fwd.problem, _joined_clearance(back.clearance, fwd.clearance), starts,
+                       f"backward {back.kept_start}, forward {fwd.kept_start}")
 
 
 def track_keypoints(model: mujoco.MjModel, camera, kp_format: str, kp_xy, kp_conf, contacts: list[ContactPair],
@@ -608,6 +655,7 @@ def _joined_clearance(back: ClearanceReport | None, fwd: ClearanceReport | None)
 def solver_log(result: TrackResult) -> dict:
     """The ``solver_log.json`` content."""
     out = {"seconds": result.seconds, "stages": result.stages, "warnings": result.warnings,
+           "warm_starts": {"final_costs": result.warm_starts, "kept": result.kept_start},
            "passes": [{"iterations": p.iterations, "termination": p.reason, "final_cost": p.cost,
                        "final_costs": p.costs, "seconds": p.seconds, "log": p.log} for p in result.passes]}
     if result.clearance is not None:

@@ -228,6 +228,14 @@ class SolverSettings:
     mu_max: float = 1e8
     #: rad or m: largest move of one dof per iteration.
     max_step: float = 0.5
+    #: per-frame sweeps the solves start from, each solved to the end, the lowest final cost kept:
+    #: 1, the sweep whose prediction damps all motion by one momentum; 2, also the sweep that damps
+    #: the motion the keypoints do not see by ``unseen_momentum``
+    #: (:func:`~anchorhoi_sim.track.warmstart.sequential_warm_start`). 2 costs about twice the solve
+    #: time; single-view depth is ambiguous, and the two sweeps can settle on different sides of it.
+    warm_starts: int = 2
+    #: the second sweep's damping of the motion its prediction carries on that the keypoints do not see.
+    unseen_momentum: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -361,6 +369,8 @@ def settings_from_dict(data: object, source: str = "config") -> TrackSettings:
     out = _merge(TrackSettings(), data, "", source)
     if out.solver.iterations < 1:
         raise InputError(source, "solver.iterations must be at least 1")
+    if out.solver.warm_starts not in (1, 2):
+        raise InputError(source, f"solver.warm_starts must be 1 or 2, got {out.solver.warm_starts}")
     return out
 
 

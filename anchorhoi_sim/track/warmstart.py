@@ -3,7 +3,8 @@
 :func:`sequential_warm_start` solves the frames in order, each with a few damped Gauss-Newton steps
 from a prediction of the last two solved frames (one frame's step at their velocity per frame:
 constant for the root translation, damped by ``momentum`` elsewhere; dropped frames are held, and a
-gap's difference counts as that many frames of motion): keypoints (warp kernel; OpenPose's neck at
+gap's difference counts as that many frames of motion; with ``unseen_momentum`` the part of that motion
+the camera does not see is damped by it instead, see :func:`seen_motion_projector`): keypoints (warp kernel; OpenPose's neck at
 the shoulder sites' midpoint) + one quadratic pull per dof that folds the hinge prior (toward the static pose), the acceleration term (toward the
 prediction) and the velocity term (toward ``q_{t-1}``) into a single
 target, + human-floor penetration + grounding (the lowest foot, and each foot the image shows still,
@@ -107,7 +108,8 @@ def _blend(problem: TrackProblem, scale: float = 1.0, root_scale: float = ROOT_S
 def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float = 1e-3, momentum: float = 0.8,
                           temporal_scale: float = 0.3, sigma_scale: float = 10.0,
                           static_object: bool = False, still: NDArray[np.bool_] | None = None,
-                          ftol: float = 1e-4, balance_scale: float = BALANCE_SCALE) -> NDArray[np.float64]:
+                          ftol: float = 1e-4, balance_scale: float = BALANCE_SCALE,
+                          unseen_momentum: float | None = None) -> NDArray[np.float64]:
     """``(T, nq)`` per-frame solution (see module docstring); the object stays at the static pose.
 
     ``static_object``: the object never moves (nothing grasps it, e.g. a chair being sat on), so the
@@ -121,6 +123,12 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     ``balance_scale``: weight of the balance rows relative to the balance term's (0: none); they
     hold on frames where both feet were planted on the previous frame, with the body's mass only (the
     sweep does not know whether the object is held), and not with ``static_object``.
+
+    ``unseen_momentum``: the prediction's damping of the motion the keypoints of the last solved frame
+    do not see (the joint motion outside the row space of their image Jacobian: a limb turning along
+    the camera rays, or one whose keypoints are missing); ``momentum`` then damps only the seen part.
+    None: ``momentum`` damps all of it. With 0 a limb moves along the rays only where its keypoints
+    pull it, so it does not carry on across a pose where its depth is ambiguous.
 
     Each frame takes up to ``iterations`` damped Gauss-Newton steps and stops once a step lowers its
     cost by less than ``ftol`` (relative).
@@ -254,6 +262,19 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
 
     blend = _blend(problem, temporal_scale)
     root_lin = root_linear_dofs(m, lay)
+    split_dofs = np.setdiff1d(hum, root_lin)               # the dofs whose prediction is split by the camera
+    seen = None                                            # projector onto the seen part, last solved frame
+
+    def seen_projector(q: NDArray, t: int) -> NDArray[np.float64]:
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        for k, sid in enumerate(problem.site_ids):
+            mujoco.mj_jacSite(m, d, site_J[k], None, int(sid))
+        jac = blend_keypoints(site_J[:, :, split_dofs], blends, axis=-3)
+        pts = blend_keypoints(d.site_xpos[problem.site_ids], blends)
+        return seen_motion_projector(pts, jac, problem.kp_conf[t] > 0, problem.R, problem.t)
+
     solved: list[int] = []                   # frames solved so far (frame 0 and observed frames)
     for t in range(T):
         prev = out[t - 1] if t >= 1 else None
@@ -262,7 +283,8 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             out[t] = out[t - 1]
             continue
         if len(solved) >= 2:
-            pred = _predict(m, out, solved[-2], solved[-1], momentum, lay.object_dofs, root_lin)
+            pred = _predict(m, out, solved[-2], solved[-1], momentum, lay.object_dofs, root_lin,
+                            None if seen is None else (seen, split_dofs, unseen_momentum))
         else:
             pred = out[t - 1].copy() if t >= 1 else problem.static_qpos.copy()
         solved.append(t)
@@ -279,6 +301,8 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
             start[lay.hinge_qpos] = np.clip(start[lay.hinge_qpos], lay.hinge_lo, lay.hinge_hi)
             q, _ = solve_frame(start, t, target, sW)
         out[t] = q
+        if unseen_momentum is not None:
+            seen = seen_projector(q, t)
         if use_stance:
             d.qpos[:] = q
             mujoco.mj_kinematics(m, d)
@@ -287,18 +311,50 @@ def sequential_warm_start(problem: TrackProblem, iterations: int = 8, mu: float 
     return _fill_unobserved(m, out, np.any(problem.kp_conf > 0, axis=1))
 
 
+def seen_motion_projector(points: NDArray[np.float64], jac: NDArray[np.float64], observed: NDArray[np.bool_],
+                          R: NDArray[np.float64], t: NDArray[np.float64], damping: float = 1e-6
+                          ) -> NDArray[np.float64]:
+    """``(n, n)`` projector of joint motion onto the part the camera sees at one pose.
+
+    ``points`` ``(K, 3)`` m: the keypoints in the world; ``jac`` ``(K, 3, n)``: their Jacobians for the
+    ``n`` dofs; ``observed`` ``(K,)``: the keypoints with confidence on that frame; ``R`` ``(3, 3)``,
+    ``t`` ``(3,)``: world to camera. The image Jacobian ``J`` ``(2K, n)`` (normalised image coordinates,
+    unobserved keypoints' rows zero) maps joint motion to image motion; ``J^T (J J^T + damping I)^-1 J``
+    keeps the motion that moves the observed keypoints in the image and drops what moves them only
+    along their camera rays (and what moves only unobserved ones)."""
+    pc = points @ np.asarray(R, float).T + np.asarray(t, float)
+    z = pc[:, 2]
+    proj = np.zeros((len(pc), 2, 3))                       # d(x/z, y/z) / d(camera point)
+    proj[:, 0, 0] = proj[:, 1, 1] = 1.0 / z
+    proj[:, :, 2] = -pc[:, :2] / (z * z)[:, None]
+    J = np.einsum("kij,jl,klv->kiv", proj, np.asarray(R, float), jac)
+    J = (J * observed[:, None, None]).reshape(-1, jac.shape[-1])
+    return J.T @ np.linalg.solve(J @ J.T + damping * np.eye(len(J)), J)
+
+
 def _predict(model: mujoco.MjModel, q: NDArray[np.float64], b: int, a: int, momentum: float,
-             object_dofs: NDArray[np.int_], root_lin: NDArray[np.int_]) -> NDArray[np.float64]:
+             object_dofs: NDArray[np.int_], root_lin: NDArray[np.int_],
+             split: tuple[NDArray[np.float64], NDArray[np.int_], float] | None = None) -> NDArray[np.float64]:
     """Prediction ``(nq,)`` of the next frame to solve from the last two solved frames ``b < a`` of
     ``q`` ``(T, nq)``: one frame's step from ``a`` at their velocity per frame (tangent space; frames
     dropped between them are held, so their difference is ``a - b`` frames of motion), constant for
     the root translation and damped by ``momentum`` for the other dofs; the object does not move.
+    ``split``: (projector ``(n, n)`` onto the seen motion of ``n`` dofs, those dofs, the damping of
+    their unseen motion); their seen motion is damped by ``momentum``.
     Frames dropped since ``a`` are not extrapolated through: the frame's solve catches up."""
     v = np.empty(model.nv)
     mujoco.mj_differentiatePos(model, v, 1.0, q[b], q[a])
     if a - b > 1:
         v /= a - b
     v[object_dofs] = 0.0
+    if split is not None:
+        P, dofs, unseen = split
+        vs = v[dofs]
+        seen = P @ vs
+        v[dofs] = momentum * seen + unseen * (vs - seen)
+        pred = q[a].copy()
+        mujoco.mj_integratePos(model, pred, v, 1.0)
+        return pred
     v *= momentum
     v[root_lin] /= momentum                  # the root translation: constant-velocity prediction
     pred = q[a].copy()
