@@ -538,6 +538,70 @@ def test_warm_start_prediction_after_dropped_frames_is_one_frame_ahead(scene):
     np.testing.assert_allclose(pred[3:], q[7, 3:], atol=1e-12)    # nothing else moved
 
 
+def test_the_seen_motion_projector_drops_motion_along_the_camera_ray_and_of_unseen_keypoints():
+    """One keypoint whose dofs are its own world position, 2 m in front of the camera: motion along its
+    camera ray does not move it in the image and is dropped; motion across the ray is kept; nothing of
+    a keypoint without confidence is kept."""
+    from anchorhoi_sim.track.warmstart import seen_motion_projector
+
+    point = np.array([[0.5, 0.2, 2.0]])
+    jac = np.eye(3)[None]
+    R, t = np.eye(3), np.zeros(3)
+    P = seen_motion_projector(point, jac, np.array([True]), R, t)
+    ray = point[0] / np.linalg.norm(point[0])
+    across = np.cross(ray, [0.0, 1.0, 0.0])
+    assert np.linalg.norm(P @ ray) < 1e-4
+    np.testing.assert_allclose(P @ across, across, atol=1e-4)
+    np.testing.assert_allclose(P @ P, P, atol=1e-4)                    # a projector
+    assert np.abs(seen_motion_projector(point, jac, np.array([False]), R, t)).max() == 0.0
+
+
+def test_the_unseen_held_prediction_carries_on_only_the_seen_motion(scene):
+    """With the seen part of the hinges' motion zero (a projector of 0), the prediction holds them where
+    the last frame had them while the root translation keeps its velocity; with all of it seen (the
+    identity) it is the momentum prediction."""
+    from anchorhoi_sim.track.problem import make_layout
+    from anchorhoi_sim.track.tangent import root_linear_dofs
+    from anchorhoi_sim.track.warmstart import _predict
+
+    _, model, _ = scene
+    lay = make_layout(model)
+    root_lin = root_linear_dofs(model, lay)
+    dofs = np.setdiff1d(lay.human_dofs, root_lin)
+    q = np.tile(static_qpos(model), (2, 1))
+    q[:, 0] += [0.0, 0.02]                          # the root walks 2 cm along x
+    elbow = model.jnt_qposadr[model.joint("left_elbow_y").id]
+    q[1, elbow] += 0.1                              # the elbow turns 0.1 rad
+    held = _predict(model, q, 0, 1, 0.8, lay.object_dofs, root_lin, (np.zeros((len(dofs),) * 2), dofs, 0.0))
+    assert held[0] == pytest.approx(q[1, 0] + 0.02)
+    assert held[elbow] == pytest.approx(q[1, elbow])
+    carried = _predict(model, q, 0, 1, 0.8, lay.object_dofs, root_lin, (np.eye(len(dofs)), dofs, 0.0))
+    np.testing.assert_allclose(carried, _predict(model, q, 0, 1, 0.8, lay.object_dofs, root_lin), atol=1e-12)
+    assert carried[elbow] == pytest.approx(q[1, elbow] + 0.08)
+
+
+def test_track_keeps_the_warm_start_whose_solve_ends_lower_and_says_so(scene):
+    """By default the solves run from both sweeps and the one whose final keypoint cost is lower is
+    kept; solver_log.json records each start's final costs and the kept one. With solver.warm_starts 1 only the momentum
+    sweep runs."""
+    from anchorhoi_sim.track.run import solver_log, track
+
+    _, model, cam = scene
+    prob, _ = _problem(model, cam, T=6)
+    res = track(prob, iterations=3, hypothesis_iterations=1, progress=False)
+    assert set(res.warm_starts) == {"momentum", "unseen held"}
+    assert res.kept_start == min(res.warm_starts, key=lambda name: res.warm_starts[name]["keypoints"])
+    assert res.passes[-1].cost == res.warm_starts[res.kept_start]["total"]
+    assert res.passes[-1].costs["keypoints"] == res.warm_starts[res.kept_start]["keypoints"]
+    assert solver_log(res)["warm_starts"] == {"final_costs": res.warm_starts, "kept": res.kept_start}
+    one = dataclasses.replace(prob, settings=dataclasses.replace(
+        prob.settings, solver=dataclasses.replace(prob.settings.solver, warm_starts=1)))
+    res1 = track(one, iterations=3, hypothesis_iterations=1, progress=False)
+    assert list(res1.warm_starts) == ["momentum"] and res1.kept_start == "momentum"
+    np.testing.assert_array_equal(res1.qpos, track(one, iterations=3, hypothesis_iterations=1,
+                                                   progress=False).qpos)
+
+
 def test_grounding_pulls_floating_feet_down(scene):
     _, model, cam = scene
     T = 2

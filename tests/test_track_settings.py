@@ -54,6 +54,7 @@ def test_weights_shorthand_maps_onto_the_same_object_as_the_config_file(tmp_path
     ({"labels": {"stance_window": 2.5}}, "labels.stance_window must be a whole number"),
     ({"terms": {"held": 3}}, "terms.held must be a JSON object"),
     ({"solver": {"iterations": 0}}, "solver.iterations must be at least 1"),
+    ({"solver": {"warm_starts": 3}}, "solver.warm_starts must be 1 or 2, got 3"),
     ([1, 2], "the file must be a JSON object"),
 ])
 def test_a_bad_config_is_one_input_error_naming_the_file(tmp_path, data, message):

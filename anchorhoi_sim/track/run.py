@@ -210,7 +210,7 @@ class TrackResult:
     final_start: NDArray[np.float64] | None = None
     problem: TrackProblem | None = None           # the problem as configured for the final solve
     clearance: ClearanceReport | None = None      # the skin clearance pass after the final solve
-    warm_starts: dict[str, float] = field(default_factory=dict)   # final cost from each warm start
+    warm_starts: dict[str, dict[str, float]] = field(default_factory=dict)   # each start's final costs
     kept_start: str = ""                          # the warm start whose solve was kept
 
 
@@ -402,8 +402,10 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
     (``solver.unseen_momentum``: a limb turning along the camera rays). A single view leaves that depth
     free, and a sweep that carries it on past a pose where it is ambiguous (an arm swinging through the
     plane of the camera rays) settles on the wrong side, which the whole-sequence solves do not leave.
-    The run with the lower final cost is kept (each under its own labels); the skin clearance pass
-    (:mod:`~anchorhoi_sim.track.skin_clearance`) then runs on it.
+    The run whose final keypoint cost is lower is kept: the motion that explains the images better.
+    The keypoint term is the same in both runs, while their labels set different contact weights, so
+    their whole objectives are not comparable: a run that let go of everything would be cheaper. The
+    skin clearance pass (:mod:`~anchorhoi_sim.track.skin_clearance`) then runs on the kept one.
 
     Both LM solves of a sequence of :data:`~anchorhoi_sim.track.banded.MIN_SPLIT_FRAMES` frames or more
     run in two halves (:mod:`~anchorhoi_sim.track.partition`); the worker process that takes the
@@ -460,7 +462,7 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
                                              estimate_labels=estimate_labels, progress=progress,
                                              start=f" [{name} start]" if len(starts) > 1 else "")
                 for name, q in starts.items()}
-    kept = min(branches, key=lambda name: branches[name].passes[-1].cost)
+    kept = min(branches, key=lambda name: branches[name].passes[-1].costs.get("keypoints", 0.0))
     best = branches[kept]
     for branch in branches.values():
         for stage, seconds in branch.stages.items():
@@ -470,7 +472,8 @@ def track(problem: TrackProblem, *, iterations: int | None = None, hypothesis_it
         best.qpos, best.clearance = clear_skin(problem.model, problem.layout, best.qpos, problem.settings.clearance,
                                                progress, engaged_contacts(best.problem))
         stages["skin clearance"] = time.perf_counter() - t1
-    best.warm_starts = {name: branch.passes[-1].cost for name, branch in branches.items()}
+    best.warm_starts = {name: {"keypoints": branch.passes[-1].costs.get("keypoints", 0.0),
+                               "total": branch.passes[-1].cost} for name, branch in branches.items()}
     best.kept_start = kept
     best.stages = stages
     best.warnings = notes + best.warnings
@@ -622,8 +625,8 @@ def track_from_frame(model: mujoco.MjModel, camera, kp_format: str, kp_xy, kp_co
     stages = {k: fwd.stages.get(k, 0.0) + back.stages.get(k, 0.0) for k in {**fwd.stages, **back.stages}}
     notes = [f"static HOI at frame {static_frame}: frames {static_frame}..{T - 1} tracked forward, "
              f"{static_frame}..0 backward"] + fwd.warnings + [w for w in back.warnings if w not in fwd.warnings]
-    starts = {f"{part} {name}": cost for part, r in (("backward", back), ("forward", fwd))
-              for name, cost in r.warm_starts.items()}
+    starts = {f"{part} {name}": costs for part, r in (("backward", back), ("forward", fwd))
+              for name, costs in r.warm_starts.items()}
     return TrackResult(qpos, labels, fwd.groups, back.passes + fwd.passes, notes, fwd.seconds + back.seconds,
                        stages, start, fwd.problem, _joined_clearance(back.clearance, fwd.clearance), starts,
                        f"backward {back.kept_start}, forward {fwd.kept_start}")

@@ -228,7 +228,7 @@ class SolverSettings:
     mu_max: float = 1e8
     #: rad or m: largest move of one dof per iteration.
     max_step: float = 0.5
-    #: per-frame sweeps the solves start from, each solved to the end, the lowest final cost kept:
+    #: per-frame sweeps the solves start from, each solved to the end, the lowest final keypoint cost kept:
     #: 1, the sweep whose prediction damps all motion by one momentum; 2, also the sweep that damps
     #: the motion the keypoints do not see by ``unseen_momentum``
     #: (:func:`~anchorhoi_sim.track.warmstart.sequential_warm_start`). 2 costs about twice the solve
