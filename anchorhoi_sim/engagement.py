@@ -248,6 +248,18 @@ def depth_to_touch(model: mujoco.MjModel, qpos: NDArray[np.float64], geoms: Sequ
     return float(hit)
 
 
+def one_sweep(weights=None):
+    """The track settings of the contact search's passes: ``weights`` (settings, flat term weights or
+    None) with one warm start (``solver.warm_starts`` 1). The search needs where the hands meet the
+    object, not which side of an ambiguous depth a free limb takes; the second sweep doubled the
+    passes' time and moved pairs (plasticbox_002 without masks: its right hand's pair went to the far
+    side of the box, and the box 291.6 -> 1257.2 mm off)."""
+    from anchorhoi_sim.track.settings import TrackSettings
+
+    settings = weights if isinstance(weights, TrackSettings) else TrackSettings().with_weights(**(weights or {}))
+    return replace(settings, solver=replace(settings.solver, warm_starts=1))
+
+
 def contact_free_motion(model: mujoco.MjModel, camera, keypoints, masks=None, *, weights=None,
                         iterations: int = FREE_PASS_ITERATIONS, progress: bool = True, static_frame: int = 0
                         ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
@@ -258,6 +270,7 @@ def contact_free_motion(model: mujoco.MjModel, camera, keypoints, masks=None, *,
     from anchorhoi_sim.track.image_contact import grip_score, keypoint_gaps, reach_pixels, static_outlines
     from anchorhoi_sim.track.run import build_problem, track, track_from_frame, without_object_penetration
 
+    weights = one_sweep(weights)
     # the object's pose is unknown wherever something moves it: the pass lets the body pass through it
     problem = without_object_penetration(build_problem(model, camera, keypoints.format, keypoints.xy,
                                                        keypoints.conf, [], weights, object_masks=masks))
@@ -340,7 +353,7 @@ def whole_sequence_contacts(model: mujoco.MjModel, camera, keypoints, masks, ava
         print(f"{missing}: no pairs from the contact-free track; tracking with the pairs found so far to "
               "search again where they carry the object", file=sys.stderr)
     pairs, _ = cap_pairs(tracker_pairs(cs, model))
-    carried = track_keypoints(model, camera, keypoints.format, keypoints.xy, keypoints.conf, pairs, None, masks,
+    carried = track_keypoints(model, camera, keypoints.format, keypoints.xy, keypoints.conf, pairs, one_sweep(), masks,
                               static_frame, progress=progress).qpos
     return carried_contacts(model, carried, cs, found, avatar, object_mesh, touch_tol=touch_tol, reach_tol=reach_tol,
                             camera_center=camera.center, static_frame=static_frame, **extract)
