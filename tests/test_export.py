@@ -53,6 +53,13 @@ def test_every_format_is_listed():
     assert set(FORMATS) == set(OUT_NAMES)
 
 
+def test_format_table_matches_its_modules():
+    """The format table (read without importing the writers) says what each writer module says."""
+    for fmt, spec in FORMATS.items():
+        assert spec.suffixes == getattr(spec.code, "SUFFIXES", ()), fmt
+        assert spec.read is spec.code.read
+
+
 @pytest.mark.parametrize("fmt", list(OUT_NAMES))
 def test_round_trip(run, tmp_path, fmt):
     m = run.motion

@@ -15,32 +15,44 @@ format              output      module / contents
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
 
 from anchorhoi_sim.errors import InputError
-from anchorhoi_sim.export import beyondmimic, gltf, intermimic, meshes, mjcf, npz, phc
 from anchorhoi_sim.export.common import EXPORT_KIND, ExportData, export_data
-from anchorhoi_sim.outputs import check_output_file
 
 
 @dataclass(frozen=True)
 class Format:
+    """An export format: its writer and reader live in the submodule ``module`` (imported on first
+    use, so that listing the formats, e.g. for the command line's ``--format`` choices, loads none)."""
+
     name: str
-    suffixes: tuple[str, ...]         # () = a directory
+    suffixes: tuple[str, ...]         # () = a directory; the module's own ``SUFFIXES``
     description: str
-    read: Callable[[Path], dict]
+    module: str
+
+    @property
+    def code(self) -> ModuleType:
+        """The submodule that writes and reads this format."""
+        return importlib.import_module(f"{__name__}.{self.module}")
+
+    @property
+    def read(self) -> Callable[[Path], dict]:
+        return self.code.read
 
 
 FORMATS: dict[str, Format] = {
-    "npz": Format("npz", npz.SUFFIXES, "canonical motion .npz (MuJoCo + SMPL-X parameters)", npz.read),
-    "mjcf-keyframes": Format("mjcf-keyframes", mjcf.SUFFIXES, "MJCF model: the scene + one <key> per frame", mjcf.read),
-    "csv": Format("csv", beyondmimic.SUFFIXES, "BeyondMimic CSV (+ .csv.json sidecar)", beyondmimic.read),
-    "phc": Format("phc", phc.SUFFIXES, "PHC / SMPLSim motion dict (pickle)", phc.read),
-    "intermimic": Format("intermimic", intermimic.SUFFIXES, "InterMimic-style HOI tensor (.npz)", intermimic.read),
-    "obj": Format("obj", (), "per-frame OBJ meshes (directory)", meshes.read),
-    "gltf": Format("gltf", gltf.SUFFIXES, "animated glTF binary (.glb)", gltf.read),
+    "npz": Format("npz", (".npz",), "canonical motion .npz (MuJoCo + SMPL-X parameters)", "npz"),
+    "mjcf-keyframes": Format("mjcf-keyframes", (".xml",), "MJCF model: the scene + one <key> per frame", "mjcf"),
+    "csv": Format("csv", (".csv",), "BeyondMimic CSV (+ .csv.json sidecar)", "beyondmimic"),
+    "phc": Format("phc", (".pkl",), "PHC / SMPLSim motion dict (pickle)", "phc"),
+    "intermimic": Format("intermimic", (".npz",), "InterMimic-style HOI tensor (.npz)", "intermimic"),
+    "obj": Format("obj", (), "per-frame OBJ meshes (directory)", "meshes"),
+    "gltf": Format("gltf", (".glb",), "animated glTF binary (.glb)", "gltf"),
 }
 
 
@@ -48,32 +60,31 @@ def check_target(fmt: str, out: str | Path, overwrite: bool = False) -> Path:
     """Validate the output path of ``fmt`` before any work (InputError on a bad target)."""
     if fmt not in FORMATS:
         raise InputError("--format", f"unknown format {fmt!r}; one of {', '.join(FORMATS)}")
+    from anchorhoi_sim.outputs import check_output_file, check_writable_target
+
     spec = FORMATS[fmt]
     if not spec.suffixes:
-        from anchorhoi_sim.outputs import check_writable_target
-
         return check_writable_target(out, overwrite, kind="export-obj")
     target = check_output_file(out, overwrite, spec.suffixes, kind=EXPORT_KIND)
     if fmt == "csv":                                  # the CSV's description goes beside it
-        check_output_file(beyondmimic.sidecar_path(target), overwrite, (".json",), kind=EXPORT_KIND)
+        check_output_file(spec.code.sidecar_path(target), overwrite, (".json",), kind=EXPORT_KIND)
     if fmt == "phc":
-        phc.motion_key(target)
+        spec.code.motion_key(target)
     return target
 
 
 def export_run(run, fmt: str, out: str | Path, overwrite: bool = False, progress: bool = False) -> Path:
     """Write ``run`` (an :class:`~anchorhoi_sim.run_dir.Run`) in format ``fmt`` to ``out``; returns the path."""
     target = check_target(fmt, out, overwrite)
+    code = FORMATS[fmt].code
     if fmt == "obj":
-        return meshes.write(run, target, overwrite=overwrite, progress=progress)
+        return code.write(run, target, overwrite=overwrite, progress=progress)
     if fmt == "gltf":
-        return gltf.write(run, target)
+        return code.write(run, target)
     data = export_data(run)
     if fmt == "mjcf-keyframes":
-        return mjcf.write(run, data, target, progress=progress)
-    writer = {"npz": npz.write, "csv": beyondmimic.write, "phc": phc.write,
-              "intermimic": intermimic.write}[fmt]
-    return writer(data, target)
+        return code.write(run, data, target, progress=progress)
+    return code.write(data, target)                   # npz, csv, phc, intermimic
 
 
 def read_export(fmt: str, path: str | Path) -> dict:
