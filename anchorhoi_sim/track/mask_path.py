@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from anchorhoi_sim.track.settings import LabelSettings
-from anchorhoi_sim.track.silhouette import ObjectMasks, inside_terms, outline_terms
+from anchorhoi_sim.track.silhouette import ObjectMasks, cross, inside_terms, outline_terms
 
 #: the surface rows' scale against the outline rows' 1 in the per-frame fit (a few hundred surface
 #: points against tens of outline vertices: about as much weight in all).
@@ -179,7 +179,7 @@ def fit_pose_to_mask(points: NDArray[np.float64], masks: ObjectMasks, frame: int
             clear = world[low, 2] - floor_z
             jz = np.zeros(6)
             jz[2] = 1.0
-            jz[3:] = np.cross(world[low] - pos, np.array([0.0, 0.0, 1.0]))
+            jz[3:] = cross(world[low] - pos, np.array([0.0, 0.0, 1.0]))
             if clear < 0:                                       # the floor: hard below it
                 rows.append(np.array([FLOOR_PX_PER_M * clear]))
                 Js.append(FLOOR_PX_PER_M * jz[None])

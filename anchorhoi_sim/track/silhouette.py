@@ -426,7 +426,16 @@ def _robust_rows(d: NDArray[np.float64], grad: NDArray[np.float64], xw, xc, z, b
     g_cam = np.stack([gx * K[0, 0] / z, (gx * K[0, 1] + gy * K[1, 1]) / z,
                       -(gx * (K[0, 0] * x + K[0, 1] * y) + gy * K[1, 1] * y) / (z * z)], axis=-1)
     g_world = (dr_dd[..., None] * g_cam) @ R
-    return r, g_world, np.cross(xw - body_pos[:, None], g_world)
+    return r, g_world, cross(xw - body_pos[:, None], g_world)
+
+
+def cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.cross(a, b)`` of 3-vectors along the last axis (broadcast): the same products and
+    differences, without ``np.cross``'s axis handling, which costs more than the arithmetic on the
+    one-frame arrays of the per-frame mask fits."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _in_image(u: NDArray[np.float64], image_size: tuple[int, int] | None) -> NDArray[np.bool_]:
