@@ -59,10 +59,21 @@ INSIDE_DEAD_ZONE = 1.0
 @dataclass(frozen=True)
 class MaskDistance:
     """Distance (px) from each pixel to the nearest mask pixel (0 on the mask), in the undistorted
-    image, over the crop ``values`` ``(h, w)`` float32 whose top-left pixel is ``origin`` ``(x, y)``."""
+    image, over a crop whose top-left pixel is ``origin`` ``(x, y)``: ``free`` ``(h, w)`` uint8 is 0 on
+    the mask, 1 elsewhere; :attr:`values` its distance transform, computed on first use (so a map
+    that :func:`with_person` replaces is never computed, and a pickle, e.g. to the tracker's worker
+    process, carries a quarter of the bytes: the receiver computes the same values again)."""
 
     origin: tuple[int, int]
-    values: NDArray[np.float32]
+    free: NDArray[np.uint8]
+
+    @cached_property
+    def values(self) -> NDArray[np.float32]:
+        """``(h, w)`` float32: the distance (px) of each pixel of the crop to the nearest mask pixel."""
+        return cv2.distanceTransform(self.free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float32)
+
+    def __reduce__(self):
+        return MaskDistance, (self.origin, self.free)
 
     def sample(self, u: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Distance ``(N,)`` px at image points ``u`` ``(N, 2)`` px (bilinear) and its gradient
@@ -100,9 +111,7 @@ def mask_distance(mask: NDArray, undistort: tuple[NDArray, NDArray] | None = Non
     H, W = binary.shape
     x0, y0 = max(x - DISTANCE_PAD, 0), max(y - DISTANCE_PAD, 0)
     x1, y1 = min(x + w + DISTANCE_PAD, W), min(y + h + DISTANCE_PAD, H)
-    crop = np.ascontiguousarray(binary[y0:y1, x0:x1])
-    values = cv2.distanceTransform((crop == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return MaskDistance((x0, y0), values.astype(np.float32))
+    return MaskDistance((x0, y0), (binary[y0:y1, x0:x1] == 0).astype(np.uint8))
 
 
 #: OpenPose keypoint pairs whose segments the person's body covers (limbs, shoulders, torso sides).
@@ -157,13 +166,11 @@ def with_person(masks: "ObjectMasks", kp_xy: NDArray[np.float64], kp_conf: NDArr
         if dist is None or t >= len(kp_xy):
             out.append(dist)
             continue
-        person = person_region(kp_xy[t], kp_conf[t], names, dist.origin, dist.values.shape)
+        person = person_region(kp_xy[t], kp_conf[t], names, dist.origin, dist.free.shape)
         if person is None:
             out.append(dist)
             continue
-        free = ((dist.values > 0) & ~person).astype(np.uint8)
-        values = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        out.append(MaskDistance(dist.origin, values.astype(np.float32)))
+        out.append(MaskDistance(dist.origin, ((dist.free > 0) & ~person).astype(np.uint8)))
     return replace(masks, distances=tuple(out))
 
 
