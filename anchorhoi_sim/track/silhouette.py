@@ -360,11 +360,18 @@ def surface_points(model: mujoco.MjModel, body: int, count: int = 256) -> NDArra
         verts = hull_vertices(model, body).astype(np.float64)
     if len(verts) <= count:
         return verts
-    chosen = [int(np.argmax(np.linalg.norm(verts - verts.mean(axis=0), axis=1)))]
-    gap = np.linalg.norm(verts - verts[chosen[0]], axis=1)
+    x, y, z = (np.ascontiguousarray(verts[:, k]) for k in range(3))
+
+    def distance(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``np.linalg.norm(verts - p, axis=1)``, the same sums in the same order, on the columns."""
+        dx, dy, dz = x - p[0], y - p[1], z - p[2]
+        return np.sqrt(dx * dx + dy * dy + dz * dz)
+
+    chosen = [int(np.argmax(distance(verts.mean(axis=0))))]
+    gap = distance(verts[chosen[0]])
     for _ in range(count - 1):
         chosen.append(int(np.argmax(gap)))
-        gap = np.minimum(gap, np.linalg.norm(verts - verts[chosen[-1]], axis=1))
+        gap = np.minimum(gap, distance(verts[chosen[-1]]))
     return verts[chosen]
 
 
