@@ -49,9 +49,9 @@ def test_import_has_no_side_effects():
 
 def test_the_track_command_loads_only_what_it_uses_before_solving():
     """Parsing any command line and reading contacts.json load neither trimesh nor scipy's spatial or
-    sparse modules (the tracker uses none of them) nor the export formats' writers (the parser lists
-    the formats only), and the worker's module loads no solver (the command starts the worker before
-    the solver's modules load)."""
+    sparse modules (the tracker uses none of them), nor OpenCV (only masks need it), nor the export
+    formats' writers (the parser lists the formats only), and the worker's module loads no solver
+    (the command starts the worker before the solver's modules load)."""
     code = ("import sys, json\n"
             "import anchorhoi_sim.track.worker\n"
             "light = not any(m in sys.modules for m in ('mujoco', 'warp', 'scipy'))\n"
@@ -59,7 +59,7 @@ def test_the_track_command_loads_only_what_it_uses_before_solving():
             "from anchorhoi_sim.contacts import read_contacts\n"
             "import anchorhoi_sim.track.run\n"
             "print(json.dumps({'worker_light': light, 'loaded': sorted(m for m in ('trimesh', 'scipy.spatial', "
-            "'scipy.sparse', 'networkx', 'anchorhoi_sim.export.npz', 'anchorhoi_sim.export.gltf') "
+            "'scipy.sparse', 'networkx', 'cv2', 'anchorhoi_sim.export.npz', 'anchorhoi_sim.export.gltf') "
             "if m in sys.modules)}))\n")
     proc = _run(["-c", code], timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]

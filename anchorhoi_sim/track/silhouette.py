@@ -26,6 +26,8 @@ ones included, so no visibility test is needed. Where the person stands in front
 mask has a hole the object is behind: the distance maps count the person's region as the object's
 (:func:`with_person`, from the frame's keypoints), so a box held against the body is not pulled out
 from behind it.
+
+OpenCV is imported by the functions that use it: a track without masks never loads it.
 """
 
 from __future__ import annotations
@@ -37,7 +39,6 @@ from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 
-import cv2
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
@@ -70,6 +71,8 @@ class MaskDistance:
     @cached_property
     def values(self) -> NDArray[np.float32]:
         """``(h, w)`` float32: the distance (px) of each pixel of the crop to the nearest mask pixel."""
+        import cv2
+
         return cv2.distanceTransform(self.free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float32)
 
     def __reduce__(self):
@@ -102,6 +105,8 @@ def mask_distance(mask: NDArray, undistort: tuple[NDArray, NDArray] | None = Non
     """:class:`MaskDistance` of the nonzero pixels of ``mask`` ``(H, W)``, remapped first into the
     undistorted image by ``undistort`` (OpenCV ``initUndistortRectifyMap`` maps) when given; ``None``
     below :data:`MIN_MASK_PIXELS` pixels."""
+    import cv2
+
     binary = (np.asarray(mask) > 0).astype(np.uint8)
     if undistort is not None:
         binary = cv2.remap(binary, undistort[0], undistort[1], cv2.INTER_NEAREST)
@@ -133,6 +138,8 @@ def person_region(xy: NDArray[np.float64], conf: NDArray[np.float64], names: lis
     keypoints ``xy`` ``(K, 2)`` px (undistorted image) with confidences ``(K,)``: thick segments along the
     limbs and torso, a disc at each wrist, the torso's quadrilateral, at the scale of the neck-to-hips
     length; ``None`` when the frame shows no torso."""
+    import cv2
+
     at = {n: xy[i] - origin for i, n in enumerate(names) if conf[i] >= PERSON_MIN_CONF}
     hips = [at[n] for n in ("rhip", "lhip") if n in at]
     if "neck" not in at or not hips:
@@ -249,6 +256,8 @@ def mask_outline(mask: NDArray, camera=None) -> NDArray[np.float64] | None:
     """Convex outline ``(K, 2)`` px (positive signed area) of the nonzero pixels of
     ``mask`` ``(H, W)``, undistorted with ``camera`` (OpenCV pinhole with ``K``, ``dist``) when given;
     ``None`` below :data:`MIN_MASK_PIXELS` pixels."""
+    import cv2
+
     mask = np.asarray(mask)
     binary = mask if mask.dtype == np.uint8 else (mask > 0).astype(np.uint8)   # OpenCV: nonzero = 1
     if cv2.countNonZero(binary) < MIN_MASK_PIXELS:
@@ -268,6 +277,8 @@ def mask_outline(mask: NDArray, camera=None) -> NDArray[np.float64] | None:
 
 def _quiet_opencv() -> None:
     """OpenCV's own log lines (e.g. a corrupt PNG's header) go to stderr beside our one-line error: off."""
+    import cv2
+
     try:
         cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     except AttributeError:  # pragma: no cover - older OpenCV
@@ -279,6 +290,8 @@ def read_object_masks(directory: str | Path, frames: int, camera, first: int = 0
     index being the last number in the file name (``frame_000000000012_mask.png``) minus ``first`` (the
     keypoints' first frame number); frames without a file have no mask. Sizes must match the camera's.
     Only regular files are read. Errors are one-line :class:`InputError`."""
+    import cv2
+
     root = Path(directory)
     if not root.is_dir():
         raise InputError(root, "is not a directory of object masks")
@@ -479,6 +492,8 @@ def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDA
     """:class:`OutlineTerms` of the object ``points`` ``(N, 3)`` (body frame) at body poses ``(T, 3)``,
     ``(T, 9)``, against ``masks``; ``K, R, t``: pinhole camera (world -> camera);
     ``scale = sqrt(lambda_mask)``; ``sigma`` px. Only the outline vertices are measured."""
+    import cv2
+
     T = len(body_pos)
     xw, xc, z, u, front = _project(points, body_pos, body_mat, K, R, t)
     idx: list[NDArray[np.int_]] = []
