@@ -17,6 +17,12 @@ import mujoco
 from anchorhoi_sim.track.arrays import ArrayBundle
 from anchorhoi_sim.track.partition import SequenceHalf
 
+#: Modules the tracker imports where it uses them (OpenCV: the masks' rows), loaded while the worker
+#: boots rather than in its first job.
+PRELOAD = ("cv2",)
+for _name in PRELOAD:
+    importlib.import_module(_name)
+
 
 def main(fd: int) -> None:
     """Answer :class:`Worker` messages on the socket ``fd`` until told to quit (or the caller's side
