@@ -26,6 +26,8 @@ ones included, so no visibility test is needed. Where the person stands in front
 mask has a hole the object is behind: the distance maps count the person's region as the object's
 (:func:`with_person`, from the frame's keypoints), so a box held against the body is not pulled out
 from behind it.
+
+OpenCV is imported by the functions that use it: a track without masks never loads it.
 """
 
 from __future__ import annotations
@@ -37,7 +39,6 @@ from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 
-import cv2
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
@@ -59,10 +60,23 @@ INSIDE_DEAD_ZONE = 1.0
 @dataclass(frozen=True)
 class MaskDistance:
     """Distance (px) from each pixel to the nearest mask pixel (0 on the mask), in the undistorted
-    image, over the crop ``values`` ``(h, w)`` float32 whose top-left pixel is ``origin`` ``(x, y)``."""
+    image, over a crop whose top-left pixel is ``origin`` ``(x, y)``: ``free`` ``(h, w)`` uint8 is 0 on
+    the mask, 1 elsewhere; :attr:`values` its distance transform, computed on first use (so a map
+    that :func:`with_person` replaces is never computed, and a pickle, e.g. to the tracker's worker
+    process, carries a quarter of the bytes: the receiver computes the same values again)."""
 
     origin: tuple[int, int]
-    values: NDArray[np.float32]
+    free: NDArray[np.uint8]
+
+    @cached_property
+    def values(self) -> NDArray[np.float32]:
+        """``(h, w)`` float32: the distance (px) of each pixel of the crop to the nearest mask pixel."""
+        import cv2
+
+        return cv2.distanceTransform(self.free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float32)
+
+    def __reduce__(self):
+        return MaskDistance, (self.origin, self.free)
 
     def sample(self, u: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Distance ``(N,)`` px at image points ``u`` ``(N, 2)`` px (bilinear) and its gradient
@@ -91,6 +105,8 @@ def mask_distance(mask: NDArray, undistort: tuple[NDArray, NDArray] | None = Non
     """:class:`MaskDistance` of the nonzero pixels of ``mask`` ``(H, W)``, remapped first into the
     undistorted image by ``undistort`` (OpenCV ``initUndistortRectifyMap`` maps) when given; ``None``
     below :data:`MIN_MASK_PIXELS` pixels."""
+    import cv2
+
     binary = (np.asarray(mask) > 0).astype(np.uint8)
     if undistort is not None:
         binary = cv2.remap(binary, undistort[0], undistort[1], cv2.INTER_NEAREST)
@@ -100,9 +116,7 @@ def mask_distance(mask: NDArray, undistort: tuple[NDArray, NDArray] | None = Non
     H, W = binary.shape
     x0, y0 = max(x - DISTANCE_PAD, 0), max(y - DISTANCE_PAD, 0)
     x1, y1 = min(x + w + DISTANCE_PAD, W), min(y + h + DISTANCE_PAD, H)
-    crop = np.ascontiguousarray(binary[y0:y1, x0:x1])
-    values = cv2.distanceTransform((crop == 0).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return MaskDistance((x0, y0), values.astype(np.float32))
+    return MaskDistance((x0, y0), (binary[y0:y1, x0:x1] == 0).astype(np.uint8))
 
 
 #: OpenPose keypoint pairs whose segments the person's body covers (limbs, shoulders, torso sides).
@@ -124,6 +138,8 @@ def person_region(xy: NDArray[np.float64], conf: NDArray[np.float64], names: lis
     keypoints ``xy`` ``(K, 2)`` px (undistorted image) with confidences ``(K,)``: thick segments along the
     limbs and torso, a disc at each wrist, the torso's quadrilateral, at the scale of the neck-to-hips
     length; ``None`` when the frame shows no torso."""
+    import cv2
+
     at = {n: xy[i] - origin for i, n in enumerate(names) if conf[i] >= PERSON_MIN_CONF}
     hips = [at[n] for n in ("rhip", "lhip") if n in at]
     if "neck" not in at or not hips:
@@ -157,13 +173,11 @@ def with_person(masks: "ObjectMasks", kp_xy: NDArray[np.float64], kp_conf: NDArr
         if dist is None or t >= len(kp_xy):
             out.append(dist)
             continue
-        person = person_region(kp_xy[t], kp_conf[t], names, dist.origin, dist.values.shape)
+        person = person_region(kp_xy[t], kp_conf[t], names, dist.origin, dist.free.shape)
         if person is None:
             out.append(dist)
             continue
-        free = ((dist.values > 0) & ~person).astype(np.uint8)
-        values = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        out.append(MaskDistance(dist.origin, values.astype(np.float32)))
+        out.append(MaskDistance(dist.origin, ((dist.free > 0) & ~person).astype(np.uint8)))
     return replace(masks, distances=tuple(out))
 
 
@@ -242,6 +256,8 @@ def mask_outline(mask: NDArray, camera=None) -> NDArray[np.float64] | None:
     """Convex outline ``(K, 2)`` px (positive signed area) of the nonzero pixels of
     ``mask`` ``(H, W)``, undistorted with ``camera`` (OpenCV pinhole with ``K``, ``dist``) when given;
     ``None`` below :data:`MIN_MASK_PIXELS` pixels."""
+    import cv2
+
     mask = np.asarray(mask)
     binary = mask if mask.dtype == np.uint8 else (mask > 0).astype(np.uint8)   # OpenCV: nonzero = 1
     if cv2.countNonZero(binary) < MIN_MASK_PIXELS:
@@ -261,6 +277,8 @@ def mask_outline(mask: NDArray, camera=None) -> NDArray[np.float64] | None:
 
 def _quiet_opencv() -> None:
     """OpenCV's own log lines (e.g. a corrupt PNG's header) go to stderr beside our one-line error: off."""
+    import cv2
+
     try:
         cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     except AttributeError:  # pragma: no cover - older OpenCV
@@ -272,6 +290,8 @@ def read_object_masks(directory: str | Path, frames: int, camera, first: int = 0
     index being the last number in the file name (``frame_000000000012_mask.png``) minus ``first`` (the
     keypoints' first frame number); frames without a file have no mask. Sizes must match the camera's.
     Only regular files are read. Errors are one-line :class:`InputError`."""
+    import cv2
+
     root = Path(directory)
     if not root.is_dir():
         raise InputError(root, "is not a directory of object masks")
@@ -353,11 +373,18 @@ def surface_points(model: mujoco.MjModel, body: int, count: int = 256) -> NDArra
         verts = hull_vertices(model, body).astype(np.float64)
     if len(verts) <= count:
         return verts
-    chosen = [int(np.argmax(np.linalg.norm(verts - verts.mean(axis=0), axis=1)))]
-    gap = np.linalg.norm(verts - verts[chosen[0]], axis=1)
+    x, y, z = (np.ascontiguousarray(verts[:, k]) for k in range(3))
+
+    def distance(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``np.linalg.norm(verts - p, axis=1)``, the same sums in the same order, on the columns."""
+        dx, dy, dz = x - p[0], y - p[1], z - p[2]
+        return np.sqrt(dx * dx + dy * dy + dz * dz)
+
+    chosen = [int(np.argmax(distance(verts.mean(axis=0))))]
+    gap = distance(verts[chosen[0]])
     for _ in range(count - 1):
         chosen.append(int(np.argmax(gap)))
-        gap = np.minimum(gap, np.linalg.norm(verts - verts[chosen[-1]], axis=1))
+        gap = np.minimum(gap, distance(verts[chosen[-1]]))
     return verts[chosen]
 
 
@@ -426,7 +453,16 @@ def _robust_rows(d: NDArray[np.float64], grad: NDArray[np.float64], xw, xc, z, b
     g_cam = np.stack([gx * K[0, 0] / z, (gx * K[0, 1] + gy * K[1, 1]) / z,
                       -(gx * (K[0, 0] * x + K[0, 1] * y) + gy * K[1, 1] * y) / (z * z)], axis=-1)
     g_world = (dr_dd[..., None] * g_cam) @ R
-    return r, g_world, np.cross(xw - body_pos[:, None], g_world)
+    return r, g_world, cross(xw - body_pos[:, None], g_world)
+
+
+def cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.cross(a, b)`` of 3-vectors along the last axis (broadcast): the same products and
+    differences, without ``np.cross``'s axis handling, which costs more than the arithmetic on the
+    one-frame arrays of the per-frame mask fits."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _in_image(u: NDArray[np.float64], image_size: tuple[int, int] | None) -> NDArray[np.bool_]:
@@ -456,6 +492,8 @@ def outline_terms(points: NDArray[np.float64], masks: ObjectMasks, body_pos: NDA
     """:class:`OutlineTerms` of the object ``points`` ``(N, 3)`` (body frame) at body poses ``(T, 3)``,
     ``(T, 9)``, against ``masks``; ``K, R, t``: pinhole camera (world -> camera);
     ``scale = sqrt(lambda_mask)``; ``sigma`` px. Only the outline vertices are measured."""
+    import cv2
+
     T = len(body_pos)
     xw, xc, z, u, front = _project(points, body_pos, body_mat, K, R, t)
     idx: list[NDArray[np.int_]] = []
