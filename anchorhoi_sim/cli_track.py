@@ -101,7 +101,10 @@ def register(subparsers) -> None:
                               "labels, MuJoCo penetration (object, floor, self), planted feet flat on the floor, a resting or "
                               "supported object (a put-down object lies flat), an object one hand drags turning with the "
                               "person's heading, smoothness, hinge limits as bounds; with --object-masks the object's outline on "
-                              "its masks. Writes RUN/motion.npz, "
+                              "its masks. The solves run from two per-frame warm starts (one carries each frame's "
+                              "motion on, one holds what the keypoints do not see: depth along the camera rays) and "
+                              "keep the motion whose keypoint cost ends lower; '{\"solver\": {\"warm_starts\": 1}}' "
+                              "in --config runs the first alone, in about half the time. Writes RUN/motion.npz, "
                               "RUN/scene/ and RUN/solver_log.json (complete or absent). Sequences of 32 frames or "
                               "more are solved in two halves, the second in a worker process when there is a second "
                               "core (same result; ANCHORHOI_WORKERS=0 keeps one process).")
