@@ -254,9 +254,9 @@ def one_sweep(weights=None):
     object, not which side of an ambiguous depth a free limb takes; the second sweep doubled the
     passes' time and moved pairs (plasticbox_002 without masks: its right hand's pair went to the far
     side of the box, and the box 291.6 -> 1257.2 mm off)."""
-    from anchorhoi_sim.track.settings import TrackSettings
+    from anchorhoi_sim.track.settings import as_settings
 
-    settings = weights if isinstance(weights, TrackSettings) else TrackSettings().with_weights(**(weights or {}))
+    settings = as_settings(weights)
     return replace(settings, solver=replace(settings.solver, warm_starts=1))
 
 

@@ -35,7 +35,7 @@ from anchorhoi_sim.track.mask_path import (MaskPath, mask_object_path, object_pa
                                            with_observed_object)
 from anchorhoi_sim.track.problem import ContactPair, TrackProblem, make_layout
 from anchorhoi_sim.track.release import hold_through_body
-from anchorhoi_sim.track.settings import TrackSettings, load_settings, parse_weights
+from anchorhoi_sim.track.settings import TrackSettings, as_settings, load_settings, parse_weights
 from anchorhoi_sim.track.tangent import root_linear_dofs
 from anchorhoi_sim.track.terms.penetration import penetration_pairs
 from anchorhoi_sim.track.skin_clearance import ClearanceReport, EngagedContacts, clear_skin
@@ -161,7 +161,7 @@ def build_problem(model: mujoco.MjModel, camera, kp_format: str, kp_xy: NDArray[
         if sid < 0:
             raise InputError("scene", f"scene has no keypoint site {name!r}")
         ids.append(sid)
-    w = weights if isinstance(weights, TrackSettings) else TrackSettings().with_weights(**(weights or {}))
+    w = as_settings(weights)
     pairs, kind = penetration_pairs(model)
     margin = np.where(kind == 2, w.terms.penetration.self_margin, w.terms.penetration.margin)
     contacts = list(contacts or [])

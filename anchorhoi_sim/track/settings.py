@@ -304,6 +304,12 @@ WEIGHT_KEYS: dict[str, tuple[str, str]] = {
     for term in fields(TermSettings) for attr in fields(getattr(TermSettings(), term.name))}
 
 
+def as_settings(weights: "TrackSettings | dict[str, float] | None") -> TrackSettings:
+    """``weights`` as settings: settings as they are, else the defaults with these term weights by flat
+    name (:data:`WEIGHT_KEYS`; None: the defaults)."""
+    return weights if isinstance(weights, TrackSettings) else TrackSettings().with_weights(**(weights or {}))
+
+
 def parse_weights(text: str | None, base: TrackSettings | None = None) -> TrackSettings:
     """``base`` (default settings) with the ``"k=v,k=v"`` weights of ``--weights`` applied."""
     out = base or TrackSettings()

@@ -347,16 +347,14 @@ def _predict(model: mujoco.MjModel, q: NDArray[np.float64], b: int, a: int, mome
     if a - b > 1:
         v /= a - b
     v[object_dofs] = 0.0
-    if split is not None:
+    if split is not None:                    # the root translation is left at constant velocity
         P, dofs, unseen = split
         vs = v[dofs]
         seen = P @ vs
         v[dofs] = momentum * seen + unseen * (vs - seen)
-        pred = q[a].copy()
-        mujoco.mj_integratePos(model, pred, v, 1.0)
-        return pred
-    v *= momentum
-    v[root_lin] /= momentum                  # the root translation: constant-velocity prediction
+    else:
+        v *= momentum
+        v[root_lin] /= momentum              # the root translation: constant-velocity prediction
     pred = q[a].copy()
     mujoco.mj_integratePos(model, pred, v, 1.0)
     return pred
