@@ -251,9 +251,8 @@ def depth_to_touch(model: mujoco.MjModel, qpos: NDArray[np.float64], geoms: Sequ
 def one_sweep(weights=None):
     """The track settings of the contact search's passes: ``weights`` (settings, flat term weights or
     None) with one warm start (``solver.warm_starts`` 1). The search needs where the hands meet the
-    object, not which side of an ambiguous depth a free limb takes; the second sweep doubled the
-    passes' time and moved pairs (plasticbox_002 without masks: its right hand's pair went to the far
-    side of the box, and the box 291.6 -> 1257.2 mm off)."""
+    object, not which side of an ambiguous depth a free limb takes, and a second sweep would double
+    the passes' time and can move a hand's pairs to another face of the object (CHANGELOG.md)."""
     from anchorhoi_sim.track.settings import as_settings
 
     settings = as_settings(weights)
